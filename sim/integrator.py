@@ -1,0 +1,237 @@
+"""One Moreau–Jean time step for a complementarity Lagrangian system [MB08, eq. (1), (4)].
+
+The scheme (velocity level, the θ-method of Moreau and Jean; see [MB08, §8.2] and
+Acary & Brogliato 2008, ch. 9):
+
+1. *Smooth forces* at the start of the step ``t_k``:
+   ``f_k = u_k - C(theta_k, v_k) v_k - G(theta_k)``.
+2. *Free velocity*: ``v_free = v_k + h M(theta_k)^{-1} f_k``.
+3. *Index set*: walls whose predicted gap ``g_i + (h/2) gdot_i`` is ``<= 0``.
+4. *Newton impact law on the index set* (an LCP of size ``p``, the number of active walls):
+   ``0 <= ydot_i^{k+1} + e_i ydot_i^k ⟂ P_i >= 0`` with ``ydot = H^T v``, ``H = grad F``
+   and ``v^{k+1} = v_free + M^{-1} H P``; so ``w = A z + b`` with ``A = H^T M^{-1} H`` (the
+   Delassus matrix) and ``b = H^T v_free + e H^T v_k``. In a persistent contact
+   ``ydot^k ≈ 0`` and the same law carries a sustained force (``P / h``) without
+   micro-bounces; an accumulation of impacts ends at a finite step.
+
+   Relation to Moreau's rule (4) and the energy loss (5): with the *pre-impact velocity*
+   ``v^- = v_free + M^{-1} H mu``, ``mu = A^{-1} H^T (v_k - v_free)`` (the free velocity
+   whose normal components are those at the start of the step, i.e. the smooth normal
+   increment absorbed by the contact), ``v^{k+1} = v^- + M^{-1} H (P - mu)`` is exactly
+   Moreau's rule applied to ``v^-`` whenever ``P - mu >= 0`` (every active wall impacts),
+   hence (5) holds exactly for ``(v^-, v^{k+1})``. Without smooth forces ``v^- = v_free``.
+5. *Positions*: ``theta_{k+1} = theta_k + h [(1 - θ) v_k + θ v_{k+1}]``.
+
+The step writes a report: impulse ``P`` per wall [N s] (``P / h`` estimates the contact
+force [N]), the index set, impact flags (new contacts with ``P > 0``), the gaps and their
+rates at the start of the step, and the free velocity.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+from numba import njit
+
+from sim.lcp import SMALL_MAX, SMALL_SCRATCH, lcp_lemke, lcp_small
+from sim.linalg import cholesky, cholesky_solve
+from sim.model import (
+    coriolis_times,
+    end_effector,
+    gravity_vector,
+    jacobian,
+    kinematics,
+    make_work,
+    mass_matrix,
+    mass_matrix_derivative,
+)
+
+#: Walls packed for the kernels: unit normals (m, 2), offsets (m,), restitution (m,).
+WallParams = namedtuple("WallParams", ["normal", "offset", "e"])
+
+#: Scratch arrays of one step (allocated once per simulator).
+StepWork = namedtuple(
+    "StepWork",
+    ["mw", "M", "L", "f", "Cv", "G", "tmp", "J", "pee", "H", "MinvH", "A", "b", "z", "w",
+     "idx", "scratch", "tableau", "basis"],
+)
+
+#: What one step reports (arrays of the simulator, overwritten at every step).
+#: P: (m,) impulses [N s]; active, impact: (m,) int64 flags; gap, gap_dot: (m,) at t_k
+#: [m], [m/s]; v_free: (n,) [rad/s]; contact: (m,) int64, 1 where P > 0 (the contact state
+#: the next step reads); ydot_pre: (m,) normal velocity H^T v_k used in Newton's law.
+StepReport = namedtuple(
+    "StepReport", ["P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre"]
+)
+
+STEP_OK = 0
+STEP_LCP_FAILED = 1
+STEP_NONFINITE = 2
+STEP_MASS_NOT_PD = 3
+STEP_BAD_TORQUE = 4
+
+STEP_STATUS_TEXT = {
+    STEP_OK: "ok",
+    STEP_LCP_FAILED: "the impact LCP has no solution (solver failure)",
+    STEP_NONFINITE: "the state became non-finite (NaN or inf)",
+    STEP_MASS_NOT_PD: "the mass matrix is not positive definite",
+    STEP_BAD_TORQUE: "the torque u contains NaN or inf",
+}
+
+LEMKE_MAX_ITER = 1000
+
+
+def make_step_work(n: int, m: int) -> StepWork:
+    """Allocate the scratch of :func:`mj_step` for ``n`` DOF and ``m`` walls."""
+    mm = max(m, 1)
+    return StepWork(
+        make_work(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
+        np.zeros(n), np.zeros((2, n)), np.zeros(2), np.zeros((n, mm)), np.zeros((n, mm)),
+        np.zeros((mm, mm)), np.zeros(mm), np.zeros(mm), np.zeros(mm),
+        np.zeros(mm, dtype=np.int64), np.zeros(max(SMALL_SCRATCH, 1)),
+        np.zeros((mm, 2 * mm + 2)), np.zeros(mm, dtype=np.int64),
+    )
+
+
+def make_step_report(n: int, m: int) -> StepReport:
+    """Allocate a :data:`StepReport` for ``n`` DOF and ``m`` walls."""
+    return StepReport(np.zeros(m), np.zeros(m, np.int64), np.zeros(m, np.int64), np.zeros(m),
+                      np.zeros(m), np.zeros(n), np.zeros(m, np.int64), np.zeros(m))
+
+
+@njit(cache=True, inline="always")
+def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
+    """Kinematics, ``M``, its Cholesky factor ``L`` and ``f = u - C v - G`` at
+    ``(theta, dtheta)``. Returns ``False`` if ``M`` is not positive definite."""
+    n = p.n
+    kinematics(p, theta, mw)
+    mass_matrix(p, mw, M)
+    if not cholesky(M, L, n):
+        return False
+    mass_matrix_derivative(p, mw)
+    coriolis_times(p, mw, dtheta, dtheta, Cv)
+    gravity_vector(p, mw, G)
+    for i in range(n):
+        f[i] = u[i] - Cv[i] - G[i]
+    return True
+
+
+@njit(cache=True)
+def smooth_terms(p, theta, dtheta, u, ws):
+    """:func:`_smooth_arrays` on a :data:`StepWork`."""
+    return _smooth_arrays(p, theta, dtheta, u, ws.mw, ws.M, ws.L, ws.f, ws.Cv, ws.G)
+
+
+@njit(cache=True, inline="always")
+def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
+    """Advance ``(theta, dtheta)`` by one Moreau–Jean step of length ``h`` under torque ``u``.
+
+    ``theta``, ``dtheta`` (n,) are updated in place; ``rep`` is overwritten; ``rep.contact``
+    is both read (the previous step's contacts) and written. Returns a ``STEP_*`` status.
+    Allocation-free.
+    """
+    normal, offset, e = walls.normal, walls.offset, walls.e
+    mw, M, L, f, Cv, G, tmp = ws.mw, ws.M, ws.L, ws.f, ws.Cv, ws.G, ws.tmp
+    J, pee, H, MinvH, A, b, z, w = ws.J, ws.pee, ws.H, ws.MinvH, ws.A, ws.b, ws.z, ws.w
+    idx, scratch, tableau, basis = ws.idx, ws.scratch, ws.tableau, ws.basis
+    P, active, impact, gap, gap_dot = rep.P, rep.active, rep.impact, rep.gap, rep.gap_dot
+    v_free, contact, ydot_pre = rep.v_free, rep.contact, rep.ydot_pre
+    n = p.n
+    m = offset.shape[0]
+    for k in range(n):
+        if not np.isfinite(u[k]):
+            return STEP_BAD_TORQUE
+    if not _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
+        return STEP_MASS_NOT_PD
+    # free velocity v_free = v + h M^{-1} f
+    cholesky_solve(L, f, tmp, n)
+    for i in range(n):
+        v_free[i] = dtheta[i] + h * tmp[i]
+    # gaps, gap Jacobians H[:, i] = J^T n_i, index set
+    end_effector(p, mw, pee)
+    jacobian(p, mw, J)
+    n_act = 0
+    for i in range(m):
+        nx = normal[i, 0]
+        ny = normal[i, 1]
+        g = nx * pee[0] + ny * pee[1] - offset[i]
+        gd = 0.0
+        for k in range(n):
+            hk = J[0, k] * nx + J[1, k] * ny
+            H[k, i] = hk
+            gd += hk * dtheta[k]
+        gap[i] = g
+        gap_dot[i] = gd
+        P[i] = 0.0
+        impact[i] = 0
+        ydot_pre[i] = 0.0
+        if g + 0.5 * h * gd <= 0.0:
+            active[i] = 1
+            idx[n_act] = i
+            n_act += 1
+        else:
+            active[i] = 0
+    for k in range(n):
+        tmp[k] = v_free[k]
+    if n_act > 0:
+        # Delassus matrix A = H_a^T M^{-1} H_a and b = H_a^T v_free + e ydot^-
+        for a in range(n_act):
+            i = idx[a]
+            for k in range(n):
+                f[k] = H[k, i]
+            cholesky_solve(L, f, f, n)
+            for k in range(n):
+                MinvH[k, a] = f[k]
+        for a in range(n_act):
+            i = idx[a]
+            yfree = 0.0
+            yk = 0.0
+            for k in range(n):
+                yfree += H[k, i] * v_free[k]
+                yk += H[k, i] * dtheta[k]
+            ydot_pre[i] = yk
+            b[a] = yfree + e[i] * yk
+            for c in range(n_act):
+                s = 0.0
+                for k in range(n):
+                    s += H[k, i] * MinvH[k, c]
+                A[a, c] = s
+        status = 1
+        if n_act <= SMALL_MAX:
+            status = lcp_small(A, b, n_act, z, w, scratch)
+        if status != 0:
+            status, _it = lcp_lemke(A, b, n_act, z, w, tableau, basis,
+                                    LEMKE_MAX_ITER)
+        if status != 0:
+            return STEP_LCP_FAILED
+        for a in range(n_act):
+            za = z[a]
+            for k in range(n):
+                tmp[k] += MinvH[k, a] * za
+    # contact state for the next step, impact flags
+    for i in range(m):
+        if active[i] == 0:
+            contact[i] = 0
+    for a in range(n_act):
+        i = idx[a]
+        za = z[a]
+        P[i] = za
+        if za > 0.0:
+            if contact[i] == 0:
+                impact[i] = 1
+            contact[i] = 1
+        else:
+            contact[i] = 0
+    # positions and velocities; nothing is written unless the new state is finite
+    c0 = h * (1.0 - moreau_theta)
+    c1 = h * moreau_theta
+    for k in range(n):
+        if not (np.isfinite(tmp[k]) and np.isfinite(theta[k] + c0 * dtheta[k]
+                                                       + c1 * tmp[k])):
+            return STEP_NONFINITE
+    for k in range(n):
+        vn = tmp[k]
+        theta[k] += c0 * dtheta[k] + c1 * vn
+        dtheta[k] = vn
+    return STEP_OK

@@ -1,0 +1,1013 @@
+"""Linear complementarity problems (LCP) ``w = A z + b, 0 <= z ⟂ w >= 0``.
+
+The one-step problem of the Moreau–Jean time-stepping is the LCP of [MB08, Definition 1,
+eq. (2)-(3)]: find ``z`` (the impulses, ``lambda_`` in the paper) with ::
+
+    z >= 0,   w = A z + b >= 0,   z^T w = 0            [MB08, eq. (2)]
+    0 <= z ⟂ A z + b >= 0                               [MB08, eq. (3)]
+
+``A`` is ``(m, m)`` (the Delassus matrix, symmetric positive definite for independent
+constraints) and ``b`` is ``(m,)``. The usual names ``(M, q)`` are not used here: in this
+project they are the mass matrix and the paper coordinates. The problem has a unique solution
+for every ``b`` iff ``A`` is a P-matrix (all principal minors positive) [MB08, Sec. 2].
+
+Two layers:
+
+* compiled kernels (``numba.njit(cache=True)``) called at every step of the compiled
+  integrator. They allocate nothing: every work array is passed in, preallocated by the
+  caller, and may be larger than needed (only the leading ``m x m`` block / ``m`` entries
+  are used). They return a status code (``STATUS_OK``, ``STATUS_NO_SOLUTION``,
+  ``STATUS_MAX_ITER``) and never raise:
+
+  - :func:`lcp_small`  -- exact solver for ``1 <= m <= SMALL_MAX`` (closed form for m = 1, 2;
+    Murty's principal pivoting with a fallback enumeration of all ``2**m`` index sets),
+  - :func:`lcp_murty`  -- Murty's least-index principal pivoting, any ``m``,
+  - :func:`lcp_lemke`  -- Lemke's complementary pivoting (covering vector of ones,
+    lexicographic tie-breaking), any ``m``,
+  - :func:`lcp_residual` -- the relative residual of :func:`complementarity_residual`.
+
+* a validating Python API: :func:`solve_lcp` (returns an :class:`LCPSolution` or raises
+  :class:`~sim.errors.LCPError`), :func:`complementarity_residual` and the brute-force
+  oracle :func:`enumerate_lcp` used by the tests.
+
+Output convention of every kernel: ``z[:m] >= 0`` exactly (tiny negative round-off is
+clipped) and ``w[:m]`` is ``A z + b`` evaluated in floating point for that ``z``, so
+complementarity holds up to round-off of the order of the residual.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from sim.errors import LCPError, NonFiniteError, ShapeError
+
+__all__ = [
+    "STATUS_OK",
+    "STATUS_NO_SOLUTION",
+    "STATUS_MAX_ITER",
+    "STATUS_MESSAGES",
+    "SMALL_MAX",
+    "SMALL_SCRATCH",
+    "METHODS",
+    "LCPSolution",
+    "lcp_small",
+    "lcp_murty",
+    "lcp_lemke",
+    "lcp_residual",
+    "murty_scratch_size",
+    "lemke_tableau_shape",
+    "default_max_iter",
+    "complementarity_residual",
+    "solve_lcp",
+    "enumerate_lcp",
+]
+
+# ----------------------------------------------------------------------------------------
+# Constants
+# ----------------------------------------------------------------------------------------
+
+STATUS_OK = 0
+"""Kernel status: a complementary solution was found."""
+STATUS_NO_SOLUTION = 1
+"""Kernel status: no complementary solution (Lemke ray termination, singular principal
+submatrix, or no index set feasible): ``A`` is probably not a P-matrix."""
+STATUS_MAX_ITER = 2
+"""Kernel status: the iteration limit ``max_iter`` was reached."""
+
+STATUS_MESSAGES = {
+    STATUS_OK: "ok",
+    STATUS_NO_SOLUTION: "no complementary solution found (ray termination, singular "
+                        "principal submatrix or no feasible index set)",
+    STATUS_MAX_ITER: "iteration limit max_iter reached",
+}
+
+SMALL_MAX = 4
+"""Largest ``m`` handled by :func:`lcp_small`."""
+SMALL_SCRATCH = 24
+"""Length of the float64 ``scratch`` array needed by :func:`lcp_small` (a 4x4 principal
+submatrix, a right-hand side and the index-set flags: 16 + 4 + 4)."""
+
+METHODS = ("auto", "small", "murty", "lemke")
+"""Valid values of ``solve_lcp(method=...)``."""
+
+# Relative feasibility tolerance of the pivoting kernels: a component counts as negative
+# only if it is below ``-_PIVOT_TOL * s`` with ``s = max(||b||_inf, ||A||_inf ||z||_inf)``
+# (a scale-invariant measure). It absorbs round-off in degenerate problems (z_i = w_i = 0).
+_PIVOT_TOL = 1e-12
+# The enumeration fallback of lcp_small accepts the least infeasible index set when its
+# relative violation is at most this (ill-conditioned degenerate problems).
+_FALLBACK_TOL = 1e-10
+# Lemke: a pivot element d_i counts as positive if d_i > _LEMKE_PIV_TOL * max_k |d_k|.
+_LEMKE_PIV_TOL = 1e-14
+# Lemke: two ratios tie if they differ by at most this relative amount.
+_LEMKE_TIE_TOL = 1e-12
+
+
+# ----------------------------------------------------------------------------------------
+# Compiled helpers (private)
+# ----------------------------------------------------------------------------------------
+
+@njit(cache=True, inline="always")
+def _norms(A, b, m):
+    """``(||A||_inf, ||b||_inf)`` of the leading block (max absolute row sum)."""
+    a_norm = 0.0
+    b_norm = 0.0
+    for i in range(m):
+        row = 0.0
+        for j in range(m):
+            row += abs(A[i, j])
+        if row > a_norm:
+            a_norm = row
+        if abs(b[i]) > b_norm:
+            b_norm = abs(b[i])
+    return a_norm, b_norm
+
+
+@njit(cache=True, inline="always")
+def _eval_w(A, b, m, z, w):
+    """``w[:m] = A z + b`` (skipping the zero entries of ``z``)."""
+    for i in range(m):
+        w[i] = b[i]
+    for j in range(m):
+        zj = z[j]
+        if zj != 0.0:
+            for i in range(m):
+                w[i] += A[i, j] * zj
+
+
+@njit(cache=True, inline="always")
+def _clip_and_eval(A, b, m, z, w):
+    """Clip ``z`` to ``>= 0`` and set ``w = A z + b``."""
+    for i in range(m):
+        if not z[i] > 0.0:     # also maps -0.0 and NaN to 0
+            z[i] = 0.0
+    _eval_w(A, b, m, z, w)
+
+
+@njit(cache=True, inline="always")
+def _set_violation(a_norm, b_norm, m, flag, foff, z, w):
+    """Relative violation of the complementary basic solution of the index set ``J``.
+
+    ``J = {i : flag[foff + i] != 0}``. Returns ``v / s`` with
+    ``v = max(0, max_{i in J} -z_i, max_{i not in J} -w_i)`` and
+    ``s = max(||b||_inf, ||A||_inf ||z||_inf)``; ``inf`` if ``z`` or ``w`` is not finite;
+    ``0`` when ``s == 0`` (then ``b = 0`` and ``z = 0``).
+    """
+    v = 0.0
+    z_norm = 0.0
+    for i in range(m):
+        zi = z[i]
+        wi = w[i]
+        if not (np.isfinite(zi) and np.isfinite(wi)):
+            return np.inf
+        if abs(zi) > z_norm:
+            z_norm = abs(zi)
+        if flag[foff + i] != 0:
+            if -zi > v:
+                v = -zi
+        elif -wi > v:
+            v = -wi
+    s = max(b_norm, a_norm * z_norm)
+    if v == 0.0:
+        return 0.0
+    if s == 0.0:
+        return np.inf
+    return v / s
+
+
+@njit(cache=True, inline="always")
+def _solve_active(A, b, m, flag, foff, work, moff, roff, z):
+    """Complementary basic solution of the index set ``J = {i : flag[foff+i] != 0}``.
+
+    Solves ``A_JJ z_J = -b_J`` by Gaussian elimination with partial pivoting in
+    ``work[moff : moff + |J|^2]`` (matrix) and ``work[roff : roff + |J|]`` (right-hand side),
+    and writes ``z_J`` into ``z`` with ``z_i = 0`` for ``i`` not in ``J``. Returns ``False``
+    if ``A_JJ`` is singular or the result is not finite (``z`` is then unspecified).
+    """
+    n = 0
+    for i in range(m):
+        if flag[foff + i] != 0:
+            n += 1
+    r = 0
+    for i in range(m):
+        if flag[foff + i] != 0:
+            c = 0
+            for j in range(m):
+                if flag[foff + j] != 0:
+                    work[moff + r * n + c] = A[i, j]
+                    c += 1
+            work[roff + r] = -b[i]
+            r += 1
+    # forward elimination with partial pivoting
+    for k in range(n):
+        p = k
+        amax = abs(work[moff + k * n + k])
+        for i in range(k + 1, n):
+            a = abs(work[moff + i * n + k])
+            if a > amax:
+                amax = a
+                p = i
+        if not amax > 0.0:
+            return False
+        if p != k:
+            for j in range(k, n):
+                t = work[moff + k * n + j]
+                work[moff + k * n + j] = work[moff + p * n + j]
+                work[moff + p * n + j] = t
+            t = work[roff + k]
+            work[roff + k] = work[roff + p]
+            work[roff + p] = t
+        inv = 1.0 / work[moff + k * n + k]
+        for i in range(k + 1, n):
+            f = work[moff + i * n + k] * inv
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    work[moff + i * n + j] -= f * work[moff + k * n + j]
+                work[roff + i] -= f * work[roff + k]
+    # back substitution
+    for k in range(n - 1, -1, -1):
+        s = work[roff + k]
+        for j in range(k + 1, n):
+            s -= work[moff + k * n + j] * work[roff + j]
+        s /= work[moff + k * n + k]
+        if not np.isfinite(s):
+            return False
+        work[roff + k] = s
+    r = 0
+    for i in range(m):
+        if flag[foff + i] != 0:
+            z[i] = work[roff + r]
+            r += 1
+        else:
+            z[i] = 0.0
+    return True
+
+
+@njit(cache=True, inline="always")
+def _murty_core(A, b, m, z, w, work, moff, roff, flag, foff, max_iter):
+    """Murty's least-index principal pivoting method (Murty 1974; Murty 1988, Sec. 4.2).
+
+    Start from ``J = {}`` (``z = 0``, ``w = b``). At each iteration compute the
+    complementary basic solution of ``J``; if it is feasible stop, otherwise flip the
+    membership of the least index ``i`` with ``z_i < 0`` (``i in J``) or ``w_i < 0``
+    (``i not in J``). For a P-matrix this terminates after at most ``2**m`` flips.
+    Returns ``(status, flips)``.
+    """
+    a_norm, b_norm = _norms(A, b, m)
+    for i in range(m):
+        flag[foff + i] = 0
+    it = 0
+    while True:
+        if not _solve_active(A, b, m, flag, foff, work, moff, roff, z):
+            for i in range(m):
+                z[i] = 0.0
+            _eval_w(A, b, m, z, w)
+            return STATUS_NO_SOLUTION, it
+        _eval_w(A, b, m, z, w)
+        z_norm = 0.0
+        for i in range(m):
+            if abs(z[i]) > z_norm:
+                z_norm = abs(z[i])
+        thr = -_PIVOT_TOL * max(b_norm, a_norm * z_norm)
+        leave = -1
+        for i in range(m):
+            if flag[foff + i] != 0:
+                if z[i] < thr:
+                    leave = i
+                    break
+            elif w[i] < thr:
+                leave = i
+                break
+        if leave < 0:
+            _clip_and_eval(A, b, m, z, w)
+            return STATUS_OK, it
+        if it >= max_iter:
+            _clip_and_eval(A, b, m, z, w)
+            return STATUS_MAX_ITER, it
+        if m < 62 and it >= (1 << m):       # impossible for a P-matrix: not one
+            _clip_and_eval(A, b, m, z, w)
+            return STATUS_NO_SOLUTION, it
+        flag[foff + leave] = 1 - flag[foff + leave]
+        it += 1
+
+
+@njit(cache=True)
+def _enumerate_best(A, b, m, z, w, work, moff, roff, foff):
+    """Least infeasible complementary index set over all ``2**m`` of them (``m <= 4``).
+
+    The flags live in ``work[foff : foff + m]`` (float). Writes its ``z`` (clipped) and
+    ``w = A z + b``; returns ``STATUS_OK`` if its relative violation is at most
+    ``_FALLBACK_TOL``, else ``STATUS_NO_SOLUTION``.
+    """
+    a_norm, b_norm = _norms(A, b, m)
+    best = -1
+    best_v = np.inf
+    for mask in range(1 << m):
+        for i in range(m):
+            work[foff + i] = (mask >> i) & 1
+        if not _solve_active(A, b, m, work, foff, work, moff, roff, z):
+            continue
+        _eval_w(A, b, m, z, w)
+        v = _set_violation(a_norm, b_norm, m, work, foff, z, w)
+        if v < best_v:
+            best_v = v
+            best = mask
+            if v == 0.0:
+                break
+    if best < 0:
+        for i in range(m):
+            z[i] = 0.0
+        _eval_w(A, b, m, z, w)
+        return STATUS_NO_SOLUTION
+    for i in range(m):
+        work[foff + i] = (best >> i) & 1
+    _solve_active(A, b, m, work, foff, work, moff, roff, z)
+    _clip_and_eval(A, b, m, z, w)
+    if best_v <= _FALLBACK_TOL:
+        return STATUS_OK
+    return STATUS_NO_SOLUTION
+
+
+# ----------------------------------------------------------------------------------------
+# Public compiled kernels
+# ----------------------------------------------------------------------------------------
+
+@njit(cache=True)
+def _lcp_small_general(A, b, m, z, w, scratch):
+    """Non-closed-form part of :func:`lcp_small`: ``m = 3, 4`` and the ``m = 2`` fallback.
+
+    Scratch layout: matrix ``[0, 16)``, right-hand side ``[16, 20)``, flags ``[20, 24)``.
+    """
+    if m >= 3:
+        status, _ = _murty_core(A, b, m, z, w, scratch, 0, 16, scratch, 20, 1 << m)
+        if status == STATUS_OK:
+            return STATUS_OK
+    return _enumerate_best(A, b, m, z, w, scratch, 0, 16, 20)
+
+
+# inline="always": numba inlines the closed forms (m = 1, 2) into the caller; an ordinary
+# call of a compiled function taking six arrays costs about 70 ns (reference counting).
+@njit(cache=True, inline="always")
+def lcp_small(A, b, m, z, w, scratch):
+    """Exact LCP solver for ``1 <= m <= SMALL_MAX`` [MB08, eq. (2)-(3)]; no allocation.
+
+    Parameters
+    ----------
+    A : (>=m, >=m) float64, leading ``m x m`` block used.
+    b : (>=m,) float64.
+    m : problem size, ``1 <= m <= SMALL_MAX``.
+    z, w : (>=m,) float64 outputs: ``z[:m]`` the solution, ``w[:m] = A z + b``.
+    scratch : (>=SMALL_SCRATCH,) float64 work array.
+
+    Returns
+    -------
+    status : ``STATUS_OK`` (0) on success, ``STATUS_NO_SOLUTION`` (1) if no complementary
+        solution was found (``A`` not a P-matrix, or ``m`` out of range); ``z`` then holds
+        the least infeasible candidate.
+
+    Method: closed form for ``m = 1`` and ``m = 2`` (the complementary index sets
+    ``{}``, ``{1}``, ``{2}``, ``{1, 2}`` tested with exact sign tests); for ``m = 3, 4``
+    Murty's least-index principal pivoting (at most ``2**m`` flips for a P-matrix). If no set
+    passes (round-off in degenerate, ill-conditioned problems), all ``2**m`` index sets are
+    enumerated and the least infeasible one is taken when its relative violation is at most
+    1e-10. Degenerate ``b`` (zeros, ``b >= 0``) is handled: ``b >= 0`` gives ``z = 0``.
+    """
+    if m < 1 or m > SMALL_MAX:
+        return STATUS_NO_SOLUTION
+    if m == 1:
+        a = A[0, 0]
+        b0 = b[0]
+        if b0 >= 0.0:
+            z[0] = 0.0
+            w[0] = b0
+            return STATUS_OK
+        if a > 0.0:
+            z0 = -b0 / a
+            z[0] = z0
+            w[0] = a * z0 + b0
+            return STATUS_OK
+        z[0] = 0.0
+        w[0] = b0
+        return STATUS_NO_SOLUTION
+    if m == 2:
+        a00 = A[0, 0]
+        a01 = A[0, 1]
+        a10 = A[1, 0]
+        a11 = A[1, 1]
+        b0 = b[0]
+        b1 = b[1]
+        if b0 >= 0.0 and b1 >= 0.0:                     # J = {}
+            z[0] = 0.0
+            z[1] = 0.0
+            w[0] = b0
+            w[1] = b1
+            return STATUS_OK
+        if a00 > 0.0 and b0 < 0.0:                      # J = {1}
+            z0 = -b0 / a00
+            w1 = a10 * z0 + b1
+            if w1 >= 0.0:
+                z[0] = z0
+                z[1] = 0.0
+                w[0] = a00 * z0 + b0
+                w[1] = w1
+                return STATUS_OK
+        if a11 > 0.0 and b1 < 0.0:                      # J = {2}
+            z1 = -b1 / a11
+            w0 = a01 * z1 + b0
+            if w0 >= 0.0:
+                z[0] = 0.0
+                z[1] = z1
+                w[0] = w0
+                w[1] = a11 * z1 + b1
+                return STATUS_OK
+        # J = {1, 2}: Gaussian elimination with partial pivoting (Cramer's rule is not
+        # backward stable for ill-conditioned A)
+        if abs(a00) >= abs(a10):
+            p00, p01, p10, p11, r0, r1 = a00, a01, a10, a11, -b0, -b1
+        else:
+            p00, p01, p10, p11, r0, r1 = a10, a11, a00, a01, -b1, -b0
+        if p00 != 0.0:
+            f = p10 / p00
+            u11 = p11 - f * p01
+            z1 = -1.0
+            z0 = -1.0
+            if u11 != 0.0:
+                z1 = (r1 - f * r0) / u11
+                z0 = (r0 - p01 * z1) / p00
+            if z0 >= 0.0 or z1 >= 0.0:
+                z[0] = z0
+                z[1] = z1
+                w[0] = a00 * z0 + a01 * z1 + b0
+                w[1] = a10 * z0 + a11 * z1 + b1
+                return STATUS_OK
+    return _lcp_small_general(A, b, m, z, w, scratch)
+
+
+@njit(cache=True)
+def lcp_murty(A, b, m, z, w, scratch, iwork, max_iter):
+    """Murty's least-index principal pivoting method, any ``m`` [MB08, eq. (2)-(3)].
+
+    Finite for P-matrices (at most ``2**m`` index-set flips, usually about ``m``). Each
+    iteration solves the principal subsystem ``A_JJ z_J = -b_J`` from scratch by Gaussian
+    elimination with partial pivoting, so round-off does not accumulate. No allocation.
+
+    Parameters
+    ----------
+    A : (>=m, >=m) float64;  b : (>=m,) float64;  m : size, ``m >= 0``.
+    z, w : (>=m,) float64 outputs (``z >= 0``, ``w = A z + b``).
+    scratch : float64, length ``>= murty_scratch_size(m)``.
+    iwork : int64, length ``>= m``; on exit ``iwork[i] = 1`` iff ``i`` is in the final index
+        set (``z_i`` basic).
+    max_iter : maximum number of index-set flips.
+
+    Returns
+    -------
+    (status, iterations) : ``STATUS_OK``, ``STATUS_NO_SOLUTION`` (singular principal
+        submatrix: not a P-matrix) or ``STATUS_MAX_ITER``; number of flips.
+    """
+    return _murty_core(A, b, m, z, w, scratch, 0, m * m, iwork, 0, max_iter)
+
+
+@njit(cache=True, inline="always")
+def _lemke_pivot(T, nrow, ncol, r, c):
+    """Gauss–Jordan pivot of the tableau on the element ``T[r, c]``."""
+    inv = 1.0 / T[r, c]
+    for j in range(ncol):
+        T[r, j] *= inv
+    T[r, c] = 1.0
+    for i in range(nrow):
+        if i != r:
+            f = T[i, c]
+            if f != 0.0:
+                for j in range(ncol):
+                    T[i, j] -= f * T[r, j]
+                T[i, c] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _lemke_lex_less(T, m, i, di, r, dr):
+    """Lexicographic order of the rows ``B^{-1}_i / d_i`` and ``B^{-1}_r / d_r``."""
+    for j in range(m):
+        vi = T[i, j] / di
+        vr = T[r, j] / dr
+        if vi < vr:
+            return True
+        if vi > vr:
+            return False
+    return False
+
+
+@njit(cache=True)
+def _lemke_polish(A, b, m, z, w, T, basis, a_norm, b_norm):
+    """Re-solve the final complementary basis directly and keep the better solution.
+
+    ``z`` (from the tableau) and ``w = A z + b`` are given; ``basis`` holds on entry the
+    index-set flags (1 iff ``z_i`` basic). The principal system ``A_JJ z_J = -b_J`` is solved
+    by Gaussian elimination in the (no longer needed) tableau: matrix in ``T[:n, :n]``,
+    right-hand side in column ``m``, candidate ``z`` / ``w`` in columns ``m + 1`` / ``m + 2``.
+    """
+    n = 0
+    for i in range(m):
+        if basis[i] != 0:
+            n += 1
+    r = 0
+    for i in range(m):
+        if basis[i] != 0:
+            c = 0
+            for j in range(m):
+                if basis[j] != 0:
+                    T[r, c] = A[i, j]
+                    c += 1
+            T[r, m] = -b[i]
+            r += 1
+    for k in range(n):
+        p = k
+        amax = abs(T[k, k])
+        for i in range(k + 1, n):
+            if abs(T[i, k]) > amax:
+                amax = abs(T[i, k])
+                p = i
+        if not amax > 0.0:
+            return
+        if p != k:
+            for j in range(k, n):
+                t = T[k, j]
+                T[k, j] = T[p, j]
+                T[p, j] = t
+            t = T[k, m]
+            T[k, m] = T[p, m]
+            T[p, m] = t
+        inv = 1.0 / T[k, k]
+        for i in range(k + 1, n):
+            f = T[i, k] * inv
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    T[i, j] -= f * T[k, j]
+                T[i, m] -= f * T[k, m]
+    for k in range(n - 1, -1, -1):
+        s = T[k, m]
+        for j in range(k + 1, n):
+            s -= T[k, j] * T[j, m]
+        T[k, m] = s / T[k, k]
+    # scatter into column m + 1 (z candidate), evaluate w into column m + 2
+    zc = m + 1
+    wc = m + 2
+    r = 0
+    for i in range(m):
+        if basis[i] != 0:
+            T[i, zc] = T[r, m]
+            r += 1
+        else:
+            T[i, zc] = 0.0
+    for i in range(m):
+        s = b[i]
+        for j in range(m):
+            s += A[i, j] * T[j, zc]
+        T[i, wc] = s
+    v_new = _set_violation(a_norm, b_norm, m, basis, 0, T[:, zc], T[:, wc])
+    v_old = _set_violation(a_norm, b_norm, m, basis, 0, z, w)
+    if v_new <= v_old and np.isfinite(v_new):
+        for i in range(m):
+            z[i] = T[i, zc]
+        _clip_and_eval(A, b, m, z, w)
+
+
+@njit(cache=True)
+def lcp_lemke(A, b, m, z, w, tableau, basis, max_iter):
+    """Lemke's complementary pivoting method, any ``m`` [MB08, eq. (2)-(3)].
+
+    The tableau represents ``B^{-1} [I, -A, -e, b]`` for the columns ``w`` (``0..m-1``),
+    ``z`` (``m..2m-1``), the artificial ``z0`` (``2m``, covering vector ``e = 1``) and the
+    right-hand side (``2m+1``). ``z0`` enters first (leaving row: most negative ``b_i``,
+    largest index on ties, which keeps the rows lexicographically positive); then the
+    complement of the leaving variable enters at each pivot. The minimum-ratio test breaks
+    ties lexicographically on the rows of ``B^{-1}`` (the first ``m`` columns), preferring
+    ``z0`` to leave, so the method cannot cycle on degenerate problems. It ends when ``z0``
+    leaves (solution) or when no entry of the entering column is positive (ray
+    termination). For a P-matrix it always ends with the solution. The final basis is
+    re-solved directly (``A_JJ z_J = -b_J``) to remove the round-off of the pivots. No
+    allocation.
+
+    Parameters
+    ----------
+    A : (>=m, >=m) float64;  b : (>=m,) float64;  m : size, ``m >= 0``.
+    z, w : (>=m,) float64 outputs (``z >= 0``, ``w = A z + b``).
+    tableau : float64, shape ``>= (m, 2*m + 2)`` (see :func:`lemke_tableau_shape`).
+    basis : int64, length ``>= m``; on exit ``basis[i] = 1`` iff ``z_i`` is basic in the
+        final complementary basis (the active set), else 0.
+    max_iter : maximum number of pivots.
+
+    Returns
+    -------
+    (status, iterations) : ``STATUS_OK``, ``STATUS_NO_SOLUTION`` (ray termination) or
+        ``STATUS_MAX_ITER``; number of pivots.
+    """
+    T = tableau
+    cz0 = 2 * m
+    crhs = 2 * m + 1
+    ncol = 2 * m + 2
+    bmin = 0.0
+    r = -1
+    for i in range(m):
+        if b[i] <= bmin and b[i] < 0.0:     # '<=': largest index among ties
+            bmin = b[i]
+            r = i
+    if r < 0:                               # b >= 0: z = 0 solves the LCP
+        for i in range(m):
+            z[i] = 0.0
+            w[i] = b[i]
+            basis[i] = 0
+        return STATUS_OK, 0
+    a_norm, b_norm = _norms(A, b, m)
+    for i in range(m):
+        for j in range(m):
+            T[i, j] = 0.0
+            T[i, m + j] = -A[i, j]
+        T[i, i] = 1.0
+        T[i, cz0] = -1.0
+        T[i, crhs] = b[i]
+        basis[i] = i
+    _lemke_pivot(T, m, ncol, r, cz0)
+    leaving = basis[r]
+    basis[r] = cz0
+    it = 1
+    status = STATUS_MAX_ITER
+    while it < max_iter:
+        enter = leaving + m if leaving < m else leaving - m
+        dmax = 0.0
+        for i in range(m):
+            if abs(T[i, enter]) > dmax:
+                dmax = abs(T[i, enter])
+        piv_tol = _LEMKE_PIV_TOL * dmax
+        # minimum ratio
+        theta = np.inf
+        for i in range(m):
+            d = T[i, enter]
+            if d > piv_tol:
+                t = max(T[i, crhs], 0.0) / d
+                if t < theta:
+                    theta = t
+        if theta == np.inf:
+            status = STATUS_NO_SOLUTION
+            break
+        tie = theta * (1.0 + _LEMKE_TIE_TOL)
+        r = -1
+        for i in range(m):
+            d = T[i, enter]
+            if d > piv_tol and max(T[i, crhs], 0.0) / d <= tie:
+                if basis[i] == cz0:
+                    r = i
+                    break
+                if r < 0 or _lemke_lex_less(T, m, i, d, r, T[r, enter]):
+                    r = i
+        _lemke_pivot(T, m, ncol, r, enter)
+        leaving = basis[r]
+        basis[r] = enter
+        it += 1
+        if leaving == cz0:
+            status = STATUS_OK
+            break
+    # read the basic solution
+    for i in range(m):
+        z[i] = 0.0
+    for i in range(m):
+        v = basis[i]
+        if m <= v < 2 * m:
+            z[v - m] = T[i, crhs]
+    # active-set flags (1 iff z_i basic) replace the basis indices
+    for i in range(m):
+        T[i, cz0] = 0.0
+    for i in range(m):
+        v = basis[i]
+        if m <= v < 2 * m:
+            T[v - m, cz0] = 1.0
+    for i in range(m):
+        basis[i] = 1 if T[i, cz0] != 0.0 else 0
+    _clip_and_eval(A, b, m, z, w)
+    if status == STATUS_OK:
+        _lemke_polish(A, b, m, z, w, T, basis, a_norm, b_norm)
+    return status, it
+
+
+@njit(cache=True)
+def lcp_residual(A, b, m, z):
+    """Relative complementarity residual of ``z`` (see :func:`complementarity_residual`).
+
+    ``r = max_i max(|min(z_i, w_i)|, max(-z_i, 0), max(-w_i, 0)) / s`` with
+    ``w = A z + b`` and ``s = max(1, ||b||_inf, ||A||_inf ||z||_inf)``; ``inf`` if ``z`` or
+    ``w`` is not finite; ``0`` for ``m = 0``. No allocation.
+    """
+    r = 0.0
+    z_norm = 0.0
+    for i in range(m):
+        if not np.isfinite(z[i]):
+            return np.inf
+        if abs(z[i]) > z_norm:
+            z_norm = abs(z[i])
+    a_norm, b_norm = _norms(A, b, m)
+    for i in range(m):
+        wi = b[i]
+        for j in range(m):
+            wi += A[i, j] * z[j]
+        if not np.isfinite(wi):
+            return np.inf
+        zi = z[i]
+        r = max(r, abs(min(zi, wi)), -zi, -wi)
+    return r / max(1.0, b_norm, a_norm * z_norm)
+
+
+def murty_scratch_size(m: int) -> int:
+    """Length of the float64 ``scratch`` of :func:`lcp_murty` for size ``m``: ``m*m + 4*m``."""
+    return m * m + 4 * m
+
+
+def lemke_tableau_shape(m: int) -> tuple[int, int]:
+    """Minimum shape of the ``tableau`` of :func:`lcp_lemke`: ``(m, 2*m + 2)``."""
+    return (m, 2 * m + 2)
+
+
+def default_max_iter(m: int) -> int:
+    """Default iteration limit of :func:`solve_lcp`: ``max(100, min(2**m, 100 m^2))``.
+
+    ``2**m`` bounds the number of complementary bases (hence the pivots of both methods on a
+    P-matrix); in practice both need about ``m`` pivots.
+    """
+    return max(100, min(2 ** min(m, 62), 100 * m * m))
+
+
+# ----------------------------------------------------------------------------------------
+# Python API
+# ----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LCPSolution:
+    """Solution of ``w = A z + b, 0 <= z ⟂ w >= 0`` [MB08, eq. (3)].
+
+    Attributes
+    ----------
+    z : (m,) solution (``>= 0``).
+    w : (m,) ``A z + b`` (``>= 0`` up to the residual).
+    residual : relative complementarity residual, see :func:`complementarity_residual`.
+    method : solver that produced the solution: ``"small"``, ``"murty"`` or ``"lemke"``
+        (``"none"`` for ``m = 0``).
+    iterations : pivots (``lemke``) or index-set flips (``murty``); 0 for ``small`` (closed
+        form / enumeration, not counted).
+    """
+
+    z: np.ndarray
+    w: np.ndarray
+    residual: float
+    method: str
+    iterations: int
+
+
+def _as_problem(A, b) -> tuple[np.ndarray, np.ndarray]:
+    """Validate ``(A, b)``: ``A`` square ``(m, m)``, ``b`` ``(m,)``, all finite."""
+    A = np.ascontiguousarray(A, dtype=np.float64)
+    b = np.ascontiguousarray(b, dtype=np.float64)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ShapeError(
+            f"A must be a square matrix of shape (m, m), got shape {A.shape}. Pass the "
+            f"Delassus matrix of the m active constraints (for a scalar problem use "
+            f"[[a]])."
+        )
+    m = A.shape[0]
+    if b.shape != (m,):
+        raise ShapeError(
+            f"b must have shape ({m},) to match A of shape {A.shape}, got shape {b.shape}. "
+            f"Pass a 1-D vector with one entry per constraint (use np.ravel(b) for a "
+            f"column vector)."
+        )
+    for name, arr in (("A", A), ("b", b)):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            idx = [tuple(int(k) for k in ix) if arr.ndim > 1 else int(ix[0])
+                   for ix in np.argwhere(bad)[:10]]
+            raise NonFiniteError(
+                f"{name} must be finite, got {int(bad.sum())} non-finite entries (NaN/inf) "
+                f"at indices {idx}. Check the upstream computation (mass matrix, gap "
+                f"Jacobian, free velocity) for a division by zero or an overflow."
+            )
+    return A, b
+
+
+def complementarity_residual(A, b, z) -> float:
+    """Relative complementarity residual of ``z`` for the LCP ``(A, b)`` [MB08, eq. (2)].
+
+    With ``w = A z + b``::
+
+        r = max_i max( |min(z_i, w_i)|, max(-z_i, 0), max(-w_i, 0) )
+            / max(1, ||b||_inf, ||A||_inf ||z||_inf)
+
+    (``||A||_inf`` is the maximum absolute row sum). ``r = 0`` iff ``z`` solves the LCP;
+    the numerator is the violation of ``z >= 0``, ``w >= 0`` and of complementarity
+    componentwise (``|min(z_i, w_i)|`` alone already bounds the negative parts; they are
+    listed for clarity). The denominator makes the residual relative to the size of the
+    terms of ``A z + b``, floored at 1 so that tiny problems are measured absolutely.
+    Returns ``inf`` if ``z`` or ``w`` is not finite and ``0.0`` for ``m = 0``.
+
+    Parameters
+    ----------
+    A : (m, m);  b : (m,);  z : (m,).
+    """
+    A, b = _as_problem(A, b)
+    m = b.shape[0]
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    if z.shape != (m,):
+        raise ShapeError(f"z must have shape ({m},) to match A of shape {A.shape}, got "
+                         f"shape {z.shape}.")
+    if m == 0:
+        return 0.0
+    return float(lcp_residual(A, b, m, z))
+
+
+def _run_kernel(name: str, A: np.ndarray, b: np.ndarray, max_iter: int):
+    """Run one kernel on a validated problem; returns ``(z, w, status, iterations)``."""
+    m = b.shape[0]
+    z = np.zeros(m)
+    w = np.zeros(m)
+    if name == "small":
+        status = lcp_small(A, b, m, z, w, np.zeros(SMALL_SCRATCH))
+        iterations = 0
+    elif name == "murty":
+        status, iterations = lcp_murty(A, b, m, z, w, np.zeros(murty_scratch_size(m)),
+                                       np.zeros(m, dtype=np.int64), max_iter)
+    else:
+        status, iterations = lcp_lemke(A, b, m, z, w, np.zeros(lemke_tableau_shape(m)),
+                                       np.zeros(m, dtype=np.int64), max_iter)
+    return z, w, int(status), int(iterations)
+
+
+def _check_method(method) -> str:
+    if not isinstance(method, str) or method not in METHODS:
+        close = difflib.get_close_matches(str(method), METHODS, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"Unknown LCP method {method!r}; valid methods are "
+                         f"{', '.join(repr(x) for x in METHODS)}.{hint}")
+    return method
+
+
+def solve_lcp(A, b, *, method: str = "auto", tol: float = 1e-10,
+              max_iter: int | None = None) -> LCPSolution:
+    """Solve ``w = A z + b, 0 <= z ⟂ w >= 0`` [MB08, Definition 1, eq. (2)-(3)].
+
+    Parameters
+    ----------
+    A : (m, m) array_like, finite (a P-matrix for a unique solution, e.g. the symmetric
+        positive definite Delassus matrix).
+    b : (m,) array_like, finite.
+    method : ``"auto"`` (default), ``"small"`` (``m <= SMALL_MAX``), ``"murty"``,
+        ``"lemke"``. ``"auto"`` tries ``small``, then ``lemke``, then ``murty`` for
+        ``m <= SMALL_MAX``, and ``lemke`` then ``murty`` otherwise, returning the first
+        result with residual ``<= tol``.
+    tol : accepted relative residual (:func:`complementarity_residual`), ``> 0``.
+    max_iter : iteration limit of ``murty`` / ``lemke``; default
+        :func:`default_max_iter` ``(m)``.
+
+    Returns
+    -------
+    LCPSolution
+        A result is accepted iff its residual is ``<= tol`` (whatever the kernel status).
+
+    Raises
+    ------
+    ShapeError, NonFiniteError
+        Bad ``A`` or ``b``.
+    ValueError
+        Unknown ``method`` (with the closest valid name), ``"small"`` with
+        ``m > SMALL_MAX``, bad ``tol`` or ``max_iter``.
+    LCPError
+        No solver reached ``tol``; carries the best residual, the method and ``m``.
+    """
+    method = _check_method(method)
+    A, b = _as_problem(A, b)
+    m = b.shape[0]
+    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a finite number > 0, got {tol!r}; the default is "
+                         f"1e-10.")
+    if max_iter is None:
+        max_iter = default_max_iter(m)
+    elif isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) \
+            or max_iter < 1:
+        raise ValueError(f"max_iter must be an integer >= 1 or None, got {max_iter!r}.")
+    if method == "small" and m > SMALL_MAX:
+        raise ValueError(
+            f"method='small' handles m <= {SMALL_MAX} constraints, got m = {m}. Use "
+            f"method='lemke', 'murty' or 'auto' for larger problems."
+        )
+    if m == 0:
+        return LCPSolution(np.zeros(0), np.zeros(0), 0.0, "none" if method == "auto"
+                           else method, 0)
+    if method == "auto":
+        chain = ("small", "lemke", "murty") if m <= SMALL_MAX else ("lemke", "murty")
+    else:
+        chain = (method,)
+    attempts = []
+    for name in chain:
+        z, w, status, iterations = _run_kernel(name, A, b, int(max_iter))
+        residual = float(lcp_residual(A, b, m, z))
+        if residual <= tol:
+            return LCPSolution(z, w, residual, name, iterations)
+        attempts.append((residual, name, status, iterations))
+    best = min(attempts, key=lambda a: a[0])
+    tried = "; ".join(
+        f"{name}: {STATUS_MESSAGES[status]} after {iterations} iterations, residual "
+        f"{residual:.3e}" for residual, name, status, iterations in attempts)
+    others = [x for x in METHODS[1:] if x not in chain and not (x == "small" and m > SMALL_MAX)]
+    try_other = f"try method={' or '.join(repr(x) for x in others)}, " if others else ""
+    raise LCPError(
+        f"LCP of size m={m} not solved by method={method!r} to tol={tol:.1e} ({tried}); "
+        f"best relative residual {best[0]:.3e}. A unique solution exists for every b only "
+        f"if A is a P-matrix (e.g. a symmetric positive definite Delassus matrix of "
+        f"independent constraints) [MB08, Definition 1]: check A for dependent or "
+        f"redundant constraints; otherwise {try_other}increase max_iter (now {max_iter}) "
+        f"or loosen tol.",
+        residual=best[0], method=method, size=m,
+    )
+
+
+def _as_problem_batch(A, b) -> tuple[np.ndarray, np.ndarray, bool]:
+    A = np.asarray(A, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if A.ndim == 2:
+        A, b = _as_problem(A, b)
+        return A[None], b[None], False
+    if A.ndim != 3 or A.shape[1] != A.shape[2] or b.shape != A.shape[:2]:
+        raise ShapeError(
+            f"enumerate_lcp takes A of shape (m, m) with b (m,), or a stack A (N, m, m) "
+            f"with b (N, m); got A {A.shape} and b {b.shape}."
+        )
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+        raise NonFiniteError("A and b must be finite; got NaN/inf entries. Check the "
+                             "generator of the problems.")
+    return A, b, True
+
+
+def enumerate_lcp(A, b, *, accept: float = 1e-8) -> np.ndarray:
+    """Brute-force LCP oracle over all ``2**m`` complementary index sets (for tests).
+
+    For every index set ``J`` the complementary basic solution ``A_JJ z_J = -b_J``,
+    ``z_i = 0`` (``i`` not in ``J``) is computed with ``numpy.linalg``; the set with the
+    smallest relative violation ``max(0, -z_J, -w_notJ) / max(||b||, ||A|| ||z||)`` wins.
+    Vectorised over a stack of problems.
+
+    Parameters
+    ----------
+    A : (m, m) or (N, m, m);  b : (m,) or (N, m).
+    accept : largest accepted relative violation of the winning set.
+
+    Returns
+    -------
+    z : (m,) or (N, m), clipped to ``>= 0``.
+
+    Raises
+    ------
+    LCPError
+        If for some problem no index set has violation ``<= accept`` (no solution).
+    """
+    A, b, batched = _as_problem_batch(A, b)
+    n_prob, m = b.shape
+    best_v = np.full(n_prob, np.inf)
+    best_z = np.zeros((n_prob, m))
+    a_norm = np.abs(A).sum(axis=2).max(axis=1) if m else np.zeros(n_prob)
+    b_norm = np.abs(b).max(axis=1) if m else np.zeros(n_prob)
+    for mask in range(1 << m):
+        inside = np.array([(mask >> i) & 1 == 1 for i in range(m)], dtype=bool)
+        J = np.flatnonzero(inside)
+        z = np.zeros((n_prob, m))
+        ok = np.ones(n_prob, dtype=bool)
+        if J.size:
+            AJJ = A[:, J][:, :, J]
+            rhs = -b[:, J]
+            try:
+                z[:, J] = np.linalg.solve(AJJ, rhs[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                for k in range(n_prob):
+                    try:
+                        z[k, J] = np.linalg.solve(AJJ[k], rhs[k])
+                    except np.linalg.LinAlgError:
+                        ok[k] = False
+        w = np.einsum("kij,kj->ki", A, z) + b
+        neg = np.maximum(np.where(inside, -z, -w), 0.0).max(axis=1) if m else np.zeros(n_prob)
+        scale = np.maximum(b_norm, a_norm * np.abs(z).max(axis=1, initial=0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = np.where(neg == 0.0, 0.0, neg / scale)
+        v = np.where(ok & np.isfinite(v) & np.all(np.isfinite(z), axis=1), v, np.inf)
+        better = v < best_v
+        best_v[better] = v[better]
+        best_z[better] = z[better]
+    failed = np.flatnonzero(~(best_v <= accept))
+    if failed.size:
+        k = int(failed[0])
+        raise LCPError(
+            f"enumerate_lcp: no complementary index set solves problem {k} of {n_prob} "
+            f"(size m={m}); least relative violation {best_v[k]:.3e} > accept={accept:.1e}. "
+            f"A is probably not a P-matrix.",
+            residual=float(best_v[k]), method="enumerate", size=m,
+        )
+    best_z = np.maximum(best_z, 0.0)
+    return best_z if batched else best_z[0]

@@ -1,0 +1,348 @@
+"""Lagrangian models: planar n-link revolute arms and the planar point mass.
+
+Dynamics in joint coordinates ([MB08, eq. (1)], X = theta):
+
+    M(theta) ddtheta + C(theta, dtheta) dtheta + G(theta) = u + grad F(theta) lambda
+
+All kernels are numba-compiled (``cache=True``), write into caller-provided arrays and
+allocate nothing, so that they can sit in the simulator's hot loop. The Python-level
+:class:`Model` wraps them for tests, controllers and users.
+
+Kinematics of the arm. Joint ``k`` (0-based) sits at ``o_k``; link ``k`` has absolute angle
+``phi_k = theta_0 + ... + theta_k``, centre of mass ``c_k = o_k + com_k (cos phi_k, sin phi_k)``;
+the end effector is ``p = o_n``. With ``r_{k,i} = c_i - o_k`` and ``z x a = (-a_y, a_x)``:
+
+* ``M_jk = sum_{i >= max(j,k)} m_i r_{j,i} . r_{k,i} + I_i``;
+* ``dM_jk / dtheta_l = sum_{i >= max(j,k,l)} m_i [r_{max(j,l),i} x r_{k,i} + r_{max(k,l),i} x r_{j,i}]``
+  (planar cross product ``a x b = a_x b_y - a_y b_x``);
+* ``C`` from the Christoffel symbols of the first kind, so that ``dM/dt - 2 C`` is
+  skew-symmetric ([MB08, §7, proof of Theorem 1 (b)]);
+* ``G_j = g sum_{i >= j} m_i (c_i - o_j)_x``.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+from numba import njit
+
+from sim.config import ArmConfig, PointMassConfig
+from sim.errors import ConfigError, as_finite_vector
+
+KIND_ARM = 0
+KIND_POINT_MASS = 1
+
+#: Numba-friendly model parameters (all float64 arrays of length n, except kind, n, g).
+ModelParams = namedtuple("ModelParams", ["kind", "n", "l", "m", "com", "I", "g"])
+#: Scratch arrays used by the kernels: joint origins (n+1, 2), centres of mass (n, 2),
+#: absolute link angles (n,), dM/dtheta (n, n, n) with dM[l, j, k] = dM_jk/dtheta_l.
+ModelWork = namedtuple("ModelWork", ["o", "c", "phi", "dM"])
+
+
+def make_params(cfg: ArmConfig | PointMassConfig) -> ModelParams:
+    """Pack a config into :data:`ModelParams` for the compiled kernels."""
+    if isinstance(cfg, ArmConfig):
+        g = cfg.g if cfg.gravity else 0.0
+        return ModelParams(KIND_ARM, cfg.n, np.array(cfg.lengths), np.array(cfg.masses),
+                           np.array(cfg.com), np.array(cfg.inertias), float(g))
+    if isinstance(cfg, PointMassConfig):
+        g = cfg.g if cfg.gravity else 0.0
+        z = np.zeros(2)
+        return ModelParams(KIND_POINT_MASS, 2, z.copy(), np.array([cfg.mass, cfg.mass]),
+                           z.copy(), z.copy(), float(g))
+    raise ConfigError(
+        f"model config must be an ArmConfig or a PointMassConfig, got {type(cfg).__name__}."
+    )
+
+
+def make_work(n: int) -> ModelWork:
+    """Allocate the scratch arrays of the kernels for an ``n``-DOF model."""
+    return ModelWork(np.zeros((n + 1, 2)), np.zeros((n, 2)), np.zeros(n), np.zeros((n, n, n)))
+
+
+# ----------------------------------------------------------------------------------------
+# compiled kernels
+# ----------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def kinematics(p, theta, wk):
+    """Joint origins ``wk.o``, centres of mass ``wk.c`` and absolute angles ``wk.phi``."""
+    if p.kind == KIND_POINT_MASS:
+        wk.o[0, 0] = 0.0
+        wk.o[0, 1] = 0.0
+        wk.o[2, 0] = theta[0]
+        wk.o[2, 1] = theta[1]
+        return
+    n = p.n
+    ox = 0.0
+    oy = 0.0
+    ang = 0.0
+    for k in range(n):
+        ang += theta[k]
+        ca = np.cos(ang)
+        sa = np.sin(ang)
+        wk.phi[k] = ang
+        wk.o[k, 0] = ox
+        wk.o[k, 1] = oy
+        wk.c[k, 0] = ox + p.com[k] * ca
+        wk.c[k, 1] = oy + p.com[k] * sa
+        ox += p.l[k] * ca
+        oy += p.l[k] * sa
+    wk.o[n, 0] = ox
+    wk.o[n, 1] = oy
+
+
+@njit(cache=True, inline="always")
+def end_effector(p, wk, out):
+    """End-effector position ``p(theta)`` [m] (after :func:`kinematics`)."""
+    out[0] = wk.o[p.n, 0]
+    out[1] = wk.o[p.n, 1]
+
+
+@njit(cache=True, inline="always")
+def jacobian(p, wk, J):
+    """End-effector Jacobian ``J = dp/dtheta``, shape (2, n) (after :func:`kinematics`)."""
+    n = p.n
+    if p.kind == KIND_POINT_MASS:
+        J[0, 0] = 1.0
+        J[0, 1] = 0.0
+        J[1, 0] = 0.0
+        J[1, 1] = 1.0
+        return
+    px = wk.o[n, 0]
+    py = wk.o[n, 1]
+    for k in range(n):
+        J[0, k] = -(py - wk.o[k, 1])
+        J[1, k] = px - wk.o[k, 0]
+
+
+@njit(cache=True, inline="always")
+def jacobian_dot(p, wk, dtheta, Jd):
+    """Time derivative of the Jacobian along ``dtheta``, shape (2, n)."""
+    n = p.n
+    if p.kind == KIND_POINT_MASS:
+        for a in range(2):
+            for b in range(2):
+                Jd[a, b] = 0.0
+        return
+    # J[:, k] = sum_{i >= k} l_i (-sin phi_i, cos phi_i), so
+    # dJ[:, k] = sum_{i >= k} l_i (-cos phi_i, -sin phi_i) dphi_i: accumulate from the tip.
+    dph = 0.0
+    for i in range(n):
+        dph += dtheta[i]
+    sx = 0.0
+    sy = 0.0
+    for i in range(n - 1, -1, -1):
+        sx -= p.l[i] * np.cos(wk.phi[i]) * dph
+        sy -= p.l[i] * np.sin(wk.phi[i]) * dph
+        Jd[0, i] = sx
+        Jd[1, i] = sy
+        dph -= dtheta[i]
+
+
+@njit(cache=True, inline="always")
+def mass_matrix(p, wk, M):
+    """Inertia matrix ``M(theta)`` (n, n), symmetric positive definite [MB08, eq. (1)]."""
+    n = p.n
+    if p.kind == KIND_POINT_MASS:
+        M[0, 0] = p.m[0]
+        M[0, 1] = 0.0
+        M[1, 0] = 0.0
+        M[1, 1] = p.m[0]
+        return
+    for j in range(n):
+        for k in range(j, n):
+            s = 0.0
+            for i in range(k, n):  # i >= max(j, k) = k
+                rjx = wk.c[i, 0] - wk.o[j, 0]
+                rjy = wk.c[i, 1] - wk.o[j, 1]
+                rkx = wk.c[i, 0] - wk.o[k, 0]
+                rky = wk.c[i, 1] - wk.o[k, 1]
+                s += p.m[i] * (rjx * rkx + rjy * rky) + p.I[i]
+            M[j, k] = s
+            M[k, j] = s
+
+
+@njit(cache=True, inline="always")
+def mass_matrix_derivative(p, wk):
+    """``wk.dM[l, j, k] = dM_jk / dtheta_l`` (see the module docstring)."""
+    n = p.n
+    dM = wk.dM
+    if p.kind == KIND_POINT_MASS:
+        for a in range(n):
+            for b in range(n):
+                for c in range(n):
+                    dM[a, b, c] = 0.0
+        return
+    for l in range(n):
+        for j in range(n):
+            for k in range(j, n):
+                s = 0.0
+                jl = j if j > l else l
+                kl = k if k > l else l
+                i0 = k if k > l else l  # i >= max(j, k, l), j <= k
+                for i in range(i0, n):
+                    rjx = wk.c[i, 0] - wk.o[j, 0]
+                    rjy = wk.c[i, 1] - wk.o[j, 1]
+                    rkx = wk.c[i, 0] - wk.o[k, 0]
+                    rky = wk.c[i, 1] - wk.o[k, 1]
+                    ax = wk.c[i, 0] - wk.o[jl, 0]
+                    ay = wk.c[i, 1] - wk.o[jl, 1]
+                    bx = wk.c[i, 0] - wk.o[kl, 0]
+                    by = wk.c[i, 1] - wk.o[kl, 1]
+                    s += p.m[i] * ((ax * rky - ay * rkx) + (bx * rjy - by * rjx))
+                dM[l, j, k] = s
+                dM[l, k, j] = s
+
+
+@njit(cache=True, inline="always")
+def coriolis_matrix(p, wk, dtheta, C):
+    """Christoffel-consistent ``C(theta, dtheta)`` (n, n); needs :func:`mass_matrix_derivative`.
+
+    ``C_jk = sum_l 1/2 (dM_jk/dth_l + dM_jl/dth_k - dM_kl/dth_j) dtheta_l``, so that
+    ``dM/dt - 2C`` is skew-symmetric.
+    """
+    n = p.n
+    dM = wk.dM
+    for j in range(n):
+        for k in range(n):
+            s = 0.0
+            for l in range(n):
+                s += 0.5 * (dM[l, j, k] + dM[k, j, l] - dM[j, k, l]) * dtheta[l]
+            C[j, k] = s
+
+
+@njit(cache=True, inline="always")
+def coriolis_times(p, wk, dtheta, x, out):
+    """``out = C(theta, dtheta) x`` without forming C (needs :func:`mass_matrix_derivative`)."""
+    n = p.n
+    dM = wk.dM
+    for j in range(n):
+        s = 0.0
+        for k in range(n):
+            xk = x[k]
+            for l in range(n):
+                s += 0.5 * (dM[l, j, k] + dM[k, j, l] - dM[j, k, l]) * dtheta[l] * xk
+        out[j] = s
+
+
+@njit(cache=True, inline="always")
+def gravity_vector(p, wk, G):
+    """Gravity torques ``G(theta) = dP/dtheta`` (n,), gravity along -y."""
+    n = p.n
+    if p.kind == KIND_POINT_MASS:
+        G[0] = 0.0
+        G[1] = p.m[0] * p.g
+        return
+    for j in range(n):
+        s = 0.0
+        for i in range(j, n):
+            s += p.m[i] * (wk.c[i, 0] - wk.o[j, 0])
+        G[j] = p.g * s
+
+
+@njit(cache=True, inline="always")
+def potential_energy(p, wk):
+    """Gravitational potential ``P(theta) = g sum_i m_i c_i,y`` [J]."""
+    if p.kind == KIND_POINT_MASS:
+        return p.m[0] * p.g * wk.o[2, 1]
+    s = 0.0
+    for i in range(p.n):
+        s += p.m[i] * wk.c[i, 1]
+    return p.g * s
+
+
+# ----------------------------------------------------------------------------------------
+# Python-level wrapper
+# ----------------------------------------------------------------------------------------
+class Model:
+    """A Lagrangian model built from an :class:`ArmConfig` or a :class:`PointMassConfig`.
+
+    Methods return fresh arrays; they are for tests, analysis and Python-level controllers.
+    The simulator uses the compiled kernels directly.
+
+    >>> from sim import ArmConfig, Model
+    >>> arm = Model(ArmConfig.two_link())
+    >>> arm.M([0.9, -1.6]).shape
+    (2, 2)
+    """
+
+    def __init__(self, config: ArmConfig | PointMassConfig):
+        self.config = config
+        self.params = make_params(config)
+        self.n = int(self.params.n)
+        self._wk = make_work(self.n)
+
+    def __repr__(self) -> str:
+        return f"Model({self.config!r})"
+
+    def _kin(self, theta):
+        th = as_finite_vector(theta, self.n, "theta")
+        kinematics(self.params, th, self._wk)
+        return th
+
+    def M(self, theta) -> np.ndarray:
+        """Inertia matrix M(theta), shape (n, n) [kg m^2]."""
+        self._kin(theta)
+        out = np.empty((self.n, self.n))
+        mass_matrix(self.params, self._wk, out)
+        return out
+
+    def dM(self, theta) -> np.ndarray:
+        """``dM[l, j, k] = dM_jk / dtheta_l``, shape (n, n, n)."""
+        self._kin(theta)
+        mass_matrix_derivative(self.params, self._wk)
+        return self._wk.dM.copy()
+
+    def C(self, theta, dtheta) -> np.ndarray:
+        """Christoffel Coriolis/centrifugal matrix C(theta, dtheta), shape (n, n)."""
+        self._kin(theta)
+        dth = as_finite_vector(dtheta, self.n, "dtheta")
+        mass_matrix_derivative(self.params, self._wk)
+        out = np.empty((self.n, self.n))
+        coriolis_matrix(self.params, self._wk, dth, out)
+        return out
+
+    def G(self, theta) -> np.ndarray:
+        """Gravity vector G(theta), shape (n,) [N m]."""
+        self._kin(theta)
+        out = np.empty(self.n)
+        gravity_vector(self.params, self._wk, out)
+        return out
+
+    def fk(self, theta) -> np.ndarray:
+        """End-effector position p(theta) = (x, y) [m]."""
+        self._kin(theta)
+        out = np.empty(2)
+        end_effector(self.params, self._wk, out)
+        return out
+
+    def joint_positions(self, theta) -> np.ndarray:
+        """Positions of the joints and the end effector, shape (n + 1, 2) [m]."""
+        self._kin(theta)
+        return self._wk.o.copy()
+
+    def jacobian(self, theta) -> np.ndarray:
+        """End-effector Jacobian J(theta) = dp/dtheta, shape (2, n)."""
+        self._kin(theta)
+        out = np.empty((2, self.n))
+        jacobian(self.params, self._wk, out)
+        return out
+
+    def jacobian_dot(self, theta, dtheta) -> np.ndarray:
+        """dJ/dt along dtheta, shape (2, n)."""
+        self._kin(theta)
+        dth = as_finite_vector(dtheta, self.n, "dtheta")
+        out = np.empty((2, self.n))
+        jacobian_dot(self.params, self._wk, dth, out)
+        return out
+
+    def kinetic_energy(self, theta, dtheta) -> float:
+        """T = 1/2 dtheta' M(theta) dtheta [J]."""
+        dth = as_finite_vector(dtheta, self.n, "dtheta")
+        return 0.5 * float(dth @ self.M(theta) @ dth)
+
+    def potential_energy(self, theta) -> float:
+        """Gravitational potential energy [J] (zero when gravity is off)."""
+        self._kin(theta)
+        return float(potential_energy(self.params, self._wk))

@@ -1,0 +1,444 @@
+"""The simulator: a model, its walls and the Moreau–Jean scheme, behind one narrow call.
+
+* :class:`Simulator` — one system: ``reset(theta, dtheta)``, ``step(u)`` (Python level,
+  ~1 µs), ``run(law, n_steps)`` (whole loop compiled).
+* :class:`BatchSimulator` — ``B`` independent copies stepped in one call, on several
+  threads (numba ``prange``), for vectorised environments and sweeps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from sim.config import ArmConfig, PointMassConfig, SimConfig, Wall, walls_to_arrays
+from sim.errors import (
+    ConfigError,
+    NonFiniteError,
+    PenetrationError,
+    ShapeError,
+    SimulationError,
+    as_finite_vector,
+)
+from sim.integrator import (
+    STEP_BAD_TORQUE,
+    STEP_OK,
+    STEP_STATUS_TEXT,
+    StepReport,
+    mj_step,
+)
+from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
+from sim.model import Model, gravity_vector, kinematics
+
+#: Tolerance on the initial gaps accepted by ``reset`` [m].
+PENETRATION_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class PDLaw:
+    """Joint PD law ``u = Kp (theta_ref - theta) - Kd dtheta [+ G(theta)]``, compiled in the loop.
+
+    ``kp``, ``kd`` are scalars or (n,) gains [N m/rad], [N m s/rad]; ``theta_ref`` (n,) [rad].
+    With ``gravity_compensation`` the gravity torque of the current configuration is added.
+    """
+
+    kp: float | tuple = 50.0
+    kd: float | tuple = 10.0
+    theta_ref: tuple = ()
+    gravity_compensation: bool = True
+
+    def arrays(self, n: int):
+        kp = np.broadcast_to(np.asarray(self.kp, float), (n,)).copy()
+        kd = np.broadcast_to(np.asarray(self.kd, float), (n,)).copy()
+        ref = as_finite_vector(self.theta_ref, n, "PDLaw.theta_ref",
+                               hint="Give one reference angle per joint.")
+        for name, g in (("kp", kp), ("kd", kd)):
+            if not np.all(np.isfinite(g)) or np.any(g < 0):
+                raise ConfigError(f"PDLaw.{name} must be finite and >= 0, got {g.tolist()}.")
+        return kp, kd, ref, bool(self.gravity_compensation)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Recorded samples of a run: every ``every``-th step (plus the initial state).
+
+    Arrays: ``t`` (K,), ``theta``/``dtheta`` (K, n), ``P`` (K, m) impulse of the step that
+    ended at ``t`` [N s], ``gap`` (K, m) gap at the start of that step [m], ``impact`` (K, m).
+    """
+
+    t: np.ndarray
+    theta: np.ndarray
+    dtheta: np.ndarray
+    P: np.ndarray
+    gap: np.ndarray
+    impact: np.ndarray
+
+
+# ----------------------------------------------------------------------------------------
+# compiled entry points (packed buffers; see sim.layout)
+# ----------------------------------------------------------------------------------------
+@njit(cache=True)
+def _step_packed(fb, ib, u):
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    status = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
+    if status == STEP_OK:
+        scal[3] += scal[1]
+    return status
+
+
+@njit(cache=True, inline="always")
+def _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u):
+    n = params.n
+    if gc:
+        kinematics(params, theta, ws.mw)
+        gravity_vector(params, ws.mw, ws.G)
+    for k in range(n):
+        u[k] = kp[k] * (ref[k] - theta[k]) - kd[k] * dtheta[k]
+        if gc:
+            u[k] += ws.G[k]
+
+
+@njit(cache=True)
+def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps, every,
+                 rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u):
+    """PD law + Moreau–Jean, ``n_steps`` steps, all compiled. Returns (status, steps done).
+
+    (The loop takes the unpacked views as arguments: numba then keeps their reference
+    counts out of the loop body, which is 5x faster than looping where they were unpacked.)
+    """
+    h = scal[1]
+    mt = scal[2]
+    m = walls.offset.shape[0]
+    r = 0
+    if every > 0:
+        rec_t[0] = scal[3]
+        rec_th[0, :] = theta
+        rec_dth[0, :] = dtheta
+        r = 1
+    for k in range(n_steps):
+        _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u)
+        status = mj_step(params, walls, h, mt, theta, dtheta, u, ws, rep)
+        if status != STEP_OK:
+            return status, k
+        scal[3] += h
+        if every > 0 and (k + 1) % every == 0:
+            rec_t[r] = scal[3]
+            for i in range(theta.shape[0]):
+                rec_th[r, i] = theta[i]
+                rec_dth[r, i] = dtheta[i]
+            for i in range(m):
+                rec_P[r, i] = rep.P[i]
+                rec_gap[r, i] = rep.gap[i]
+                rec_imp[r, i] = rep.impact[i]
+            r += 1
+    return STEP_OK, n_steps
+
+
+@njit(cache=True)
+def _run_pd_packed(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth, rec_P,
+                   rec_gap, rec_imp, u):
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    return _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps,
+                        every, rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u)
+
+
+@njit(cache=True)
+def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub):
+    """``n_sub`` steps under a constant torque ``u``. Returns (status, steps done)."""
+    for k in range(n_sub):
+        st = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
+        if st != STEP_OK:
+            return st, k
+        scal[3] += scal[1]
+    return STEP_OK, n_sub
+
+
+@njit(cache=True, parallel=True)
+def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U):
+    empty1 = np.zeros(1)
+    empty2 = np.zeros((1, 1))
+    empty_i = np.zeros((1, 1), np.int64)
+    for b in prange(FB.shape[0]):
+        params, walls, theta, dtheta, scal, ws, rep = unpack(FB[b], IB[b])
+        st, k = _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, REF[b], gc,
+                             n_steps, 0, empty1, empty2, empty2, empty2, empty2, empty_i, U[b])
+        status[b] = st
+        done[b] = k
+
+
+@njit(cache=True, parallel=True)
+def _step_batch(FB, IB, U, n_sub, status, done):
+    for b in prange(FB.shape[0]):
+        params, walls, theta, dtheta, scal, ws, rep = unpack(FB[b], IB[b])
+        st, k = _hold_loop(params, walls, theta, dtheta, scal, ws, rep, U[b], n_sub)
+        status[b] = st
+        done[b] = k
+
+
+# ----------------------------------------------------------------------------------------
+# Python API
+# ----------------------------------------------------------------------------------------
+def _as_model(model) -> Model:
+    if isinstance(model, Model):
+        return model
+    if isinstance(model, (ArmConfig, PointMassConfig)):
+        return Model(model)
+    raise ConfigError(
+        f"model must be a sim.Model, an ArmConfig or a PointMassConfig, got "
+        f"{type(model).__name__}. Example: Simulator(ArmConfig.two_link(), [Wall.floor()])."
+    )
+
+
+def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
+    p = model.params
+    view(fb, ib, shapes, "l")[:] = p.l
+    view(fb, ib, shapes, "mass")[:] = p.m
+    view(fb, ib, shapes, "com")[:] = p.com
+    view(fb, ib, shapes, "inertia")[:] = p.I
+    sc = view(fb, ib, shapes, "scalars")
+    sc[SCALAR_G] = p.g
+    sc[SCALAR_H] = config.h
+    sc[SCALAR_THETA] = config.moreau_theta
+    sc[SCALAR_T] = 0.0
+    normals, offsets, e = walls_to_arrays(walls)
+    view(fb, ib, shapes, "normal")[:] = normals
+    view(fb, ib, shapes, "offset")[:] = offsets
+    view(fb, ib, shapes, "e")[:] = e
+
+
+def _raise_status(status: int, t: float, step: int):
+    text = STEP_STATUS_TEXT.get(int(status), f"unknown status {status}")
+    if status == STEP_BAD_TORQUE:
+        raise NonFiniteError(
+            f"torque u is not finite at t = {t:.6g} s (step {step}): {text}. "
+            f"Check the controller or policy that produced it."
+        )
+    raise SimulationError(
+        f"simulation failed at t = {t:.6g} s (step {step}): {text}. The state was left at the "
+        f"last finite value. Try a smaller time step h, or check the torques for blow-up.",
+        t=t, step=step,
+    )
+
+
+class Simulator:
+    """One complementarity Lagrangian system under Moreau–Jean time-stepping.
+
+    Parameters
+    ----------
+    model: a :class:`sim.Model`, an :class:`ArmConfig` or a :class:`PointMassConfig`.
+    walls: sequence of :class:`Wall` (any number, including two meeting at a corner).
+    config: :class:`SimConfig` (time step ``h``, ``moreau_theta``).
+
+    Example
+    -------
+    >>> from sim import ArmConfig, Simulator, SimConfig, Wall
+    >>> sim = Simulator(ArmConfig.two_link(), [Wall.floor(e=0.7)], SimConfig(h=1e-4))
+    >>> sim.reset([0.9, -1.6])
+    >>> rep = sim.step([0.0, 0.0])      # torques [N m]; rep.P: impulses [N s]
+    """
+
+    def __init__(self, model, walls=(), config: SimConfig | None = None):
+        self.model = _as_model(model)
+        self.walls = tuple(walls)
+        self.config = SimConfig() if config is None else config
+        if not isinstance(self.config, SimConfig):
+            raise ConfigError(f"config must be a SimConfig, got {type(self.config).__name__}.")
+        self.n = self.model.n
+        self.m = len(self.walls)
+        header, nf, ni, self._shapes = build_layout(self.n, self.m, int(self.model.params.kind))
+        self._fb = np.zeros(nf)
+        self._ib = np.zeros(ni, dtype=np.int64)
+        self._ib[: header.size] = header
+        _fill(self._fb, self._ib, self._shapes, self.model, self.walls, self.config)
+        v = self._view
+        self.theta = v("theta")
+        self.dtheta = v("dtheta")
+        self._scal = v("scalars")
+        #: The last step's report (views, overwritten at every step); see StepReport.
+        self.report = StepReport(v("P"), v("active"), v("impact"), v("gap"), v("gap_dot"),
+                                 v("v_free"), v("contact"), v("ydot_pre"))
+        self._u = np.zeros(self.n)
+        self._steps = 0
+        self._is_reset = False
+
+    def _view(self, name):
+        return view(self._fb, self._ib, self._shapes, name)
+
+    # -- state ---------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Current time [s]."""
+        return float(self._scal[SCALAR_T])
+
+    @property
+    def h(self) -> float:
+        return self.config.h
+
+    def gaps(self, theta=None) -> np.ndarray:
+        """Wall gaps ``gap_i(theta)`` [m] at ``theta`` (default: the current state)."""
+        p = self.model.fk(self.theta if theta is None else theta)
+        return np.array([w.gap_of_point(p) for w in self.walls])
+
+    def end_effector(self) -> np.ndarray:
+        """End-effector position p(theta) [m] of the current state."""
+        return self.model.fk(self.theta)
+
+    def reset(self, theta, dtheta=None, t: float = 0.0) -> None:
+        """Set the state to ``(theta, dtheta)`` at time ``t``; refuse a penetrating state."""
+        th = as_finite_vector(theta, self.n, "theta", hint="Give one angle per joint [rad].")
+        dth = np.zeros(self.n) if dtheta is None else as_finite_vector(
+            dtheta, self.n, "dtheta", hint="Give one joint velocity per joint [rad/s].")
+        if not math.isfinite(t):
+            raise NonFiniteError(f"t must be finite, got {t}.")
+        g = self.gaps(th)
+        bad = np.flatnonzero(g < -PENETRATION_TOL)
+        if bad.size:
+            i = int(bad[0])
+            name = self.walls[i].name or f"wall {i}"
+            raise PenetrationError(
+                f"the initial state penetrates {name}: gap = {g[i]:.6g} m, expected >= 0, at "
+                f"end-effector position {self.model.fk(th).tolist()}. Choose an admissible "
+                f"initial configuration (all gaps >= 0)."
+            )
+        self.theta[:] = th
+        self.dtheta[:] = dth
+        self._scal[SCALAR_T] = t
+        for f in self.report:
+            f[:] = 0
+        self._steps = 0
+        self._is_reset = True
+
+    def _check_reset(self):
+        if not self._is_reset:
+            raise RuntimeError("call reset(theta, dtheta) before stepping the simulator.")
+
+    # -- stepping ------------------------------------------------------------------------
+    def step(self, u) -> StepReport:
+        """One Moreau–Jean step of length ``h`` under joint torques ``u`` (n,) [N m].
+
+        Returns :attr:`report` (views, overwritten at the next step). Raises
+        :class:`ShapeError` / :class:`NonFiniteError` on a bad torque and
+        :class:`SimulationError` if the step fails; the state is then left unchanged.
+        """
+        if not (type(u) is np.ndarray and u.dtype == np.float64 and u.shape == (self.n,)):
+            u = np.asarray(u, dtype=np.float64)
+            if u.shape != (self.n,):
+                raise ShapeError(
+                    f"torque u must have shape ({self.n},), got shape {u.shape}. "
+                    f"Give one torque per joint [N m]."
+                )
+            u = np.ascontiguousarray(u)
+        self._check_reset()
+        status = _step_packed(self._fb, self._ib, u)
+        if status != STEP_OK:
+            _raise_status(status, self.t, self._steps)
+        self._steps += 1
+        return self.report
+
+    def run(self, law: PDLaw, n_steps: int, *, record_every: int = 0) -> Trajectory | None:
+        """Run ``n_steps`` steps of ``law`` in one compiled loop; optionally record samples."""
+        self._check_reset()
+        if not isinstance(law, PDLaw):
+            raise ConfigError(f"law must be a PDLaw, got {type(law).__name__}.")
+        n_steps = int(n_steps)
+        if n_steps < 0:
+            raise ConfigError(f"n_steps must be >= 0, got {n_steps}.")
+        kp, kd, ref, gc = law.arrays(self.n)
+        every = int(record_every)
+        k = (n_steps // every + 1) if every > 0 else 1
+        rec = (np.zeros(k), np.zeros((k, self.n)), np.zeros((k, self.n)),
+               np.zeros((k, self.m)), np.zeros((k, self.m)), np.zeros((k, self.m), np.int64))
+        status, done = _run_pd_packed(self._fb, self._ib, kp, kd, ref, gc, n_steps, every,
+                                      *rec, self._u)
+        self._steps += int(done)
+        if status != STEP_OK:
+            _raise_status(status, self.t, self._steps)
+        return Trajectory(*rec) if every > 0 else None
+
+
+class BatchSimulator:
+    """``B`` independent copies of one system, stepped together (optionally multi-threaded).
+
+    ``theta``, ``dtheta`` are (B, n) views; ``report`` fields are (B, m) / (B, n) views.
+    ``threads`` sets numba's thread count for the parallel loops (default: all cores).
+    """
+
+    def __init__(self, model, walls=(), config: SimConfig | None = None, *, n_systems: int = 1,
+                 threads: int | None = None):
+        if int(n_systems) < 1:
+            raise ConfigError(f"n_systems must be >= 1, got {n_systems}.")
+        proto = Simulator(model, walls, config)
+        self.model, self.walls, self.config = proto.model, proto.walls, proto.config
+        self.n, self.m, self.B = proto.n, proto.m, int(n_systems)
+        self._shapes = proto._shapes
+        self._FB = np.tile(proto._fb, (self.B, 1))
+        self._IB = np.tile(proto._ib, (self.B, 1))
+        self.threads = threads
+
+        def bview(name):
+            which, off, shape = self._shapes[name]
+            buf = self._FB if which == "f" else self._IB
+            size = int(np.prod(shape)) if len(shape) else 1
+            return buf[:, off:off + size].reshape((self.B,) + tuple(shape))
+
+        self.theta = bview("theta")
+        self.dtheta = bview("dtheta")
+        self.t = bview("scalars")[:, SCALAR_T]
+        self.report = StepReport(*(bview(f) for f in (
+            "P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre")))
+        self._U = np.zeros((self.B, self.n))
+        self._status = np.zeros(self.B, np.int64)
+        self._done = np.zeros(self.B, np.int64)
+        self._proto = proto
+
+    def _set_threads(self):
+        if self.threads is not None:
+            numba.set_num_threads(int(self.threads))
+
+    def reset(self, theta, dtheta=None) -> None:
+        """Reset all systems: ``theta`` is (n,) (same for all) or (B, n)."""
+        th = np.broadcast_to(np.asarray(theta, float), (self.B, self.n)) if np.ndim(theta) == 1 \
+            else np.asarray(theta, float)
+        if th.shape != (self.B, self.n):
+            raise ShapeError(f"theta must have shape ({self.n},) or ({self.B}, {self.n}), "
+                             f"got {np.shape(theta)}.")
+        dth = np.zeros((self.B, self.n)) if dtheta is None else np.broadcast_to(
+            np.asarray(dtheta, float), (self.B, self.n))
+        for b in range(self.B):
+            self._proto.reset(th[b], dth[b])
+            self._FB[b] = self._proto._fb
+            self._IB[b] = self._proto._ib
+
+    def step(self, u, n_substeps: int = 1) -> StepReport:
+        """Hold torques ``u`` (B, n) for ``n_substeps`` steps in every system."""
+        U = np.ascontiguousarray(u, dtype=np.float64)
+        if U.shape != (self.B, self.n):
+            raise ShapeError(f"u must have shape ({self.B}, {self.n}), got {U.shape}.")
+        if not np.all(np.isfinite(U)):
+            raise NonFiniteError("u contains NaN or inf; check the controller or policy.")
+        self._set_threads()
+        _step_batch(self._FB, self._IB, U, int(n_substeps), self._status, self._done)
+        self._check()
+        return self.report
+
+    def run(self, law: PDLaw, n_steps: int, theta_ref=None) -> None:
+        """Run ``law`` for ``n_steps`` in every system; ``theta_ref`` (B, n) overrides the law's."""
+        kp, kd, ref, gc = law.arrays(self.n)
+        REF = np.tile(ref, (self.B, 1)) if theta_ref is None else np.ascontiguousarray(
+            theta_ref, dtype=float)
+        if REF.shape != (self.B, self.n):
+            raise ShapeError(f"theta_ref must have shape ({self.B}, {self.n}), got {REF.shape}.")
+        self._set_threads()
+        _run_pd_batch(self._FB, self._IB, kp, kd, REF, gc, int(n_steps), self._status,
+                      self._done, self._U)
+        self._check()
+
+    def _check(self):
+        bad = np.flatnonzero(self._status != STEP_OK)
+        if bad.size:
+            b = int(bad[0])
+            _raise_status(int(self._status[b]), float(self.t[b]), int(self._done[b]))
