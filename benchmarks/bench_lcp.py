@@ -25,16 +25,15 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import numpy as np  # noqa: E402
-from numba import njit  # noqa: E402
+import numpy as np
+from numba import njit
 
-from sim.lcp import (  # noqa: E402
+from sim.lcp import (
     SMALL_SCRATCH,
     default_max_iter,
     lcp_lemke,
     lcp_murty,
     lcp_small,
-    murty_scratch_size,
 )
 
 SOLVER_IDS = {"small": 0, "murty": 1, "lemke": 2}

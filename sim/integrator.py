@@ -37,14 +37,13 @@ from numba import njit
 from sim.lcp import SMALL_MAX, SMALL_SCRATCH, lcp_lemke, lcp_small
 from sim.linalg import cholesky, cholesky_solve
 from sim.model import (
-    coriolis_times,
+    coriolis_vector,
     end_effector,
     gravity_vector,
     jacobian,
     kinematics,
     make_work,
     mass_matrix,
-    mass_matrix_derivative,
 )
 
 #: Walls packed for the kernels: unit normals (m, 2), offsets (m,), restitution (m,).
@@ -109,8 +108,7 @@ def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
     mass_matrix(p, mw, M)
     if not cholesky(M, L, n):
         return False
-    mass_matrix_derivative(p, mw)
-    coriolis_times(p, mw, dtheta, dtheta, Cv)
+    coriolis_vector(p, mw, dtheta, Cv)
     gravity_vector(p, mw, G)
     for i in range(n):
         f[i] = u[i] - Cv[i] - G[i]

@@ -46,24 +46,24 @@ from numba import njit
 from sim.errors import LCPError, NonFiniteError, ShapeError
 
 __all__ = [
-    "STATUS_OK",
-    "STATUS_NO_SOLUTION",
-    "STATUS_MAX_ITER",
-    "STATUS_MESSAGES",
+    "METHODS",
     "SMALL_MAX",
     "SMALL_SCRATCH",
-    "METHODS",
+    "STATUS_MAX_ITER",
+    "STATUS_MESSAGES",
+    "STATUS_NO_SOLUTION",
+    "STATUS_OK",
     "LCPSolution",
-    "lcp_small",
-    "lcp_murty",
-    "lcp_lemke",
-    "lcp_residual",
-    "murty_scratch_size",
-    "lemke_tableau_shape",
-    "default_max_iter",
     "complementarity_residual",
-    "solve_lcp",
+    "default_max_iter",
     "enumerate_lcp",
+    "lcp_lemke",
+    "lcp_murty",
+    "lcp_residual",
+    "lcp_small",
+    "lemke_tableau_shape",
+    "murty_scratch_size",
+    "solve_lcp",
 ]
 
 # ----------------------------------------------------------------------------------------
@@ -120,10 +120,8 @@ def _norms(A, b, m):
         row = 0.0
         for j in range(m):
             row += abs(A[i, j])
-        if row > a_norm:
-            a_norm = row
-        if abs(b[i]) > b_norm:
-            b_norm = abs(b[i])
+        a_norm = max(a_norm, row)
+        b_norm = max(b_norm, abs(b[i]))
     return a_norm, b_norm
 
 
@@ -164,11 +162,9 @@ def _set_violation(a_norm, b_norm, m, flag, foff, z, w):
         wi = w[i]
         if not (np.isfinite(zi) and np.isfinite(wi)):
             return np.inf
-        if abs(zi) > z_norm:
-            z_norm = abs(zi)
+        z_norm = max(z_norm, abs(zi))
         if flag[foff + i] != 0:
-            if -zi > v:
-                v = -zi
+            v = max(v, -zi)
         elif -wi > v:
             v = -wi
     s = max(b_norm, a_norm * z_norm)
@@ -251,15 +247,17 @@ def _solve_active(A, b, m, flag, foff, work, moff, roff, z):
 def _murty_core(A, b, m, z, w, work, moff, roff, flag, foff, max_iter):
     """Murty's least-index principal pivoting method (Murty 1974; Murty 1988, Sec. 4.2).
 
-    Start from ``J = {}`` (``z = 0``, ``w = b``). At each iteration compute the
-    complementary basic solution of ``J``; if it is feasible stop, otherwise flip the
-    membership of the least index ``i`` with ``z_i < 0`` (``i in J``) or ``w_i < 0``
-    (``i not in J``). For a P-matrix this terminates after at most ``2**m`` flips.
-    Returns ``(status, flips)``.
+    Start from ``J = {i : b_i < 0}`` (the method is finite from any complementary basis;
+    this guess is often the answer and saves flips over ``J = {}``). At each iteration
+    compute the complementary basic solution of ``J``; if it is feasible stop, otherwise
+    flip the membership of the least index ``i`` with ``z_i < 0`` (``i in J``) or
+    ``w_i < 0`` (``i not in J``). For a P-matrix no index set is visited twice, so it
+    terminates after at most ``2**m`` flips; more flips prove that ``A`` is not a P-matrix
+    (``STATUS_NO_SOLUTION``). Returns ``(status, flips)``.
     """
     a_norm, b_norm = _norms(A, b, m)
     for i in range(m):
-        flag[foff + i] = 0
+        flag[foff + i] = 1 if b[i] < 0.0 else 0
     it = 0
     while True:
         if not _solve_active(A, b, m, flag, foff, work, moff, roff, z):
@@ -270,8 +268,7 @@ def _murty_core(A, b, m, z, w, work, moff, roff, flag, foff, max_iter):
         _eval_w(A, b, m, z, w)
         z_norm = 0.0
         for i in range(m):
-            if abs(z[i]) > z_norm:
-                z_norm = abs(z[i])
+            z_norm = max(z_norm, abs(z[i]))
         thr = -_PIVOT_TOL * max(b_norm, a_norm * z_norm)
         leave = -1
         for i in range(m):
@@ -365,9 +362,10 @@ def lcp_small(A, b, m, z, w, scratch):
 
     Returns
     -------
-    status : ``STATUS_OK`` (0) on success, ``STATUS_NO_SOLUTION`` (1) if no complementary
-        solution was found (``A`` not a P-matrix, or ``m`` out of range); ``z`` then holds
-        the least infeasible candidate.
+    status : ``STATUS_OK`` (0) on success (also for ``m = 0``: nothing is written),
+        ``STATUS_NO_SOLUTION`` (1) if no complementary solution was found (``A`` not a
+        P-matrix; ``z`` then holds the least infeasible candidate) or ``m > SMALL_MAX``
+        (nothing is written).
 
     Method: closed form for ``m = 1`` and ``m = 2`` (the complementary index sets
     ``{}``, ``{1}``, ``{2}``, ``{1, 2}`` tested with exact sign tests); for ``m = 3, 4``
@@ -377,7 +375,7 @@ def lcp_small(A, b, m, z, w, scratch):
     1e-10. Degenerate ``b`` (zeros, ``b >= 0``) is handled: ``b >= 0`` gives ``z = 0``.
     """
     if m < 1 or m > SMALL_MAX:
-        return STATUS_NO_SOLUTION
+        return STATUS_OK if m == 0 else STATUS_NO_SOLUTION
     if m == 1:
         a = A[0, 0]
         b0 = b[0]
@@ -438,7 +436,7 @@ def lcp_small(A, b, m, z, w, scratch):
             if u11 != 0.0:
                 z1 = (r1 - f * r0) / u11
                 z0 = (r0 - p01 * z1) / p00
-            if z0 >= 0.0 or z1 >= 0.0:
+            if z0 >= 0.0 and z1 >= 0.0:
                 z[0] = z0
                 z[1] = z1
                 w[0] = a00 * z0 + a01 * z1 + b0
@@ -640,8 +638,7 @@ def lcp_lemke(A, b, m, z, w, tableau, basis, max_iter):
         enter = leaving + m if leaving < m else leaving - m
         dmax = 0.0
         for i in range(m):
-            if abs(T[i, enter]) > dmax:
-                dmax = abs(T[i, enter])
+            dmax = max(dmax, abs(T[i, enter]))
         piv_tol = _LEMKE_PIV_TOL * dmax
         # minimum ratio
         theta = np.inf
@@ -649,8 +646,7 @@ def lcp_lemke(A, b, m, z, w, tableau, basis, max_iter):
             d = T[i, enter]
             if d > piv_tol:
                 t = max(T[i, crhs], 0.0) / d
-                if t < theta:
-                    theta = t
+                theta = min(theta, t)
         if theta == np.inf:
             status = STATUS_NO_SOLUTION
             break
@@ -706,8 +702,7 @@ def lcp_residual(A, b, m, z):
     for i in range(m):
         if not np.isfinite(z[i]):
             return np.inf
-        if abs(z[i]) > z_norm:
-            z_norm = abs(z[i])
+        z_norm = max(z_norm, abs(z[i]))
     a_norm, b_norm = _norms(A, b, m)
     for i in range(m):
         wi = b[i]

@@ -227,6 +227,43 @@ def coriolis_times(p, wk, dtheta, x, out):
 
 
 @njit(cache=True, inline="always")
+def coriolis_vector(p, wk, dtheta, out):
+    """``out = C(theta, dtheta) dtheta`` in O(n^2), by Newton–Euler (after :func:`kinematics`).
+
+    With zero joint accelerations the centre of mass ``c_i`` accelerates by
+    ``a_i = -sum_{k<i} l_k w_k^2 e_k - com_i w_i^2 e_i`` (``w_k`` the absolute angular
+    velocity of link k, ``e_k = (cos phi_k, sin phi_k)``); the joint torques that produce
+    it are ``out_j = sum_{i >= j} m_i (c_i - o_j) x a_i``. Equals the Christoffel form.
+    """
+    n = p.n
+    if p.kind == KIND_POINT_MASS:
+        out[0] = 0.0
+        out[1] = 0.0
+        return
+    for j in range(n):
+        out[j] = 0.0
+    w = 0.0
+    bx = 0.0  # acceleration of joint i's origin
+    by = 0.0
+    for i in range(n):
+        w += dtheta[i]
+        w2 = w * w
+        ca = np.cos(wk.phi[i])
+        sa = np.sin(wk.phi[i])
+        ax = bx - p.com[i] * w2 * ca
+        ay = by - p.com[i] * w2 * sa
+        mi = p.m[i]
+        cx = wk.c[i, 0]
+        cy = wk.c[i, 1]
+        for j in range(i + 1):
+            rx = cx - wk.o[j, 0]
+            ry = cy - wk.o[j, 1]
+            out[j] += mi * (rx * ay - ry * ax)
+        bx -= p.l[i] * w2 * ca
+        by -= p.l[i] * w2 * sa
+
+
+@njit(cache=True, inline="always")
 def gravity_vector(p, wk, G):
     """Gravity torques ``G(theta) = dP/dtheta`` (n,), gravity along -y."""
     n = p.n

@@ -81,7 +81,7 @@ class Trajectory:
 # ----------------------------------------------------------------------------------------
 # compiled entry points (packed buffers; see sim.layout)
 # ----------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _step_packed(fb, ib, u):
     params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
     status = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
@@ -102,13 +102,14 @@ def _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u):
             u[k] += ws.G[k]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps, every,
                  rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u):
     """PD law + Moreau–Jean, ``n_steps`` steps, all compiled. Returns (status, steps done).
 
-    (The loop takes the unpacked views as arguments: numba then keeps their reference
-    counts out of the loop body, which is 5x faster than looping where they were unpacked.)
+    Hot loops are compiled with ``_nrt=False``: without numba's runtime they cannot
+    allocate (an allocation would not compile) and carry no reference counting, which
+    otherwise costs more than the physics of a step.
     """
     h = scal[1]
     mt = scal[2]
@@ -116,8 +117,9 @@ def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n
     r = 0
     if every > 0:
         rec_t[0] = scal[3]
-        rec_th[0, :] = theta
-        rec_dth[0, :] = dtheta
+        for i in range(theta.shape[0]):
+            rec_th[0, i] = theta[i]
+            rec_dth[0, i] = dtheta[i]
         r = 1
     for k in range(n_steps):
         _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u)
@@ -146,7 +148,7 @@ def _run_pd_packed(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_d
                         every, rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub):
     """``n_sub`` steps under a constant torque ``u``. Returns (status, steps done)."""
     for k in range(n_sub):

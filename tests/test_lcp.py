@@ -124,7 +124,7 @@ def _random_orthogonal(rng, n, m):
     return Q * np.sign(np.diagonal(R, axis1=1, axis2=2))[:, None, :]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def random_problems(m: int, n: int = N_RANDOM, seed: int = 20080704):
     """``n`` random P-matrix LCPs of size ``m`` (fixed seed), four kinds of ``A`` in turn.
 
@@ -178,7 +178,7 @@ def random_problems(m: int, n: int = N_RANDOM, seed: int = 20080704):
             np.linalg.cond(A))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def oracle(m: int):
     """Brute-force solutions of the first problems of :func:`random_problems` ``(m)``."""
     A, b = random_problems(m)[:2]
@@ -291,7 +291,7 @@ def test_random_p_matrix_problems(m, solver):
 
 @pytest.mark.parametrize("m", SIZES)
 def test_oracle_matches_manufactured_solutions(m):
-    A, b, kind, flavour, z_star, cond = random_problems(m)
+    A, b, _kind, flavour, z_star, cond = random_problems(m)
     z_or = oracle(m)
     known = np.flatnonzero(flavour[: z_or.shape[0]] == 2)
     d = np.abs(z_or[known] - z_star[known]).max(axis=1) / _z_scale(A[known], b[known],
@@ -356,7 +356,15 @@ def test_lemke_basis_and_murty_iwork_report_the_active_set():
     assert (st, basis.tolist()) == (STATUS_OK, [1, 0, 1]) and it >= 2
     iwork = np.zeros(3, dtype=np.int64)
     st, it = lcp_murty(A, b, 3, z, w, np.zeros(murty_scratch_size(3)), iwork, 100)
-    assert (st, iwork.tolist(), it) == (STATUS_OK, [1, 0, 1], 2)
+    # Murty starts from J = {i : b_i < 0} = {1, 3}, which is already the answer
+    assert (st, iwork.tolist(), it) == (STATUS_OK, [1, 0, 1], 0)
+    # b = (-1, -1/2, -1): J = {1, 2, 3} gives z = (3/4, -1/2, 3/4); one flip (index 2) to
+    # J = {1, 3}: z = (1/2, 0, 1/2), w_2 = 1/2 + 1/2 - 1/2 = 1/2
+    st, it = lcp_murty(A, np.array([-1.0, -0.5, -1.0]), 3, z, w,
+                       np.zeros(murty_scratch_size(3)), iwork, 100)
+    assert (st, iwork.tolist(), it) == (STATUS_OK, [1, 0, 1], 1)
+    np.testing.assert_allclose(z, [0.5, 0.0, 0.5], rtol=1e-15)
+    np.testing.assert_allclose(w, [0.0, 0.5, 0.0], atol=1e-15)
 
 
 # ----------------------------------------------------------------------------------------
@@ -415,18 +423,45 @@ def test_no_solution_kernels_report_status():
         enumerate_lcp(A2, b2)
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_nearly_solvable_is_not_accepted(method):
+    # Row 2 reads w_2 = -z_2 - 1e-6 < 0: no solution, but z = (1, 0) misses by only 1e-6
+    # (relative): every solver must still refuse it.
+    A = np.array([[1.0, 0.0], [0.0, -1.0]])
+    b = np.array([-1.0, -1e-6])
+    if method != "auto":
+        z, w = np.zeros(2), np.zeros(2)
+        if method == "small":
+            st = lcp_small(A, b, 2, z, w, np.zeros(SMALL_SCRATCH))
+        elif method == "murty":
+            st, _ = lcp_murty(A, b, 2, z, w, np.zeros(murty_scratch_size(2)),
+                              np.zeros(2, np.int64), 100)
+        else:
+            st, _ = lcp_lemke(A, b, 2, z, w, np.zeros((2, 6)), np.zeros(2, np.int64), 100)
+        assert st != STATUS_OK
+    with pytest.raises(LCPError, match="not solved") as info:
+        solve_lcp(A, b, method=method)
+    if method == "lemke":       # ray termination at z = 0: residual |min(0, -1)| = 1
+        assert info.value.residual == 1.0
+    else:                       # the least infeasible candidate z = (1, 0)
+        assert info.value.residual == pytest.approx(1e-6, rel=1e-9)
+
+
 def test_iteration_limit():
-    A, b = random_problems(10)[:2]
-    k = int(np.flatnonzero(b.min(axis=1) < 0.0)[0])     # z = 0 is not the solution
-    z, w = np.zeros(10), np.zeros(10)
-    st, it = lcp_lemke(A[k], b[k], 10, z, w, np.zeros((10, 22)), np.zeros(10, np.int64), 1)
+    # needs one Murty flip (see above) and several Lemke pivots
+    A = np.array([[2.0, 1.0, 0.0], [1.0, 2.0, 1.0], [0.0, 1.0, 2.0]])
+    b = np.array([-1.0, -0.5, -1.0])
+    z, w = np.zeros(3), np.zeros(3)
+    st, it = lcp_lemke(A, b, 3, z, w, np.zeros((3, 8)), np.zeros(3, np.int64), 1)
     assert (st, it) == (STATUS_MAX_ITER, 1)
-    st, it = lcp_murty(A[k], b[k], 10, z, w, np.zeros(140), np.zeros(10, np.int64), 0)
+    st, it = lcp_murty(A, b, 3, z, w, np.zeros(murty_scratch_size(3)),
+                       np.zeros(3, np.int64), 0)
     assert (st, it) == (STATUS_MAX_ITER, 0)
     with pytest.raises(LCPError, match=r"iteration limit max_iter reached.*increase "
                                        r"max_iter \(now 1\)") as info:
-        solve_lcp(A[k], b[k], method="lemke", max_iter=1)
+        solve_lcp(A, b, method="lemke", max_iter=1)
     assert info.value.residual > TOL and info.value.method == "lemke"
+    assert solve_lcp(A, b, method="lemke").iterations > 1
 
 
 # ----------------------------------------------------------------------------------------
