@@ -219,7 +219,7 @@ def _agreement_tolerance(cond):
     """Forward-error allowance: ``1e3 eps cond(A)`` relative to the size of ``z``.
 
     A backward-stable solve of the principal system has a forward error ~ ``eps cond``;
-    1e3 is a safety factor (the largest observed ratio is ~10).
+    1e3 is a safety factor (the largest ratio observed over several seeds is ~20).
     """
     return 1e3 * EPS * np.maximum(cond, 1.0)
 

@@ -1,0 +1,334 @@
+"""Plant plus the [MB08] controller in one compiled loop, and its Python front end.
+
+:class:`TrackingController` validates a task (arm, walls, circle, gains) and packs it for
+the compiled loop; :func:`run_closed_loop` runs it and returns a :class:`ClosedLoopResult`
+with the per-cycle table of Prop. 1 / Theorem 1 quantities and a decimated trace.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import namedtuple
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from controllers.config import DEPTH_LAWS, CircleReference, ControllerConfig
+from controllers.coordinates import PaperCoordinates, check_dimensions, coordinate_frame
+from controllers.law import (
+    CtrlParams,
+    account_jump,
+    apply_events,
+    control_law,
+    detect_events,
+    make_ctrl_work,
+    set_depth,
+)
+from controllers.phases import Phase, mask_to_walls, new_state, new_stats
+from controllers.reference import make_ref_params
+from sim.config import ArmConfig, SimConfig, Wall
+from sim.errors import ConfigError, NonFiniteError, SimulationError
+from sim.integrator import STEP_OK, STEP_STATUS_TEXT, mj_step
+from sim.layout import unpack
+from sim.model import make_work
+from sim.simulator import Simulator
+
+#: Decimated trace of a run (arrays with one row per sample).
+Trace = namedtuple("Trace", ["t", "phase", "V", "theta", "q", "qd", "qs", "gap", "lam",
+                             "lam_d", "lam_design", "u", "impact"])
+
+STATUS_BAD_TORQUE = 100
+
+
+@njit(cache=True, _nrt=False)
+def _loop(params, walls, theta, dtheta, scal, ws, rep, rp, R, c, cp, st_arr, stats, cw, cmw,
+          cM, cL, cG, u, n_steps, every, tr):
+    """``n_steps`` steps of control law + Moreau–Jean step; returns (status, steps done)."""
+    h = scal[1]
+    mt = scal[2]
+    n = params.n
+    m = walls.offset.shape[0]
+    st = st_arr[0]
+    r = 0
+    for k in range(n_steps):
+        t = scal[3]
+        for i in range(m):
+            cw.lam[i] = rep.P[i] / h
+        V, V1 = control_law(params, rp, R, c, cp, t, theta, dtheta, st, cw, cmw, cM, cL, cG,
+                            u)
+        account_jump(st, stats, V)
+        if st.phase == 1 and not np.isfinite(st.depth):
+            set_depth(st, stats, cp, V, V1)
+        for i in range(n):
+            if not np.isfinite(u[i]):
+                return STATUS_BAD_TORQUE, k
+        if every > 0 and k % every == 0 and r < tr.t.shape[0]:
+            tr.t[r] = t
+            tr.phase[r] = st.phase
+            tr.V[r] = V
+            for i in range(n):
+                tr.theta[r, i] = theta[i]
+                tr.q[r, i] = cw.q[i]
+                tr.qd[r, i] = cw.qd[i]
+                tr.qs[r, i] = cw.qs[i]
+                tr.u[r, i] = u[i]
+        status = mj_step(params, walls, h, mt, theta, dtheta, u, ws, rep)
+        if status != STEP_OK:
+            return status, k
+        t_new = t + h
+        scal[3] = t_new
+        ev, ready = detect_events(rp, R, c, n, t_new, st, cp, cw, rep)
+        apply_events(rp, R, c, n, t_new, st, stats, cp, cw, rep, ev, ready, V, V1)
+        st.V_prev = V
+        if every > 0 and k % every == 0 and r < tr.t.shape[0]:
+            for i in range(m):
+                tr.gap[r, i] = rep.gap[i]
+                tr.lam[r, i] = rep.P[i] / h
+                tr.lam_d[r, i] = cw.lam_d[i]
+                tr.lam_design[r, i] = cw.lam_design[i]
+                tr.impact[r, i] = rep.impact[i]
+            r += 1
+        elif every > 0 and r > 0:
+            for i in range(m):  # keep impacts visible in a decimated trace
+                if rep.impact[i] != 0:
+                    tr.impact[r - 1, i] = 1
+    return STEP_OK, n_steps
+
+
+@njit(cache=True)
+def _run_packed(fb, ib, rp, R, c, cp, st_arr, stats, cw, cmw, cM, cL, cG, u, n_steps, every,
+                tr):
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    return _loop(params, walls, theta, dtheta, scal, ws, rep, rp, R, c, cp, st_arr, stats, cw,
+                 cmw, cM, cL, cG, u, n_steps, every, tr)
+
+
+def _ctrl_params(cfg: ControllerConfig) -> CtrlParams:
+    return CtrlParams(
+        float(cfg.gamma1), float(cfg.gamma2), float(cfg.k_f), float(cfg.phi), float(cfg.psi),
+        float(cfg.delta), float(cfg.descent), float(cfg.depth_min), float(cfg.depth_max),
+        int(DEPTH_LAWS.index(cfg.depth_law)), float(cfg.alpha), float(cfg.beta),
+        float(cfg.c1), float(cfg.c2), float(cfg.epsilon), float(cfg.takeoff_margin),
+        float(cfg.settle_time), float(cfg.blend_time),
+    )
+
+
+class TrackingController:
+    """The [MB08] switching tracking controller for an arm, walls and a circular target.
+
+    Validates the task: m <= n, independent walls, and a circle (with its projections on
+    the walls) that stays inside the arm's regular workspace (no kinematic singularity,
+    a feasible posture for the extra coordinates). A circle that never crosses a wall is
+    allowed: it is tracked in free motion.
+    """
+
+    #: relative margin to the singular radii |l1 - l2| and l1 + l2 [m]
+    SINGULAR_MARGIN = 0.02
+
+    def __init__(self, arm: ArmConfig, walls, reference: CircleReference,
+                 config: ControllerConfig | None = None):
+        if not isinstance(arm, ArmConfig):
+            raise ConfigError(f"arm must be an ArmConfig, got {type(arm).__name__}.")
+        if not isinstance(reference, CircleReference):
+            raise ConfigError(f"reference must be a CircleReference, got "
+                              f"{type(reference).__name__}.")
+        self.arm = arm
+        self.walls = tuple(walls)
+        self.reference = reference
+        self.config = ControllerConfig() if config is None else config
+        if not isinstance(self.config, ControllerConfig):
+            raise ConfigError(f"config must be a ControllerConfig, got "
+                              f"{type(self.config).__name__}.")
+        n, m = arm.n, len(self.walls)
+        check_dimensions(n, m)
+        self.R, self.c = coordinate_frame(self.walls)
+        self.coords = PaperCoordinates(arm, self.walls)
+        self.rp = make_ref_params(reference, self.walls, n)
+        self.cp = _ctrl_params(self.config)
+        self._check_workspace()
+
+    @property
+    def n(self) -> int:
+        return self.arm.n
+
+    @property
+    def m(self) -> int:
+        return len(self.walls)
+
+    def _check_workspace(self):
+        """Every point of the circle, and of its projections on the walls, must have a
+        regular posture (raises ConfigError naming the first bad point)."""
+        ref = self.reference
+        ts = np.linspace(0.0, ref.period, 721)
+        pts = [np.array(ref.point(t)) for t in ts]
+        for w in self.walls:  # projections of the outer part on each wall
+            for p in list(pts):
+                g = w.gap_of_point(p)
+                if g < 0:
+                    pts.append(p - g * np.array(w.normal))
+        if len(self.walls) == 2:  # the corner itself
+            A = np.array([w.normal for w in self.walls])
+            b = np.array([w.offset for w in self.walls])
+            pts.append(np.linalg.solve(A, b))
+        lengths = self.arm.lengths
+        for p in pts:
+            if self.n == 2:
+                r = float(np.hypot(*p))
+                lo = abs(lengths[0] - lengths[1]) + self.SINGULAR_MARGIN
+                hi = lengths[0] + lengths[1] - self.SINGULAR_MARGIN
+                if not lo <= r <= hi:
+                    raise ConfigError(
+                        f"the target passes through or near a kinematic singularity: the "
+                        f"point {np.round(p, 4).tolist()} is at distance {r:.4f} m from the "
+                        f"base, outside the regular annulus [{lo:.3f}, {hi:.3f}] m of this "
+                        f"arm. Move or shrink the circle (centre {ref.center}, radius "
+                        f"{ref.radius})."
+                    )
+            else:
+                phi = ref.extra[0]
+                head = np.array(ref.extra[1:]) if self.n > 3 else np.zeros(0)
+                ox = oy = acc = 0.0
+                for k, a in enumerate(head):
+                    acc += a
+                    ox += lengths[k] * math.cos(acc)
+                    oy += lengths[k] * math.sin(acc)
+                wx = p[0] - lengths[-1] * math.cos(phi) - ox
+                wy = p[1] - lengths[-1] * math.sin(phi) - oy
+                r = math.hypot(wx, wy)
+                lo = abs(lengths[-3] - lengths[-2]) + self.SINGULAR_MARGIN
+                hi = lengths[-3] + lengths[-2] - self.SINGULAR_MARGIN
+                if not lo <= r <= hi:
+                    raise ConfigError(
+                        f"the target needs an impossible or singular posture: at the point "
+                        f"{np.round(p, 4).tolist()} with orientation phi = {phi:.3f} rad the "
+                        f"wrist is {r:.4f} m from the base of the last links, outside "
+                        f"[{lo:.3f}, {hi:.3f}] m. Change the orientation (reference.extra) "
+                        f"or the circle."
+                    )
+
+    def crossing_times(self) -> dict[str, tuple[float, float]]:
+        """Exit/entry instants in [0, period) of the circle for each wall (NaN: none)."""
+        return {(w.name or f"wall{i}"): (float(self.rp.t_exit[i]), float(self.rp.t_entry[i]))
+                for i, w in enumerate(self.walls)}
+
+    def initial_state_on_reference(self, offset=(0.0, 0.0), t: float = 0.0, elbow: int = -1):
+        """A joint configuration whose end effector is at X^nc(t) + offset (at rest)."""
+        p = np.array(self.reference.point(t)) + np.asarray(offset, float)
+        q = np.zeros(self.n)
+        q[:2] = self.R @ p - self.c
+        q[2:] = self.reference.extra
+        return self.coords.inverse(q, elbow=elbow)
+
+
+@dataclass
+class ClosedLoopResult:
+    """What a closed-loop run returns.
+
+    ``transitions``: structured array, one row per transition I_k (fields of
+    :data:`controllers.phases.STATS_DTYPE`); ``cycles``: the per-cycle table (list of
+    dicts, see :meth:`cycle_table`); ``trace``: decimated :data:`Trace`.
+    """
+
+    controller: TrackingController
+    sim_config: SimConfig
+    t_end: float
+    steps: int
+    wall_time: float
+    transitions: np.ndarray
+    trace: Trace
+    final_state: object
+    wall_names: tuple[str, ...] = field(default=())
+
+    def cycle_table(self) -> list[dict]:
+        """One dict per cycle with the quantities of Prop. 1 / Theorem 1 (first transition of
+        the cycle), and the list of all its transitions."""
+        rows = self.transitions
+        out = []
+        for k in sorted(set(int(c) for c in rows["cycle"])):
+            sel = rows[rows["cycle"] == k]
+            trs = [self._row_dict(r) for r in sel]
+            first = dict(trs[0])
+            first["cycle"] = k
+            # detachment of the cycle: the last take-off, clean if no impact after any t_d
+            tds = [tr["t_d"] for tr in trs if tr["t_d"] is not None]
+            first["t_d"] = tds[-1] if tds else None
+            detached = any(tr["detached"] for tr in trs)
+            first["clean_detachment"] = (all(tr["impacts_after_td"] == 0 for tr in trs)
+                                         if detached else None)
+            first["max_penetration"] = max(tr["max_penetration"] for tr in trs)
+            first["transitions"] = trs
+            out.append(first)
+        return out
+
+    def _row_dict(self, r) -> dict:
+        def f(x):
+            x = float(x)
+            return None if not math.isfinite(x) else x
+        lam = None
+        if math.isfinite(r["t_f"]) and math.isfinite(r["tau0"]):
+            lam = float(r["t_f"] - r["tau0"])
+        fe = float(r["force_err_sum"] / r["force_ref_sum"]) if r["force_ref_sum"] > 0 else None
+        names = [self.wall_names[i] for i in mask_to_walls(r["walls"], len(self.wall_names))]
+        return {
+            "walls": names, "tau0": f(r["tau0"]), "tau1": f(r["tau1"]), "t0": f(r["t0"]),
+            "t_f": f(r["t_f"]), "t_d": f(r["t_d"]), "lambda_I": lam,
+            "n_impacts": int(r["n_impacts"]), "V_tau0": f(r["V_tau0"]),
+            "V_t0_minus": f(r["V_t0_minus"]), "sigma_V_first": f(r["sigma_V_first"]),
+            "sigma_V_rest": f(r["sigma_V_rest"]),
+            "sigma_V_rest_max": f(r["sigma_V_rest_max"]) if r["n_impacts"] > 1 else None,
+            "V_t_f": f(r["V_t_f"]), "H": f(r["H"]), "depth": f(r["depth"]),
+            "max_penetration": float(r["max_penetration"]),
+            "force_rel_error": fe, "detached": bool(r["detached"]),
+            "impacts_after_td": int(r["impacts_after_td"]),
+        }
+
+
+def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta0,
+                    dtheta0=None, *, duration: float, log_every: int | None = None,
+                    max_trace: int = 200_000) -> ClosedLoopResult:
+    """Simulate ``duration`` seconds of plant + controller in one compiled loop."""
+    if not (math.isfinite(duration) and duration > 0):
+        raise ConfigError(f"duration must be a finite number > 0 [s], got {duration}.")
+    ctl = controller
+    sim = Simulator(ctl.arm, ctl.walls, sim_config)
+    sim.reset(theta0, dtheta0)
+    n, m = ctl.n, ctl.m
+    h = sim_config.h
+    n_steps = int(round(duration / h))
+    if log_every is None:
+        log_every = max(1, int(round(1e-3 / h)))  # one sample per millisecond
+    K = min(n_steps // log_every + 1, max_trace) if log_every > 0 else 1
+    tr = Trace(np.zeros(K), np.zeros(K, np.int64), np.zeros(K), np.zeros((K, n)),
+               np.zeros((K, n)), np.zeros((K, n)), np.zeros((K, n)), np.zeros((K, m)),
+               np.zeros((K, m)), np.zeros((K, m)), np.zeros((K, m)), np.zeros((K, n)),
+               np.zeros((K, m), np.int64))
+    n_periods = duration / ctl.reference.period
+    stats = new_stats(int(n_periods * (m + 1)) + 8)
+    st = new_state()
+    cw = make_ctrl_work(n, m)
+    t0 = time.perf_counter()
+    status, done = _run_packed(sim._fb, sim._ib, ctl.rp, ctl.R, ctl.c, ctl.cp, st, stats, cw,
+                               make_work(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n),
+                               np.zeros(n), n_steps, int(log_every), tr)
+    wall = time.perf_counter() - t0
+    if status != STEP_OK:
+        t_fail = sim.t
+        if status == STATUS_BAD_TORQUE:
+            raise NonFiniteError(
+                f"the controller produced a non-finite torque at t = {t_fail:.6g} s (phase "
+                f"{Phase(int(st['phase'][0])).name}); check the gains and the reference.")
+        raise SimulationError(
+            f"closed loop failed at t = {t_fail:.6g} s (step {done}): "
+            f"{STEP_STATUS_TEXT.get(int(status), status)}.", t=t_fail, step=int(done))
+    n_rows = int(st["n_rows"][0])
+    rows = min(n_rows, stats.shape[0])
+    n_tr = min(int(done) // log_every + 1, K) if log_every > 0 else 0
+    trace = Trace(*(a[:n_tr] for a in tr))
+    names = tuple(w.name or f"wall{i}" for i, w in enumerate(ctl.walls))
+    return ClosedLoopResult(ctl, sim_config, sim.t, int(done), wall, stats[:rows].copy(),
+                            trace, st.copy(), names)
+
+
+__all__ = ["TrackingController", "ClosedLoopResult", "run_closed_loop", "Trace", "Wall"]

@@ -1,0 +1,158 @@
+"""Frozen configuration of the [MB08] tracking controller: the reference and the gains.
+
+Defaults are chosen per scenario in :mod:`controllers.scenarios`; every value is documented
+where it is defined, with its source (paper, authors' reference code, or our choice).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sim.errors import ConfigError
+
+DEPTH_LAWS = ("V13", "alpha_sqrt_V1")
+
+
+def _pos(name: str, v: float, *, allow_zero: bool = False) -> float:
+    v = float(v)
+    ok = math.isfinite(v) and (v >= 0.0 if allow_zero else v > 0.0)
+    if not ok:
+        rel = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{name} must be a finite number {rel}, got {v}.")
+    return v
+
+
+@dataclass(frozen=True)
+class CircleReference:
+    """The unconstrained desired end-effector trajectory X^nc(t): a circle [MB08, §8.1].
+
+    ``X^nc(t) = center + radius (cos a(t), sin a(t))`` with ``a(t) = start_angle +
+    direction 2 pi t / period``. For arms with n > 2 links the extra paper coordinates
+    (end-effector orientation phi for n = 3, then joint angles) are held at ``extra``.
+
+    Attributes: center (x, y) [m]; radius [m] > 0; period [s] > 0; start_angle [rad];
+    direction +1 (counter-clockwise) or -1; extra: tuple of constant extra coordinates.
+    """
+
+    center: tuple[float, float] = (0.65, 0.0)
+    radius: float = 0.1
+    period: float = 10.0
+    start_angle: float = 0.0
+    direction: int = 1
+    extra: tuple[float, ...] = ()
+
+    def __post_init__(self):
+        try:
+            cx, cy = (float(c) for c in self.center)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"center must be a pair (x, y), got {self.center!r}.") from exc
+        if not (math.isfinite(cx) and math.isfinite(cy)):
+            raise ConfigError(f"center must be finite, got {self.center!r}.")
+        object.__setattr__(self, "center", (cx, cy))
+        _pos("radius", self.radius)
+        _pos("period", self.period)
+        if not math.isfinite(self.start_angle):
+            raise ConfigError(f"start_angle must be finite, got {self.start_angle}.")
+        if self.direction not in (1, -1):
+            raise ConfigError(f"direction must be +1 (counter-clockwise) or -1, got "
+                              f"{self.direction!r}.")
+        extra = tuple(float(e) for e in self.extra)
+        if not all(math.isfinite(e) for e in extra):
+            raise ConfigError(f"extra coordinates must be finite, got {self.extra!r}.")
+        object.__setattr__(self, "extra", extra)
+
+    @property
+    def omega(self) -> float:
+        """Signed angular rate of the reference [rad/s]."""
+        return self.direction * 2.0 * math.pi / self.period
+
+    def point(self, t: float) -> tuple[float, float]:
+        a = self.start_angle + self.omega * t
+        return (self.center[0] + self.radius * math.cos(a),
+                self.center[1] + self.radius * math.sin(a))
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Gains and design constants of the switching controller [MB08, (10)-(26)].
+
+    Attributes
+    ----------
+    gamma1, gamma2: Slotine–Li gains of (12)-(13): ``s = dq~ + gamma2 q~``, feedback
+        ``-gamma1 s`` [> 0].
+    k_f: force-feedback gain K_f of U_c in (12), in (0, 1). (The paper asks K_f > 0; the
+        measured force P_q is the previous step's impulse / h, and with that one-step delay
+        the force loop converges only for K_f < 1: the error is multiplied by -K_f each step.)
+    phi: depth factor φ of (14): the normal part of q_d* goes to ``-phi V^(1/3)(tau0)`` [> 0].
+    psi: ψ of (17): a transition starts at the first tau0 where the approaching constraints
+        satisfy ``||q_p^nc(tau0)|| <= psi`` [m, > 0].
+    delta: δ of §4.2, duration of the deceleration of q_d* at the start of I_k [s, > 0].
+    descent: tau1 - tau0 - delta, duration of the cubic descent of (14) [s, > 0] (not
+        printed in the paper; the authors' code uses 1 s).
+    depth_min: lower bound on the depth, ``d = max(phi V^(1/3), depth_min)`` [m, >= 0]: our
+        choice (the paper leaves it open), so that a transition cannot stall when
+        V(tau0) -> 0 (an almost tangential approach with a vanishing depth).
+    depth_max: upper bound on the depth [m, > depth_min]: our choice, keeps the designed
+        penetration of q_d* physical when V(tau0) is large (a poorly converged cycle).
+    depth_law: "V13" (default, (14) as printed: ``phi V^(1/3)(tau0)``) or "alpha_sqrt_V1"
+        (the authors' code: ``alpha sqrt(V1(tau0))``, V1 = ½ s' M s).
+    alpha: α of the "alpha_sqrt_V1" law.
+    beta: β of (19)/(22), the contact force designed on constrained phases that end with a
+        new impact rather than a detachment [N, > 0].
+    c1: C1 of (23)/Prop. 4: the force on the walls to be released decreases as
+        ``C1 (t_d - t)`` [N/s, > 0].
+    c2: C2 of (23): force kept on the walls that stay active during a take-off [N, > 0].
+    epsilon: ε of Prop. 4, duration of the take-off [s, > 0].
+    takeoff_margin: a - max(0, -A1 lambda_d(t_d-)) of Prop. 4, the excess of the take-off
+        acceleration [m/s^2, > 0].
+    settle_time: t_f criterion: the accumulation of impacts is over once every approached
+        wall has carried a contact impulse continuously for ``settle_time`` seconds; t_f is
+        the start of that persistent contact (the numerical t_inf), so lambda[I_k]
+        converges as h -> 0 [s, > 0].
+    blend_time: on a constrained phase the tangential part of q_d moves from its frozen
+        value to the projection of q^nc with a C² (quintic) blend of this duration [s, > 0]
+        (our choice: the paper's q_d would otherwise jump at t_f).
+    """
+
+    gamma1: float = 8.0
+    gamma2: float = 7.0
+    k_f: float = 0.5
+    phi: float = 100.0
+    psi: float = 0.01
+    delta: float = 0.05
+    descent: float = 0.3
+    depth_min: float = 2e-3
+    depth_max: float = 0.05
+    depth_law: str = "V13"
+    alpha: float = 100.0
+    beta: float = 5.0
+    c1: float = 1.5
+    c2: float = 5.0
+    epsilon: float = 0.1
+    takeoff_margin: float = 1.0
+    settle_time: float = 0.01
+    blend_time: float = 0.5
+
+    def __post_init__(self):
+        for name in ("gamma1", "gamma2", "phi", "psi", "delta", "descent", "alpha", "beta",
+                     "c1", "c2", "epsilon", "takeoff_margin", "settle_time", "blend_time"):
+            _pos(name, getattr(self, name))
+        _pos("depth_min", self.depth_min, allow_zero=True)
+        _pos("depth_max", self.depth_max)
+        if not self.depth_max > self.depth_min:
+            raise ConfigError(f"depth_max must exceed depth_min, got depth_max="
+                              f"{self.depth_max}, depth_min={self.depth_min}.")
+        k_f = float(self.k_f)
+        if not (math.isfinite(k_f) and 0.0 < k_f < 1.0):
+            raise ConfigError(
+                f"k_f must be in (0, 1), got {self.k_f}. The force loop feeds back the "
+                f"previous step's measured force; with that delay it converges only for "
+                f"K_f < 1."
+            )
+        if self.depth_law not in DEPTH_LAWS:
+            import difflib
+            close = difflib.get_close_matches(str(self.depth_law), DEPTH_LAWS, n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(f"depth_law must be one of {DEPTH_LAWS}, got "
+                              f"{self.depth_law!r}.{hint}")

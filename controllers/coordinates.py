@@ -1,0 +1,235 @@
+"""Paper coordinates q = Q(theta) [MB08, §3] and the dynamics expressed in them.
+
+The first m coordinates are the wall gaps, so that Φ = {q | D q >= 0} with D = [I_m 0];
+the others complete them into a local diffeomorphism:
+
+* position part (2 coordinates): ``q_pos = R p(theta) - c`` with the rows of R the unit
+  normals of the walls (m = 2: the corner), or normal and tangent (m = 1: gap and
+  position along the wall), or the identity (m = 0: Cartesian x, y);
+* for n >= 3: the end-effector orientation ``phi = theta_1 + ... + theta_n``;
+* for n >= 4: the first n - 3 joint angles.
+
+With ``dq = Jq(theta) dtheta`` the dynamics in q are ([MB08, (11)], McClamroch & Wang):
+``M_q = Jq^{-T} M Jq^{-1}``, ``C_q = Jq^{-T} (C - M Jq^{-1} dJq) Jq^{-1}``,
+``G_q = Jq^{-T} G`` and ``T(q) = Jq^{-T}`` (``T(q) U`` is the generalised force in q);
+``dM_q/dt - 2 C_q`` stays skew-symmetric. The controller never forms M_q: a law written in q
+maps to joint torques ``U = M a_r + C v_r + G + Jq^T F`` with ``v_r = Jq^{-1} dq_r``,
+``a_r = Jq^{-1} (ddq_r - dJq v_r)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from sim.config import ArmConfig, Wall
+from sim.errors import ConfigError, as_finite_vector
+from sim.model import KIND_ARM, Model, jacobian_dot
+
+#: |det R| below this means the wall normals are (nearly) parallel.
+DEPENDENT_TOL = 1e-6
+
+
+def coordinate_frame(walls) -> tuple[np.ndarray, np.ndarray]:
+    """``(R (2, 2), c (2,))`` of the position part ``q_pos = R p - c`` for 0, 1 or 2 walls."""
+    walls = tuple(walls)
+    m = len(walls)
+    R = np.eye(2)
+    c = np.zeros(2)
+    if m == 1:
+        nx, ny = walls[0].normal
+        R = np.array([[nx, ny], [ny, -nx]])
+        c = np.array([walls[0].offset, 0.0])
+    elif m == 2:
+        R = np.array([walls[0].normal, walls[1].normal], dtype=float)
+        c = np.array([walls[0].offset, walls[1].offset])
+        det = float(np.linalg.det(R))
+        if abs(det) < DEPENDENT_TOL:
+            raise ConfigError(
+                f"the wall normals {walls[0].normal} and {walls[1].normal} are dependent "
+                f"(|det| = {abs(det):.2e} < {DEPENDENT_TOL}): the gaps cannot both be paper "
+                f"coordinates [MB08, §3, footnote 1]. Use walls that meet at a corner."
+            )
+    elif m > 2:
+        raise ConfigError(
+            f"the controller handles at most 2 walls on a planar end effector, got {m}: "
+            f"more than two wall normals in the plane are linearly dependent [MB08, §3, "
+            f"footnote 1]. Simulate extra walls with sim.Simulator, but keep at most two for "
+            f"the controller's task."
+        )
+    return R, c
+
+
+def check_dimensions(n: int, m: int) -> None:
+    """Refuse m > n (more constraints than degrees of freedom)."""
+    if m > n:
+        raise ConfigError(
+            f"m = {m} walls exceed n = {n} degrees of freedom: the gaps cannot all be "
+            f"independent coordinates [MB08, §3]. Use at most {n} walls or a longer arm."
+        )
+
+
+@njit(cache=True, inline="always")
+def paper_coordinates(p, mw, theta, dtheta, R, c, q, dq, Jq, dJq, Jd):
+    """q = Q(theta), dq, Jq = dq/dtheta (n, n) and its time derivative dJq (n, n).
+
+    Needs :func:`sim.model.kinematics` of ``theta`` in ``mw``. ``Jd`` is (2, n) scratch.
+    """
+    n = p.n
+    px = mw.o[n, 0]
+    py = mw.o[n, 1]
+    q[0] = R[0, 0] * px + R[0, 1] * py - c[0]
+    q[1] = R[1, 0] * px + R[1, 1] * py - c[1]
+    # end-effector Jacobian into the first two rows of Jq, via the (2, n) kernels
+    for k in range(n):
+        jx = -(py - mw.o[k, 1])
+        jy = px - mw.o[k, 0]
+        Jq[0, k] = R[0, 0] * jx + R[0, 1] * jy
+        Jq[1, k] = R[1, 0] * jx + R[1, 1] * jy
+    jacobian_dot(p, mw, dtheta, Jd)
+    for k in range(n):
+        dJq[0, k] = R[0, 0] * Jd[0, k] + R[0, 1] * Jd[1, k]
+        dJq[1, k] = R[1, 0] * Jd[0, k] + R[1, 1] * Jd[1, k]
+    if n >= 3:
+        s = 0.0
+        for k in range(n):
+            s += theta[k]
+            Jq[2, k] = 1.0
+            dJq[2, k] = 0.0
+        q[2] = s
+        for r in range(3, n):
+            for k in range(n):
+                Jq[r, k] = 0.0
+                dJq[r, k] = 0.0
+            Jq[r, r - 3] = 1.0
+            q[r] = theta[r - 3]
+    for r in range(n):
+        s = 0.0
+        for k in range(n):
+            s += Jq[r, k] * dtheta[k]
+        dq[r] = s
+
+
+class PaperCoordinates:
+    """Python-level paper coordinates of an arm with walls, for analysis and tests.
+
+    >>> from sim import ArmConfig, Wall
+    >>> pc = PaperCoordinates(ArmConfig.two_link(), [Wall.floor()])
+    >>> q = pc.Q([0.9, -1.6])          # (gap to the floor, x)
+    """
+
+    def __init__(self, arm: ArmConfig | Model, walls=()):
+        self.model = arm if isinstance(arm, Model) else Model(arm)
+        if self.model.params.kind != KIND_ARM:
+            raise ConfigError("paper coordinates are defined for planar arms (ArmConfig).")
+        self.walls = tuple(walls)
+        for i, w in enumerate(self.walls):
+            if not isinstance(w, Wall):
+                raise ConfigError(f"walls[{i}] must be a sim.Wall, got {type(w).__name__}.")
+        self.n = self.model.n
+        self.m = len(self.walls)
+        check_dimensions(self.n, self.m)
+        self.R, self.c = coordinate_frame(self.walls)
+
+    def _eval(self, theta, dtheta=None):
+        th = as_finite_vector(theta, self.n, "theta")
+        dth = np.zeros(self.n) if dtheta is None else as_finite_vector(dtheta, self.n,
+                                                                        "dtheta")
+        from sim.model import kinematics
+        wk = self.model._wk
+        kinematics(self.model.params, th, wk)
+        q, dq = np.zeros(self.n), np.zeros(self.n)
+        Jq, dJq = np.zeros((self.n, self.n)), np.zeros((self.n, self.n))
+        paper_coordinates(self.model.params, wk, th, dth, self.R, self.c, q, dq, Jq, dJq,
+                          np.zeros((2, self.n)))
+        return q, dq, Jq, dJq
+
+    def Q(self, theta) -> np.ndarray:
+        """q = Q(theta): wall gaps first [m], then the complementary coordinates."""
+        return self._eval(theta)[0]
+
+    def dq(self, theta, dtheta) -> np.ndarray:
+        return self._eval(theta, dtheta)[1]
+
+    def jacobian(self, theta) -> np.ndarray:
+        """Jq(theta) = dQ/dtheta, shape (n, n)."""
+        return self._eval(theta)[2]
+
+    def jacobian_dot(self, theta, dtheta) -> np.ndarray:
+        return self._eval(theta, dtheta)[3]
+
+    def T(self, theta) -> np.ndarray:
+        """T(q) = Jq^{-T}: joint torques U give the generalised force T(q) U in q [MB08, (10)]."""
+        return np.linalg.inv(self.jacobian(theta)).T
+
+    def M_q(self, theta) -> np.ndarray:
+        Ji = np.linalg.inv(self.jacobian(theta))
+        return Ji.T @ self.model.M(theta) @ Ji
+
+    def C_q(self, theta, dtheta) -> np.ndarray:
+        _, _, Jq, dJq = self._eval(theta, dtheta)
+        Ji = np.linalg.inv(Jq)
+        M = self.model.M(theta)
+        return Ji.T @ (self.model.C(theta, dtheta) - M @ Ji @ dJq) @ Ji
+
+    def G_q(self, theta) -> np.ndarray:
+        return self.T(theta) @ self.model.G(theta)
+
+    def inverse(self, q, *, elbow: int = -1, theta_guess=None, tol: float = 1e-12,
+                max_iter: int = 50) -> np.ndarray:
+        """theta with Q(theta) = q (Newton iterations from an analytic two-link guess).
+
+        ``elbow = -1`` selects the theta_2 < 0 branch of the paper's examples.
+        """
+        q = as_finite_vector(q, self.n, "q")
+        pos = np.linalg.solve(self.R, q[:2] + self.c)
+        th = np.asarray(theta_guess, float) if theta_guess is not None else \
+            self._initial_guess(pos, q, elbow)
+        for _ in range(max_iter):
+            r = self.Q(th) - q
+            if np.max(np.abs(r)) < tol:
+                return th
+            th = th - np.linalg.solve(self.jacobian(th), r)
+        raise ConfigError(
+            f"no joint configuration reaches q = {q.tolist()} (end effector at "
+            f"{pos.tolist()}): Newton iterations did not converge. The target is outside "
+            f"the workspace or needs an impossible posture."
+        )
+
+    def _initial_guess(self, pos, q, elbow):
+        lengths = self.model.config.lengths
+        n = self.n
+        if n == 2:
+            l1, l2 = lengths
+            target = pos
+        else:
+            phi = q[2]
+            head = np.array(q[3:]) if n > 3 else np.zeros(0)
+            # position of the base of the last three links
+            ox, oy = 0.0, 0.0
+            acc = 0.0
+            for k in range(n - 3):
+                acc += head[k]
+                ox += lengths[k] * math.cos(acc)
+                oy += lengths[k] * math.sin(acc)
+            wrist = pos - lengths[-1] * np.array([math.cos(phi), math.sin(phi)])
+            target = wrist - np.array([ox, oy])
+            l1, l2 = lengths[-3], lengths[-2]
+        d2 = float(target @ target)
+        cos2 = (d2 - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+        if abs(cos2) > 1.0:
+            raise ConfigError(
+                f"the target end-effector position {pos.tolist()} is out of reach "
+                f"(needs cos(theta) = {cos2:.3f}, outside [-1, 1]): an impossible posture."
+            )
+        t2 = elbow * math.acos(cos2)
+        t1 = math.atan2(target[1], target[0]) - math.atan2(l2 * math.sin(t2),
+                                                             l1 + l2 * math.cos(t2))
+        if n == 2:
+            return np.array([t1, t2])
+        head = list(q[3:])
+        t1 -= float(np.sum(head))
+        t3 = q[2] - float(np.sum(head)) - t1 - t2
+        return np.array(head + [t1, t2, t3])

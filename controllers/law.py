@@ -1,0 +1,607 @@
+"""The switching control law of [MB08, (10)-(26)], compiled, in the simulator's loop.
+
+One call of :func:`control_law` computes, at the current state and time, the desired
+trajectories of the phase in force (q_d for the Lyapunov function, q_d* for the input),
+the Slotine–Li law U_nc, the transition law U_t, the desired contact force lambda_d and
+the constrained law U_c, all in paper coordinates q and mapped to joint torques, and the
+Lyapunov function V (13). :func:`detect_events` then reads the step's report and the
+reference, and :func:`apply_events` moves the phase machine and records the statistics.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+from numba import njit
+
+from controllers.coordinates import paper_coordinates
+from controllers.phases import (
+    EV_APPROACH,
+    EV_DETACH,
+    EV_IMPACT,
+    EV_SETTLED,
+    EV_TAKEOFF_DONE,
+    next_phase,
+)
+from controllers.reference import next_time_after, reference_q
+from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
+from sim.model import (
+    coriolis_times,
+    coriolis_vector,
+    gravity_vector,
+    kinematics,
+    mass_matrix,
+    mass_matrix_derivative,
+)
+
+#: Scalar design constants (see :class:`controllers.config.ControllerConfig`).
+CtrlParams = namedtuple("CtrlParams", [
+    "gamma1", "gamma2", "k_f", "phi", "psi", "delta", "descent", "depth_min", "depth_max",
+    "depth_law", "alpha", "beta", "c1", "c2", "epsilon", "takeoff_margin", "settle_time",
+    "blend_time",
+])
+
+#: Work arrays of the law (n DOF, m walls); see :func:`make_ctrl_work`.
+CtrlWork = namedtuple("CtrlWork", [
+    "q", "dq", "Jq", "dJq", "Jd", "LU", "piv", "qd", "dqd", "ddqd", "qs", "dqs", "ddqs",
+    "qnc", "dqnc", "ddqnc", "qt", "s", "sfb", "dqr", "ddqr", "vr", "ar", "tmp", "tmp2",
+    "Cvr", "Cv", "unc", "q_frozen", "coef", "lam", "lam_d", "lam_design", "b", "A0",
+    "MinvH", "a_takeoff",
+])
+
+
+def make_ctrl_work(n: int, m: int) -> CtrlWork:
+    mm = max(m, 1)
+    z = np.zeros
+    return CtrlWork(
+        z(n), z(n), z((n, n)), z((n, n)), z((2, n)), z((n, n)), z(n, np.int64), z(n), z(n),
+        z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n),
+        z(n), z(n), z(n), z(n), z(n), z(n), z((n, 4)), z(mm), z(mm), z(mm), z(mm),
+        z((mm, mm)), z((n, mm)), z(mm),
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# desired trajectories
+# ----------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _quintic_blend(x):
+    """sigma(x) = 10x^3 - 15x^4 + 6x^5 and its derivatives (C² rest-to-rest ramp)."""
+    if x <= 0.0:
+        return 0.0, 0.0, 0.0
+    if x >= 1.0:
+        return 1.0, 0.0, 0.0
+    x2 = x * x
+    return (x2 * x * (10.0 - 15.0 * x + 6.0 * x2), 30.0 * x2 * (1.0 - x) * (1.0 - x),
+            60.0 * x * (1.0 - x) * (1.0 - 2.0 * x))
+
+
+@njit(cache=True, inline="always")
+def base_reference(rp, R, c, n, t, active, t_blend, blend_time, q_frozen, q, dq, ddq):
+    """The reference tracked outside transitions: q^nc projected on the active walls
+    ([MB08, §4, item (ii)]), with the tangential coordinates blended (C²) from their frozen
+    transition values ``q_frozen`` into the projection over ``blend_time`` after t_blend."""
+    reference_q(rp, R, c, n, t, q, dq, ddq)
+    sg, dsg, ddsg = _quintic_blend((t - t_blend) / blend_time)
+    dsg /= blend_time
+    ddsg /= blend_time * blend_time
+    m = rp.t_exit.shape[0]
+    for i in range(n):
+        if i < m and (active >> i) & 1:
+            q[i] = 0.0
+            dq[i] = 0.0
+            ddq[i] = 0.0
+        elif sg < 1.0:
+            diff = q[i] - q_frozen[i]
+            ddq[i] = ddsg * diff + 2.0 * dsg * dq[i] + sg * ddq[i]
+            dq[i] = dsg * diff + sg * dq[i]
+            q[i] = q_frozen[i] + sg * diff
+
+
+@njit(cache=True, inline="always")
+def approach_trajectory(rp, R, c, n, t, st, cp, cw):
+    """q_d* (= q_d) on [tau0, t0): the deceleration of §4.2 over delta, then the cubic (14)-
+    (15) of the approached coordinates down to -depth, the other coordinates frozen (16)."""
+    u = t - st.tau0
+    delta = cp.delta
+    m = rp.t_exit.shape[0]
+    if u < delta:
+        # q_d*(t) = r(tau0 + sig(u)), sig(u) = u (u - delta)^2 / delta^2
+        sig = u * (u - delta) * (u - delta) / (delta * delta)
+        dsig = (u - delta) * (3.0 * u - delta) / (delta * delta)
+        ddsig = (6.0 * u - 4.0 * delta) / (delta * delta)
+        base_reference(rp, R, c, n, st.tau0 + sig, st.active, st.t_blend, cp.blend_time,
+                       cw.q_frozen, cw.qs, cw.dqs, cw.ddqs)
+        for i in range(n):
+            cw.ddqs[i] = cw.ddqs[i] * dsig * dsig + cw.dqs[i] * ddsig
+            cw.dqs[i] = cw.dqs[i] * dsig
+        return
+    tp = (u - delta) / cp.descent
+    for i in range(n):
+        if i < m and (st.target >> i) & 1:
+            a0 = cw.q_frozen[i]
+            A = a0 + st.depth
+            if tp < 1.0:
+                cw.qs[i] = 2.0 * A * tp * tp * tp - 3.0 * A * tp * tp + a0
+                cw.dqs[i] = (6.0 * A * tp * tp - 6.0 * A * tp) / cp.descent
+                cw.ddqs[i] = (12.0 * A * tp - 6.0 * A) / (cp.descent * cp.descent)
+            else:
+                cw.qs[i] = -st.depth
+                cw.dqs[i] = 0.0
+                cw.ddqs[i] = 0.0
+        elif i < m and (st.active >> i) & 1:
+            cw.qs[i] = 0.0
+            cw.dqs[i] = 0.0
+            cw.ddqs[i] = 0.0
+        else:
+            cw.qs[i] = cw.q_frozen[i]
+            cw.dqs[i] = 0.0
+            cw.ddqs[i] = 0.0
+
+
+@njit(cache=True, inline="always")
+def desired(rp, R, c, n, t, st, cp, cw):
+    """q_d (Lyapunov function) and q_d* (input) of the phase in force, with derivatives."""
+    ph = st.phase
+    m = rp.t_exit.shape[0]
+    if ph == 0 or ph == 3:  # FREE / CONSTRAINED: the (projected) reference
+        base_reference(rp, R, c, n, t, st.active, st.t_blend, cp.blend_time, cw.q_frozen,
+                       cw.qd, cw.dqd, cw.ddqd)
+        for i in range(n):
+            cw.qs[i] = cw.qd[i]
+            cw.dqs[i] = cw.dqd[i]
+            cw.ddqs[i] = cw.ddqd[i]
+    elif ph == 1:  # APPROACH: q_d = q_d*
+        approach_trajectory(rp, R, c, n, t, st, cp, cw)
+        for i in range(n):
+            cw.qd[i] = cw.qs[i]
+            cw.dqd[i] = cw.dqs[i]
+            cw.ddqd[i] = cw.ddqs[i]
+    elif ph == 2:  # IMPACTS: (q_d)_p = 0, q_d* = -depth on the approached walls
+        for i in range(n):
+            cw.dqd[i] = 0.0
+            cw.ddqd[i] = 0.0
+            cw.dqs[i] = 0.0
+            cw.ddqs[i] = 0.0
+            if i < m and ((st.target | st.active) >> i) & 1:
+                cw.qd[i] = 0.0
+                cw.qs[i] = -st.depth if (st.target >> i) & 1 else 0.0
+            else:
+                cw.qd[i] = cw.q_frozen[i]
+                cw.qs[i] = cw.q_frozen[i]
+    else:  # TAKEOFF: q_r* of (26) on the released walls, projection elsewhere
+        base_reference(rp, R, c, n, t, st.active & ~st.release, st.t_blend, cp.blend_time,
+                       cw.q_frozen, cw.qd, cw.dqd, cw.ddqd)
+        x = (t - st.t_d) / cp.epsilon
+        eps = cp.epsilon
+        for i in range(min(n, m)):
+            if (st.release >> i) & 1:
+                a = cw.a_takeoff[i]
+                k3 = cw.coef[i, 1]
+                k4 = cw.coef[i, 2]
+                k5 = cw.coef[i, 3]
+                cw.qd[i] = 0.5 * a * eps * eps * x * x + k3 * x ** 3 + k4 * x ** 4 + k5 * x ** 5
+                cw.dqd[i] = (a * eps * eps * x + 3.0 * k3 * x * x + 4.0 * k4 * x ** 3
+                             + 5.0 * k5 * x ** 4) / eps
+                cw.ddqd[i] = (a * eps * eps + 6.0 * k3 * x + 12.0 * k4 * x * x
+                              + 20.0 * k5 * x ** 3) / (eps * eps)
+        for i in range(n):
+            cw.qs[i] = cw.qd[i]
+            cw.dqs[i] = cw.dqd[i]
+            cw.ddqs[i] = cw.ddqd[i]
+
+
+@njit(cache=True, inline="always")
+def takeoff_coefficients(rp, R, c, n, t_d, cp, cw):
+    """Quintic q_r*(t_d + x eps) = a eps² x²/2 + k3 x³ + k4 x⁴ + k5 x⁵ of (26): zero value and
+    velocity at t_d, acceleration ``a`` (cw.a_takeoff), and q^nc's value, velocity and
+    acceleration at t_d + eps (so that q_d is C² where it rejoins the reference)."""
+    eps = cp.epsilon
+    reference_q(rp, R, c, n, t_d + eps, cw.tmp, cw.tmp2, cw.Cvr)
+    m = rp.t_exit.shape[0]
+    for i in range(min(n, m)):
+        a = cw.a_takeoff[i]
+        P = cw.tmp[i] - 0.5 * a * eps * eps
+        Vn = eps * cw.tmp2[i] - a * eps * eps
+        An = eps * eps * cw.Cvr[i] - a * eps * eps
+        cw.coef[i, 0] = a
+        cw.coef[i, 1] = 10.0 * P - 4.0 * Vn + 0.5 * An
+        cw.coef[i, 2] = -15.0 * P + 7.0 * Vn - An
+        cw.coef[i, 3] = 6.0 * P - 3.0 * Vn + 0.5 * An
+
+
+# ----------------------------------------------------------------------------------------
+# the law
+# ----------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def control_law(p, rp, R, c, cp, t, theta, dtheta, st, cw, mw, M, L, G, u):
+    """Joint torques ``u`` of the phase in force at (t, theta, dtheta); returns (V, V1).
+
+    ``cw.lam`` must hold the measured contact forces (previous impulse / h).
+    """
+    n = p.n
+    m = rp.t_exit.shape[0]
+    g1 = cp.gamma1
+    g2 = cp.gamma2
+    kinematics(p, theta, mw)
+    mass_matrix(p, mw, M)
+    cholesky(M, L, n)
+    mass_matrix_derivative(p, mw)
+    gravity_vector(p, mw, G)
+    paper_coordinates(p, mw, theta, dtheta, R, c, cw.q, cw.dq, cw.Jq, cw.dJq, cw.Jd)
+    lu_factor(cw.Jq, cw.LU, cw.piv, n)
+    desired(rp, R, c, n, t, st, cp, cw)
+    ph = st.phase
+    for i in range(n):
+        cw.qt[i] = cw.q[i] - cw.qd[i]
+        cw.s[i] = cw.dq[i] - cw.dqd[i] + g2 * cw.qt[i]
+        if ph == 2:  # U_t after t0 feeds back s-bar, built on q_d* [MB08, (12)]
+            cw.sfb[i] = cw.dq[i] - cw.dqs[i] + g2 * (cw.q[i] - cw.qs[i])
+        else:
+            cw.sfb[i] = cw.s[i]
+        cw.dqr[i] = cw.dqd[i] - g2 * cw.qt[i]
+        cw.ddqr[i] = cw.ddqd[i] - g2 * (cw.dq[i] - cw.dqd[i])
+    # v_r = Jq^{-1} dq_r, a_r = Jq^{-1} (ddq_r - dJq v_r)
+    lu_solve(cw.LU, cw.piv, cw.dqr, cw.vr, n)
+    for i in range(n):
+        s = cw.ddqr[i]
+        for k in range(n):
+            s -= cw.dJq[i, k] * cw.vr[k]
+        cw.tmp[i] = s
+    lu_solve(cw.LU, cw.piv, cw.tmp, cw.ar, n)
+    coriolis_times(p, mw, dtheta, cw.vr, cw.Cvr)
+    # U_nc = M a_r + C v_r + G - gamma1 Jq^T s  [MB08, (12)] (joint-space image)
+    for i in range(n):
+        s = cw.Cvr[i] + G[i]
+        for k in range(n):
+            s += M[i, k] * cw.ar[k] - g1 * cw.Jq[k, i] * cw.sfb[k]
+        cw.unc[i] = s
+        u[i] = s
+    # V = 1/2 s' M_q s + gamma1 gamma2 q~' q~  [MB08, (13)], M_q = Jq^{-T} M Jq^{-1}
+    lu_solve(cw.LU, cw.piv, cw.s, cw.tmp, n)
+    V1 = 0.0
+    qq = 0.0
+    for i in range(n):
+        for k in range(n):
+            V1 += 0.5 * cw.tmp[i] * M[i, k] * cw.tmp[k]
+        qq += cw.qt[i] * cw.qt[i]
+    V = V1 + g1 * g2 * qq
+    # force control on the walls the arm is constrained on
+    force = st.active
+    if ph == 4:
+        force = st.active & ~st.release
+    for i in range(m):
+        cw.lam_d[i] = 0.0
+        cw.lam_design[i] = 0.0
+    if force != 0 or (ph == 3 and st.release != 0):
+        _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph)
+    return V, V1
+
+
+@njit(cache=True, inline="always")
+def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
+    """lambda_d of (19)/(22) (beta) or (23) with C1 (t_d - t) (Prop. 4), and
+    U_c = U_nc - P_d + K_f (P_q - P_d) [MB08, (12)] on the walls in ``force``."""
+    n = p.n
+    m = rp.t_exit.shape[0]
+    kf = cp.k_f
+    # b = D_p ddq without contact force: Jq M^{-1}(u_nc - C dtheta - G) + dJq dtheta
+    coriolis_vector(p, mw, dtheta, cw.Cv)
+    for i in range(n):
+        cw.tmp[i] = cw.unc[i] - cw.Cv[i] - G[i]
+    cholesky_solve(L, cw.tmp, cw.tmp2, n)
+    for i in range(m):
+        s = 0.0
+        for k in range(n):
+            s += cw.Jq[i, k] * cw.tmp2[k] + cw.dJq[i, k] * dtheta[k]
+        cw.b[i] = s
+    # Delassus in q: A0_ij = H_i' M^{-1} H_j with H_i = Jq[i, :]
+    for j in range(m):
+        for k in range(n):
+            cw.tmp[k] = cw.Jq[j, k]
+        cholesky_solve(L, cw.tmp, cw.tmp2, n)
+        for k in range(n):
+            cw.MinvH[k, j] = cw.tmp2[k]
+    for i in range(m):
+        for j in range(m):
+            s = 0.0
+            for k in range(n):
+                s += cw.Jq[i, k] * cw.MinvH[k, j]
+            cw.A0[i, j] = s
+    rel = st.release if ph == 3 else 0
+    keep = force & ~rel
+    # A = (1 + K_f) A0; lambda_d on the walls in `force`
+    if rel == 0:
+        # (22): lambda_d = beta + A^{-1} b on the active set (beta -> C2 during a take-off)
+        level = cp.c2 if ph == 4 else cp.beta
+        _solve_on(cw, force, m, 1.0 + kf)
+        for i in range(m):
+            if (force >> i) & 1:
+                cw.lam_d[i] += level
+                cw.lam_design[i] = level
+    else:
+        ramp = cp.c1 * (st.t_d - t)
+        if ramp < 0.0:
+            ramp = 0.0
+        if keep == 0:
+            # (23) with p - r = 0: lambda_d,r = A1^{-1} b_r + C1 (t_d - t)
+            _solve_on(cw, rel, m, 1.0 + kf)
+            for i in range(m):
+                if (rel >> i) & 1:
+                    cw.lam_d[i] += ramp
+                    cw.lam_design[i] = ramp
+        else:
+            # (23), one wall released (r) and one kept (k), A = (1+K_f) A0:
+            # lambda_r = (A1 - A2^2/A3)^{-1} (b_r - A2/A3 b_k) + C1 (t_d - t)
+            # lambda_k = C2 + A3^{-1} (b_k - A2 lambda_r)
+            ir = 0 if (rel & 1) else 1
+            ik = 1 - ir
+            A1 = (1.0 + kf) * cw.A0[ir, ir]
+            A2 = (1.0 + kf) * cw.A0[ir, ik]
+            A3 = (1.0 + kf) * cw.A0[ik, ik]
+            lr = (cw.b[ir] - A2 / A3 * cw.b[ik]) / (A1 - A2 * A2 / A3) + ramp
+            lk = cp.c2 + (cw.b[ik] - A2 * lr) / A3
+            cw.lam_d[ir] = lr
+            cw.lam_d[ik] = lk
+            cw.lam_design[ir] = ramp
+            cw.lam_design[ik] = cp.c2
+        # take-off acceleration of Prop. 4: a > max(0, -A1 lambda_d,r(t_d-))
+        for i in range(m):
+            if (rel >> i) & 1:
+                a = -(1.0 + kf) * cw.A0[i, i] * cw.lam_d[i]
+                cw.a_takeoff[i] = (a if a > 0.0 else 0.0) + cp.takeoff_margin
+    # U_c = U_nc + sum_i H_i (-lambda_d,i + K_f (lambda_i - lambda_d,i))
+    for i in range(m):
+        if (force >> i) & 1:
+            f = -cw.lam_d[i] + kf * (cw.lam[i] - cw.lam_d[i])
+            for k in range(n):
+                u[k] += cw.Jq[i, k] * f
+
+
+@njit(cache=True, inline="always")
+def _solve_on(cw, mask, m, scale):
+    """cw.lam_d[mask] = (scale * A0[mask, mask])^{-1} b[mask] (m <= 2), zero elsewhere."""
+    if m == 1 or mask == 1 or mask == 2:
+        for i in range(m):
+            cw.lam_d[i] = 0.0
+            if (mask >> i) & 1:
+                cw.lam_d[i] = cw.b[i] / (scale * cw.A0[i, i])
+        return
+    a = scale * cw.A0[0, 0]
+    bb = scale * cw.A0[0, 1]
+    cc = scale * cw.A0[1, 0]
+    d = scale * cw.A0[1, 1]
+    det = a * d - bb * cc
+    cw.lam_d[0] = (d * cw.b[0] - bb * cw.b[1]) / det
+    cw.lam_d[1] = (-cc * cw.b[0] + a * cw.b[1]) / det
+
+
+# ----------------------------------------------------------------------------------------
+# events and the phase machine
+# ----------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def detect_events(rp, R, c, n, t, st, cp, cw, rep):
+    """Event flags at time ``t`` (end of the step whose report is ``rep``).
+
+    Also returns the mask of walls ready for a transition (17)."""
+    m = rp.t_exit.shape[0]
+    ev = 0
+    ready = 0
+    ph = st.phase
+    if ph == 0 or ph == 3:
+        # (17): walls not active whose reference gap is <= psi and decreasing, and that the
+        # circle does cross
+        reference_q(rp, R, c, n, t, cw.qnc, cw.dqnc, cw.ddqnc)
+        nrm = 0.0
+        for i in range(m):
+            if (st.active >> i) & 1:
+                continue
+            if not np.isfinite(rp.t_exit[i]):
+                continue
+            g = cw.qnc[i]
+            if g <= cp.psi and cw.dqnc[i] < 0.0:
+                ready |= 1 << i
+                nrm += g * g
+        if ready != 0 and np.sqrt(nrm) <= cp.psi:
+            ev |= EV_APPROACH
+        else:
+            ready = 0
+    if ph == 1:
+        for i in range(m):
+            if (st.target >> i) & 1 and rep.impact[i] != 0:
+                ev |= EV_IMPACT
+    if ph == 2:
+        allc = True
+        for i in range(m):
+            if (st.target >> i) & 1 and rep.contact[i] == 0:
+                allc = False
+        if allc and np.isfinite(st.t_contact) and t - st.t_contact >= cp.settle_time - 1e-12:
+            ev |= EV_SETTLED
+    if ph == 3 and st.release != 0 and t >= st.t_d - 1e-12:
+        ev |= EV_DETACH
+    if ph == 4 and t >= st.t_d + cp.epsilon - 1e-12:
+        ev |= EV_TAKEOFF_DONE
+    return ev, ready
+
+
+@njit(cache=True, inline="always")
+def plan_release(rp, t, st):
+    """On entering a constrained phase on ``st.active``: the walls to release next and t_d.
+
+    t_d is the next instant at which q^nc re-enters the admissible side of an active wall
+    ([MB08, §4, (iii)]), unless the reference first leaves through a wall not yet active (then
+    the constrained phase ends with a new transition and nothing is released)."""
+    m = rp.t_exit.shape[0]
+    td = np.inf
+    for i in range(m):
+        if (st.active >> i) & 1:
+            te = next_time_after(rp.t_entry[i], rp.period, t)
+            if np.isfinite(te) and te < td:
+                td = te
+    nxt = np.inf
+    for i in range(m):
+        if not (st.active >> i) & 1:
+            tx = next_time_after(rp.t_exit[i], rp.period, t)
+            if np.isfinite(tx) and tx < nxt:
+                nxt = tx
+    release = 0
+    if np.isfinite(td) and td <= nxt:
+        for i in range(m):
+            if (st.active >> i) & 1:
+                te = next_time_after(rp.t_entry[i], rp.period, t)
+                if np.isfinite(te) and abs(te - td) < 1e-9:
+                    release |= 1 << i
+    return release, td
+
+
+@njit(cache=True, inline="always")
+def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
+    """Move the phase machine after a step and record the statistics of Prop. 1/Thm. 1.
+
+    ``V``, ``V1`` are the values of the step just taken (at its start)."""
+    m = rp.t_exit.shape[0]
+    ph = st.phase
+    row = st.row
+    # statistics that accumulate every step
+    if row >= 0:
+        for i in range(m):
+            pen = -rep.gap[i]
+            if pen > stats[row].max_penetration:
+                stats[row].max_penetration = pen
+        if ph == 2 or ph == 1:
+            if st.rebound_open != 0:
+                for i in range(m):
+                    if (st.target >> i) & 1 and rep.gap[i] > stats[row].H:
+                        stats[row].H = rep.gap[i]
+        if ph == 3:
+            for i in range(m):
+                if (st.active >> i) & 1:
+                    stats[row].force_err_sum += abs(cw.lam[i] - cw.lam_design[i])
+                    stats[row].force_ref_sum += abs(cw.lam_design[i])
+            stats[row].force_n += 1
+        if stats[row].detached != 0 and (ph == 4 or ph == 0 or ph == 3):
+            for i in range(m):
+                if rep.impact[i] != 0 and (stats[row].detached >> i) & 1:
+                    stats[row].impacts_after_td += 1
+    if ph == 2:
+        # impacts and the persistent contact of the approached walls
+        for i in range(m):
+            if (st.target >> i) & 1 and rep.impact[i] != 0:
+                stats[row].n_impacts += 1
+                st.rebound_open = 0
+                st.jump_pending = 1
+        allc = True
+        for i in range(m):
+            if (st.target >> i) & 1 and rep.contact[i] == 0:
+                allc = False
+        if allc:
+            if not np.isfinite(st.t_contact):
+                st.t_contact = t
+                stats[row].V_t_f = V
+        else:
+            st.t_contact = np.nan
+    new = next_phase(ph, ev, (st.active & ~st.release) != 0)
+    if new == ph:
+        return
+    if new == 1:  # a transition starts: tau0
+        if ph == 0:
+            st.cycle += 1
+        st.row = st.n_rows
+        st.n_rows += 1
+        row = st.row
+        st.target = ready
+        st.tau0 = t
+        st.tau1 = t + cp.delta + cp.descent
+        st.t0 = np.nan
+        st.t_f = np.nan
+        st.t_contact = np.nan
+        st.depth = np.nan  # set from V(tau0) by the first APPROACH step
+        st.release = 0
+        # frozen values of (16): the reference at tau0
+        base_reference(rp, R, c, n, t, st.active, st.t_blend, cp.blend_time, cw.q_frozen,
+                       cw.tmp, cw.tmp2, cw.Cvr)
+        for i in range(n):
+            cw.q_frozen[i] = cw.tmp[i]
+        st.t_blend = -np.inf
+        if row < stats.shape[0]:
+            stats[row].cycle = st.cycle
+            stats[row].walls = ready
+            stats[row].tau0 = t
+            stats[row].tau1 = st.tau1
+            stats[row].n_impacts = 0
+    elif new == 2:  # first impact t0
+        st.t0 = t
+        stats[row].t0 = t
+        stats[row].n_impacts = 1
+        stats[row].V_t0_minus = V
+        st.jump_pending = 1
+        st.first_jump = 1
+        st.rebound_open = 1
+        st.t_contact = t if _all_contact(st.target, rep, m) else np.nan
+        if np.isfinite(st.t_contact):
+            stats[row].V_t_f = V
+    elif new == 3 and ph == 2:  # accumulation over: t_f
+        st.t_f = st.t_contact
+        stats[row].t_f = st.t_contact
+        st.active |= st.target
+        st.target = 0
+        st.t_blend = t
+        st.release, st.t_d = plan_release(rp, t, st)
+    elif new == 4:  # detachment t_d
+        stats[row].t_d = st.t_d
+        stats[row].detached |= st.release
+        takeoff_coefficients(rp, R, c, n, st.t_d, cp, cw)
+    elif new == 3 and ph == 4:  # take-off over, some walls stay active
+        st.active &= ~st.release
+        st.release = 0
+        st.release, st.t_d = plan_release(rp, t, st)
+        st.t_blend = -np.inf
+    elif new == 0:  # back to free motion
+        st.active &= ~st.release
+        st.release = 0
+        st.t_blend = -np.inf
+    st.phase = new
+
+
+@njit(cache=True, inline="always")
+def _all_contact(mask, rep, m):
+    for i in range(m):
+        if (mask >> i) & 1 and rep.contact[i] == 0:
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def account_jump(st, stats, V):
+    """sigma_V of the impact step just taken: V(t_l+) - V(t_l-) [MB08, (34)-(37)]."""
+    if st.jump_pending == 0:
+        return
+    row = st.row
+    sig = V - st.V_prev
+    if st.first_jump != 0:
+        stats[row].sigma_V_first = sig
+        st.first_jump = 0
+    else:
+        stats[row].sigma_V_rest += sig
+        if sig > stats[row].sigma_V_rest_max:
+            stats[row].sigma_V_rest_max = sig
+    st.jump_pending = 0
+
+
+@njit(cache=True, inline="always")
+def set_depth(st, stats, cp, V, V1):
+    """The depth of (14) from V(tau0), clamped to [depth_min, depth_max]."""
+    if cp.depth_law == 0:
+        d = cp.phi * V ** (1.0 / 3.0)
+    else:
+        d = cp.alpha * np.sqrt(V1)
+    if d < cp.depth_min:
+        d = cp.depth_min
+    if d > cp.depth_max:
+        d = cp.depth_max
+    st.depth = d
+    st.V_tau0 = V
+    st.V1_tau0 = V1
+    stats[st.row].V_tau0 = V
+    stats[st.row].depth = d

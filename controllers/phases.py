@@ -1,0 +1,164 @@
+"""The phase machine of the switching controller [MB08, (8), (10)].
+
+A cycle k of the task is ``Ω_2k^{J_k} ∪ I_k^{J_k} ∪ Ω_2k+1^{J'_k}`` (8): free motion, a
+transition with impacts, constrained motion, and a take-off at the end. With several walls
+a cycle may contain several transitions (floor, then floor and wall) and several take-offs
+(floor first, then the wall).
+
+:class:`Phase` names the law in force; :func:`next_phase` is the pure transition function
+of the machine, driven by the events of one step; :class:`SwitchingState` is the named
+memory of the controller (instants, sets of walls, design values), kept in a numpy record so
+that the compiled loop and Python read the same fields.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+from numba import njit
+
+
+class Phase(IntEnum):
+    """The law in force [MB08, (10)-(12)]."""
+
+    FREE = 0          #: Ω_2k: no wall active; U_nc tracks q^nc.
+    APPROACH = 1      #: I_k on [tau0, t0): q_d = q_d* of (14)-(16); U_t = U_nc.
+    IMPACTS = 2       #: I_k on [t0, t_f]: (q_d)_p = 0; U_t with s-bar (12).
+    CONSTRAINED = 3   #: Ω_2k+1 on [t_f, t_d]: U_c with the desired force (19)/(23).
+    TAKEOFF = 4       #: [t_d, t_d + eps]: q_r* of (26), Prop. 4.
+
+
+# Events of one step (bit flags), computed by the closed loop from the state and the step.
+EV_APPROACH = 1        #: (17) holds for walls not yet active: a transition starts (tau0).
+EV_IMPACT = 2          #: an approached wall received its first impulse (t0).
+EV_SETTLED = 4         #: the accumulation of impacts is over (t_f).
+EV_DETACH = 8          #: t reached the planned detachment instant t_d.
+EV_TAKEOFF_DONE = 16   #: t reached t_d + eps.
+
+EVENT_NAMES = {EV_APPROACH: "approach", EV_IMPACT: "impact", EV_SETTLED: "settled",
+               EV_DETACH: "detach", EV_TAKEOFF_DONE: "takeoff_done"}
+
+
+@njit(cache=True)
+def next_phase(phase, events, walls_remain):
+    """The phase after a step with ``events`` (bit flags ``EV_*``).
+
+    ``walls_remain``: after a take-off, whether some walls stay active (then the machine
+    returns to CONSTRAINED on them, else to FREE). At most one transition per step;
+    detachment takes precedence over a new approach in a constrained phase.
+    """
+    if phase == 0:  # FREE
+        if events & EV_APPROACH:
+            return 1
+        return 0
+    if phase == 1:  # APPROACH
+        if events & EV_IMPACT:
+            return 2
+        return 1
+    if phase == 2:  # IMPACTS
+        if events & EV_SETTLED:
+            return 3
+        return 2
+    if phase == 3:  # CONSTRAINED
+        if events & EV_DETACH:
+            return 4
+        if events & EV_APPROACH:
+            return 1
+        return 3
+    if phase == 4:  # TAKEOFF
+        if events & EV_TAKEOFF_DONE:
+            return 3 if walls_remain else 0
+        return 4
+    return phase
+
+
+#: Record layout of the controller memory (one record) used by the compiled loop.
+STATE_DTYPE = np.dtype([
+    ("phase", np.int64),        # Phase
+    ("cycle", np.int64),        # index k of the current cycle (-1 before the first)
+    ("row", np.int64),          # index of the current transition in the statistics table
+    ("active", np.int64),       # bit mask J of the walls on which the arm is constrained
+    ("target", np.int64),       # bit mask of the walls approached in the current I_k
+    ("release", np.int64),      # bit mask r of the walls to release at t_d
+    ("tau0", np.float64), ("tau1", np.float64), ("t0", np.float64), ("t_f", np.float64),
+    ("t_d", np.float64),
+    ("t_contact", np.float64),  # start of the current uninterrupted contact of the targets
+    ("V_tau0", np.float64), ("V1_tau0", np.float64), ("depth", np.float64),
+    ("t_blend", np.float64),    # start of the tangential blend of the constrained phase
+    ("V_prev", np.float64),     # V at the previous step (jumps sigma_V)
+    ("jump_pending", np.int64),  # 1: the step just taken was an impact step of I_k
+    ("first_jump", np.int64),   # 1: that impact step was t0
+    ("rebound_open", np.int64),  # 1: between t0 and the second impact (height H)
+    ("n_rows", np.int64),
+])
+
+#: Per-transition statistics (Prop. 1 / Theorem 1 quantities), one row per I_k.
+STATS_DTYPE = np.dtype([
+    ("cycle", np.int64), ("walls", np.int64),
+    ("tau0", np.float64), ("tau1", np.float64), ("t0", np.float64), ("t_f", np.float64),
+    ("t_d", np.float64),
+    ("n_impacts", np.int64), ("V_tau0", np.float64), ("V_t0_minus", np.float64),
+    ("sigma_V_first", np.float64), ("sigma_V_rest", np.float64),
+    ("sigma_V_rest_max", np.float64), ("V_t_f", np.float64), ("H", np.float64),
+    ("max_penetration", np.float64), ("depth", np.float64),
+    ("force_err_sum", np.float64), ("force_ref_sum", np.float64), ("force_n", np.int64),
+    ("impacts_after_td", np.int64), ("detached", np.int64),
+])
+
+
+def new_state() -> np.ndarray:
+    """A fresh controller memory (1-element record array)."""
+    st = np.zeros(1, dtype=STATE_DTYPE)
+    for f in ("tau0", "tau1", "t0", "t_f", "t_d", "t_contact", "V_tau0", "V1_tau0", "depth",
+              "V_prev"):
+        st[f] = np.nan
+    st["t_blend"] = -np.inf
+    st["cycle"] = -1
+    st["row"] = -1
+    return st
+
+
+def new_stats(max_rows: int) -> np.ndarray:
+    s = np.zeros(max_rows, dtype=STATS_DTYPE)
+    for f in STATS_DTYPE.names:
+        if STATS_DTYPE[f] == np.float64:
+            s[f] = np.nan
+    s["force_err_sum"] = 0.0
+    s["force_ref_sum"] = 0.0
+    s["sigma_V_rest"] = 0.0
+    s["sigma_V_rest_max"] = -np.inf
+    s["max_penetration"] = 0.0
+    s["H"] = 0.0
+    return s
+
+
+def mask_to_walls(mask: int, m: int) -> tuple[int, ...]:
+    return tuple(i for i in range(m) if (int(mask) >> i) & 1)
+
+
+@dataclass(frozen=True)
+class SwitchingState:
+    """A readable snapshot of the controller memory (see :data:`STATE_DTYPE`)."""
+
+    phase: Phase
+    cycle: int
+    active: tuple[int, ...]
+    target: tuple[int, ...]
+    release: tuple[int, ...]
+    tau0: float
+    tau1: float
+    t0: float
+    t_f: float
+    t_d: float
+    V_tau0: float
+    depth: float
+
+    @classmethod
+    def from_record(cls, rec: np.ndarray, m: int) -> "SwitchingState":
+        r = rec[0]
+        return cls(Phase(int(r["phase"])), int(r["cycle"]), mask_to_walls(r["active"], m),
+                   mask_to_walls(r["target"], m), mask_to_walls(r["release"], m),
+                   float(r["tau0"]), float(r["tau1"]), float(r["t0"]), float(r["t_f"]),
+                   float(r["t_d"]), float(r["V_tau0"]), float(r["depth"]))
