@@ -56,6 +56,7 @@ def _loop(params, walls, theta, dtheta, scal, ws, rep, rp, R, c, cp, st_arr, sta
         t = scal[3]
         for i in range(m):
             cw.lam[i] = rep.P[i] / h
+            cw.lam_ok[i] = 1 if (rep.contact[i] != 0 and rep.impact[i] == 0) else 0
         V, V1 = control_law(params, rp, R, c, cp, t, theta, dtheta, st, cw, cmw, cM, cL, cG,
                             u)
         account_jump(st, stats, V)
@@ -240,6 +241,18 @@ class ClosedLoopResult:
     trace: Trace
     final_state: object
     wall_names: tuple[str, ...] = field(default=())
+
+    def task_xy(self, which: str = "q") -> np.ndarray:
+        """End-effector path (K, 2) [m] of the trace: ``"q"`` real, ``"qd"`` desired q_d,
+        ``"qs"`` the input's q_d*, ``"ref"`` the unconstrained circle X^nc(t)."""
+        ctl = self.controller
+        if which == "ref":
+            return np.array([ctl.reference.point(t) for t in self.trace.t]).reshape(-1, 2)
+        try:
+            q = {"q": self.trace.q, "qd": self.trace.qd, "qs": self.trace.qs}[which]
+        except KeyError:
+            raise ValueError(f"which must be 'q', 'qd', 'qs' or 'ref', got {which!r}.") from None
+        return np.linalg.solve(ctl.R, (q[:, :2] + ctl.c).T).T
 
     def cycle_table(self) -> list[dict]:
         """One dict per cycle with the quantities of Prop. 1 / Theorem 1 (first transition of

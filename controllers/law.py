@@ -47,7 +47,7 @@ CtrlWork = namedtuple("CtrlWork", [
     "q", "dq", "Jq", "dJq", "Jd", "LU", "piv", "qd", "dqd", "ddqd", "qs", "dqs", "ddqs",
     "qnc", "dqnc", "ddqnc", "qt", "s", "sfb", "dqr", "ddqr", "vr", "ar", "tmp", "tmp2",
     "Cvr", "Cv", "unc", "q_frozen", "coef", "lam", "lam_d", "lam_design", "b", "A0",
-    "MinvH", "a_takeoff",
+    "MinvH", "a_takeoff", "lam_ok",
 ])
 
 
@@ -58,7 +58,7 @@ def make_ctrl_work(n: int, m: int) -> CtrlWork:
         z(n), z(n), z((n, n)), z((n, n)), z((2, n)), z((n, n)), z(n, np.int64), z(n), z(n),
         z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n),
         z(n), z(n), z(n), z(n), z(n), z(n), z((n, 4)), z(mm), z(mm), z(mm), z(mm),
-        z((mm, mm)), z((n, mm)), z(mm),
+        z((mm, mm)), z((n, mm)), z(mm), z(mm, np.int64),
     )
 
 
@@ -218,7 +218,8 @@ def takeoff_coefficients(rp, R, c, n, t_d, cp, cw):
 def control_law(p, rp, R, c, cp, t, theta, dtheta, st, cw, mw, M, L, G, u):
     """Joint torques ``u`` of the phase in force at (t, theta, dtheta); returns (V, V1).
 
-    ``cw.lam`` must hold the measured contact forces (previous impulse / h).
+    ``cw.lam`` must hold the measured contact forces (previous impulse / h) and
+    ``cw.lam_ok`` whether each is a persistent-contact force (no impact in that step).
     """
     n = p.n
     m = rp.t_exit.shape[0]
@@ -351,10 +352,19 @@ def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
             if (rel >> i) & 1:
                 a = -(1.0 + kf) * cw.A0[i, i] * cw.lam_d[i]
                 cw.a_takeoff[i] = (a if a > 0.0 else 0.0) + cp.takeoff_margin
-    # U_c = U_nc + sum_i H_i (-lambda_d,i + K_f (lambda_i - lambda_d,i))
+    # U_c = U_nc + sum_i H_i (-lambda_d,i + K_f (lambda_i - lambda_d,i)). During a
+    # transition (new walls being approached) the measured P/h of the walls already active
+    # is dominated by the impulses of the impacts, not a contact force: there the desired
+    # force is applied feed-forward only (our choice; the paper's U_t^J leaves it open).
+    # The measured force is fed back only where it is a force: the wall carried an impulse
+    # in the previous step without an impact there (an impact's P/h is a Dirac's trace, and
+    # feeding it back would kick the arm off the wall and re-excite the bouncing).
+    fb = kf if (ph == 3 or ph == 4) else 0.0
     for i in range(m):
         if (force >> i) & 1:
-            f = -cw.lam_d[i] + kf * (cw.lam[i] - cw.lam_d[i])
+            f = -cw.lam_d[i]
+            if cw.lam_ok[i] != 0:
+                f += fb * (cw.lam[i] - cw.lam_d[i])
             for k in range(n):
                 u[k] += cw.Jq[i, k] * f
 
@@ -412,10 +422,7 @@ def detect_events(rp, R, c, n, t, st, cp, cw, rep):
             if (st.target >> i) & 1 and rep.impact[i] != 0:
                 ev |= EV_IMPACT
     if ph == 2:
-        allc = True
-        for i in range(m):
-            if (st.target >> i) & 1 and rep.contact[i] == 0:
-                allc = False
+        allc = _all_contact(st.target | st.active, rep, m)
         if allc and np.isfinite(st.t_contact) and t - st.t_contact >= cp.settle_time - 1e-12:
             ev |= EV_SETTLED
     if ph == 3 and st.release != 0 and t >= st.t_d - 1e-12:
@@ -426,17 +433,29 @@ def detect_events(rp, R, c, n, t, st, cp, cw, rep):
 
 
 @njit(cache=True, inline="always")
-def plan_release(rp, t, st):
+def _entry_after(rp, qnc, i, t):
+    """Next re-entry instant of q^nc w.r.t. wall i at or after t; ``t`` itself if q^nc is
+    already back inside (the transition outlasted the re-entry)."""
+    if qnc[i] >= 0.0:
+        return t
+    return next_time_after(rp.t_entry[i], rp.period, t)
+
+
+@njit(cache=True, inline="always")
+def plan_release(rp, R, c, n, t, st, cw):
     """On entering a constrained phase on ``st.active``: the walls to release next and t_d.
 
     t_d is the next instant at which q^nc re-enters the admissible side of an active wall
     ([MB08, §4, (iii)]), unless the reference first leaves through a wall not yet active (then
-    the constrained phase ends with a new transition and nothing is released)."""
+    the constrained phase ends with a new transition and nothing is released). If q^nc is
+    already back inside w.r.t. an active wall (a transition that outlasted the re-entry),
+    that wall is released at once: t_d = t."""
     m = rp.t_exit.shape[0]
+    reference_q(rp, R, c, n, t, cw.qnc, cw.dqnc, cw.ddqnc)
     td = np.inf
     for i in range(m):
         if (st.active >> i) & 1:
-            te = next_time_after(rp.t_entry[i], rp.period, t)
+            te = _entry_after(rp, cw.qnc, i, t)
             if np.isfinite(te) and te < td:
                 td = te
     nxt = np.inf
@@ -449,7 +468,7 @@ def plan_release(rp, t, st):
     if np.isfinite(td) and td <= nxt:
         for i in range(m):
             if (st.active >> i) & 1:
-                te = next_time_after(rp.t_entry[i], rp.period, t)
+                te = _entry_after(rp, cw.qnc, i, t)
                 if np.isfinite(te) and abs(te - td) < 1e-9:
                     release |= 1 << i
     return release, td
@@ -491,11 +510,7 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
                 stats[row].n_impacts += 1
                 st.rebound_open = 0
                 st.jump_pending = 1
-        allc = True
-        for i in range(m):
-            if (st.target >> i) & 1 and rep.contact[i] == 0:
-                allc = False
-        if allc:
+        if _all_contact(st.target | st.active, rep, m):
             if not np.isfinite(st.t_contact):
                 st.t_contact = t
                 stats[row].V_t_f = V
@@ -538,7 +553,7 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
         st.jump_pending = 1
         st.first_jump = 1
         st.rebound_open = 1
-        st.t_contact = t if _all_contact(st.target, rep, m) else np.nan
+        st.t_contact = t if _all_contact(st.target | st.active, rep, m) else np.nan
         if np.isfinite(st.t_contact):
             stats[row].V_t_f = V
     elif new == 3 and ph == 2:  # accumulation over: t_f
@@ -547,7 +562,7 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
         st.active |= st.target
         st.target = 0
         st.t_blend = t
-        st.release, st.t_d = plan_release(rp, t, st)
+        st.release, st.t_d = plan_release(rp, R, c, n, t, st, cw)
     elif new == 4:  # detachment t_d
         stats[row].t_d = st.t_d
         stats[row].detached |= st.release
@@ -555,7 +570,7 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
     elif new == 3 and ph == 4:  # take-off over, some walls stay active
         st.active &= ~st.release
         st.release = 0
-        st.release, st.t_d = plan_release(rp, t, st)
+        st.release, st.t_d = plan_release(rp, R, c, n, t, st, cw)
         st.t_blend = -np.inf
     elif new == 0:  # back to free motion
         st.active &= ~st.release

@@ -6,13 +6,19 @@ Acary & Brogliato 2008, ch. 9):
 1. *Smooth forces* at the start of the step ``t_k``:
    ``f_k = u_k - C(theta_k, v_k) v_k - G(theta_k)``.
 2. *Free velocity*: ``v_free = v_k + h M(theta_k)^{-1} f_k``.
-3. *Index set*: walls whose predicted gap ``g_i + (h/2) gdot_i`` is ``<= 0``.
+3. *Index set*: walls whose predicted gap ``g_i + (h/2) gdot_i`` is ``<= 0`` (or below
+   :data:`CONTACT_HOLD_GAP` for a wall already in contact).
 4. *Newton impact law on the index set* (an LCP of size ``p``, the number of active walls):
    ``0 <= ydot_i^{k+1} + e_i ydot_i^k ⟂ P_i >= 0`` with ``ydot = H^T v``, ``H = grad F``
    and ``v^{k+1} = v_free + M^{-1} H P``; so ``w = A z + b`` with ``A = H^T M^{-1} H`` (the
-   Delassus matrix) and ``b = H^T v_free + e H^T v_k``. In a persistent contact
-   ``ydot^k ≈ 0`` and the same law carries a sustained force (``P / h``) without
-   micro-bounces; an accumulation of impacts ends at a finite step.
+   Delassus matrix) and ``b = H^T v_free + e H^T v_k``. Restitution acts on impacts, i.e.
+   on walls that carried no impulse in the previous step; a wall in persistent contact
+   (impulse in the previous step too) obeys the plastic law ``ydot^{k+1} >= -k g_k / h``
+   (``k`` = :data:`CONTACT_GAP_RATE`, which removes the position drift of the scheme). There
+   ``ydot^k`` is not exactly zero but O(h) (the gap Jacobian moves with the arm), and
+   reflecting it with ``e`` would make a sliding contact chatter; with the plastic law a
+   contact carries a sustained force (``P / h``) without micro-bounces, and an
+   accumulation of impacts ends at a finite step.
 
    Relation to Moreau's rule (4) and the energy loss (5): with the *pre-impact velocity*
    ``v^- = v_free + M^{-1} H mu``, ``mu = A^{-1} H^T (v_k - v_free)`` (the free velocity
@@ -79,6 +85,18 @@ STEP_STATUS_TEXT = {
 }
 
 LEMKE_MAX_ITER = 1000
+
+#: A wall in persistent contact stays in the index set while its predicted gap is below
+#: this [m]: the O(h^2) drift of the position update of a sliding contact would otherwise
+#: drop it for a step now and then, and each return would count as a (spurious) impact.
+#: The LCP still lets the contact open (P = 0 with a separating velocity).
+CONTACT_HOLD_GAP = 1e-8
+
+#: In a persistent contact the velocity-level law alone lets the gap drift by O(h^2) a
+#: step (the gap is nonlinear in theta); the plastic law is written ``ydot^{k+1} >= -k g_k /
+#: h`` with k = CONTACT_GAP_RATE, which closes a positive drift and pushes a penetration out
+#: over ~1/k steps (a Baumgarte-type correction at velocity level; it cannot pull, P >= 0).
+CONTACT_GAP_RATE = 0.5
 
 
 def make_step_work(n: int, m: int) -> StepWork:
@@ -164,7 +182,8 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         P[i] = 0.0
         impact[i] = 0
         ydot_pre[i] = 0.0
-        if g + 0.5 * h * gd <= 0.0:
+        gp = g + 0.5 * h * gd
+        if gp <= 0.0 or (contact[i] != 0 and gp <= CONTACT_HOLD_GAP):
             active[i] = 1
             idx[n_act] = i
             n_act += 1
@@ -189,7 +208,13 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
                 yfree += H[k, i] * v_free[k]
                 yk += H[k, i] * dtheta[k]
             ydot_pre[i] = yk
-            b[a] = yfree + e[i] * yk
+            if contact[i] == 0:
+                # an impact: Newton's law with restitution
+                b[a] = yfree + e[i] * yk
+            else:
+                # a persistent contact: plastic, with the gap drift of the velocity-level
+                # scheme removed at the rate CONTACT_GAP_RATE (never pulls: P >= 0)
+                b[a] = yfree + CONTACT_GAP_RATE * gap[i] / h
             for c in range(n_act):
                 s = 0.0
                 for k in range(n):

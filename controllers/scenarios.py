@@ -1,0 +1,120 @@
+"""Named scenarios: an arm, walls, a circular target, gains and a time step.
+
+* ``floor`` — [MB08, §8]: the two-link arm, the floor y >= 0, the circle centred at
+  (0.65, 0) with radius 0.1 m and period 10 s (upper half free, lower half on the floor),
+  e = 0.7, gamma1 = 8, gamma2 = 7, phi = 100, psi = 0.01, h = 1e-4, gravity on, from
+  theta(0) = (0.9, -1.6) (the authors' initial state).
+* ``corner`` — the two-link arm, the floor and a side wall x <= 0.7 (the authors' second
+  example's walls), and a circle that leaves the domain across the floor, then across the
+  wall: free → floor → floor and wall (the corner) → wall alone → free, every cycle.
+* ``corner3`` — the same walls and circle for a three-link arm holding the end-effector
+  orientation phi = -pi/4 (the third paper coordinate).
+
+Design constants not printed in the paper (delta, descent = tau1 - tau0 - delta, beta, C1,
+C2, K_f, epsilon, depth bounds, settle time, blend time) are our choices, listed in
+:class:`controllers.config.ControllerConfig`; they are the same in all three scenarios.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass, replace
+
+from controllers.config import CircleReference, ControllerConfig
+from sim.config import ArmConfig, SimConfig, Wall
+from sim.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete closed-loop task.
+
+    ``theta0``: initial joint angles [rad]; ``None`` starts at rest at X^nc(0) + ``offset``.
+    """
+
+    name: str
+    description: str
+    arm: ArmConfig
+    walls: tuple[Wall, ...]
+    reference: CircleReference
+    controller: ControllerConfig
+    sim: SimConfig
+    theta0: tuple[float, ...] | None = None
+    offset: tuple[float, float] = (0.0, 0.0)
+    cycles: int = 20
+
+    @property
+    def duration(self) -> float:
+        return self.cycles * self.reference.period
+
+    def with_h(self, h: float) -> "Scenario":
+        return replace(self, sim=replace(self.sim, h=h))
+
+
+_GAINS = ControllerConfig(gamma1=8.0, gamma2=7.0, phi=100.0, psi=0.01)
+
+SCENARIOS: dict[str, Scenario] = {
+    "floor": Scenario(
+        name="floor",
+        description="[MB08 §8] two-link arm, floor y >= 0, circle (0.65, 0) r = 0.1 m, T = 10 s",
+        arm=ArmConfig.two_link(),
+        walls=(Wall.floor(e=0.7),),
+        reference=CircleReference(center=(0.65, 0.0), radius=0.1, period=10.0),
+        controller=_GAINS,
+        sim=SimConfig(h=1e-4),
+        theta0=(0.9, -1.6),
+    ),
+    "corner": Scenario(
+        name="corner",
+        description="two-link arm, floor y >= 0 and wall x <= 0.7, circle (0.66, 0.04) "
+                    "r = 0.15 m, T = 10 s: floor, corner, wall, free",
+        arm=ArmConfig.two_link(),
+        walls=(Wall.floor(e=0.7), Wall.x_max(0.7, e=0.7, name="wall")),
+        reference=CircleReference(center=(0.66, 0.04), radius=0.15, period=10.0,
+                                  start_angle=math.pi / 2),
+        controller=_GAINS,
+        sim=SimConfig(h=1e-4),
+        offset=(-0.02, 0.03),
+    ),
+    "corner3": Scenario(
+        name="corner3",
+        description="three-link arm, floor y >= 0 and wall x <= 0.7, circle (0.66, 0.04) "
+                    "r = 0.15 m, orientation phi = -pi/4, T = 10 s",
+        arm=ArmConfig.three_link(),
+        walls=(Wall.floor(e=0.7), Wall.x_max(0.7, e=0.7, name="wall")),
+        reference=CircleReference(center=(0.66, 0.04), radius=0.15, period=10.0,
+                                  start_angle=math.pi / 2, extra=(-math.pi / 4,)),
+        controller=_GAINS,
+        sim=SimConfig(h=1e-4),
+        offset=(-0.02, 0.03),
+    ),
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    """The preset called ``name`` (suggests the closest name on a typo)."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        close = difflib.get_close_matches(str(name), SCENARIOS, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(f"unknown scenario {name!r}; choose one of "
+                          f"{sorted(SCENARIOS)}.{hint}") from None
+
+
+def run_scenario(scenario: Scenario | str, *, cycles: int | None = None,
+                 h: float | None = None, log_every: int | None = None):
+    """Build the controller of ``scenario`` and run it for ``cycles`` periods."""
+    from controllers.closed_loop import TrackingController, run_closed_loop
+
+    sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    if h is not None:
+        sc = sc.with_h(h)
+    if cycles is not None:
+        if int(cycles) < 1:
+            raise ConfigError(f"cycles must be >= 1, got {cycles}.")
+        sc = replace(sc, cycles=int(cycles))
+    ctl = TrackingController(sc.arm, sc.walls, sc.reference, sc.controller)
+    theta0 = sc.theta0 if sc.theta0 is not None else ctl.initial_state_on_reference(sc.offset)
+    return run_closed_loop(ctl, sc.sim, theta0, duration=sc.duration, log_every=log_every)
