@@ -122,7 +122,7 @@ class ControllerConfig:
     psi: float = 0.01
     delta: float = 0.05
     descent: float = 0.3
-    depth_min: float = 2e-3
+    depth_min: float = 0.03
     depth_max: float = 0.05
     depth_law: str = "V13"
     alpha: float = 100.0

@@ -13,8 +13,9 @@ Acary & Brogliato 2008, ch. 9):
    and ``v^{k+1} = v_free + M^{-1} H P``; so ``w = A z + b`` with ``A = H^T M^{-1} H`` (the
    Delassus matrix) and ``b = H^T v_free + e H^T v_k``. Restitution acts on impacts, i.e.
    on walls that carried no impulse in the previous step; a wall in persistent contact
-   (impulse in the previous step too) obeys the plastic law ``ydot^{k+1} >= -k g_k / h``
-   (``k`` = :data:`CONTACT_GAP_RATE`, which removes the position drift of the scheme). There
+   (impulse in the previous step too) obeys the plastic law ``ydot^{k+1} >= -k max(g_k, 0)
+   / h`` (``k`` = :data:`CONTACT_GAP_RATE`, which removes the position drift of the scheme).
+   There
    ``ydot^k`` is not exactly zero but O(h) (the gap Jacobian moves with the arm), and
    reflecting it with ``e`` would make a sliding contact chatter; with the plastic law a
    contact carries a sustained force (``P / h``) without micro-bounces, and an
@@ -94,9 +95,17 @@ CONTACT_HOLD_GAP = 1e-8
 
 #: In a persistent contact the velocity-level law alone lets the gap drift by O(h^2) a
 #: step (the gap is nonlinear in theta); the plastic law is written ``ydot^{k+1} >= -k g_k /
-#: h`` with k = CONTACT_GAP_RATE, which closes a positive drift and pushes a penetration out
-#: over ~1/k steps (a Baumgarte-type correction at velocity level; it cannot pull, P >= 0).
+#: h`` (g_k > 0 only) with k = CONTACT_GAP_RATE, which closes a positive drift over ~1/k
+#: steps (it cannot pull: P >= 0). A penetration (O(h |v|) after an impact) is left as it
+#: is: pushing it out would leave a separating velocity and restart the bouncing.
 CONTACT_GAP_RATE = 0.5
+
+#: An impact whose approach speed ``-ydot_k`` is below this multiple of the normal speed
+#: that the smooth forces add in one step, ``|ydot_free - ydot_k|``, is plastic. Without it,
+#: impacts detected from the predicted gap (slightly before contact) feed a hovering limit
+#: cycle of apex ~ g h^2 / (2 (1 - e^2)^2), visible at h = 1e-3: the accumulation of impacts
+#: would never end. The threshold is O(h) and vanishes as h -> 0.
+RESTITUTION_THRESHOLD = 2.0
 
 
 def make_step_work(n: int, m: int) -> StepWork:
@@ -209,12 +218,17 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
                 yk += H[k, i] * dtheta[k]
             ydot_pre[i] = yk
             if contact[i] == 0:
-                # an impact: Newton's law with restitution
-                b[a] = yfree + e[i] * yk
+                # an impact: Newton's law with restitution, unless the approach is below the
+                # scheme's resolution (see RESTITUTION_THRESHOLD)
+                if -yk > RESTITUTION_THRESHOLD * abs(yfree - yk):
+                    b[a] = yfree + e[i] * yk
+                else:
+                    b[a] = yfree
             else:
                 # a persistent contact: plastic, with the gap drift of the velocity-level
                 # scheme removed at the rate CONTACT_GAP_RATE (never pulls: P >= 0)
-                b[a] = yfree + CONTACT_GAP_RATE * gap[i] / h
+                gi = gap[i] if gap[i] > 0.0 else 0.0
+                b[a] = yfree + CONTACT_GAP_RATE * gi / h
             for c in range(n_act):
                 s = 0.0
                 for k in range(n):

@@ -82,12 +82,18 @@ class Trajectory:
 # compiled entry points (packed buffers; see sim.layout)
 # ----------------------------------------------------------------------------------------
 @njit(cache=True, _nrt=False)
-def _step_packed(fb, ib, u):
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+def _step_one(params, walls, theta, dtheta, scal, ws, rep, u):
     status = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
     if status == STEP_OK:
         scal[3] += scal[1]
     return status
+
+
+@njit(cache=True)
+def _step_packed(fb, ib, u):
+    # unpack() returns arrays, so it must not be compiled in an _nrt=False context
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    return _step_one(params, walls, theta, dtheta, scal, ws, rep, u)
 
 
 @njit(cache=True, inline="always")

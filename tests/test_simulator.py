@@ -266,6 +266,21 @@ def test_point_mass_impact_laws(e):
             assert v_plus[1] == pytest.approx(-ydot_pre[0], rel=1e-12)
 
 
+@pytest.mark.parametrize("h", [1e-3, 1e-4])
+def test_plastic_impact_does_not_rebound(h):
+    """e = 0 [MB08, Remark 1, 2)]: the normal velocity is zero after the impact and the ball
+    then rests on the floor; no later step may give it an upward velocity (the scheme's
+    penetration, O(h |v|), must not be turned into a rebound)."""
+    s = Simulator(PointMassConfig(), [Wall.floor(e=0.0)], SimConfig(h=h))
+    s.reset([0.0, 1.0])
+    tr = s.run(zero_law(2), round(1.0 / h), record_every=1)
+    first = int(np.flatnonzero(tr.impact[:, 0])[0])
+    assert tr.t[first] == pytest.approx(BALL_T1, abs=2 * h)
+    assert tr.impact[first + 1:].sum() == 0
+    assert np.abs(tr.dtheta[first:, 1]).max() <= 1e-9
+    assert np.all(tr.P[first:, 0] > 0)
+
+
 def test_two_link_floor_impact_laws():
     """The arm falling on the floor under gravity with zero torque, released with a
     downward end-effector velocity: every impact obeys Newton's law and (5)."""
