@@ -1,0 +1,51 @@
+"""Repository meta-tests: the README's commands and examples stay true."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+
+
+def _bash_blocks(text: str) -> list[str]:
+    return [b.strip() for b in re.findall(r"```bash\n(.*?)```", text, flags=re.S)]
+
+
+def _python_blocks(text: str) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
+
+
+def test_readme_gives_exactly_two_commands():
+    blocks = _bash_blocks(README)
+    assert len(blocks) == 2, f"README must give a new user exactly two commands, got {blocks}"
+    assert "controllers.evaluate" in blocks[0]
+    assert "pytest" in blocks[1]
+
+
+def test_ci_runs_the_readme_test_command():
+    test_cmd = _bash_blocks(README)[1]
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert test_cmd in [line.strip() for line in ci], (
+        f".ci/run must run the README's test command verbatim: {test_cmd!r}")
+
+
+def test_readme_simulator_example_runs():
+    code = _python_blocks(README)[0]
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102 - our own README
+    sim = namespace["sim"]
+    assert sim.t > 0.0 and all(abs(x) < 1e3 for x in sim.theta)
+
+
+def test_layering_sim_and_controllers_import_no_gym_or_torch():
+    for pkg in ("sim", "controllers"):
+        for f in (ROOT / pkg).glob("*.py"):
+            text = f.read_text()
+            for banned in ("import gymnasium", "import torch", "stable_baselines3",
+                           "from envs", "from agents", "import envs", "import agents"):
+                assert banned not in text, f"{f.name} must not import {banned!r}"
+        if pkg == "sim":
+            for f in (ROOT / pkg).glob("*.py"):
+                assert "from controllers" not in f.read_text(), f"sim/{f.name} imports up"
