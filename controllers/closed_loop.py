@@ -337,7 +337,8 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
             f"{STEP_STATUS_TEXT.get(int(status), status)}.", t=t_fail, step=int(done))
     n_rows = int(st["n_rows"][0])
     rows = min(n_rows, stats.shape[0])
-    n_tr = min(int(done) // log_every + 1, K) if log_every > 0 else 0
+    # samples are taken at the steps k = 0, every, 2 every, ... < done
+    n_tr = min((int(done) + log_every - 1) // log_every, K) if log_every > 0 else 0
     trace = Trace(*(a[:n_tr] for a in tr))
     names = tuple(w.name or f"wall{i}" for i, w in enumerate(ctl.walls))
     return ClosedLoopResult(ctl, sim_config, sim.t, int(done), wall, stats[:rows].copy(),

@@ -47,7 +47,7 @@ CtrlWork = namedtuple("CtrlWork", [
     "q", "dq", "Jq", "dJq", "Jd", "LU", "piv", "qd", "dqd", "ddqd", "qs", "dqs", "ddqs",
     "qnc", "dqnc", "ddqnc", "qt", "s", "sfb", "dqr", "ddqr", "vr", "ar", "tmp", "tmp2",
     "Cvr", "Cv", "unc", "q_frozen", "coef", "lam", "lam_d", "lam_design", "b", "A0",
-    "MinvH", "a_takeoff", "lam_ok",
+    "MinvH", "a_takeoff", "lam_ok", "wall_row",
 ])
 
 
@@ -58,7 +58,7 @@ def make_ctrl_work(n: int, m: int) -> CtrlWork:
         z(n), z(n), z((n, n)), z((n, n)), z((2, n)), z((n, n)), z(n, np.int64), z(n), z(n),
         z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n),
         z(n), z(n), z(n), z(n), z(n), z(n), z((n, 4)), z(mm), z(mm), z(mm), z(mm),
-        z((mm, mm)), z((n, mm)), z(mm), z(mm, np.int64),
+        z((mm, mm)), z((n, mm)), z(mm), z(mm, np.int64), np.full(mm, -1, np.int64),
     )
 
 
@@ -499,10 +499,13 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
                     stats[row].force_err_sum += abs(cw.lam[i] - cw.lam_design[i])
                     stats[row].force_ref_sum += abs(cw.lam_design[i])
             stats[row].force_n += 1
-        if stats[row].detached != 0 and (ph == 4 or ph == 0 or ph == 3):
-            for i in range(m):
-                if rep.impact[i] != 0 and (stats[row].detached >> i) & 1:
-                    stats[row].impacts_after_td += 1
+    # impacts on a wall after its designed detachment, credited to the transition that
+    # had activated it
+    for i in range(m):
+        wr = cw.wall_row[i]
+        if rep.impact[i] != 0 and wr >= 0 and (stats[wr].detached >> i) & 1 \
+                and not (st.active >> i) & 1 and not (st.target >> i) & 1:
+            stats[wr].impacts_after_td += 1
     if ph == 2:
         # impacts and the persistent contact of the approached walls
         for i in range(m):
@@ -559,13 +562,18 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
     elif new == 3 and ph == 2:  # accumulation over: t_f
         st.t_f = st.t_contact
         stats[row].t_f = st.t_contact
+        for i in range(m):
+            if (st.target >> i) & 1:
+                cw.wall_row[i] = row
         st.active |= st.target
         st.target = 0
         st.t_blend = t
         st.release, st.t_d = plan_release(rp, R, c, n, t, st, cw)
-    elif new == 4:  # detachment t_d
-        stats[row].t_d = st.t_d
-        stats[row].detached |= st.release
+    elif new == 4:  # detachment t_d, recorded in the row of the transition of each wall
+        for i in range(m):
+            if (st.release >> i) & 1 and cw.wall_row[i] >= 0:
+                stats[cw.wall_row[i]].t_d = st.t_d
+                stats[cw.wall_row[i]].detached |= 1 << i
         takeoff_coefficients(rp, R, c, n, st.t_d, cp, cw)
     elif new == 3 and ph == 4:  # take-off over, some walls stay active
         st.active &= ~st.release

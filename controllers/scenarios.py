@@ -46,7 +46,9 @@ class Scenario:
 
     @property
     def duration(self) -> float:
-        return self.cycles * self.reference.period
+        """``cycles`` periods, plus the last take-off (epsilon) and 0.1 s, so that the last
+        cycle's detachment is observed too [s]."""
+        return self.cycles * self.reference.period + self.controller.epsilon + 0.1
 
     def with_h(self, h: float) -> "Scenario":
         return replace(self, sim=replace(self.sim, h=h))
