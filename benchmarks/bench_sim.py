@@ -19,8 +19,7 @@
   step (reset, step): twice with the repository's numba cache (the second run is warm),
   then with ``NUMBA_CACHE_DIR`` set to a fresh temporary directory (cold: everything is
   compiled); ``cold_compile_s`` is cold minus warm. A failing child is reported with its
-  error instead of a time. ``cold_run_first`` repeats the cold run compiling
-  ``Simulator.run`` before the first step.
+  error instead of a time.
 
 Run from the repository root::
 
@@ -195,23 +194,21 @@ _STARTUP_CHILD = """
 import sys, time, json
 t_spawn = float(sys.argv[1])
 import numpy as np
-from sim import ArmConfig, PDLaw, SimConfig, Simulator, Wall
+from sim import ArmConfig, SimConfig, Simulator, Wall
 t_import = time.time()
 s = Simulator(ArmConfig.two_link(), [Wall.floor(e=0.7)], SimConfig(h=1e-4))
 s.reset([0.9, -1.6])
-if sys.argv[2] == "run_first":
-    s.run(PDLaw(theta_ref=(0.9, -1.6)), 1)
 s.step(np.zeros(2))
 t_step = time.time()
 print(json.dumps({"import_s": t_import - t_spawn, "first_step_s": t_step - t_spawn}))
 """
 
 
-def _startup_child(env, mode: str = "step") -> dict:
-    """One fresh ``python -c`` process: reset, [run one compiled step,] step. Returns its
-    timings, or ``{"error": ...}`` if it failed."""
+def _startup_child(env) -> dict:
+    """One fresh ``python -c`` process: import, build, reset, one step. Returns its timings
+    (seconds since the launch), or ``{"error": ...}`` if it failed."""
     t0 = time.time()
-    res = subprocess.run([sys.executable, "-c", _STARTUP_CHILD, repr(t0), mode], cwd=ROOT,
+    res = subprocess.run([sys.executable, "-c", _STARTUP_CHILD, repr(t0)], cwd=ROOT,
                          env=env, capture_output=True, text=True, check=False)
     if res.returncode != 0:
         last = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
@@ -225,19 +222,14 @@ def bench_startup() -> dict:
 
     ``first`` / ``second``: twice with the repository's numba cache (the second is warm).
     ``cold``: with ``NUMBA_CACHE_DIR`` set to a fresh temporary directory (everything is
-    compiled); ``cold_run_first``: the same, compiling ``Simulator.run`` before the first
-    step. ``compile_s`` = cold - second (``None`` where a run failed).
+    compiled). ``cold_compile_s`` = cold - second (``None`` if a run failed).
     """
     out = {"first": _startup_child(dict(os.environ)),
            "second": _startup_child(dict(os.environ))}
-    for label, mode in (("cold", "step"), ("cold_run_first", "run_first")):
-        with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
-            out[label] = _startup_child(dict(os.environ, NUMBA_CACHE_DIR=cache), mode)
-    warm = out["second"].get("first_step_s")
-    for label in ("cold", "cold_run_first"):
-        cold = out[label].get("first_step_s")
-        out[f"{label}_compile_s"] = (cold - warm) if (cold is not None and warm is not None) \
-            else None
+    with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
+        out["cold"] = _startup_child(dict(os.environ, NUMBA_CACHE_DIR=cache))
+    cold, warm = out["cold"].get("first_step_s"), out["second"].get("first_step_s")
+    out["cold_compile_s"] = None if cold is None or warm is None else cold - warm
     return out
 
 
@@ -278,16 +270,15 @@ def main(argv=None) -> int:
     if result["startup"]:
         print("\nStart-up, fresh `python -c` process to the first completed step:")
         names = {"first": "repo cache, 1st run", "second": "repo cache, 2nd run (warm)",
-                 "cold": "empty NUMBA_CACHE_DIR", "cold_run_first": "empty cache, run() first"}
+                 "cold": "empty NUMBA_CACHE_DIR"}
         for key, label in names.items():
             r = result["startup"][key]
             if "error" in r:
                 print(f"  {label:<28} FAILED after {r['seconds_to_failure']:.2f} s: {r['error']}")
             else:
                 print(f"  {label:<28} {r['first_step_s']:7.2f} s  (import {r['import_s']:.2f} s)")
-        for key in ("cold_compile_s", "cold_run_first_compile_s"):
-            v = result["startup"][key]
-            print(f"  {key:<28} " + ("n/a" if v is None else f"{v:7.2f} s"))
+        v = result["startup"]["cold_compile_s"]
+        print(f"  {'cold compile (cold - warm)':<28} " + ("n/a" if v is None else f"{v:7.2f} s"))
     return 0
 
 

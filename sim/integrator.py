@@ -246,6 +246,18 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
             za = z[a]
             for k in range(n):
                 tmp[k] += MinvH[k, a] * za
+    # positions and velocities; nothing (state, contact state) is written unless the new
+    # state is finite, so a failed step leaves the simulator as it was
+    c0 = h * (1.0 - moreau_theta)
+    c1 = h * moreau_theta
+    for k in range(n):
+        if not (np.isfinite(tmp[k]) and np.isfinite(theta[k] + c0 * dtheta[k]
+                                                       + c1 * tmp[k])):
+            return STEP_NONFINITE
+    for k in range(n):
+        vn = tmp[k]
+        theta[k] += c0 * dtheta[k] + c1 * vn
+        dtheta[k] = vn
     # contact state for the next step, impact flags
     for i in range(m):
         if active[i] == 0:
@@ -260,15 +272,4 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
             contact[i] = 1
         else:
             contact[i] = 0
-    # positions and velocities; nothing is written unless the new state is finite
-    c0 = h * (1.0 - moreau_theta)
-    c1 = h * moreau_theta
-    for k in range(n):
-        if not (np.isfinite(tmp[k]) and np.isfinite(theta[k] + c0 * dtheta[k]
-                                                       + c1 * tmp[k])):
-            return STEP_NONFINITE
-    for k in range(n):
-        vn = tmp[k]
-        theta[k] += c0 * dtheta[k] + c1 * vn
-        dtheta[k] = vn
     return STEP_OK

@@ -402,6 +402,7 @@ class BatchSimulator:
         self._status = np.zeros(self.B, np.int64)
         self._done = np.zeros(self.B, np.int64)
         self._proto = proto
+        self._is_reset = False
 
     def _set_threads(self):
         if self.threads is not None:
@@ -420,9 +421,15 @@ class BatchSimulator:
             self._proto.reset(th[b], dth[b])
             self._FB[b] = self._proto._fb
             self._IB[b] = self._proto._ib
+        self._is_reset = True
+
+    def _check_reset(self):
+        if not self._is_reset:
+            raise RuntimeError("call reset(theta, dtheta) before stepping the batch simulator.")
 
     def step(self, u, n_substeps: int = 1) -> StepReport:
         """Hold torques ``u`` (B, n) for ``n_substeps`` steps in every system."""
+        self._check_reset()
         U = np.ascontiguousarray(u, dtype=np.float64)
         if U.shape != (self.B, self.n):
             raise ShapeError(f"u must have shape ({self.B}, {self.n}), got {U.shape}.")
@@ -435,6 +442,7 @@ class BatchSimulator:
 
     def run(self, law: PDLaw, n_steps: int, theta_ref=None) -> None:
         """Run ``law`` for ``n_steps`` in every system; ``theta_ref`` (B, n) overrides the law's."""
+        self._check_reset()
         kp, kd, ref, gc = law.arrays(self.n)
         REF = np.tile(ref, (self.B, 1)) if theta_ref is None else np.ascontiguousarray(
             theta_ref, dtype=float)

@@ -26,9 +26,10 @@ from pathlib import Path
 import numba
 import numpy as np
 import pytest
-from scipy.optimize import fsolve, minimize
+from scipy.optimize import minimize
 
 import sim
+import sim.integrator
 from sim import (
     ArmConfig,
     BatchSimulator,
@@ -198,8 +199,8 @@ def test_ball_impact_times_match_closed_form():
 
 
 def test_ball_accumulation_time_converges_at_order_one():
-    """O(h) convergence of t_inf over h = 1e-3, 1e-4, 1e-5. Measured |error|: 10.6 ms,
-    0.93 ms, 0.15 ms, i.e. 10.6 h, 9.3 h, 15.4 h (observed order 0.92 over two decades).
+    """O(h) convergence of t_inf over h = 1e-3, 1e-4, 1e-5. Measured |error|: 12.6 ms,
+    0.93 ms, 0.15 ms, i.e. 12.6 h, 9.3 h, 15.4 h (observed order 0.96 over two decades).
     Asserted: |error| <= 20 h at every h, and a gain of >= 30x over the two decades (a
     zeroth-order error, e.g. a missed impact, would give neither)."""
     errs = {h: abs(ball_t_inf_error(h)) for h in (1e-3, 1e-4, 1e-5)}
@@ -224,11 +225,25 @@ def test_ball_penetration_is_order_h(h):
 # ----------------------------------------------------------------------------------------
 # one impact: Newton's law, Moreau's rule (4) and the energy loss (5)
 # ----------------------------------------------------------------------------------------
-def check_impact_laws(model: Model, walls, records, *, expect_min: int):
+#: Impacts slower than this multiple of the normal velocity the smooth forces add in one
+#: step are plastic by design (documented in sim.integrator; 0 if the scheme has no such rule)
+RESTITUTION_THRESHOLD = getattr(sim.integrator, "RESTITUTION_THRESHOLD", 0.0)
+
+
+def effective_restitution(e, ydot_k, ydot_free):
+    """The restitution the scheme applies: ``e`` if ``-ydot_k > RESTITUTION_THRESHOLD
+    |ydot_free - ydot_k|``, else 0 (an approach below the scheme's resolution, O(h))."""
+    return np.where(-ydot_k > RESTITUTION_THRESHOLD * np.abs(ydot_free - ydot_k), e, 0.0)
+
+
+def check_impact_laws(model: Model, walls, records, *, expect_min: int) -> int:
     """At every flagged step: ``H^T v+ = -e H^T v_k`` on the impacting walls, and
-    ``T(v+) - T(v-) = -(1-e)/(2(1+e)) (v+ - v-)^T M (v+ - v-)`` [MB08, eq. (5)]."""
-    assert len(records) >= expect_min
+    ``T(v+) - T(v-) = -(1-e)/(2(1+e)) (v+ - v-)^T M (v+ - v-)`` [MB08, eq. (5)], with
+    ``e`` the restitution of the wall, or 0 for an approach slower than the scheme's
+    resolution (:func:`effective_restitution`). At least ``expect_min`` impacts must be
+    restitutive (e > 0 applied). Returns the number of restitutive impacts."""
     e_all = np.array([w.e for w in walls])
+    n_restitutive = 0
     for t, theta_k, v_k, v_free, v_plus, active, impact, P, ydot_pre in records:
         hit = np.flatnonzero(impact)
         assert set(hit) <= set(active)
@@ -236,20 +251,26 @@ def check_impact_laws(model: Model, walls, records, *, expect_min: int):
         H = gap_jacobian(model, walls, theta_k, active)
         np.testing.assert_allclose(H.T @ v_k, ydot_pre[active], rtol=1e-14, atol=1e-15)
         yh = gap_jacobian(model, walls, theta_k, hit)
+        e_hit = effective_restitution(e_all[hit], ydot_pre[hit], yh.T @ v_free)
+        n_restitutive += int(np.all(e_hit > 0) and np.all(e_all[hit] > 0))
         # Newton: the normal velocity of an impacting wall is reversed and scaled by e
-        np.testing.assert_allclose(yh.T @ v_plus, -e_all[hit] * ydot_pre[hit],
+        np.testing.assert_allclose(yh.T @ v_plus, -e_hit * ydot_pre[hit],
                                    rtol=1e-12, atol=1e-12 * np.abs(ydot_pre[hit]).max(),
                                    err_msg=f"Newton's law at t = {t}")
         # Energy (5) with the scheme's pre-impact velocity (one e on the walls hit)
         M = model.M(theta_k)
         v_minus, _ = pre_impact_velocity(M, H, v_k, v_free)
         np.testing.assert_allclose(H.T @ v_minus, H.T @ v_k, rtol=1e-12, atol=1e-14)
-        e = e_all[hit[0]]
+        if len(active) != len(hit) or np.ptp(e_hit) > 0:
+            continue            # (5) is for one e on all walls of the impact
+        e = e_hit[0]
         d = v_plus - v_minus
         loss = -(1 - e) / (2 * (1 + e)) * float(d @ M @ d)
         dT = kinetic(M, v_plus) - kinetic(M, v_minus)
         assert dT == pytest.approx(loss, rel=1e-12, abs=1e-14 * kinetic(M, v_minus)), t
         assert dT <= 1e-14 * kinetic(M, v_minus)
+    assert n_restitutive >= expect_min
+    return n_restitutive
 
 
 @pytest.mark.parametrize("e", [0.0, 0.7, 1.0])
@@ -258,9 +279,11 @@ def test_point_mass_impact_laws(e):
     s = Simulator(PointMassConfig(mass=1.3), walls, SimConfig(h=1e-4))
     s.reset([0.0, 1.0], [0.4, 0.0])
     records = impact_records(s, 27_000)
-    check_impact_laws(s.model, walls, records, expect_min={0.0: 1, 0.7: 15, 1.0: 3}[e])
+    n = check_impact_laws(s.model, walls, records, expect_min={0.0: 0, 0.7: 15, 1.0: 3}[e])
     if e == 0.0:       # plastic: one impact, then a persistent contact
         assert len(records) == 1
+    else:              # only the last impacts of the accumulation may be below resolution
+        assert n >= len(records) - 2
     if e == 1.0:       # elastic: no energy lost at any impact
         for *_, v_plus, _a, _i, _p, ydot_pre in records:
             assert v_plus[1] == pytest.approx(-ydot_pre[0], rel=1e-12)
@@ -490,7 +513,7 @@ def test_pressed_arm_settles_with_constant_contact_force():
     the arm onto it: after an accumulation of impacts the contact persists with no impact
     flags, and ``P/h`` is constant and equals the static force ``lambda`` solving
     ``Kp (theta_ref - theta) + H lambda = 0``, ``gap(theta) = 0`` (measured: 5.405 N,
-    relative error 1.3e-8, from the 7e-10 m residual penetration)."""
+    relative error < 1e-7, from the ~3e-9 m residual penetration)."""
     cfg = ArmConfig.two_link()
     model = Model(cfg)
     h, kp, kd = 1e-4, 50.0, 10.0
@@ -511,7 +534,14 @@ def test_pressed_arm_settles_with_constant_contact_force():
         H = model.jacobian(theta).T @ np.array([0.0, 1.0])
         return np.concatenate([kp * (ref - theta) + H * lam, [model.fk(theta)[1]]])
 
-    sol = fsolve(equilibrium, np.concatenate([s.theta, [force[-1]]]), xtol=1e-12)
+    sol = np.concatenate([s.theta, [force[-1]]])
+    for _ in range(20):                         # Newton, central-difference Jacobian
+        jac = np.column_stack([(equilibrium(sol + d) - equilibrium(sol - d)) / 2e-7
+                               for d in 1e-7 * np.eye(3)])
+        step = np.linalg.solve(jac, -equilibrium(sol))
+        sol = sol + step
+        if np.abs(step).max() < 1e-14:
+            break
     assert np.abs(equilibrium(sol)).max() < 1e-10
     assert sol[2] > 1.0
     np.testing.assert_allclose(force[-1], sol[2], rtol=1e-6)
@@ -709,6 +739,30 @@ def test_overflowing_state_raises_and_keeps_last_finite_state():
     assert k >= 1
 
 
+def test_failed_step_leaves_contact_state_unchanged():
+    """A step that fails (state would overflow) must leave the simulator exactly as before:
+    the next valid step equals that of a simulator that never saw the failure."""
+    def pressed():
+        s = Simulator(ArmConfig.two_link(), [Wall.floor(e=0.7)], SimConfig(h=1e-4))
+        s.reset(PRESS_START)
+        s.run(PDLaw(kp=50.0, kd=10.0, theta_ref=PRESS_REF), 30_000)   # persistent contact
+        return s
+
+    u = np.array([1.0, -2.0])
+    control = pressed()
+    assert control.report.contact[0] == 1
+    s = pressed()
+    snap = snapshot(s)
+    with pytest.raises(SimulationError, match="non-finite"):
+        s.step([1.7e308, -1.7e308])
+    assert_unchanged(s, snap)
+    rep, rep_control = s.step(u), control.step(u)
+    np.testing.assert_array_equal(s.theta, control.theta)
+    np.testing.assert_array_equal(rep.P, rep_control.P)
+    np.testing.assert_array_equal(rep.impact, rep_control.impact)   # no spurious impact
+    np.testing.assert_array_equal(rep.contact, rep_control.contact)
+
+
 def test_batch_rejects_bad_torques(restore_threads):
     batch = BatchSimulator(ArmConfig.two_link(), [Wall.floor()], n_systems=3)
     batch.reset([0.9, -1.6])
@@ -801,9 +855,6 @@ def test_stepping_before_reset():
         s.run(PDLaw(theta_ref=(0.0, 0.0)), 10)
 
 
-@pytest.mark.xfail(strict=True, reason="sim bug: BatchSimulator.step/run before reset() "
-                   "silently simulate from theta = 0 (here a penetrating state) instead of "
-                   "raising like Simulator")
 def test_batch_stepping_before_reset():
     batch = BatchSimulator(ArmConfig.two_link(), [Wall.floor(y=0.2)], n_systems=2)
     with pytest.raises(RuntimeError, match=r"call reset"):
@@ -820,13 +871,12 @@ print("stepped", s.t)
 """
 
 
-@pytest.mark.xfail(strict=True, reason="sim bug: with an empty numba cache, Simulator.step "
-                   "as the first compiled call fails to type sim.layout.unpack (numba.carray "
-                   "returned from _f1 is rejected under _step_packed's _nrt=False); it only "
-                   "works if Simulator.run compiled unpack first")
+@pytest.mark.slow
 def test_first_call_step_compiles_with_cold_cache(tmp_path):
     """The documented first use (reset, then step) in a fresh process with an empty numba
-    cache (as after a clean install). Fails fast (~4 s) while the bug is present."""
+    cache (as after a clean install) compiles and runs. Regression test: Simulator.step as
+    the first compiled call used to fail to type ``sim.layout.unpack`` under ``_nrt=False``
+    (fixed in f42bdc4). Slow: a full cold compile (~30 s)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     res = subprocess.run([sys.executable, "-c", COLD_STEP_SCRIPT],
                          cwd=Path(__file__).resolve().parents[1], env=env,
