@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections import namedtuple
 from dataclasses import dataclass, field
 
@@ -337,6 +338,13 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
             f"{STEP_STATUS_TEXT.get(int(status), status)}.", t=t_fail, step=int(done))
     n_rows = int(st["n_rows"][0])
     rows = min(n_rows, stats.shape[0])
+    if n_rows > stats.shape[0]:
+        warnings.warn(f"{n_rows} transitions exceeded the statistics table ({stats.shape[0]} "
+                      f"rows): the last row holds the latest transition only.", stacklevel=2)
+    if log_every > 0 and n_steps // log_every + 1 > max_trace:
+        warnings.warn(f"the trace keeps the first {max_trace} samples only (one every "
+                      f"{log_every} steps over {n_steps} steps); raise log_every or "
+                      f"max_trace to record the whole run.", stacklevel=2)
     # samples are taken at the steps k = 0, every, 2 every, ... < done
     n_tr = min((int(done) + log_every - 1) // log_every, K) if log_every > 0 else 0
     trace = Trace(*(a[:n_tr] for a in tr))

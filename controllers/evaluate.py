@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -153,11 +154,19 @@ def claim_out_dir(out: Path, overwrite: bool) -> Path:
         k += 1
 
 
+def _file_mode() -> int:
+    """The permissions of a new file under the current umask (mkstemp would give 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def atomic_write(path: Path, write, mode: str = "wb") -> Path:
     """Call ``write(file)`` on a temporary file next to ``path``, then move it to ``path``."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.chmod(tmp, _file_mode())
         with os.fdopen(fd, mode, **({} if "b" in mode else {"newline": "",
                                                             "encoding": "utf-8"})) as f:
             write(f)
@@ -171,6 +180,30 @@ def atomic_write(path: Path, write, mode: str = "wb") -> Path:
 # ----------------------------------------------------------------------------------------
 # the report
 # ----------------------------------------------------------------------------------------
+def filled(result):
+    """``result`` with its trace cut to the rows the loop filled (strictly increasing t).
+
+    The compiled loop allocates one row more than it samples in a whole run; the spare row
+    stays zero (t = 0) and would draw a line back to the origin.
+    """
+    t = result.trace.t
+    back = np.flatnonzero(np.diff(t) <= 0)
+    n = int(back[0]) + 1 if back.size else t.size
+    if n == t.size:
+        return result
+    return dataclasses.replace(result, trace=type(result.trace)(*(a[:n] for a in result.trace)))
+
+
+def jit_compiled() -> bool | None:
+    """Whether this process compiled the closed loop instead of loading numba's cache
+    (then ``wall_time_s`` is mostly compilation); None if numba does not say."""
+    try:
+        from controllers.closed_loop import _run_packed
+        return sum(_run_packed.stats.cache_misses.values()) > 0
+    except (ImportError, AttributeError):
+        return None
+
+
 def jsonable(x):
     """``x`` with numpy scalars/arrays made Python and NaN/inf made None (JSON null)."""
     if isinstance(x, dict):
@@ -201,6 +234,7 @@ def summary(result, scenario: str) -> dict:
         "steps": steps,
         "wall_time_s": wall,
         "steps_per_s": steps / wall if wall > 0 else None,
+        "jit_compiled": jit_compiled(),
         "cycles": result.cycle_table(),
     })
 
@@ -313,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     except ComplementarityGymError as exc:
         print(f"error: the {args.scenario} run failed: {exc}", file=sys.stderr)
         return 1
+    result = filled(result)
     report = summary(result, args.scenario)
     report["out_dir"] = str(out_dir)
     paths = write_results(result, args.scenario, out_dir, report, args.figures)
@@ -326,7 +361,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nwrote {len(paths)} files to {out_dir}/: {', '.join(p.name for p in paths)}")
     sps = report["steps_per_s"]
     print(f"{report['steps']} steps in {report['wall_time_s']:.3f} s"
-          + (f" ({sps:.3g} steps/s)" if sps else ""))
+          + (f" ({sps:.3g} steps/s)" if sps else "")
+          + (" -- includes numba compilation (cold cache)" if report["jit_compiled"] else ""))
     return 0
 
 

@@ -335,14 +335,17 @@ def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
         else:
             # (23), one wall released (r) and one kept (k), A = (1+K_f) A0:
             # lambda_r = (A1 - A2^2/A3)^{-1} (b_r - A2/A3 b_k) + C1 (t_d - t)
-            # lambda_k = C2 + A3^{-1} (b_k - A2 lambda_r)
+            # lambda_k = C2 + A3^{-1} (b_k - A2 (lambda_r - C1 (t_d - t)))
+            # (23) is derived at t_d, where the released wall carries no force (25). Before
+            # t_d it still carries C1 (t_d - t); removing that part from the coupling term
+            # makes the kept wall carry exactly C2 throughout (the two agree at t_d).
             ir = 0 if (rel & 1) else 1
             ik = 1 - ir
             A1 = (1.0 + kf) * cw.A0[ir, ir]
             A2 = (1.0 + kf) * cw.A0[ir, ik]
             A3 = (1.0 + kf) * cw.A0[ik, ik]
             lr = (cw.b[ir] - A2 / A3 * cw.b[ik]) / (A1 - A2 * A2 / A3) + ramp
-            lk = cp.c2 + (cw.b[ik] - A2 * lr) / A3
+            lk = cp.c2 + (cw.b[ik] - A2 * (lr - ramp)) / A3
             cw.lam_d[ir] = lr
             cw.lam_d[ik] = lk
             cw.lam_design[ir] = ramp
@@ -525,7 +528,9 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
     if new == 1:  # a transition starts: tau0
         if ph == 0:
             st.cycle += 1
-        st.row = st.n_rows
+        # the statistics table is preallocated: past its end the last row is reused (the
+        # Python side warns), so that every stats[row] below stays in bounds
+        st.row = st.n_rows if st.n_rows < stats.shape[0] else stats.shape[0] - 1
         st.n_rows += 1
         row = st.row
         st.target = ready
@@ -542,12 +547,11 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
         for i in range(n):
             cw.q_frozen[i] = cw.tmp[i]
         st.t_blend = -np.inf
-        if row < stats.shape[0]:
-            stats[row].cycle = st.cycle
-            stats[row].walls = ready
-            stats[row].tau0 = t
-            stats[row].tau1 = st.tau1
-            stats[row].n_impacts = 0
+        stats[row].cycle = st.cycle
+        stats[row].walls = ready
+        stats[row].tau0 = t
+        stats[row].tau1 = st.tau1
+        stats[row].n_impacts = 0
     elif new == 2:  # first impact t0
         st.t0 = t
         stats[row].t0 = t

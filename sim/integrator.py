@@ -7,7 +7,7 @@ Acary & Brogliato 2008, ch. 9):
    ``f_k = u_k - C(theta_k, v_k) v_k - G(theta_k)``.
 2. *Free velocity*: ``v_free = v_k + h M(theta_k)^{-1} f_k``.
 3. *Index set*: walls whose predicted gap ``g_i + (h/2) gdot_i`` is ``<= 0`` (or below
-   :data:`CONTACT_HOLD_GAP` for a wall already in contact).
+   ``CONTACT_HOLD_ACC h^2`` for a wall already in contact).
 4. *Newton impact law on the index set* (an LCP of size ``p``, the number of active walls):
    ``0 <= ydot_i^{k+1} + e_i ydot_i^k ⟂ P_i >= 0`` with ``ydot = H^T v``, ``H = grad F``
    and ``v^{k+1} = v_free + M^{-1} H P``; so ``w = A z + b`` with ``A = H^T M^{-1} H`` (the
@@ -66,7 +66,8 @@ StepWork = namedtuple(
 #: What one step reports (arrays of the simulator, overwritten at every step).
 #: P: (m,) impulses [N s]; active, impact: (m,) int64 flags; gap, gap_dot: (m,) at t_k
 #: [m], [m/s]; v_free: (n,) [rad/s]; contact: (m,) int64, 1 where P > 0 (the contact state
-#: the next step reads); ydot_pre: (m,) normal velocity H^T v_k used in Newton's law.
+#: the next step reads: set by an impulse, kept while the wall stays in the index set);
+#: ydot_pre: (m,) normal velocity H^T v_k used in Newton's law.
 StepReport = namedtuple(
     "StepReport", ["P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre"]
 )
@@ -88,10 +89,12 @@ STEP_STATUS_TEXT = {
 LEMKE_MAX_ITER = 1000
 
 #: A wall in persistent contact stays in the index set while its predicted gap is below
-#: this [m]: the O(h^2) drift of the position update of a sliding contact would otherwise
-#: drop it for a step now and then, and each return would count as a (spurious) impact.
-#: The LCP still lets the contact open (P = 0 with a separating velocity).
-CONTACT_HOLD_GAP = 1e-8
+#: CONTACT_HOLD_ACC * h^2 [m] (1e-8 m at h = 1e-4): the O(h^2) drift of the position update
+#: of a sliding contact would otherwise drop it for a step now and then, and each return
+#: would count as a (spurious) impact. The LCP still lets the contact open (P = 0 with a
+#: separating velocity). The bound scales with h^2, so that the bounces it merges into a
+#: contact at the end of an accumulation of impacts (apex below it) shorten t_inf by O(h).
+CONTACT_HOLD_ACC = 1.0
 
 #: In a persistent contact the velocity-level law alone lets the gap drift by O(h^2) a
 #: step (the gap is nonlinear in theta); the plastic law is written ``ydot^{k+1} >= -k g_k /
@@ -192,7 +195,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         impact[i] = 0
         ydot_pre[i] = 0.0
         gp = g + 0.5 * h * gd
-        if gp <= 0.0 or (contact[i] != 0 and gp <= CONTACT_HOLD_GAP):
+        if gp <= 0.0 or (contact[i] != 0 and gp <= CONTACT_HOLD_ACC * h * h):
             active[i] = 1
             idx[n_act] = i
             n_act += 1
@@ -270,6 +273,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
             if contact[i] == 0:
                 impact[i] = 1
             contact[i] = 1
-        else:
-            contact[i] = 0
+        # P = 0 on a wall still in the index set: a contact stays a contact (a lightly
+        # loaded sliding contact may carry no impulse for a step); it ends when the wall
+        # leaves the index set
     return STEP_OK

@@ -1,0 +1,81 @@
+"""The three named scenarios end to end: every transition I_k ends, in finite time.
+
+For floor, corner and corner3 at h = 1e-3 and 1e-4 (20 cycles, ~0.2-2.6 s each once
+compiled) and h = 1e-5 (3 cycles, slow): every transition has a finite t_f (Assumption 1,
+a finite accumulation of impacts, and our t_f criterion), ``lambda[I_k] = t_f - tau0`` in
+(0, 2] s and at least one impact; one transition per wall per cycle. The slow convergence
+test compares lambda[I_k] at h = 1e-4 and 1e-5.
+
+No timing is asserted anywhere (steps/s depends on the machine).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+SCENARIO_NAMES = ("floor", "corner", "corner3")
+FAST_H = (1e-3, 1e-4)
+CYCLES = 20
+SLOW_H = 1e-5
+SLOW_CYCLES = 3
+#: walls approached per cycle (one transition each)
+WALLS = {"floor": 1, "corner": 2, "corner3": 2}
+
+
+def check_transitions(res, name: str, cycles: int):
+    tr = res.transitions
+    assert len(tr) == cycles * WALLS[name]
+    assert np.array_equal(tr["cycle"], np.repeat(np.arange(cycles), WALLS[name]))
+    # corner: the floor first, then the wall, every cycle
+    assert np.array_equal(tr["walls"], np.tile([1, 2][:WALLS[name]], cycles))
+    assert np.all(np.isfinite(tr["t_f"])), f"unfinished transitions: {tr[~np.isfinite(tr['t_f'])]}"
+    lam = tr["t_f"] - tr["tau0"]
+    assert np.all((lam > 0.0) & (lam <= 2.0)), lam
+    assert np.all(tr["t0"] > tr["tau0"]) and np.all(tr["t_f"] >= tr["t0"])
+    assert np.all(tr["n_impacts"] >= 1)
+    return lam
+
+
+@pytest.mark.parametrize("h", FAST_H)
+@pytest.mark.parametrize("name", SCENARIO_NAMES)
+def test_every_transition_ends(scenario_run, name, h):
+    """Measured lambda[I_k] [s]: floor 0.950-0.955 (h=1e-3), 0.957-1.070 (1e-4); corner
+    0.757-1.031, 0.762-1.141; corner3 0.494-0.642, 0.522-0.645; 9-18 impacts each."""
+    check_transitions(scenario_run(name, h), name, CYCLES)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SCENARIO_NAMES)
+def test_every_transition_ends_at_h_1e5(scenario_run, name):
+    """Measured lambda[I_k] [s]: floor 0.958-1.071, corner 0.763-1.141, corner3 0.522-0.646;
+    22-24 impacts each."""
+    check_transitions(scenario_run(name, SLOW_H, cycles=SLOW_CYCLES), name, SLOW_CYCLES)
+
+
+#: |lambda(1e-4) - lambda(1e-5)| [s] per transition. Where both runs chose the same depths
+#: in the cycle so far (the clamp of (14) to [depth_min, depth_max]), lambda converges:
+#: measured <= 7.8e-4 (floor), 6.6e-4 (corner), 5.7e-4 (corner3); bound 2e-3. corner3's
+#: k >= 1 floor transitions get the unclamped depth phi V(tau0)^(1/3) = 0.039 m at h = 1e-4
+#: but the clamped 0.03 m at h = 1e-5, because V(tau0) is the scheme's O(h²) residual
+#: (6e-11 vs 6e-13): measured 0.0245 s on those rows and 1.9e-3 s on the wall transition
+#: that follows; bound 0.04 s.
+CONV_SAME_DEPTH = 2e-3
+CONV_OTHER_DEPTH = 0.04
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SCENARIO_NAMES)
+def test_lambda_converges_in_h(scenario_run, name):
+    coarse = scenario_run(name, 1e-4).transitions[:SLOW_CYCLES * WALLS[name]]
+    fine = scenario_run(name, SLOW_H, cycles=SLOW_CYCLES).transitions
+    assert np.array_equal(coarse["walls"], fine["walls"])
+    diff = np.abs((coarse["t_f"] - coarse["tau0"]) - (fine["t_f"] - fine["tau0"]))
+    same_row = np.isclose(coarse["depth"], fine["depth"], rtol=1e-9, atol=0)
+    rows = np.arange(len(coarse))
+    same = np.array([same_row[(coarse["cycle"] == coarse["cycle"][i]) & (rows <= i)].all()
+                     for i in rows])
+    if name != "corner3":
+        assert same.all()  # the depth differs only on corner3
+    assert np.all(diff[same] <= CONV_SAME_DEPTH), diff
+    assert np.all(diff[~same] <= CONV_OTHER_DEPTH), diff
