@@ -17,7 +17,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from controllers.scenarios import SCENARIOS, run_scenario  # noqa: E402
+from controllers.scenarios import SCENARIOS, run_scenario
 
 
 def bench(name: str, h: float, cycles: int, repeats: int) -> dict:

@@ -491,11 +491,10 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
             pen = -rep.gap[i]
             if pen > stats[row].max_penetration:
                 stats[row].max_penetration = pen
-        if ph == 2 or ph == 1:
-            if st.rebound_open != 0:
-                for i in range(m):
-                    if (st.target >> i) & 1 and rep.gap[i] > stats[row].H:
-                        stats[row].H = rep.gap[i]
+        if (ph == 2 or ph == 1) and st.rebound_open != 0:
+            for i in range(m):
+                if (st.target >> i) & 1 and rep.gap[i] > stats[row].H:
+                    stats[row].H = rep.gap[i]
         if ph == 3:
             for i in range(m):
                 if (st.active >> i) & 1:

@@ -156,7 +156,7 @@ class SwitchingState:
     depth: float
 
     @classmethod
-    def from_record(cls, rec: np.ndarray, m: int) -> "SwitchingState":
+    def from_record(cls, rec: np.ndarray, m: int) -> SwitchingState:
         r = rec[0]
         return cls(Phase(int(r["phase"])), int(r["cycle"]), mask_to_walls(r["active"], m),
                    mask_to_walls(r["target"], m), mask_to_walls(r["release"], m),

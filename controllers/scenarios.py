@@ -50,7 +50,7 @@ class Scenario:
         cycle's detachment is observed too [s]."""
         return self.cycles * self.reference.period + self.controller.epsilon + 0.1
 
-    def with_h(self, h: float) -> "Scenario":
+    def with_h(self, h: float) -> Scenario:
         return replace(self, sim=replace(self.sim, h=h))
 
 

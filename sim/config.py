@@ -98,7 +98,7 @@ class ArmConfig:
         return float(sum(self.lengths))
 
     @classmethod
-    def two_link(cls, **overrides) -> "ArmConfig":
+    def two_link(cls, **overrides) -> ArmConfig:
         """The two-link arm of [MB08, §8.1]: l1 = l2 = 0.5 m, m1 = m2 = 1 kg, mid-link centres
         of mass, I1 = I2 = 1 kg m^2 (the paper does not print I_i; the authors' reference
         implementation uses 1)."""
@@ -107,7 +107,7 @@ class ArmConfig:
         return cls(**base)
 
     @classmethod
-    def three_link(cls, **overrides) -> "ArmConfig":
+    def three_link(cls, **overrides) -> ArmConfig:
         """A three-link arm with the same per-link values as :meth:`two_link` but shorter
         links (0.4, 0.35, 0.25 m), reach 1.0 m."""
         base = dict(lengths=(0.4, 0.35, 0.25), masses=(1.0, 1.0, 0.5),
@@ -181,17 +181,17 @@ class Wall:
         object.__setattr__(self, "e", float(self.e))
 
     @classmethod
-    def floor(cls, y: float = 0.0, e: float = 0.7, name: str = "floor") -> "Wall":
+    def floor(cls, y: float = 0.0, e: float = 0.7, name: str = "floor") -> Wall:
         """The half-plane ``y >= y0``."""
         return cls(normal=(0.0, 1.0), offset=y, e=e, name=name)
 
     @classmethod
-    def x_max(cls, x: float, e: float = 0.7, name: str = "wall") -> "Wall":
+    def x_max(cls, x: float, e: float = 0.7, name: str = "wall") -> Wall:
         """The half-plane ``x <= x0`` (a vertical wall on the right)."""
         return cls(normal=(-1.0, 0.0), offset=-x, e=e, name=name)
 
     @classmethod
-    def x_min(cls, x: float, e: float = 0.7, name: str = "wall") -> "Wall":
+    def x_min(cls, x: float, e: float = 0.7, name: str = "wall") -> Wall:
         """The half-plane ``x >= x0`` (a vertical wall on the left)."""
         return cls(normal=(1.0, 0.0), offset=x, e=e, name=name)
 

@@ -13,7 +13,8 @@ Kinematics of the arm. Joint ``k`` (0-based) sits at ``o_k``; link ``k`` has abs
 the end effector is ``p = o_n``. With ``r_{k,i} = c_i - o_k`` and ``z x a = (-a_y, a_x)``:
 
 * ``M_jk = sum_{i >= max(j,k)} m_i r_{j,i} . r_{k,i} + I_i``;
-* ``dM_jk / dtheta_l = sum_{i >= max(j,k,l)} m_i [r_{max(j,l),i} x r_{k,i} + r_{max(k,l),i} x r_{j,i}]``
+* ``dM_jk / dtheta_l = sum_{i >= max(j,k,l)} m_i [r_{max(j,l),i} x r_{k,i}
+  + r_{max(k,l),i} x r_{j,i}]``
   (planar cross product ``a x b = a_x b_y - a_y b_x``);
 * ``C`` from the Christoffel symbols of the first kind, so that ``dM/dt - 2 C`` is
   skew-symmetric ([MB08, §7, proof of Theorem 1 (b)]);

@@ -15,7 +15,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from sim.config import ArmConfig, PointMassConfig, SimConfig, Wall, walls_to_arrays
+from sim.config import ArmConfig, PointMassConfig, SimConfig, walls_to_arrays
 from sim.errors import (
     ConfigError,
     NonFiniteError,

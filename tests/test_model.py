@@ -207,7 +207,7 @@ def test_mass_matrix_symmetric_positive_definite(model):
 def test_kinetic_energy_is_quadratic_form(model):
     for theta, dtheta in states(model.n, count=4):
         T = model.kinetic_energy(theta, dtheta)
-        assert T == pytest.approx(0.5 * dtheta @ model.M(theta) @ dtheta, rel=1e-14)
+        assert pytest.approx(0.5 * dtheta @ model.M(theta) @ dtheta, rel=1e-14) == T
         assert T > 0.0
 
 

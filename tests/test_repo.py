@@ -34,7 +34,7 @@ def test_ci_runs_the_readme_test_command():
 def test_readme_simulator_example_runs():
     code = _python_blocks(README)[0]
     namespace: dict = {}
-    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102 - our own README
+    exec(compile(code, "README.md", "exec"), namespace)
     sim = namespace["sim"]
     assert sim.t > 0.0 and all(abs(x) < 1e3 for x in sim.theta)
 
@@ -49,3 +49,15 @@ def test_layering_sim_and_controllers_import_no_gym_or_torch():
         if pkg == "sim":
             for f in (ROOT / pkg).glob("*.py"):
                 assert "from controllers" not in f.read_text(), f"sim/{f.name} imports up"
+
+
+def test_ruff_is_clean():
+    """The rule set in pyproject.toml holds for the whole tree (ruff is a dev dependency)."""
+    import shutil
+    import subprocess
+    import sys
+
+    ruff = shutil.which("ruff")
+    cmd = [ruff] if ruff else [sys.executable, "-m", "ruff"]
+    out = subprocess.run([*cmd, "check", str(ROOT)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr

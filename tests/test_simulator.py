@@ -726,7 +726,7 @@ def test_overflowing_state_raises_and_keeps_last_finite_state():
     produce inf/NaN raises SimulationError and leaves the last finite state."""
     s = Simulator(ArmConfig.two_link(), [], SimConfig(h=1e-3))
     s.reset([0.9, -1.6])
-    for k in range(100):
+    for k in range(100):  # noqa: B007 - k is checked after the loop
         snap = snapshot(s)
         try:
             s.step([1e307, -1e307])
