@@ -313,48 +313,42 @@ def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
     rel = st.release if ph == 3 else 0
     keep = force & ~rel
     # A = (1 + K_f) A0; lambda_d on the walls in `force`
-    if rel == 0:
-        # (22): lambda_d = beta + A^{-1} b on the active set (beta -> C2 during a take-off)
-        level = cp.c2 if ph == 4 else cp.beta
-        _solve_on(cw, force, m, 1.0 + kf)
+    ramp = cp.c1 * (st.t_d - t) if rel != 0 else 0.0
+    if ramp < 0.0:
+        ramp = 0.0
+    if rel == 0 or keep == 0:
+        # (22): lambda_d = beta + A^{-1} b on the active set (beta -> C2 during a take-off),
+        # or (23) with p - r = 0: lambda_d,r = A1^{-1} b_r + C1 (t_d - t)
+        mask = force if rel == 0 else rel
+        level = ramp if rel != 0 else (cp.c2 if ph == 4 else cp.beta)
+        _solve_on(cw, mask, m, 1.0 + kf)
         for i in range(m):
-            if (force >> i) & 1:
+            if (mask >> i) & 1:
                 cw.lam_d[i] += level
                 cw.lam_design[i] = level
     else:
-        ramp = cp.c1 * (st.t_d - t)
-        if ramp < 0.0:
-            ramp = 0.0
-        if keep == 0:
-            # (23) with p - r = 0: lambda_d,r = A1^{-1} b_r + C1 (t_d - t)
-            _solve_on(cw, rel, m, 1.0 + kf)
-            for i in range(m):
-                if (rel >> i) & 1:
-                    cw.lam_d[i] += ramp
-                    cw.lam_design[i] = ramp
-        else:
-            # (23), one wall released (r) and one kept (k), A = (1+K_f) A0:
-            # lambda_r = (A1 - A2^2/A3)^{-1} (b_r - A2/A3 b_k) + C1 (t_d - t)
-            # lambda_k = C2 + A3^{-1} (b_k - A2 (lambda_r - C1 (t_d - t)))
-            # (23) is derived at t_d, where the released wall carries no force (25). Before
-            # t_d it still carries C1 (t_d - t); removing that part from the coupling term
-            # makes the kept wall carry exactly C2 throughout (the two agree at t_d).
-            ir = 0 if (rel & 1) else 1
-            ik = 1 - ir
-            A1 = (1.0 + kf) * cw.A0[ir, ir]
-            A2 = (1.0 + kf) * cw.A0[ir, ik]
-            A3 = (1.0 + kf) * cw.A0[ik, ik]
-            lr = (cw.b[ir] - A2 / A3 * cw.b[ik]) / (A1 - A2 * A2 / A3) + ramp
-            lk = cp.c2 + (cw.b[ik] - A2 * (lr - ramp)) / A3
-            cw.lam_d[ir] = lr
-            cw.lam_d[ik] = lk
-            cw.lam_design[ir] = ramp
-            cw.lam_design[ik] = cp.c2
-        # take-off acceleration of Prop. 4: a > max(0, -A1 lambda_d,r(t_d-))
-        for i in range(m):
-            if (rel >> i) & 1:
-                a = -(1.0 + kf) * cw.A0[i, i] * cw.lam_d[i]
-                cw.a_takeoff[i] = (a if a > 0.0 else 0.0) + cp.takeoff_margin
+        # (23), one wall released (r) and one kept (k), A = (1+K_f) A0:
+        # lambda_r = (A1 - A2^2/A3)^{-1} (b_r - A2/A3 b_k) + C1 (t_d - t)
+        # lambda_k = C2 + A3^{-1} (b_k - A2 (lambda_r - C1 (t_d - t)))
+        # (23) is derived at t_d, where the released wall carries no force (25). Before
+        # t_d it still carries C1 (t_d - t); removing that part from the coupling term
+        # makes the kept wall carry exactly C2 throughout (the two agree at t_d).
+        ir = 0 if (rel & 1) else 1
+        ik = 1 - ir
+        A1 = (1.0 + kf) * cw.A0[ir, ir]
+        A2 = (1.0 + kf) * cw.A0[ir, ik]
+        A3 = (1.0 + kf) * cw.A0[ik, ik]
+        lr = (cw.b[ir] - A2 / A3 * cw.b[ik]) / (A1 - A2 * A2 / A3) + ramp
+        lk = cp.c2 + (cw.b[ik] - A2 * (lr - ramp)) / A3
+        cw.lam_d[ir] = lr
+        cw.lam_d[ik] = lk
+        cw.lam_design[ir] = ramp
+        cw.lam_design[ik] = cp.c2
+    # take-off acceleration of Prop. 4: a > max(0, -A1 lambda_d,r(t_d-))
+    for i in range(m):
+        if (rel >> i) & 1:
+            a = -(1.0 + kf) * cw.A0[i, i] * cw.lam_d[i]
+            cw.a_takeoff[i] = (a if a > 0.0 else 0.0) + cp.takeoff_margin
     # U_c = U_nc + sum_i H_i (-lambda_d,i + K_f (lambda_i - lambda_d,i)). During a
     # transition (new walls being approached) the measured P/h of the walls already active
     # is dominated by the impulses of the impacts, not a contact force: there the desired
