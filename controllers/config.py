@@ -87,9 +87,12 @@ class ControllerConfig:
     phi: depth factor φ of (14): the normal part of q_d* goes to ``-phi V^(1/3)(tau0)`` [> 0].
     psi: ψ of (17): a transition starts at the first tau0 where the approaching constraints
         satisfy ``||q_p^nc(tau0)|| <= psi`` [m, > 0].
-    delta: δ of §4.2, duration of the deceleration of q_d* at the start of I_k [s, > 0].
+    delta: δ of §4.2, duration of the deceleration of q_d* at the start of I_k [s, > 0]
+        (the paper: "a small period chosen by the designer"; default: the authors' code
+        value, 0.4 s; a short δ makes the re-timing of (14) ask for large accelerations,
+        |q''_d*(tau0)| = 4 |q'^nc| / δ, hence torque spikes at tau0).
     descent: tau1 - tau0 - delta, duration of the cubic descent of (14) [s, > 0] (not
-        printed in the paper; the authors' code uses 1 s).
+        printed in the paper; default: the authors' code value, 1 s).
     depth_min: lower bound on the depth, ``d = max(phi V^(1/3), depth_min)`` [m, >= 0]: our
         choice (the paper leaves it open), so that a transition cannot stall when
         V(tau0) -> 0 (an almost tangential approach with a vanishing depth).
@@ -120,8 +123,8 @@ class ControllerConfig:
     k_f: float = 0.5
     phi: float = 100.0
     psi: float = 0.01
-    delta: float = 0.05
-    descent: float = 0.3
+    delta: float = 0.4
+    descent: float = 1.0
     depth_min: float = 0.03
     depth_max: float = 0.05
     depth_law: str = "V13"

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers.config import ControllerConfig
 from controllers.sweep import (
     BACKENDS,
     Cell,
@@ -73,7 +74,9 @@ SEC82 = {"controller.gamma1": 8.0, "controller.gamma2": 7.0, "controller.psi": 0
          "reference.period": 10.0, "walls.e": 0.7}                       # Figs. 6-8
 FIG12 = {"controller.gamma1": 10.0, "controller.gamma2": 0.5, "controller.phi": 10.0,
          "controller.psi": 0.01, "reference.period": 5.0, "walls.e": 0.3}
-#: The authors' code values of the two undisclosed durations (explanatory run only).
+#: The preset's controller defaults (the report quotes them; it never hard-codes them).
+_CFG = ControllerConfig()
+#: The authors' code values of the two undisclosed durations (explanatory run).
 AUTHORS_DURATIONS = {"controller.delta": 0.4, "controller.descent": 1.0}
 PSI_FIG6 = (0.1, 0.05, 0.02, 0.01)
 GAMMA1_FIG11 = (5.0, 10.0, 20.0, 40.0, 80.0)
@@ -91,9 +94,9 @@ PARAM_SOURCES = {
     "gamma2": ("γ2", "paper (per table)"),
     "phi": ("φ", "paper §8.1 (φ = 100; Fig. 12: φ = 10)"),
     "psi": ("ψ", "paper §8.3 (ψ = 0.01)"),
-    "delta": ("δ", ("our choice (paper: 'a small period chosen by the designer'; authors' "
-              "code 0.4 s)")),
-    "descent": ("τ1 − τ0 − δ", "our choice (not printed; authors' code 'Del' = 1 s)"),
+    "delta": ("δ", ("authors' code, 0.4 s (paper: 'a small period chosen by the "
+              "designer')")),
+    "descent": ("τ1 − τ0 − δ", "authors' code, 'Del' = 1 s (not printed in the paper)"),
     "depth_min": ("depth lower bound", ("our choice (paper: none; keeps I_k finite as "
                   "V(τ0) → 0)")),
     "depth_max": ("depth upper bound", "our choice (paper: none)"),
@@ -1034,14 +1037,23 @@ def write_report(out: Path, tables: dict, verdict_rows: list[dict], plan: Plan,
         L.append(
             f"- **λ[I0] ≈ {lam_f:.3f} s vs the paper's 0.952 s.** λ[I0] = t_f − τ0 is "
             f"(approach τ0 → t0) + (accumulation t0 → t_f). Our approach lasts {a:.3f} s "
-            "because q_d* first decelerates over δ and then descends in τ1 − τ0 − δ, and our "
-            "undisclosed δ = 0.05 s and descent = 0.3 s are much shorter than the authors' "
-            "code values (0.4 s and 1 s). The explanatory run with the authors' values "
+            "because q_d* first decelerates over δ and then descends in τ1 − τ0 − δ "
+            f"(δ = {_CFG.delta:g} s, descent = {_CFG.descent:g} s"
+            + (", the authors' code values" if (_CFG.delta, _CFG.descent) == (
+                AUTHORS_DURATIONS["controller.delta"], AUTHORS_DURATIONS["controller.descent"])
+               else f"; the authors' code uses {AUTHORS_DURATIONS['controller.delta']:g} s and "
+                    f"{AUTHORS_DURATIONS['controller.descent']:g} s") +
+            "). The explanatory run with the authors' values "
             "(below, same code, nothing else changed) gives λ[I0] = " + ", ".join(
                 _fmt(pick(sens, quantity="lambda_I0", h=h), ".4f") for h in H_ALL) +
-            " s for h = 1e-3 … 1e-6" + _gap_closed(sens, lam_f, hs[-1]) + ". The rest comes "
+            " s for h = 1e-3 … 1e-6" + (
+                " (our defaults are the authors' values, so it coincides with Table 1)"
+                if (_CFG.delta, _CFG.descent) == (AUTHORS_DURATIONS["controller.delta"],
+                                                  AUTHORS_DURATIONS["controller.descent"])
+                else _gap_closed(sens, lam_f, hs[-1])) + ". The gap comes "
             "from the depth of "
-            "q_d* (paper: φV^(1/3)(τ0) with their V(τ0); ours clamped to [0.03, 0.05] m), the "
+            "q_d* (paper: φV^(1/3)(τ0) with their V(τ0); ours clamped to "
+            f"[{_CFG.depth_min:g}, {_CFG.depth_max:g}] m), the "
             "t_f criterion (ours: 10 ms of persistent contact; authors' code: an impulse in "
             "two consecutive steps), and gravity (simulated and compensated here, absent in "
             "the authors' code). The paper's conclusion — λ[I0] converges as h → 0 and "

@@ -300,7 +300,7 @@ def test_c1_at_end_of_deceleration_with_reported_acceleration_jump(approach):
     left = 2.0 * approach.dq0 / approach.delta
     right = np.where(approach.tgt, approach.cubic_accel(), 0.0)
     np.testing.assert_allclose(dacc, right - left, atol=1e-6)
-    assert np.abs(dacc).max() > 0.1  # the jump is real: q_d* is not C² at tau0 + delta
+    assert np.abs(dacc).max() > 1e-3  # the jump is real (>> atol): q_d* is not C² at tau0 + delta
 
 
 def test_c1_at_tau1_with_reported_acceleration_jump(approach):

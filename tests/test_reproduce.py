@@ -214,7 +214,7 @@ def test_unknown_or_missing_backend_says_how_to_fix():
 def test_dask_backend_gives_the_loky_results(tmp_path, warm):
     distributed = pytest.importorskip("dask.distributed")
     argv = ["floor", "--set", "controller.gamma2=30.0,55.0", "--set", "reference.period=5.0",
-            "--h", "1e-3", "--duration", "3", "--no-progress"]
+            "--h", "1e-3", "--duration", "4.5", "--no-progress"]
     loky_json, dask_json = tmp_path / "loky.json", tmp_path / "dask.json"
     assert sweep.main([*argv, "--backend", "loky", "--json", str(loky_json)]) == 0
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,

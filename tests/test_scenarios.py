@@ -58,10 +58,11 @@ def test_every_transition_ends_at_h_1e5(scenario_run, name):
 #: measured <= 7.8e-4 (floor), 6.6e-4 (corner), 5.7e-4 (corner3); bound 2e-3. corner3's
 #: k >= 1 floor transitions get the unclamped depth phi V(tau0)^(1/3) = 0.039 m at h = 1e-4
 #: but the clamped 0.03 m at h = 1e-5, because V(tau0) is the scheme's O(h²) residual
-#: (6e-11 vs 6e-13): measured 0.0245 s on those rows and 1.9e-3 s on the wall transition
-#: that follows; bound 0.04 s.
+#: (6e-11 vs 6e-13): measured 0.053 s on those rows (with delta = 0.4 s, descent = 1 s;
+#: 0.0245 s with the earlier 0.05 s / 0.3 s) and 1.8e-3 s on the wall transition that
+#: follows; bound 0.08 s.
 CONV_SAME_DEPTH = 2e-3
-CONV_OTHER_DEPTH = 0.04
+CONV_OTHER_DEPTH = 0.08
 
 
 @pytest.mark.slow
