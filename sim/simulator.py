@@ -26,11 +26,13 @@ from sim.errors import (
 )
 from sim.integrator import (
     STEP_BAD_TORQUE,
+    STEP_LCP_FAILED,
     STEP_OK,
     STEP_STATUS_TEXT,
     StepReport,
     mj_step,
 )
+from sim.lcp import complementarity_residual
 from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
 from sim.model import Model, gravity_vector, kinematics
 
@@ -218,8 +220,10 @@ def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
     view(fb, ib, shapes, "e")[:] = e
 
 
-def _raise_status(status: int, t: float, step: int):
+def _raise_status(status: int, t: float, step: int, residual: float = float("nan")):
     text = STEP_STATUS_TEXT.get(int(status), f"unknown status {status}")
+    if status == STEP_LCP_FAILED:
+        text += f" (relative complementarity residual of the last iterate: {residual:.3g})"
     if status == STEP_BAD_TORQUE:
         raise NonFiniteError(
             f"torque u is not finite at t = {t:.6g} s (step {step}): {text}. "
@@ -228,7 +232,7 @@ def _raise_status(status: int, t: float, step: int):
     raise SimulationError(
         f"simulation failed at t = {t:.6g} s (step {step}): {text}. The state was left at the "
         f"last finite value. Try a smaller time step h, or check the torques for blow-up.",
-        t=t, step=step,
+        t=t, step=step, residual=residual,
     )
 
 
@@ -275,6 +279,18 @@ class Simulator:
 
     def _view(self, name):
         return view(self._fb, self._ib, self._shapes, name)
+
+    def _lcp_residual(self) -> float:
+        """Residual of the last step's LCP on its index set (after a failed step)."""
+        p = int(np.count_nonzero(self.report.active))
+        if p == 0:
+            return float("nan")
+        A, b, z = self._view("A")[:p, :p], self._view("b")[:p], self._view("z")[:p]
+        return complementarity_residual(A, b, np.maximum(z, 0.0))
+
+    def _fail(self, status):
+        res = self._lcp_residual() if status == STEP_LCP_FAILED else float("nan")
+        _raise_status(status, self.t, self._steps, res)
 
     # -- state ---------------------------------------------------------------------------
     @property
@@ -343,7 +359,7 @@ class Simulator:
         self._check_reset()
         status = _step_packed(self._fb, self._ib, u)
         if status != STEP_OK:
-            _raise_status(status, self.t, self._steps)
+            self._fail(status)
         self._steps += 1
         return self.report
 
@@ -364,7 +380,7 @@ class Simulator:
                                       *rec, self._u)
         self._steps += int(done)
         if status != STEP_OK:
-            _raise_status(status, self.t, self._steps)
+            self._fail(status)
         return Trajectory(*rec) if every > 0 else None
 
 

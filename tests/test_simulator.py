@@ -951,3 +951,15 @@ def test_constructors_reject_unknown_kwargs(name):
     make()
     with pytest.raises(TypeError, match="unexpected keyword argument 'moreau_thetta'"):
         make(moreau_thetta=0.5)
+
+
+def test_lcp_failure_error_carries_the_residual():
+    """A step whose LCP fails raises SimulationError naming the failure, with the residual
+    of the last iterate on ``.residual`` (the path is rare: Delassus matrices are SPD)."""
+    from sim.integrator import STEP_LCP_FAILED
+    from sim.simulator import _raise_status
+
+    with pytest.raises(SimulationError, match=r"impact LCP has no solution.*residual.*0\.25") \
+            as info:
+        _raise_status(STEP_LCP_FAILED, 1.5, 7, 0.25)
+    assert info.value.residual == 0.25 and info.value.step == 7 and info.value.t == 1.5
