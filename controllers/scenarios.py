@@ -79,19 +79,18 @@ SCENARIOS: dict[str, Scenario] = {
         sim=SimConfig(h=1e-4),
         offset=(-0.02, 0.03),
     ),
-    "corner3": Scenario(
-        name="corner3",
-        description="three-link arm, floor y >= 0 and wall x <= 0.7, circle (0.66, 0.04) "
-                    "r = 0.15 m, orientation phi = -pi/4, T = 10 s",
-        arm=ArmConfig.three_link(),
-        walls=(Wall.floor(e=0.7), Wall.x_max(0.7, e=0.7, name="wall")),
-        reference=CircleReference(center=(0.66, 0.04), radius=0.15, period=10.0,
-                                  start_angle=math.pi / 2, extra=(-math.pi / 4,)),
-        controller=_GAINS,
-        sim=SimConfig(h=1e-4),
-        offset=(-0.02, 0.03),
-    ),
 }
+
+
+# corner3: the corner task for a three-link arm holding the orientation phi = -pi/4
+SCENARIOS["corner3"] = replace(
+    SCENARIOS["corner"],
+    name="corner3",
+    description="three-link arm, floor y >= 0 and wall x <= 0.7, circle (0.66, 0.04) "
+                "r = 0.15 m, orientation phi = -pi/4, T = 10 s",
+    arm=ArmConfig.three_link(),
+    reference=replace(SCENARIOS["corner"].reference, extra=(-math.pi / 4,)),
+)
 
 
 def get_scenario(name: str) -> Scenario:

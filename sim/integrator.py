@@ -41,7 +41,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from sim.lcp import SMALL_MAX, SMALL_SCRATCH, lcp_lemke, lcp_small
+from sim.lcp import SMALL_MAX, lcp_lemke, lcp_small
 from sim.linalg import cholesky, cholesky_solve
 from sim.model import (
     coriolis_vector,
@@ -49,7 +49,6 @@ from sim.model import (
     gravity_vector,
     jacobian,
     kinematics,
-    make_work,
     mass_matrix,
 )
 
@@ -111,24 +110,6 @@ CONTACT_GAP_RATE = 0.5
 RESTITUTION_THRESHOLD = 2.0
 
 
-def make_step_work(n: int, m: int) -> StepWork:
-    """Allocate the scratch of :func:`mj_step` for ``n`` DOF and ``m`` walls."""
-    mm = max(m, 1)
-    return StepWork(
-        make_work(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
-        np.zeros(n), np.zeros((2, n)), np.zeros(2), np.zeros((n, mm)), np.zeros((n, mm)),
-        np.zeros((mm, mm)), np.zeros(mm), np.zeros(mm), np.zeros(mm),
-        np.zeros(mm, dtype=np.int64), np.zeros(max(SMALL_SCRATCH, 1)),
-        np.zeros((mm, 2 * mm + 2)), np.zeros(mm, dtype=np.int64),
-    )
-
-
-def make_step_report(n: int, m: int) -> StepReport:
-    """Allocate a :data:`StepReport` for ``n`` DOF and ``m`` walls."""
-    return StepReport(np.zeros(m), np.zeros(m, np.int64), np.zeros(m, np.int64), np.zeros(m),
-                      np.zeros(m), np.zeros(n), np.zeros(m, np.int64), np.zeros(m))
-
-
 @njit(cache=True, inline="always")
 def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
     """Kinematics, ``M``, its Cholesky factor ``L`` and ``f = u - C v - G`` at
@@ -143,12 +124,6 @@ def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
     for i in range(n):
         f[i] = u[i] - Cv[i] - G[i]
     return True
-
-
-@njit(cache=True)
-def smooth_terms(p, theta, dtheta, u, ws):
-    """:func:`_smooth_arrays` on a :data:`StepWork`."""
-    return _smooth_arrays(p, theta, dtheta, u, ws.mw, ws.M, ws.L, ws.f, ws.Cv, ws.G)
 
 
 @njit(cache=True, inline="always")
