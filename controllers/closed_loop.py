@@ -17,23 +17,24 @@ import numpy as np
 from numba import njit
 
 from controllers.config import DEPTH_LAWS, CircleReference, ControllerConfig
-from controllers.coordinates import PaperCoordinates, check_dimensions, coordinate_frame
+from controllers.coordinates import (PaperCoordinates, check_dimensions, check_walls,
+                                     coordinate_frame)
 from controllers.law import (
     CtrlParams,
     account_jump,
     apply_events,
     control_law,
     detect_events,
-    make_ctrl_work,
     set_depth,
 )
+from controllers.packing import pack_controller, unpack_controller
 from controllers.phases import Phase, mask_to_walls, new_state, new_stats
 from controllers.reference import make_ref_params
 from sim.config import ArmConfig, SimConfig, Wall
 from sim.errors import ConfigError, NonFiniteError, SimulationError
 from sim.integrator import STEP_OK, STEP_STATUS_TEXT, mj_step
 from sim.layout import unpack
-from sim.model import make_work
+from sim.model import make_params
 from sim.simulator import Simulator
 
 #: Decimated trace of a run (arrays with one row per sample).
@@ -43,26 +44,56 @@ Trace = namedtuple("Trace", ["t", "phase", "V", "theta", "q", "qd", "qs", "gap",
 STATUS_BAD_TORQUE = 100
 
 
-@njit(cache=True, _nrt=False)
-def _loop(params, walls, theta, dtheta, scal, ws, rep, rp, R, c, cp, st_arr, stats, cw, cmw,
-          cM, cL, cG, u, n_steps, every, tr):
-    """``n_steps`` steps of control law + Moreau–Jean step; returns (status, steps done)."""
+@njit(cache=True, inline="always")
+def control_substep(ctrl_model, rp, R, c, cp, h, t, theta, dtheta, st, stats, cw, cmw, cM, cL,
+                    cG, rep, u):
+    """The controller's half of a closed-loop step at time ``t``: the measured forces of
+    the previous step, the law (torque ``u``, from the controller's model ``ctrl_model``),
+    the jump of V and the depth of q_d* ([MB08, (13), (14)]). Returns ``(V, V1)``."""
+    m = rp.t_exit.shape[0]
+    for i in range(m):
+        cw.lam[i] = rep.P[i] / h
+        cw.lam_ok[i] = 1 if (rep.contact[i] != 0 and rep.impact[i] == 0) else 0
+    V, V1 = control_law(ctrl_model, rp, R, c, cp, t, theta, dtheta, st, cw, cmw, cM, cL, cG,
+                        u)
+    account_jump(st, stats, V)
+    if st.phase == Phase.APPROACH and not np.isfinite(st.depth):
+        set_depth(st, stats, cp, V, V1)
+    return V, V1
+
+
+@njit(cache=True, inline="always")
+def advance_substep(params, walls, scal, theta, dtheta, u, ws, rep, rp, R, c, cp, st, stats,
+                    cw, V, V1):
+    """The plant's half: one Moreau–Jean step of the true model ``params`` under ``u``, then
+    the events of that step and the phase machine. Returns the step's ``STEP_*`` status."""
     h = scal[1]
-    mt = scal[2]
+    status = mj_step(params, walls, h, scal[2], theta, dtheta, u, ws, rep)
+    if status != STEP_OK:
+        return status
+    t_new = scal[3] + h
+    scal[3] = t_new
+    ev, ready = detect_events(rp, R, c, params.n, t_new, st, cp, cw, rep)
+    apply_events(rp, R, c, params.n, t_new, st, stats, cp, cw, rep, ev, ready, V, V1)
+    st.V_prev = V
+    return STEP_OK
+
+
+@njit(cache=True, _nrt=False)
+def _loop(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c, cp, st_arr, stats,
+          cw, cmw, cM, cL, cG, u, n_steps, every, tr):
+    """``n_steps`` steps of control law + Moreau–Jean step; returns (status, steps done).
+
+    ``params`` is the plant (true model), ``ctrl_model`` the controller's model."""
+    h = scal[1]
     n = params.n
     m = walls.offset.shape[0]
     st = st_arr[0]
     r = 0
     for k in range(n_steps):
         t = scal[3]
-        for i in range(m):
-            cw.lam[i] = rep.P[i] / h
-            cw.lam_ok[i] = 1 if (rep.contact[i] != 0 and rep.impact[i] == 0) else 0
-        V, V1 = control_law(params, rp, R, c, cp, t, theta, dtheta, st, cw, cmw, cM, cL, cG,
-                            u)
-        account_jump(st, stats, V)
-        if st.phase == 1 and not np.isfinite(st.depth):
-            set_depth(st, stats, cp, V, V1)
+        V, V1 = control_substep(ctrl_model, rp, R, c, cp, h, t, theta, dtheta, st, stats, cw,
+                                cmw, cM, cL, cG, rep, u)
         for i in range(n):
             if not np.isfinite(u[i]):
                 return STATUS_BAD_TORQUE, k
@@ -76,14 +107,10 @@ def _loop(params, walls, theta, dtheta, scal, ws, rep, rp, R, c, cp, st_arr, sta
                 tr.qd[r, i] = cw.qd[i]
                 tr.qs[r, i] = cw.qs[i]
                 tr.u[r, i] = u[i]
-        status = mj_step(params, walls, h, mt, theta, dtheta, u, ws, rep)
+        status = advance_substep(params, walls, scal, theta, dtheta, u, ws, rep, rp, R, c, cp,
+                                 st, stats, cw, V, V1)
         if status != STEP_OK:
             return status, k
-        t_new = t + h
-        scal[3] = t_new
-        ev, ready = detect_events(rp, R, c, n, t_new, st, cp, cw, rep)
-        apply_events(rp, R, c, n, t_new, st, stats, cp, cw, rep, ev, ready, V, V1)
-        st.V_prev = V
         if every > 0 and k % every == 0 and r < tr.t.shape[0]:
             for i in range(m):
                 tr.gap[r, i] = rep.gap[i]
@@ -100,11 +127,12 @@ def _loop(params, walls, theta, dtheta, scal, ws, rep, rp, R, c, cp, st_arr, sta
 
 
 @njit(cache=True)
-def _run_packed(fb, ib, rp, R, c, cp, st_arr, stats, cw, cmw, cM, cL, cG, u, n_steps, every,
-                tr):
+def _run_packed(fb, ib, cf, ci, st_arr, stats, n_steps, every, tr):
     params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    return _loop(params, walls, theta, dtheta, scal, ws, rep, rp, R, c, cp, st_arr, stats, cw,
-                 cmw, cM, cL, cG, u, n_steps, every, tr)
+    (ctrl_model, rp, R, c, cp, cw, cmw, cM, cL, cG, u, _u_apply, _u_ext, _u_mean, _imp, _acc,
+     _vs, _env) = unpack_controller(cf, ci)
+    return _loop(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c, cp, st_arr,
+                 stats, cw, cmw, cM, cL, cG, u, n_steps, every, tr)
 
 
 def _ctrl_params(cfg: ControllerConfig) -> CtrlParams:
@@ -145,6 +173,7 @@ class TrackingController:
                               f"{type(self.config).__name__}.")
         n, m = arm.n, len(self.walls)
         check_dimensions(n, m)
+        check_walls(arm, self.walls, self.config)
         self.R, self.c = coordinate_frame(self.walls)
         self.coords = PaperCoordinates(arm, self.walls)
         self.rp = make_ref_params(reference, self.walls, n)
@@ -277,36 +306,72 @@ class ClosedLoopResult:
         return out
 
     def _row_dict(self, r) -> dict:
-        def f(x):
-            x = float(x)
-            return None if not math.isfinite(x) else x
-        lam = None
-        if math.isfinite(r["t_f"]) and math.isfinite(r["tau0"]):
-            lam = float(r["t_f"] - r["tau0"])
-        fe = float(r["force_err_sum"] / r["force_ref_sum"]) if r["force_ref_sum"] > 0 else None
-        names = [self.wall_names[i] for i in mask_to_walls(r["walls"], len(self.wall_names))]
-        return {
-            "walls": names, "tau0": f(r["tau0"]), "tau1": f(r["tau1"]), "t0": f(r["t0"]),
-            "t_f": f(r["t_f"]), "t_d": f(r["t_d"]), "lambda_I": lam,
-            "n_impacts": int(r["n_impacts"]), "V_tau0": f(r["V_tau0"]),
-            "V_t0_minus": f(r["V_t0_minus"]), "sigma_V_first": f(r["sigma_V_first"]),
-            "sigma_V_rest": f(r["sigma_V_rest"]),
-            "sigma_V_rest_max": f(r["sigma_V_rest_max"]) if r["n_impacts"] > 1 else None,
-            "V_t_f": f(r["V_t_f"]), "H": f(r["H"]), "depth": f(r["depth"]),
-            "max_penetration": float(r["max_penetration"]),
-            "force_rel_error": fe, "detached": bool(r["detached"]),
-            "impacts_after_td": int(r["impacts_after_td"]),
-        }
+        return transition_row(r, self.wall_names)
+
+
+def transition_row(r, wall_names) -> dict:
+    """One transition I_k of the statistics table (a record of
+    :data:`controllers.phases.STATS_DTYPE`) as a dict of Python values (``None``: not
+    reached or not defined)."""
+    def f(x):
+        x = float(x)
+        return None if not math.isfinite(x) else x
+    lam = None
+    if math.isfinite(r["t_f"]) and math.isfinite(r["tau0"]):
+        lam = float(r["t_f"] - r["tau0"])
+    fe = float(r["force_err_sum"] / r["force_ref_sum"]) if r["force_ref_sum"] > 0 else None
+    names = [wall_names[i] for i in mask_to_walls(r["walls"], len(wall_names))]
+    return {
+        "walls": names, "tau0": f(r["tau0"]), "tau1": f(r["tau1"]), "t0": f(r["t0"]),
+        "t_f": f(r["t_f"]), "t_d": f(r["t_d"]), "lambda_I": lam,
+        "n_impacts": int(r["n_impacts"]), "V_tau0": f(r["V_tau0"]),
+        "V_t0_minus": f(r["V_t0_minus"]), "sigma_V_first": f(r["sigma_V_first"]),
+        "sigma_V_rest": f(r["sigma_V_rest"]),
+        "sigma_V_rest_max": f(r["sigma_V_rest_max"]) if r["n_impacts"] > 1 else None,
+        "V_t_f": f(r["V_t_f"]), "H": f(r["H"]), "depth": f(r["depth"]),
+        "max_penetration": float(r["max_penetration"]),
+        "force_rel_error": fe, "detached": bool(r["detached"]),
+        "impacts_after_td": int(r["impacts_after_td"]),
+    }
+
+
+def check_plant(controller: TrackingController, plant_arm, plant_walls):
+    """The true model of a mismatch study: ``(arm, walls)``, defaulting to the controller's.
+
+    The plant may differ from the controller's model in its masses, centres of mass,
+    inertias and restitution coefficients, not in its geometry (link lengths, walls): the
+    controller measures the joint angles and knows where the walls are."""
+    ctl = controller
+    arm = ctl.arm if plant_arm is None else plant_arm
+    walls = ctl.walls if plant_walls is None else tuple(plant_walls)
+    if not isinstance(arm, ArmConfig):
+        raise ConfigError(f"plant_arm must be an ArmConfig, got {type(arm).__name__}.")
+    if arm.n != ctl.n or not np.allclose(arm.lengths, ctl.arm.lengths, rtol=0, atol=1e-12):
+        raise ConfigError(
+            f"the plant's link lengths {arm.lengths} differ from the controller's "
+            f"{ctl.arm.lengths}: a model mismatch may change masses, centres of mass, "
+            f"inertias and restitution, not the geometry. Give the same lengths.")
+    if len(walls) != ctl.m or any(
+            w.normal != v.normal or w.offset != v.offset for w, v in zip(walls, ctl.walls)):
+        raise ConfigError(
+            "the plant's walls must be the controller's walls (same normals and offsets); "
+            "only their restitution coefficients e may differ.")
+    return arm, walls
 
 
 def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta0,
                     dtheta0=None, *, duration: float, log_every: int | None = None,
-                    max_trace: int = 200_000) -> ClosedLoopResult:
-    """Simulate ``duration`` seconds of plant + controller in one compiled loop."""
+                    max_trace: int = 200_000, plant_arm: ArmConfig | None = None,
+                    plant_walls=None) -> ClosedLoopResult:
+    """Simulate ``duration`` seconds of plant + controller in one compiled loop.
+
+    ``plant_arm``, ``plant_walls``: the true model, when it differs from the controller's
+    (``controller.arm``, ``controller.walls``); see :func:`check_plant`."""
     if not (math.isfinite(duration) and duration > 0):
         raise ConfigError(f"duration must be a finite number > 0 [s], got {duration}.")
     ctl = controller
-    sim = Simulator(ctl.arm, ctl.walls, sim_config)
+    arm, walls = check_plant(ctl, plant_arm, plant_walls)
+    sim = Simulator(arm, walls, sim_config)
     sim.reset(theta0, dtheta0)
     n, m = ctl.n, ctl.m
     h = sim_config.h
@@ -321,11 +386,10 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     n_periods = duration / ctl.reference.period
     stats = new_stats(int(n_periods * (m + 1)) + 8)
     st = new_state()
-    cw = make_ctrl_work(n, m)
+    pc = pack_controller(ctl, make_params(ctl.arm))
     t0 = time.perf_counter()
-    status, done = _run_packed(sim._fb, sim._ib, ctl.rp, ctl.R, ctl.c, ctl.cp, st, stats, cw,
-                               make_work(n), np.zeros((n, n)), np.zeros((n, n)), np.zeros(n),
-                               np.zeros(n), n_steps, int(log_every), tr)
+    status, done = _run_packed(sim._fb, sim._ib, pc.cf, pc.ci, st, stats, n_steps,
+                               int(log_every), tr)
     wall = time.perf_counter() - t0
     if status != STEP_OK:
         t_fail = sim.t
@@ -353,4 +417,5 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
                             trace, st.copy(), names)
 
 
-__all__ = ["TrackingController", "ClosedLoopResult", "run_closed_loop", "Trace", "Wall"]
+__all__ = ["TrackingController", "ClosedLoopResult", "run_closed_loop", "check_plant",
+           "transition_row", "Trace", "Wall", "control_substep", "advance_substep"]

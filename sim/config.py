@@ -6,7 +6,10 @@ Configs are immutable and validated in ``__post_init__``; vary them with
 
 from __future__ import annotations
 
+import itertools
 import math
+import numbers
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,11 +20,51 @@ from sim.errors import ConfigError
 STANDARD_GRAVITY = 9.81
 
 
-def _positive_tuple(name: str, values, n: int | None = None) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(v) for v in values)
-    except TypeError as exc:  # not iterable
-        raise ConfigError(f"{name} must be a sequence of floats, got {values!r}.") from exc
+def _is_real(v) -> bool:
+    """A real number (Python or NumPy int/float), not a bool, a string or None."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def _got(v) -> str:
+    return f"{type(v).__name__} {v!r}"
+
+
+def real_number(owner: str, name: str, v, example) -> float:
+    """``v`` as a float, or a :class:`ConfigError` (expected vs got, how to fix) if it is not
+    a real number: strings, ``None`` and bools are refused before any conversion."""
+    if not _is_real(v):
+        raise ConfigError(f"{owner}.{name} must be a real number, got {_got(v)}. Pass a "
+                          f"number, e.g. {name}={example!r}.")
+    return float(v)
+
+
+def flag(owner: str, name: str, v) -> bool:
+    """``v`` as a bool, or a :class:`ConfigError` if it is not ``True``/``False``."""
+    if not isinstance(v, (bool, np.bool_)):
+        raise ConfigError(f"{owner}.{name} must be True or False, got {_got(v)} (a string "
+                          f"such as 'no' would be true). Pass {name}=False or {name}=True.")
+    return bool(v)
+
+
+def real_sequence(owner: str, name: str, values, example) -> tuple[float, ...]:
+    """``values`` as a tuple of floats, or a :class:`ConfigError`: a string (iterable, but
+    not a sequence of numbers), ``None``, a scalar or an entry that is not a real number is
+    refused before any conversion."""
+    fix = f"Pass a sequence of numbers, e.g. {name}={example!r}."
+    if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
+        raise ConfigError(f"{owner}.{name} must be a sequence of real numbers, got "
+                          f"{_got(values)}. {fix}")
+    vals = tuple(values)
+    for i, v in enumerate(vals):
+        if not _is_real(v):
+            raise ConfigError(f"{owner}.{name}[{i}] must be a real number, got {_got(v)}. "
+                              f"{fix}")
+    return tuple(float(v) for v in vals)
+
+
+def _positive_tuple(name: str, values, n: int | None = None,
+                    owner: str = "ArmConfig") -> tuple[float, ...]:
+    vals = real_sequence(owner, name, values, (0.5, 0.5))
     if n is not None and len(vals) != n:
         raise ConfigError(
             f"{name} must have one entry per link (n = {n}), got {len(vals)}: {vals}. "
@@ -72,7 +115,7 @@ class ArmConfig:
         if self.com is None:
             com = tuple(0.5 * li for li in lengths)
         else:
-            com = tuple(float(c) for c in self.com)
+            com = real_sequence("ArmConfig", "com", self.com, tuple(0.5 * li for li in lengths))
             if len(com) != n:
                 raise ConfigError(
                     f"com must have one entry per link (n = {n}), got {len(com)}: {com}."
@@ -83,9 +126,10 @@ class ArmConfig:
                         f"com[{i}] must lie on the link, in [0, l_{i + 1}] = [0, {li}], got {c}."
                     )
         object.__setattr__(self, "com", com)
-        if not (math.isfinite(self.g) and self.g >= 0.0):
+        g = real_number("ArmConfig", "g", self.g, STANDARD_GRAVITY)
+        if not (math.isfinite(g) and g >= 0.0):
             raise ConfigError(f"g must be a finite number >= 0, got {self.g}.")
-        object.__setattr__(self, "gravity", bool(self.gravity))
+        object.__setattr__(self, "gravity", flag("ArmConfig", "gravity", self.gravity))
 
     @property
     def n(self) -> int:
@@ -96,6 +140,26 @@ class ArmConfig:
     def reach(self) -> float:
         """Outer radius of the workspace, sum of link lengths [m]."""
         return float(sum(self.lengths))
+
+    def with_tip_mass(self, mass: float) -> ArmConfig:
+        """This arm carrying a point mass ``mass`` [kg] at the end effector (a payload).
+
+        A point mass rigidly fixed at the tip of link n is exactly a change of that link's
+        rigid-body parameters: with ``m' = m_n + mass``, the centre of mass moves to
+        ``c' = (m_n c_n + mass l_n) / m'`` and the inertia about it becomes
+        ``I' = I_n + m_n (c_n - c')^2 + mass (l_n - c')^2`` (parallel-axis theorem). So M(θ)
+        gains ``mass J^T J`` and G(θ) gains ``mass g J^T e_y``, J the end-effector Jacobian,
+        with no change to the kernels. ``mass = 0`` returns an equal arm."""
+        mp = float(mass)
+        if not (math.isfinite(mp) and mp >= 0.0):
+            raise ConfigError(f"the tip mass must be a finite number >= 0 [kg], got {mass!r}.")
+        m_n, c_n, i_n, l_n = self.masses[-1], self.com[-1], self.inertias[-1], self.lengths[-1]
+        m_new = m_n + mp
+        c_new = (m_n * c_n + mp * l_n) / m_new
+        i_new = i_n + m_n * (c_n - c_new) ** 2 + mp * (l_n - c_new) ** 2
+        return ArmConfig(lengths=self.lengths, masses=self.masses[:-1] + (m_new,),
+                         inertias=self.inertias[:-1] + (i_new,), com=self.com[:-1] + (c_new,),
+                         gravity=self.gravity, g=self.g)
 
     @classmethod
     def two_link(cls, **overrides) -> ArmConfig:
@@ -129,11 +193,13 @@ class PointMassConfig:
     g: float = STANDARD_GRAVITY
 
     def __post_init__(self):
-        if not (math.isfinite(self.mass) and self.mass > 0.0):
+        mass = real_number("PointMassConfig", "mass", self.mass, 1.0)
+        if not (math.isfinite(mass) and mass > 0.0):
             raise ConfigError(f"mass must be a finite number > 0, got {self.mass}.")
-        if not (math.isfinite(self.g) and self.g >= 0.0):
+        g = real_number("PointMassConfig", "g", self.g, STANDARD_GRAVITY)
+        if not (math.isfinite(g) and g >= 0.0):
             raise ConfigError(f"g must be a finite number >= 0, got {self.g}.")
-        object.__setattr__(self, "gravity", bool(self.gravity))
+        object.__setattr__(self, "gravity", flag("PointMassConfig", "gravity", self.gravity))
 
     @property
     def n(self) -> int:
@@ -156,29 +222,32 @@ class Wall:
     name: str = ""
 
     def __post_init__(self):
-        try:
-            nx, ny = (float(v) for v in self.normal)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(
-                f"Wall normal must be a pair (nx, ny), got {self.normal!r}."
-            ) from exc
+        normal = real_sequence("Wall", "normal", self.normal, (0.0, 1.0))
+        if len(normal) != 2:
+            raise ConfigError(f"Wall normal must be a pair (nx, ny), got {self.normal!r}. "
+                              f"Pass e.g. normal=(0.0, 1.0) for a floor.")
+        nx, ny = normal
+        if not isinstance(self.name, str):
+            raise ConfigError(f"Wall.name must be a string, got {_got(self.name)}. Pass e.g. "
+                              f"name='floor'.")
         norm = math.hypot(nx, ny)
         if not (math.isfinite(norm) and norm > 1e-12):
             raise ConfigError(
                 f"Wall normal must be a finite non-zero vector, got {self.normal!r} "
                 f"(norm {norm}). It points into the admissible side, e.g. (0, 1) for a floor."
             )
-        off = float(self.offset)
+        off = real_number("Wall", "offset", self.offset, 0.0)
         if not math.isfinite(off):
             raise ConfigError(f"Wall offset must be finite, got {self.offset!r}.")
-        if not (math.isfinite(self.e) and 0.0 <= self.e <= 1.0):
+        e = real_number("Wall", "e", self.e, 0.7)
+        if not (math.isfinite(e) and 0.0 <= e <= 1.0):
             raise ConfigError(
                 f"restitution e must be in [0, 1], got {self.e} for wall {self.name or self}. "
                 f"e = 0 is plastic, e = 1 elastic."
             )
         object.__setattr__(self, "normal", (nx / norm, ny / norm))
         object.__setattr__(self, "offset", off / norm)
-        object.__setattr__(self, "e", float(self.e))
+        object.__setattr__(self, "e", e)
 
     @classmethod
     def floor(cls, y: float = 0.0, e: float = 0.7, name: str = "floor") -> Wall:
@@ -215,9 +284,11 @@ class SimConfig:
     moreau_theta: float = 0.5
 
     def __post_init__(self):
-        if not (math.isfinite(self.h) and self.h > 0.0):
+        h = real_number("SimConfig", "h", self.h, 1e-4)
+        if not (math.isfinite(h) and h > 0.0):
             raise ConfigError(f"time step h must be a finite number > 0, got {self.h}.")
-        if not (math.isfinite(self.moreau_theta) and 0.0 < self.moreau_theta <= 1.0):
+        moreau_theta = real_number("SimConfig", "moreau_theta", self.moreau_theta, 0.5)
+        if not (math.isfinite(moreau_theta) and 0.0 < moreau_theta <= 1.0):
             raise ConfigError(
                 f"moreau_theta must be in (0, 1], got {self.moreau_theta}. "
                 f"Use 0.5 (midpoint) or 1.0 (implicit Euler)."
@@ -239,3 +310,61 @@ def walls_to_arrays(walls) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         offsets[i] = w.offset
         e[i] = w.e
     return normals, offsets, e
+
+
+def _feasible_points(normals: np.ndarray, offsets: np.ndarray) -> list[np.ndarray]:
+    """The candidates for the point nearest the origin of ``{p : N p >= c}`` that are in
+    the set: the origin, the projection of the origin on each wall line, and the corner of
+    each pair of lines. The nearest point of a non-empty polygon lies in its interior (the
+    origin), on an edge (the projection on that edge's line) or at a vertex (a corner), so
+    the list is empty iff the set is."""
+    m = offsets.shape[0]
+    cands = [np.zeros(2)] + [offsets[i] * normals[i] for i in range(m)]
+    for i, j in itertools.combinations(range(m), 2):
+        R = normals[[i, j]]
+        if abs(np.linalg.det(R)) > 1e-12:
+            cands.append(np.linalg.solve(R, offsets[[i, j]]))
+    tol = 1e-9 * max(1.0, float(np.abs(offsets).max(initial=0.0)))
+    return [p for p in cands if np.all(normals @ p - offsets >= -tol)]
+
+
+def check_wall_set(walls, reach: float = math.inf) -> None:
+    """Refuse a wall set whose admissible set ``{p : gap_i(p) >= 0 for all i}`` is empty, or
+    lies entirely beyond ``reach`` [m] from the base (no posture of the arm is admissible).
+
+    Raises :class:`ConfigError` naming the walls (for an empty set, a smallest subset whose
+    half-planes do not intersect: two, or three by Helly's theorem in the plane).
+    """
+    walls = tuple(walls)
+    if not walls:
+        return
+    normals, offsets, _ = walls_to_arrays(walls)
+    names = [w.name or f"wall {i}" for i, w in enumerate(walls)]
+    feasible = _feasible_points(normals, offsets)
+    if not feasible:
+        culprit = list(range(len(walls)))
+        for k in (2, 3):
+            for sub in itertools.combinations(range(len(walls)), k):
+                sub = list(sub)
+                if not _feasible_points(normals[sub], offsets[sub]):
+                    culprit = sub
+                    break
+            else:
+                continue
+            break
+        listed = ", ".join(f"{names[i]!r} (normal {walls[i].normal}, offset "
+                           f"{walls[i].offset:g})" for i in culprit)
+        raise ConfigError(
+            f"the walls admit no common position: the half-planes gap >= 0 of {listed} do "
+            f"not intersect, so every state would penetrate one of them. Remove a wall or "
+            f"move it (its normal points into the admissible side)."
+        )
+    nearest = min(feasible, key=lambda p: float(np.hypot(*p)))
+    d = float(np.hypot(*nearest))
+    if d > reach * (1.0 + 1e-12):
+        raise ConfigError(
+            f"the admissible set of the walls {', '.join(repr(x) for x in names)} is out of "
+            f"the arm's reach: its point nearest the base, {np.round(nearest, 6).tolist()}, "
+            f"is {d:.6g} m away and the arm reaches {reach:.6g} m, so every posture "
+            f"penetrates a wall. Move the walls within reach or use longer links."
+        )

@@ -1,0 +1,339 @@
+"""Packing of one controller (its model, task, gains, memory and scratch) into flat buffers.
+
+The compiled closed loop needs some sixty arrays: the controller's own model of the arm,
+the reference circle, the paper-coordinate frame, the gains, the work arrays of the law
+and the per-period accumulators of an environment step. Handing them to numba one by one
+(or as namedtuples of arrays) costs about 20 µs a call, half the physics of a 10 ms control
+period. As in :mod:`sim.layout`, they therefore live as views into one float64 buffer
+``cf`` and one int64 buffer ``ci``; :func:`unpack_controller` re-creates the named views
+inside compiled code, in the order of :data:`CTRL_FLOAT_FIELDS` / :data:`CTRL_INT_FIELDS`.
+A batch of controllers is a pair of 2-D buffers, one row per system.
+
+``ci[:3]`` holds ``n, m, kind`` (kind of the controller's model, see :mod:`sim.model`).
+The controller's model is separate from the plant's (in the simulator's buffers): model
+mismatch is a difference between the two.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from controllers.law import CtrlParams, CtrlWork
+from controllers.reference import RefParams
+from sim.model import ModelParams, ModelWork
+
+#: Number of scalar gains and design constants (fields of :data:`CtrlParams`).
+N_CTRL_PARAMS = len(CtrlParams._fields)
+
+#: Per-period accumulators of :func:`controllers.stepper` (see :data:`ACC_FIELDS`).
+ACC_FIELDS = (
+    "int_V",            # ∫ V dt over the period, V with the plant's mass matrix [J s]
+    "int_V_ctrl",       # ∫ V dt with the controller's (nominal) mass matrix [J s]
+    "V_max",            # max of V over the period [J]
+    "V_end",            # V at the last substep [J]
+    "impacts",          # number of impacts (wall-steps with an impact flag)
+    "max_penetration",  # max over walls and substeps of -gap [m]
+    "force_excess",     # ∫ sum_i max(0, lambda_i - lambda_design_i) dt on persistent contacts [N s]
+    "det_ratio_min",    # min over the period of |det Jq| / singular scale
+)
+N_ACC = len(ACC_FIELDS)
+ACC = {name: j for j, name in enumerate(ACC_FIELDS)}
+
+#: Environment scalars: singular scale [m^2], singular tolerance, V divergence bound [J].
+N_ENV_SCALARS = 3
+
+# field name -> shape as a function of (n, m, mm, ne), mm = max(m, 1), ne = max(n - 2, 0).
+# The order is the order of the slices taken by :func:`unpack_controller`: keep them equal.
+CTRL_FLOAT_FIELDS = (
+    # the controller's model of the arm (ModelParams)
+    ("l", lambda n, m, mm, ne: (n,)),
+    ("mass", lambda n, m, mm, ne: (n,)),
+    ("com", lambda n, m, mm, ne: (n,)),
+    ("inertia", lambda n, m, mm, ne: (n,)),
+    ("g", lambda n, m, mm, ne: (1,)),
+    # the reference (RefParams) and the coordinate frame q_pos = R p - c
+    ("center", lambda n, m, mm, ne: (2,)),
+    ("ref_scalars", lambda n, m, mm, ne: (4,)),  # radius, omega, a0, period
+    ("extra", lambda n, m, mm, ne: (ne,)),
+    ("t_exit", lambda n, m, mm, ne: (m,)),
+    ("t_entry", lambda n, m, mm, ne: (m,)),
+    ("R", lambda n, m, mm, ne: (2, 2)),
+    ("c", lambda n, m, mm, ne: (2,)),
+    ("ctrl_params", lambda n, m, mm, ne: (N_CTRL_PARAMS,)),
+    # CtrlWork (float fields, in the namedtuple's order)
+    ("q", lambda n, m, mm, ne: (n,)),
+    ("dq", lambda n, m, mm, ne: (n,)),
+    ("Jq", lambda n, m, mm, ne: (n, n)),
+    ("dJq", lambda n, m, mm, ne: (n, n)),
+    ("Jd", lambda n, m, mm, ne: (2, n)),
+    ("LU", lambda n, m, mm, ne: (n, n)),
+    ("qd", lambda n, m, mm, ne: (n,)),
+    ("dqd", lambda n, m, mm, ne: (n,)),
+    ("ddqd", lambda n, m, mm, ne: (n,)),
+    ("qs", lambda n, m, mm, ne: (n,)),
+    ("dqs", lambda n, m, mm, ne: (n,)),
+    ("ddqs", lambda n, m, mm, ne: (n,)),
+    ("qnc", lambda n, m, mm, ne: (n,)),
+    ("dqnc", lambda n, m, mm, ne: (n,)),
+    ("ddqnc", lambda n, m, mm, ne: (n,)),
+    ("qt", lambda n, m, mm, ne: (n,)),
+    ("s", lambda n, m, mm, ne: (n,)),
+    ("sfb", lambda n, m, mm, ne: (n,)),
+    ("dqr", lambda n, m, mm, ne: (n,)),
+    ("ddqr", lambda n, m, mm, ne: (n,)),
+    ("vr", lambda n, m, mm, ne: (n,)),
+    ("ar", lambda n, m, mm, ne: (n,)),
+    ("tmp", lambda n, m, mm, ne: (n,)),
+    ("tmp2", lambda n, m, mm, ne: (n,)),
+    ("Cvr", lambda n, m, mm, ne: (n,)),
+    ("Cv", lambda n, m, mm, ne: (n,)),
+    ("unc", lambda n, m, mm, ne: (n,)),
+    ("q_frozen", lambda n, m, mm, ne: (n,)),
+    ("coef", lambda n, m, mm, ne: (n, 4)),
+    ("lam", lambda n, m, mm, ne: (mm,)),
+    ("lam_d", lambda n, m, mm, ne: (mm,)),
+    ("lam_design", lambda n, m, mm, ne: (mm,)),
+    ("b", lambda n, m, mm, ne: (mm,)),
+    ("A0", lambda n, m, mm, ne: (mm, mm)),
+    ("MinvH", lambda n, m, mm, ne: (n, mm)),
+    ("a_takeoff", lambda n, m, mm, ne: (mm,)),
+    # the controller's model work (ModelWork) and matrices
+    ("o", lambda n, m, mm, ne: (n + 1, 2)),
+    ("com_xy", lambda n, m, mm, ne: (n, 2)),
+    ("phi_abs", lambda n, m, mm, ne: (n,)),
+    ("dM", lambda n, m, mm, ne: (n, n, n)),
+    ("M", lambda n, m, mm, ne: (n, n)),
+    ("L", lambda n, m, mm, ne: (n, n)),
+    ("G", lambda n, m, mm, ne: (n,)),
+    # torques: the expert's u (n,), the applied one, the external (agent) torque
+    ("u_expert", lambda n, m, mm, ne: (n,)),
+    ("u_apply", lambda n, m, mm, ne: (n,)),
+    ("u_external", lambda n, m, mm, ne: (n,)),
+    # per-period outputs of an environment step
+    ("u_expert_mean", lambda n, m, mm, ne: (n,)),
+    ("impulse_sum", lambda n, m, mm, ne: (mm,)),
+    ("acc", lambda n, m, mm, ne: (N_ACC,)),
+    ("v_scratch", lambda n, m, mm, ne: (n,)),
+    ("env_scalars", lambda n, m, mm, ne: (N_ENV_SCALARS,)),
+)
+CTRL_INT_FIELDS = (
+    ("piv", lambda n, m, mm, ne: (n,)),
+    ("lam_ok", lambda n, m, mm, ne: (mm,)),
+    ("wall_row", lambda n, m, mm, ne: (mm,)),
+)
+CTRL_HEADER = 3
+
+
+def _size(shape) -> int:
+    return int(np.prod(shape)) if len(shape) else 1
+
+
+def ctrl_layout(n: int, m: int):
+    """``(nf, ni, shapes)``: buffer sizes of one controller and ``name -> (buf, off, shape)``."""
+    mm, ne = max(m, 1), max(n - 2, 0)
+    shapes, off = {}, 0
+    for name, shp in CTRL_FLOAT_FIELDS:
+        s = shp(n, m, mm, ne)
+        shapes[name] = ("f", off, s)
+        off += _size(s)
+    nf, off = off, CTRL_HEADER
+    for name, shp in CTRL_INT_FIELDS:
+        s = shp(n, m, mm, ne)
+        shapes[name] = ("i", off, s)
+        off += _size(s)
+    return nf, off, shapes
+
+
+@dataclass
+class PackedController:
+    """The buffers of one controller (or a batch: 2-D buffers) and named NumPy views."""
+
+    cf: np.ndarray
+    ci: np.ndarray
+    shapes: dict
+
+    def view(self, name: str, row: int | None = None) -> np.ndarray:
+        which, off, shape = self.shapes[name]
+        buf = self.cf if which == "f" else self.ci
+        if buf.ndim == 2:
+            buf = buf[0 if row is None else row]
+        return buf[off:off + _size(shape)].reshape(shape)
+
+
+def pack_controller(controller, model_params: ModelParams, batch: int | None = None,
+                    env_scalars=(1.0, 0.0, np.inf)) -> PackedController:
+    """Buffers for ``controller`` (a :class:`controllers.closed_loop.TrackingController`)
+    computing from the model ``model_params`` (its nominal model, or the plant's for an
+    oracle). ``batch``: number of rows of a batch (``None``: 1-D buffers)."""
+    n, m = controller.n, controller.m
+    nf, ni, shapes = ctrl_layout(n, m)
+    rows = 1 if batch is None else int(batch)
+    cf = np.zeros((rows, nf))
+    ci = np.zeros((rows, ni), np.int64)
+    pc = PackedController(cf, ci, shapes)
+    for r in range(rows):
+        ci[r, 0], ci[r, 1], ci[r, 2] = n, m, model_params.kind
+        set_model(pc, model_params, r)
+        rp = controller.rp
+        pc.view("center", r)[:] = rp.center
+        pc.view("ref_scalars", r)[:] = (rp.radius, rp.omega, rp.a0, rp.period)
+        pc.view("extra", r)[:] = rp.extra
+        pc.view("t_exit", r)[:] = rp.t_exit
+        pc.view("t_entry", r)[:] = rp.t_entry
+        pc.view("R", r)[:] = controller.R
+        pc.view("c", r)[:] = controller.c
+        pc.view("ctrl_params", r)[:] = np.array(controller.cp, dtype=float)
+        pc.view("env_scalars", r)[:] = env_scalars
+    reset_work(pc)
+    if batch is None:
+        pc.cf, pc.ci = cf[0], ci[0]
+    return pc
+
+
+def set_model(pc: PackedController, model_params: ModelParams, row: int | None = None):
+    """Write the controller's model (lengths, masses, centres of mass, inertias, g)."""
+    pc.view("l", row)[:] = model_params.l
+    pc.view("mass", row)[:] = model_params.m
+    pc.view("com", row)[:] = model_params.com
+    pc.view("inertia", row)[:] = model_params.I
+    pc.view("g", row)[0] = model_params.g
+
+
+def reset_work(pc: PackedController, row: int | None = None):
+    """Zero the work arrays as :func:`controllers.law.make_ctrl_work` makes them."""
+    rows = range(pc.cf.shape[0]) if (pc.cf.ndim == 2 and row is None) else [row]
+    first_work = [name for name, _ in CTRL_FLOAT_FIELDS].index("q")
+    for r in rows:
+        for name, _ in CTRL_FLOAT_FIELDS[first_work:]:
+            if name != "env_scalars":
+                pc.view(name, r)[...] = 0.0
+        pc.view("piv", r)[:] = 0
+        pc.view("lam_ok", r)[:] = 0
+        pc.view("wall_row", r)[:] = -1
+
+
+@njit(cache=True)
+def unpack_controller(cf, ci):
+    """Named views of a packed controller, in the order of :data:`CTRL_FLOAT_FIELDS`:
+    ``(model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external, u_expert_mean,
+    impulse_sum, acc, v_scratch, env_scalars)``. Views only (no copy)."""
+    n = ci[0]
+    m = ci[1]
+    kind = ci[2]
+    mm = m if m > 1 else 1
+    ne = n - 2 if n > 2 else 0
+    o = 0
+    l = cf[o:o + n]
+    o += n
+    mass = cf[o:o + n]
+    o += n
+    com = cf[o:o + n]
+    o += n
+    inertia = cf[o:o + n]
+    o += n
+    g = cf[o]
+    o += 1
+    model = ModelParams(kind, n, l, mass, com, inertia, g)
+    center = cf[o:o + 2]
+    o += 2
+    radius, omega, a0, period = cf[o], cf[o + 1], cf[o + 2], cf[o + 3]
+    o += 4
+    extra = cf[o:o + ne]
+    o += ne
+    t_exit = cf[o:o + m]
+    o += m
+    t_entry = cf[o:o + m]
+    o += m
+    rp = RefParams(center, radius, omega, a0, extra, period, t_exit, t_entry)
+    R = cf[o:o + 4].reshape((2, 2))
+    o += 4
+    c = cf[o:o + 2]
+    o += 2
+    k = cf[o:o + 18]
+    o += 18
+    cp = CtrlParams(k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], int(k[9]), k[10],
+                    k[11], k[12], k[13], k[14], k[15], k[16], k[17])
+    nv = []  # (n,) vectors of CtrlWork from qd to q_frozen are taken in a loop below
+    q = cf[o:o + n]
+    o += n
+    dq = cf[o:o + n]
+    o += n
+    Jq = cf[o:o + n * n].reshape((n, n))
+    o += n * n
+    dJq = cf[o:o + n * n].reshape((n, n))
+    o += n * n
+    Jd = cf[o:o + 2 * n].reshape((2, n))
+    o += 2 * n
+    LU = cf[o:o + n * n].reshape((n, n))
+    o += n * n
+    for _ in range(22):
+        nv.append(cf[o:o + n])
+        o += n
+    coef = cf[o:o + 4 * n].reshape((n, 4))
+    o += 4 * n
+    lam = cf[o:o + mm]
+    o += mm
+    lam_d = cf[o:o + mm]
+    o += mm
+    lam_design = cf[o:o + mm]
+    o += mm
+    b = cf[o:o + mm]
+    o += mm
+    A0 = cf[o:o + mm * mm].reshape((mm, mm))
+    o += mm * mm
+    MinvH = cf[o:o + n * mm].reshape((n, mm))
+    o += n * mm
+    a_takeoff = cf[o:o + mm]
+    o += mm
+    oi = 3
+    piv = ci[oi:oi + n]
+    oi += n
+    lam_ok = ci[oi:oi + mm]
+    oi += mm
+    wall_row = ci[oi:oi + mm]
+    cw = CtrlWork(q, dq, Jq, dJq, Jd, LU, piv, nv[0], nv[1], nv[2], nv[3], nv[4], nv[5],
+                  nv[6], nv[7], nv[8], nv[9], nv[10], nv[11], nv[12], nv[13], nv[14], nv[15],
+                  nv[16], nv[17], nv[18], nv[19], nv[20], nv[21], coef, lam, lam_d,
+                  lam_design, b, A0, MinvH, a_takeoff, lam_ok, wall_row)
+    jo = cf[o:o + 2 * (n + 1)].reshape((n + 1, 2))
+    o += 2 * (n + 1)
+    jc = cf[o:o + 2 * n].reshape((n, 2))
+    o += 2 * n
+    phi_abs = cf[o:o + n]
+    o += n
+    dM = cf[o:o + n * n * n].reshape((n, n, n))
+    o += n * n * n
+    mw = ModelWork(jo, jc, phi_abs, dM)
+    M = cf[o:o + n * n].reshape((n, n))
+    o += n * n
+    L = cf[o:o + n * n].reshape((n, n))
+    o += n * n
+    G = cf[o:o + n]
+    o += n
+    u_expert = cf[o:o + n]
+    o += n
+    u_apply = cf[o:o + n]
+    o += n
+    u_external = cf[o:o + n]
+    o += n
+    u_expert_mean = cf[o:o + n]
+    o += n
+    impulse_sum = cf[o:o + mm]
+    o += mm
+    acc = cf[o:o + 8]
+    o += 8
+    v_scratch = cf[o:o + n]
+    o += n
+    env_scalars = cf[o:o + 3]
+    return (model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external,
+            u_expert_mean, impulse_sum, acc, v_scratch, env_scalars)
+
+
+assert N_CTRL_PARAMS == 18, "update the slice of ctrl_params in unpack_controller"
+assert N_ACC == 8, "update the slice of acc in unpack_controller"
+assert N_ENV_SCALARS == 3, "update the slice of env_scalars in unpack_controller"
+assert CtrlWork._fields[7:29] == tuple(name for name, _ in CTRL_FLOAT_FIELDS[19:41]), \
+    "the (n,) vectors of CtrlWork and CTRL_FLOAT_FIELDS must be in the same order"

@@ -1,0 +1,238 @@
+"""The single Gymnasium environment: a planar arm tracking a circle across walls."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from envs.config import EnvConfig, make_config
+from envs.core import EnvCore
+
+
+def _row_info(core: EnvCore, info: dict, b: int) -> dict:
+    """Row ``b`` of a batched info as a dict of Python scalars and (n,) arrays."""
+    out = {}
+    for key, val in info.items():
+        if isinstance(val, list):
+            out[key] = val[b]
+        elif val.ndim == 1:
+            out[key] = val[b].item()
+        else:
+            out[key] = val[b].copy()
+    out["params"] = dict(core.params[b])
+    out["clipped_total"] = int(core.clipped_total[b])
+    out["steps"] = int(core.steps[b])
+    return out
+
+
+class ComplementarityArmEnv(gym.Env):
+    """A planar arm tracks a circle that crosses frictionless walls, with impacts.
+
+    ## Description
+    The environment wraps the closed loop of Morărescu & Brogliato [MB08]: a planar n-link
+    arm whose end effector must follow a circle X^nc(t) that leaves the admissible domain,
+    so the arm must hit the walls (impacts under Newton restitution, Moreau–Jean time
+    stepping), slide along them under force control, and take off again. The paper's
+    switching tracking controller (the *expert*) runs at every simulator step inside the
+    compiled loop; the agent acts once per control period (zero-order hold). Three ids,
+    one per controller scenario (`controllers.scenarios`):
+
+    | id | scenario | arm | walls |
+    |---|---|---|---|
+    | `Complementarity/TwoLinkFloor-v0` | `floor` | two-link [MB08 §8] | floor y ≥ 0 |
+    | `Complementarity/TwoLinkCorner-v0` | `corner` | two-link | floor and x ≤ 0.7 |
+    | `Complementarity/ThreeLinkCorner-v0` | `corner3` | three-link, orientation held | floor and x ≤ 0.7 |
+
+    ## Action Space
+    `Box(-1, 1, (n,), float32)`, one entry per joint, held over the control period. Out of
+    range values are clipped (counted in `info["action_clipped"]`); NaN, inf or a wrong
+    shape raise `ValueError`.
+
+    | mode | torque applied at every simulator step [N m] |
+    |---|---|
+    | `residual` (default) | u = u_expert + residual_scale ⊙ a |
+    | `torque` | u = torque_scale ⊙ a (the expert runs in the shadow: V, q_d, phase defined) |
+    | `expert` | u = u_expert (the action is ignored) |
+
+    Default scales (`envs.config.ACTION_SCALES`), from measured expert torques:
+
+    | scenario | residual_scale [N m] | torque_scale [N m] |
+    |---|---|---|
+    | floor, corner | (3.0, 1.5) | (25.0, 10.0) |
+    | corner3 | (3.0, 1.5, 0.5) | (25.0, 10.0, 3.0) |
+
+    ## Observation Space
+    `Box(-inf, inf, (d,), float32)`, finite always, concatenated in this order (n joints,
+    m walls; `d` = 7n + 2m + 8 for the defaults). `expert_obs=False` drops the rows
+    marked E (the expert's internal signals), for pure-RL baselines.
+
+    | part | size | content |
+    |---|---|---|
+    | sin_theta, cos_theta | n, n | sin θ, cos θ of the joint angles |
+    | dtheta | n | θ̇ [rad/s] |
+    | q, dq | n, n | paper coordinates q = Q(θ) (the wall gaps first) and q̇ |
+    | q_d, dq_d (E) | n, n | the expert's desired q_d, q̇_d |
+    | gap | m | wall gaps [m] |
+    | force | m | mean contact force of the last period / 10 N |
+    | phase (E) | 5 | one-hot FREE, APPROACH, IMPACTS, CONSTRAINED, TAKEOFF |
+    | cycle_phase | 2 | sin, cos of 2π t / T (T = 10 s, the circle's period) |
+    | log_V (E) | 1 | log10(V + 1e-8), V of (13) in J |
+    | int_error | n | only with `observe_integral`: leaky ∫(q − q_d) dt, time constant `integral_tau` |
+    | params | 2 + n | only with `observe_params`: payload fraction, true e, mass factors |
+
+    ## Rewards
+    The sum of named terms, each in `info` (`reward_<name>`); a test checks the sum.
+
+    | term | value per step | default weight |
+    |---|---|---|
+    | lyapunov | −w_lyapunov · log1p(∫V dt / (V_ref · T_c)) over the period | 1.0 |
+    | effort | −w_effort · mean(a²) | 0.0 |
+    | impacts | −w_impacts · (impacts in the period) | 0.0 |
+    | penetration | −w_penetration · (max penetration in mm) | 0.0 |
+    | force | −w_force · mean excess of the contact force over its design [N] | 0.0 |
+    | failure | on failure: −w_lyapunov · log1p(divergence_V / V_ref) · (steps left) | — |
+
+    V is the Lyapunov function (13) of [MB08], ½ sᵀ M_q s + γ1 γ2 q̃ᵀq̃, computed with the
+    *plant's* (true) mass matrix: the reward must rank policies on the same yardstick
+    whatever model the controller holds, and the controller's own V (its nominal mass
+    matrix) is in `info["int_V_controller"]`. log1p(x) is x for small x (near the
+    converged tracking, the cost is linear in V) and logarithmic for large V (V spans 8
+    decades between start-up and converged tracking): with V_ref = 1e-3 J an expert
+    episode of TwoLinkFloor returns about −3 (see the README). The failure term charges the
+    rest of the episode at the divergence bound, so failing early never pays.
+
+    ## Starting State
+    At reset (from `self.np_random`): with `randomize`, the true model's parameters are
+    drawn first; then the end effector is placed at X^nc(0) plus an offset drawn uniformly
+    in a disc of radius `init_offset` (reflected into the admissible side with a 1 mm
+    margin), at rest, in the elbow-down posture. `init="scenario"` starts from the
+    scenario's own initial state instead (for `floor`, the authors' θ(0) = (0.9, −1.6)).
+    `reset(options={"theta": ..., "dtheta": ...})` gives an explicit state.
+
+    ## Episode End
+    * Truncation after `cycles` periods of the target circle (2 × 10 s = 2000 steps).
+    * Termination on failure, with `info["failure"]` naming it: `singularity` (|det Jq|
+      below `singular_tol`, which includes the reach limit), `divergence` (V above
+      `divergence_V`), `lcp_failure`, `non_finite_state`, `non_finite_torque`,
+      `mass_matrix_not_pd`. The state stays at its last finite value and the observation
+      finite; no exception escapes `step` for a state the agent caused. A step after the
+      end without `reset` raises `RuntimeError`.
+
+    ## Arguments
+    Every field of `envs.EnvConfig` is a keyword of `gym.make`; an unknown keyword raises
+    `TypeError` naming the closest one.
+
+    | argument | default | meaning |
+    |---|---|---|
+    | scenario | "floor" | controller scenario (set by the id) |
+    | mode | "residual" | "residual", "torque" or "expert" |
+    | control_period | 0.01 | agent's period T_c [s], a whole number of simulator steps |
+    | h | None | simulator step [s] (None: the scenario's, 1e-4) |
+    | cycles | 2 | episode length in periods of the target |
+    | residual_scale | None | torque per unit action in residual mode [N m] (None: table) |
+    | torque_scale | None | torque per unit action in torque mode [N m] (None: table) |
+    | expert_obs | True | observe the expert's q_d, phase and V |
+    | observe_params | False | observe the true model's parameters |
+    | observe_integral | False | observe a leaky integral of q − q_d (memory for a hidden payload) |
+    | integral_tau | 1.0 | time constant of that integral [s] |
+    | mismatch | None | "payload", "masses", "restitution", "all", None or a MismatchConfig |
+    | oracle | False | the controller is given the true model |
+    | randomize | False | draw the mismatch parameters at every reset |
+    | init | "random" | "random" or "scenario" |
+    | init_offset | 0.01 | radius of the random initial offset [m] |
+    | V_ref | 0.001 | reference V of the lyapunov term [J] |
+    | w_lyapunov | 1.0 | weight of the lyapunov term |
+    | w_effort | 0.0 | weight of the effort term |
+    | w_impacts | 0.0 | weight of the impacts term |
+    | w_penetration | 0.0 | weight of the penetration term |
+    | w_force | 0.0 | weight of the force term |
+    | divergence_V | 100.0 | V above which the episode fails [J] |
+    | singular_tol | 0.02 | |det Jq| / (l_a l_b) below which the episode fails |
+    | render_mode | None | None, "rgb_array" or "human" |
+    | render_size | 480 | width and height of rendered frames [px] |
+
+    ## Version History
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
+
+    def __init__(self, **kwargs):
+        self.config: EnvConfig = make_config(**kwargs)
+        self.core = EnvCore(self.config, num_envs=1)
+        n = self.core.n
+        self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self.core.obs_dim,), np.float32)
+        self.render_mode = self.config.render_mode
+        self._renderer = None
+        self._window = None
+        self._ended = True
+
+    # -- gymnasium API -------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.core.rngs[0] = self.np_random
+        self.core.reset_row(0, None, options)
+        self._ended = False
+        info = {"params": dict(self.core.params[0]), "t": 0.0, "phase": self.core.loop.phase(0).name}
+        obs = self.core.observation()[0]
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def step(self, action):
+        if self._ended:
+            raise RuntimeError("step() called on an episode that has ended (terminated or "
+                               "truncated) or was never started: call reset() first.")
+        obs, reward, terminated, truncated, info = self.core.step(action)
+        term, trunc = bool(terminated[0]), bool(truncated[0])
+        self._ended = term or trunc
+        if self.render_mode == "human":
+            self.render()
+        return obs[0], float(reward[0]), term, trunc, _row_info(self.core, info, 0)
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode="
+                            "'rgb_array' or 'human' to gym.make.")
+            return None
+        frame = self.render_frame(0)
+        if self.render_mode == "human":
+            if self._window is None:
+                from envs.rendering import HumanWindow
+                self._window = HumanWindow(fps=self.metadata["render_fps"])
+            self._window.show(frame)
+            return None
+        return frame
+
+    def render_frame(self, row: int = 0) -> np.ndarray:
+        core = self.core
+        if self._renderer is None:
+            from envs.rendering import ArmRenderer
+            size = self.config.render_size
+            self._renderer = ArmRenderer(core.scenario.arm, core.scenario.walls,
+                                         core.scenario.reference, width=size, height=size)
+        return render_row(core, self._renderer, row)
+
+    def close(self):
+        if self._window is not None:
+            self._window.close()
+            self._window = None
+        super().close()
+
+
+def render_row(core: EnvCore, renderer, row: int) -> np.ndarray:
+    """A frame of row ``row``: the arm, the target point X^nc(t), the desired point q_d
+    and the contact forces of the last period."""
+    loop, ctl = core.loop, core.controller
+    t = float(loop.t[row])
+    qd = loop.qd[row]
+    desired_xy = np.linalg.solve(ctl.R, qd[:2] + ctl.c)
+    forces = loop.impulse_sum[row, :core.m] / core.T
+    if not np.all(np.isfinite(forces)):
+        forces = np.zeros(core.m)
+    return renderer.render(loop.theta[row].copy(), target_point=ctl.reference.point(t),
+                           desired_point=desired_xy, forces=forces,
+                           phase_name=loop.phase(row).name, t=t)
+

@@ -1,0 +1,282 @@
+"""Frozen configuration of the environments: the task, the action modes, the reward, the
+model mismatch and the randomisation. Every field is a keyword of ``gym.make``.
+
+Defaults live here only; the environment's docstring table is checked against them by a
+test (``tests/test_envs_docs.py``).
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass, fields, replace
+
+from controllers.scenarios import SCENARIOS
+from sim.config import ArmConfig, Wall
+from sim.errors import ConfigError
+
+MODES = ("residual", "torque", "expert")
+INITS = ("random", "scenario")
+RENDER_MODES = (None, "rgb_array", "human")
+
+#: Action scales [N m] per scenario and joint: ``residual`` and ``torque`` modes map the
+#: action a in [-1, 1]^n to ``scale * a``. Measured on expert episodes of the default env
+#: (``python benchmarks/expert_torques.py``): the residual scale is about 20 % of the
+#: largest expert torque of each joint after start-up (enough to cancel a +60 % payload's
+#: gravity error, which is 1.5 / 0.7 N m on the two joints of TwoLinkFloor), the torque
+#: scale about 1.5x the largest expert torque (so a pure-RL policy can reproduce the expert).
+ACTION_SCALES = {
+    "floor": {"residual": (3.0, 1.5), "torque": (25.0, 10.0)},
+    "corner": {"residual": (3.0, 1.5), "torque": (25.0, 10.0)},
+    "corner3": {"residual": (3.0, 1.5, 0.5), "torque": (25.0, 10.0, 3.0)},
+}
+
+
+def _check_number(name, v, *, lo=None, hi=None, lo_open=False, integer=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{name} must be a number, got {type(v).__name__} {v!r}.")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ConfigError(f"{name} must be finite, got {v}.")
+    if integer and v != int(v):
+        raise ConfigError(f"{name} must be an integer, got {v}.")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        rel = ">" if lo_open else ">="
+        raise ConfigError(f"{name} must be {rel} {lo}, got {v}.")
+    if hi is not None and v > hi:
+        raise ConfigError(f"{name} must be <= {hi}, got {v}.")
+    return int(v) if integer else v
+
+
+def _check_choice(name, v, choices):
+    if v not in choices:
+        close = difflib.get_close_matches(str(v), [str(c) for c in choices], n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(f"{name} must be one of {list(choices)}, got {v!r}.{hint}")
+    return v
+
+
+def _check_bool(name, v):
+    if not isinstance(v, bool):
+        raise ConfigError(f"{name} must be True or False, got {type(v).__name__} {v!r}.")
+    return v
+
+
+@dataclass(frozen=True)
+class MismatchConfig:
+    """How the true plant differs from the controller's nominal model.
+
+    Attributes
+    ----------
+    payload: a point mass at the end effector, as a fraction of the last link's mass
+        (0.5: +50 %), modelled exactly in M and G (:meth:`sim.ArmConfig.with_tip_mass`).
+    mass_scale: true / nominal factor per link mass (and inertia), ``()`` for none.
+    restitution: the true restitution coefficient e of every wall (``None``: nominal).
+    payload_range: with ``randomize``, the payload fraction is drawn uniformly here.
+    mass_range: with ``randomize``, each mass factor is drawn in [1 - r, 1 + r].
+    restitution_range: with ``randomize``, e is drawn uniformly here.
+    """
+
+    payload: float = 0.0
+    mass_scale: tuple[float, ...] = ()
+    restitution: float | None = None
+    payload_range: tuple[float, float] = (0.0, 0.6)
+    mass_range: float = 0.2
+    restitution_range: tuple[float, float] = (0.5, 0.9)
+
+    def __post_init__(self):
+        _check_number("payload", self.payload, lo=0.0)
+        try:
+            ms = tuple(_check_number(f"mass_scale[{i}]", v, lo=0.0, lo_open=True)
+                       for i, v in enumerate(self.mass_scale))
+        except TypeError as exc:
+            raise ConfigError(f"mass_scale must be a tuple of numbers, got "
+                              f"{self.mass_scale!r}.") from exc
+        object.__setattr__(self, "mass_scale", ms)
+        if self.restitution is not None:
+            _check_number("restitution", self.restitution, lo=0.0, hi=1.0)
+        for name, rng, lo, hi in (("payload_range", self.payload_range, 0.0, None),
+                                  ("restitution_range", self.restitution_range, 0.0, 1.0)):
+            if len(tuple(rng)) != 2:
+                raise ConfigError(f"{name} must be a pair (low, high), got {rng!r}.")
+            a = _check_number(f"{name}[0]", rng[0], lo=lo, hi=hi)
+            b = _check_number(f"{name}[1]", rng[1], lo=lo, hi=hi)
+            if b < a:
+                raise ConfigError(f"{name} must be (low, high) with low <= high, got {rng!r}.")
+            object.__setattr__(self, name, (a, b))
+        _check_number("mass_range", self.mass_range, lo=0.0, hi=0.9)
+
+    @property
+    def has_payload(self) -> bool:
+        return self.payload > 0.0
+
+    def plant(self, arm: ArmConfig, walls, *, payload=None, mass_scale=None,
+              restitution=None) -> tuple[ArmConfig, tuple[Wall, ...]]:
+        """The true arm and walls for these (or the given, randomised) values."""
+        payload = self.payload if payload is None else payload
+        mass_scale = self.mass_scale if mass_scale is None else mass_scale
+        restitution = self.restitution if restitution is None else restitution
+        if mass_scale:
+            if len(mass_scale) != arm.n:
+                raise ConfigError(f"mass_scale needs one factor per link (n = {arm.n}), got "
+                                  f"{len(mass_scale)}: {mass_scale}.")
+            arm = replace(arm, masses=tuple(m * k for m, k in zip(arm.masses, mass_scale)),
+                          inertias=tuple(i * k for i, k in zip(arm.inertias, mass_scale)))
+        if payload:
+            arm = arm.with_tip_mass(payload * arm.masses[-1])
+        if restitution is not None:
+            walls = tuple(replace(w, e=float(restitution)) for w in walls)
+        return arm, tuple(walls)
+
+
+#: Named mismatch presets (the ``mismatch=`` keyword).
+MISMATCH_PRESETS = {
+    "payload": MismatchConfig(payload=0.5),
+    "masses": MismatchConfig(mass_scale=(1.2, 0.8, 1.2)),
+    "restitution": MismatchConfig(restitution=0.9),
+    "all": MismatchConfig(payload=0.5, mass_scale=(1.2, 0.8, 1.2), restitution=0.9),
+}
+
+
+def mismatch_preset(name) -> MismatchConfig | None:
+    """The preset ``name`` (``None`` for no mismatch, or a MismatchConfig as it is)."""
+    if name is None or isinstance(name, MismatchConfig):
+        return name
+    if isinstance(name, str) and name in MISMATCH_PRESETS:
+        return MISMATCH_PRESETS[name]
+    close = difflib.get_close_matches(str(name), list(MISMATCH_PRESETS), n=1)
+    hint = f" Did you mean {close[0]!r}?" if close else ""
+    raise ConfigError(f"unknown mismatch preset {name!r}; choose one of "
+                      f"{sorted(MISMATCH_PRESETS)}, None, or a MismatchConfig.{hint}")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Every option of the environments (the keywords of ``gym.make``).
+
+    See :class:`envs.ComplementarityArmEnv` for the meaning of each field; its
+    "Arguments" table lists them with these defaults.
+    """
+
+    scenario: str = "floor"
+    mode: str = "residual"
+    control_period: float = 0.01
+    h: float | None = None
+    cycles: int = 2
+    residual_scale: tuple[float, ...] | None = None
+    torque_scale: tuple[float, ...] | None = None
+    expert_obs: bool = True
+    observe_params: bool = False
+    observe_integral: bool = False
+    integral_tau: float = 1.0
+    mismatch: str | MismatchConfig | None = None
+    oracle: bool = False
+    randomize: bool = False
+    init: str = "random"
+    init_offset: float = 0.01
+    V_ref: float = 1e-3
+    w_lyapunov: float = 1.0
+    w_effort: float = 0.0
+    w_impacts: float = 0.0
+    w_penetration: float = 0.0
+    w_force: float = 0.0
+    divergence_V: float = 100.0
+    singular_tol: float = 0.02
+    render_mode: str | None = None
+    render_size: int = 480
+
+    def __post_init__(self):
+        _check_choice("scenario", self.scenario, list(SCENARIOS))
+        _check_choice("mode", self.mode, MODES)
+        _check_number("control_period", self.control_period, lo=0.0, lo_open=True)
+        h = self.sim_h
+        _check_number("h", h, lo=0.0, lo_open=True)
+        ratio = self.control_period / h
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise ConfigError(
+                f"control_period must be a whole number of simulator steps h: got "
+                f"control_period = {self.control_period} s and h = {h} s (ratio {ratio:.6g}). "
+                f"Use e.g. control_period = {max(1, round(ratio)) * h:g} s.")
+        _check_number("cycles", self.cycles, lo=1, integer=True)
+        object.__setattr__(self, "cycles", int(self.cycles))
+        n = SCENARIOS[self.scenario].arm.n
+        for name in ("residual_scale", "torque_scale"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                v = (v,) * n
+            try:
+                v = tuple(_check_number(f"{name}[{i}]", x, lo=0.0) for i, x in enumerate(v))
+            except TypeError as exc:
+                raise ConfigError(f"{name} must be a number or a tuple of {n} numbers [N m], "
+                                  f"got {v!r}.") from exc
+            if len(v) != n:
+                raise ConfigError(f"{name} must have one entry per joint (n = {n}), got "
+                                  f"{len(v)}: {v}.")
+            object.__setattr__(self, name, v)
+        for name in ("expert_obs", "observe_params", "observe_integral", "oracle",
+                     "randomize"):
+            _check_bool(name, getattr(self, name))
+        _check_number("integral_tau", self.integral_tau, lo=0.0, lo_open=True)
+        mm = mismatch_preset(self.mismatch)
+        if self.randomize and mm is None:
+            raise ConfigError(
+                "randomize=True draws the parameters of a mismatch preset at every reset, but "
+                "mismatch is None. Give e.g. mismatch='payload' (payload in "
+                f"{MISMATCH_PRESETS['payload'].payload_range} of the last link's mass).")
+        if mm is not None and mm.mass_scale and len(mm.mass_scale) < n:
+            raise ConfigError(f"mismatch mass_scale has {len(mm.mass_scale)} factors for a "
+                              f"{n}-link arm.")
+        _check_choice("init", self.init, INITS)
+        _check_number("init_offset", self.init_offset, lo=0.0, hi=0.05)
+        _check_number("V_ref", self.V_ref, lo=0.0, lo_open=True)
+        for name in ("w_lyapunov", "w_effort", "w_impacts", "w_penetration", "w_force"):
+            _check_number(name, getattr(self, name), lo=0.0)
+        _check_number("divergence_V", self.divergence_V, lo=0.0, lo_open=True)
+        _check_number("singular_tol", self.singular_tol, lo=0.0, hi=0.5)
+        _check_choice("render_mode", self.render_mode, RENDER_MODES)
+        _check_number("render_size", self.render_size, lo=64, hi=4096, integer=True)
+
+    # -- derived -------------------------------------------------------------------------
+    @property
+    def sim_h(self) -> float:
+        """The simulator's time step [s] (the scenario's unless ``h`` is given)."""
+        return SCENARIOS[self.scenario].sim.h if self.h is None else self.h
+
+    @property
+    def n_sub(self) -> int:
+        """Simulator steps per control period."""
+        return int(round(self.control_period / self.sim_h))
+
+    @property
+    def max_steps(self) -> int:
+        """Environment steps per episode (``cycles`` periods of the target)."""
+        period = SCENARIOS[self.scenario].reference.period
+        return int(round(self.cycles * period / self.control_period))
+
+    @property
+    def mismatch_config(self) -> MismatchConfig | None:
+        return mismatch_preset(self.mismatch)
+
+    @property
+    def action_scale(self) -> tuple[float, ...]:
+        """Torque per unit action [N m] of the mode in force (zeros for ``expert``)."""
+        n = SCENARIOS[self.scenario].arm.n
+        if self.mode == "expert":
+            return (0.0,) * n
+        given = self.residual_scale if self.mode == "residual" else self.torque_scale
+        return given if given is not None else ACTION_SCALES[self.scenario][self.mode][:n]
+
+
+def make_config(**kwargs) -> EnvConfig:
+    """An :class:`EnvConfig` from keywords; an unknown keyword raises ``TypeError`` naming
+    the closest valid one."""
+    valid = [f.name for f in fields(EnvConfig)]
+    for key in kwargs:
+        if key not in valid:
+            close = difflib.get_close_matches(key, valid, n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise TypeError(f"unknown environment option {key!r}.{hint} Valid options: "
+                            f"{', '.join(valid)}.")
+    return EnvConfig(**kwargs)
