@@ -9,13 +9,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from sim.config import real_number, real_sequence
 from sim.errors import ConfigError
 
 DEPTH_LAWS = ("V13", "alpha_sqrt_V1")
 
 
-def _pos(name: str, v: float, *, allow_zero: bool = False) -> float:
-    v = float(v)
+def _pos(name: str, v: float, *, allow_zero: bool = False,
+         owner: str = "ControllerConfig") -> float:
+    v = real_number(owner, name, v, 1.0)
     ok = math.isfinite(v) and (v >= 0.0 if allow_zero else v > 0.0)
     if not ok:
         rel = ">= 0" if allow_zero else "> 0"
@@ -43,21 +47,23 @@ class CircleReference:
     extra: tuple[float, ...] = ()
 
     def __post_init__(self):
-        try:
-            cx, cy = (float(c) for c in self.center)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"center must be a pair (x, y), got {self.center!r}.") from exc
+        center = real_sequence("CircleReference", "center", self.center, (0.65, 0.0))
+        if len(center) != 2:
+            raise ConfigError(f"center must be a pair (x, y), got {self.center!r}.")
+        cx, cy = center
         if not (math.isfinite(cx) and math.isfinite(cy)):
             raise ConfigError(f"center must be finite, got {self.center!r}.")
         object.__setattr__(self, "center", (cx, cy))
-        _pos("radius", self.radius)
-        _pos("period", self.period)
-        if not math.isfinite(self.start_angle):
+        _pos("radius", self.radius, owner="CircleReference")
+        _pos("period", self.period, owner="CircleReference")
+        start = real_number("CircleReference", "start_angle", self.start_angle, 0.0)
+        if not math.isfinite(start):
             raise ConfigError(f"start_angle must be finite, got {self.start_angle}.")
-        if self.direction not in (1, -1):
+        if isinstance(self.direction, (bool, np.bool_)) or not isinstance(
+                self.direction, (int, np.integer)) or self.direction not in (1, -1):
             raise ConfigError(f"direction must be +1 (counter-clockwise) or -1, got "
-                              f"{self.direction!r}.")
-        extra = tuple(float(e) for e in self.extra)
+                              f"{type(self.direction).__name__} {self.direction!r}.")
+        extra = real_sequence("CircleReference", "extra", self.extra, (-0.785,))
         if not all(math.isfinite(e) for e in extra):
             raise ConfigError(f"extra coordinates must be finite, got {self.extra!r}.")
         object.__setattr__(self, "extra", extra)
@@ -143,6 +149,11 @@ class ControllerConfig:
             _pos(name, getattr(self, name))
         _pos("depth_min", self.depth_min, allow_zero=True)
         _pos("depth_max", self.depth_max)
+        real_number("ControllerConfig", "k_f", self.k_f, 0.5)
+        if not isinstance(self.depth_law, str):
+            raise ConfigError(f"ControllerConfig.depth_law must be a string, one of "
+                              f"{DEPTH_LAWS}, got {type(self.depth_law).__name__} "
+                              f"{self.depth_law!r}.")
         if not self.depth_max > self.depth_min:
             raise ConfigError(f"depth_max must exceed depth_min, got depth_max="
                               f"{self.depth_max}, depth_min={self.depth_min}.")

@@ -20,6 +20,7 @@ maps to joint torques ``U = M a_r + C v_r + G + Jq^T F`` with ``v_r = Jq^{-1} dq
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from numba import njit
@@ -63,12 +64,87 @@ def coordinate_frame(walls) -> tuple[np.ndarray, np.ndarray]:
 
 
 def check_dimensions(n: int, m: int) -> None:
-    """Refuse m > n (more constraints than degrees of freedom)."""
+    """Refuse m > n (more constraints than degrees of freedom) and n < 2 (the paper
+    coordinates hold the end-effector position, two coordinates [MB08, §3])."""
     if m > n:
         raise ConfigError(
             f"m = {m} walls exceed n = {n} degrees of freedom: the gaps cannot all be "
             f"independent coordinates [MB08, §3]. Use at most {n} walls or a longer arm."
         )
+    if n < 2:
+        raise ConfigError(
+            f"the tracking controller needs an arm with n >= 2 joints, got n = {n}: its "
+            f"paper coordinates q hold the end-effector position (x, y) or the gaps and the "
+            f"position along the wall, two coordinates [MB08, §3], and a circle in the "
+            f"plane needs two degrees of freedom. Use ArmConfig.two_link() or a longer arm."
+        )
+
+
+#: Conditioning bound of a corner (see :func:`check_walls`): the end effector moves by up
+#: to ``depth_max / sigma_min(R)`` when both gaps change by ``depth_max``; this must stay
+#: below this fraction of the radial width of the arm's regular workspace.
+WEDGE_FRACTION = 1.0
+
+
+def check_walls(arm: ArmConfig, walls, config=None) -> None:
+    """Construction-time checks of a task's walls for :class:`TrackingController`.
+
+    * every wall is a :class:`sim.Wall`; the admissible set is not empty and is within the
+      arm's reach (:func:`sim.config.check_wall_set`);
+    * two walls must not be nearly parallel. With ``R`` the matrix of the unit normals
+      (the gap part of ``q = Q(theta)``), ``sigma_min(R) = sqrt(1 - |n_1 . n_2|)`` and a
+      change ``dg`` of the gaps moves the end effector by up to ``|dg| / sigma_min(R)``.
+      The controller designs gap excursions up to ``depth_max`` (the penetration of q_d*
+      [MB08, (14)]); so we require ``sqrt(2) depth_max / sigma_min(R) <= WEDGE_FRACTION
+      (r_max - r_min)``, the radial width of the regular workspace (``r_max = l_1 + ... -
+      margin``, ``r_min`` the inner singular radius + margin): for the default depth_max =
+      0.05 m and the two-link arm (width 0.96 m), sigma_min(R) >= 0.074, i.e. an angle of
+      at least 0.104 rad (6.0 degrees) between the walls. A narrower wedge makes
+      T(q) = Jq^{-T} so ill-conditioned that a tracking error of the designed depth asks
+      for a posture out of reach (a NaN torque seconds into the run, before this check);
+    * ``e = 1`` on a wall is warned about: the accumulation of impacts of a transition
+      [MB08, Prop. 1] is finite only for e < 1 (its duration is a geometric series in e),
+      so with e = 1 a transition may never end and lambda[I] is then undefined (None).
+    """
+    from sim.config import check_wall_set
+
+    walls = tuple(walls)
+    for i, w in enumerate(walls):
+        if not isinstance(w, Wall):
+            raise ConfigError(f"walls[{i}] must be a sim.Wall, got {type(w).__name__}.")
+    check_wall_set(walls, float(arm.reach))
+    if len(walls) == 2:
+        n1, n2 = np.array(walls[0].normal), np.array(walls[1].normal)
+        cos = float(abs(n1 @ n2))
+        sigma = math.sqrt(max(0.0, 1.0 - cos))
+        depth = float(getattr(config, "depth_max", 0.05))
+        lengths = arm.lengths
+        margin = 0.02
+        r_max = sum(lengths) - margin
+        r_min = max(0.0, 2 * max(lengths) - sum(lengths)) + margin
+        width = max(r_max - r_min, 1e-12)
+        need = math.sqrt(2.0) * depth / (WEDGE_FRACTION * width)
+        if sigma < need:
+            angle = math.degrees(math.acos(min(1.0, cos)))
+            move = math.sqrt(2.0) * depth / max(sigma, 1e-300)
+            min_angle = math.degrees(math.acos(max(0.0, 1.0 - need * need)))
+            raise ConfigError(
+                f"the wall normals {walls[0].normal} and {walls[1].normal} are dependent or "
+                f"nearly parallel (angle {angle:.4g} degrees between the wall lines, "
+                f"sigma_min(R) = {sigma:.3g}): a gap change of depth_max = {depth:g} m "
+                f"would move the end effector by up to {move:.3g} m, more than the"
+                f" {width:.3g} m radial width of the workspace [MB08, §3, footnote "
+                f"1]. Use walls that meet at a corner at an angle of at least "
+                f"{min_angle:.3g} degrees (sigma_min(R) >= {need:.3g}), or a smaller "
+                f"depth_max."
+            )
+    elastic = [w.name or f"wall {i}" for i, w in enumerate(walls) if w.e >= 1.0]
+    if elastic:
+        warnings.warn(
+            f"restitution e = 1 on {', '.join(repr(x) for x in elastic)}: the accumulation "
+            f"of impacts of a transition is finite only for e < 1 [MB08, Prop. 1], so a "
+            f"transition may never end (lambda[I] is then None). Use e < 1, e.g. 0.9.",
+            RuntimeWarning, stacklevel=3)
 
 
 @njit(cache=True, inline="always")

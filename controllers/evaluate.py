@@ -40,7 +40,7 @@ import numpy as np
 
 from controllers.phases import Phase
 from controllers.scenarios import SCENARIOS, get_scenario
-from sim.errors import ComplementarityGymError, ConfigError
+from sim.errors import ComplementarityGymError, ConfigError, SimulationError
 
 #: Names of the data files a run writes (the figures are listed in controllers.plots).
 DATA_FILES = ("cycles.json", "trajectory.npz", "trajectory.csv")
@@ -344,9 +344,13 @@ def main(argv: list[str] | None = None) -> int:
               f"(--overwrite replaces them).", file=log)
     try:
         result = run_scenario(scenario, cycles=args.cycles, h=args.h)
-    except ComplementarityGymError as exc:
+    except SimulationError as exc:
         print(f"error: the {args.scenario} run failed: {exc}", file=sys.stderr)
         return 1
+    except ComplementarityGymError as exc:
+        # a refusal (the task or a value): the message alone and status 2, as argparse does
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 2
     result = filled(result)
     report = summary(result, args.scenario)
     report["out_dir"] = str(out_dir)

@@ -40,6 +40,7 @@ from controllers.config import ControllerConfig
 from controllers.sweep import (
     BACKENDS,
     Cell,
+    SweepError,
     SweepResult,
     TraceSpec,
     _atomic_write_bytes,
@@ -47,6 +48,7 @@ from controllers.sweep import (
     code_salt,
     run_sweep,
 )
+from sim.errors import ComplementarityGymError
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -1207,8 +1209,20 @@ def code_state() -> dict:
 
 
 def main(argv=None) -> int:
+    """The CLI. A refusal (a bad configuration, a missing optional dependency) prints its
+    message alone on stderr and exits with status 2, as argparse does; tracebacks are kept
+    for bugs."""
     t_start = time.perf_counter()
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return _main(args, t_start)
+    except (ComplementarityGymError, SweepError) as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _main(args, t_start: float) -> int:
     out = args.out.resolve()
     repro = out / "reproduction"
     cache_dir = (args.cache_dir or repro / "cache").resolve()

@@ -704,10 +704,23 @@ def main(argv=None) -> int:
     p.add_argument("--json", type=Path, default=None, help="write the results to this file")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                    help="show a tqdm progress bar")
+    from sim.errors import ComplementarityGymError
+
     args = p.parse_args(argv)
+    if args.clear_cache and args.cache_dir is None:
+        p.error("--clear-cache needs --cache-dir")
+    try:
+        return _main(args)
+    except (ComplementarityGymError, SweepError) as exc:
+        # a refusal: the message alone and status 2, as argparse does (tracebacks: bugs)
+        print(f"{p.prog}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _main(args) -> int:
     if args.clear_cache:
         if args.cache_dir is None:
-            p.error("--clear-cache needs --cache-dir")
+            raise SweepError("--clear-cache needs --cache-dir")
         print(f"--clear-cache: removed {clear_cache(args.cache_dir)} files from "
               f"{args.cache_dir}")
     cells = grid_cells(args.scenario, args.set, args.h, args.duration, args.stop)

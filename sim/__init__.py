@@ -23,8 +23,10 @@ from sim.config import STANDARD_GRAVITY, ArmConfig, PointMassConfig, SimConfig, 
 from sim.errors import (
     ComplementarityGymError,
     ConfigError,
+    ImpactLCPError,
     LCPError,
     NonFiniteError,
+    NonFiniteStepError,
     PenetrationError,
     ShapeError,
     SimulationError,
@@ -39,4 +41,5 @@ __all__ = [
     "Simulator", "BatchSimulator", "PDLaw", "Trajectory", "StepReport", "solve_lcp",
     "LCPSolution", "complementarity_residual", "ComplementarityGymError", "ConfigError",
     "LCPError", "NonFiniteError", "PenetrationError", "ShapeError", "SimulationError",
+    "ImpactLCPError", "NonFiniteStepError",
 ]

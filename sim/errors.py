@@ -51,14 +51,51 @@ class LCPError(ComplementarityGymError, RuntimeError):
 
 
 class SimulationError(ComplementarityGymError, RuntimeError):
-    """The time-stepping failed (LCP failure or a non-finite state) during a step."""
+    """The time-stepping failed during a step.
+
+    Every failure inside a step is a ``SimulationError`` (or one of its subclasses below)
+    whose message says which step (time and index; for a batch, which system), which walls
+    were involved and why; the simulator's state and its report are left as they were
+    after the last successful step.
+
+    Attributes
+    ----------
+    t, step:
+        Time [s] and index of the failed step (counted from the last ``reset``).
+    residual:
+        Relative complementarity residual of the impact LCP's last iterate (``nan`` when
+        the LCP is not the cause, ``inf`` when it is not finite).
+    walls:
+        Names of the walls involved (the active walls of the failed step), may be empty.
+    system:
+        Index of the failed system in a :class:`~sim.BatchSimulator` (``None`` otherwise).
+    reason:
+        The cause in a few words (also in the message).
+    """
 
     def __init__(self, message: str, *, t: float = float("nan"), step: int = -1,
-                 residual: float = float("nan")):
+                 residual: float = float("nan"), walls=(), system: int | None = None,
+                 reason: str = ""):
         super().__init__(message)
         self.t = float(t)
         self.step = int(step)
         self.residual = float(residual)
+        self.walls = tuple(walls)
+        self.system = None if system is None else int(system)
+        self.reason = str(reason)
+
+
+class ImpactLCPError(SimulationError):
+    """The impact LCP of a step has no certified solution: no solution exists (e.g. more
+    walls than the end effector can satisfy at once, a singular Delassus matrix), or the
+    solvers' answers fail the certification of :func:`sim.lcp.lcp_certified` (residual
+    or size of the impulse). ``residual`` holds the last iterate's residual."""
+
+
+class NonFiniteStepError(SimulationError):
+    """A quantity computed inside a step (the free velocity, the impact LCP's data, the
+    impulses or the new state) is NaN or inf although the inputs were finite: the motion
+    overflows. Inputs that are not finite raise :class:`NonFiniteError` instead."""
 
 
 def as_finite_vector(x, n: int, name: str, *, hint: str = "") -> np.ndarray:

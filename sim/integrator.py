@@ -41,7 +41,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from sim.lcp import SMALL_MAX, lcp_lemke, lcp_small
+from sim.lcp import CERT_TOL, SMALL_MAX, lcp_certified, lcp_lemke, lcp_small
 from sim.linalg import cholesky, cholesky_solve
 from sim.model import (
     coriolis_vector,
@@ -76,14 +76,58 @@ STEP_LCP_FAILED = 1
 STEP_NONFINITE = 2
 STEP_MASS_NOT_PD = 3
 STEP_BAD_TORQUE = 4
+STEP_LCP_NONFINITE = 5
 
 STEP_STATUS_TEXT = {
     STEP_OK: "ok",
-    STEP_LCP_FAILED: "the impact LCP has no solution (solver failure)",
-    STEP_NONFINITE: "the state became non-finite (NaN or inf)",
+    STEP_LCP_FAILED: "the impact LCP has no certified solution (no solution exists, or "
+                     "no solver's answer passes the residual and size checks)",
+    STEP_NONFINITE: "the new state became non-finite (NaN or inf)",
     STEP_MASS_NOT_PD: "the mass matrix is not positive definite",
     STEP_BAD_TORQUE: "the torque u contains NaN or inf",
+    STEP_LCP_NONFINITE: "the impact LCP's data (the free normal velocity b or the Delassus "
+                        "matrix A) became non-finite (NaN or inf): the motion overflows",
 }
+
+#: Every answer of the impact LCP is certified (sim.lcp.lcp_certified) before it is used:
+#: scale-invariant residual <= CERT_TOL and a size of z that float64 can certify; the
+#: small exact solver's answer is checked with about p^2 flops, and Lemke's method is
+#: tried when it fails the check.
+
+
+def report_backup_size(n: int, m: int) -> int:
+    """Length of the float64 array that :func:`save_report` fills: ``6 m + n``."""
+    return 6 * m + n
+
+
+@njit(cache=True, inline="always")
+def save_report(rep, backup):
+    """Copy the fields of ``rep`` that a step overwrites before it can fail (all but
+    ``contact``, which a failed step leaves alone) into ``backup``. Allocation-free."""
+    m = rep.P.shape[0]
+    n = rep.v_free.shape[0]
+    for i in range(m):
+        backup[i] = rep.P[i]
+        backup[m + i] = rep.gap[i]
+        backup[2 * m + i] = rep.gap_dot[i]
+        backup[3 * m + i] = rep.ydot_pre[i]
+        backup[4 * m + i] = rep.active[i]
+        backup[5 * m + i] = rep.impact[i]
+    for k in range(n):
+        backup[6 * m + k] = rep.v_free[k]
+
+
+def restore_report(rep, backup) -> None:
+    """Undo a failed step's writes into ``rep`` (NumPy views) from :func:`save_report`'s
+    ``backup``."""
+    m = rep.P.shape[-1]
+    rep.P[...] = backup[..., :m]
+    rep.gap[...] = backup[..., m:2 * m]
+    rep.gap_dot[...] = backup[..., 2 * m:3 * m]
+    rep.ydot_pre[...] = backup[..., 3 * m:4 * m]
+    rep.active[...] = backup[..., 4 * m:5 * m]
+    rep.impact[...] = backup[..., 5 * m:6 * m]
+    rep.v_free[...] = backup[..., 6 * m:]
 
 LEMKE_MAX_ITER = 1000
 
@@ -132,6 +176,9 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
 
     ``theta``, ``dtheta`` (n,) are updated in place; ``rep`` is overwritten; ``rep.contact``
     is both read (the previous step's contacts) and written. Returns a ``STEP_*`` status.
+    The answer of the impact LCP is certified (:func:`sim.lcp.lcp_certified`) before it is
+    used; a failed step leaves ``theta``, ``dtheta`` and ``rep.contact`` unchanged (the
+    other report fields are restored by the caller, see :func:`save_report`).
     Allocation-free.
     """
     normal, offset, e = walls.normal, walls.offset, walls.e
@@ -212,12 +259,22 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
                 for k in range(n):
                     s += H[k, i] * MinvH[k, c]
                 A[a, c] = s
+        for a in range(n_act):
+            finite = np.isfinite(b[a])
+            for c in range(n_act):
+                finite = finite and np.isfinite(A[a, c])
+            if not finite:
+                return STEP_LCP_NONFINITE
         status = 1
         if n_act <= SMALL_MAX:
             status = lcp_small(A, b, n_act, z, w, scratch)
+            if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
+                status = 1
         if status != 0:
             status, _it = lcp_lemke(A, b, n_act, z, w, tableau, basis,
                                     LEMKE_MAX_ITER)
+            if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
+                status = 1
         if status != 0:
             return STEP_LCP_FAILED
         for a in range(n_act):

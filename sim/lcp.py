@@ -24,7 +24,9 @@ Two layers:
   - :func:`lcp_murty`  -- Murty's least-index principal pivoting, any ``m``,
   - :func:`lcp_lemke`  -- Lemke's complementary pivoting (covering vector of ones,
     lexicographic tie-breaking), any ``m``,
-  - :func:`lcp_residual` -- the relative residual of :func:`complementarity_residual`.
+  - :func:`lcp_residual` -- the scale-invariant residual of :func:`complementarity_residual`,
+  - :func:`lcp_certified` -- the acceptance test of an answer (residual and size of ``z``,
+    see :data:`W_ACCURACY`), inlined in the simulator's step.
 
 * a validating Python API: :func:`solve_lcp` (returns an :class:`LCPSolution` or raises
   :class:`~sim.errors.LCPError`), :func:`complementarity_residual` and the brute-force
@@ -46,6 +48,7 @@ from numba import njit
 from sim.errors import LCPError, NonFiniteError, ShapeError
 
 __all__ = [
+    "CERT_TOL",
     "METHODS",
     "SMALL_MAX",
     "SMALL_SCRATCH",
@@ -53,14 +56,18 @@ __all__ = [
     "STATUS_MESSAGES",
     "STATUS_NO_SOLUTION",
     "STATUS_OK",
+    "W_ACCURACY",
     "LCPSolution",
     "complementarity_residual",
     "default_max_iter",
     "enumerate_lcp",
     "lcp_lemke",
     "lcp_murty",
+    "lcp_certified",
+    "lcp_growth",
     "lcp_residual",
     "lcp_small",
+    "max_growth",
     "lemke_tableau_shape",
     "murty_scratch_size",
     "solve_lcp",
@@ -106,6 +113,26 @@ _LEMKE_PIV_TOL = 1e-14
 # Lemke: two ratios tie if they differ by at most this relative amount.
 _LEMKE_TIE_TOL = 1e-12
 
+CERT_TOL = 1e-10
+"""Relative residual (:func:`complementarity_residual`) up to which the simulator's step
+accepts an LCP answer (the default ``tol`` of :func:`solve_lcp` too)."""
+
+W_ACCURACY = 1e-4
+"""Certification of the size of ``z``: the rounding error of evaluating ``w = A z + b``
+in float64 is at most ``m eps ||A|| ||z||`` (``eps`` the machine epsilon, inf-norms), and
+the signs of ``w`` certify nothing once that error is comparable with ``||b||``, the
+natural scale of ``w`` (``w = b`` at ``z = 0``). An answer is accepted only if that error
+is at most ``W_ACCURACY ||b||``, i.e. if its growth ``||A|| ||z|| / ||b||`` is at most
+:func:`max_growth` ``(m) = W_ACCURACY / (m eps)`` (about 1.1e11 at m = 4). Every exact
+solution of a problem with a symmetric positive definite ``A`` (the Delassus matrix of the
+step) satisfies ``||z||_2 <= ||b||_2 / lambda_min(A)`` (from ``z^T A z = -b^T z``, which is
+complementarity), so its growth is at most ``m cond_2(A)``: the bound refuses nothing
+with ``cond_2(A) <= W_ACCURACY / (m^2 eps)`` (2.8e10 at m = 4) and refuses the huge ``z``
+(about ``||b|| / (eps ||A||)``) that a solver returns for a singular problem without
+solution."""
+
+_EPS = float(np.finfo(np.float64).eps)
+
 
 # ----------------------------------------------------------------------------------------
 # Compiled helpers (private)
@@ -147,13 +174,71 @@ def _clip_and_eval(A, b, m, z, w):
 
 
 @njit(cache=True, inline="always")
+def _growth_limit(m):
+    """:func:`max_growth` for the compiled code."""
+    return W_ACCURACY / (max(m, 1) * _EPS)
+
+
+@njit(cache=True, inline="always")
+def _residual_growth(A, b, m, z):
+    """``(residual, growth)`` of ``z`` for the LCP ``(A, b)``: see
+    :func:`complementarity_residual` and :data:`W_ACCURACY`. ``(inf, inf)`` if ``z`` or
+    ``w = A z + b`` is not finite. About ``m^2`` multiply-adds; no allocation."""
+    a_norm, b_norm = _norms(A, b, m)
+    z_norm = 0.0
+    for i in range(m):
+        zi = z[i]
+        if not np.isfinite(zi):
+            return np.inf, np.inf
+        z_norm = max(z_norm, abs(zi))
+    az = a_norm * z_norm
+    s_w = max(b_norm, az)
+    if not np.isfinite(s_w):
+        return np.inf, np.inf
+    if b_norm > 0.0:
+        growth = az / b_norm
+    elif az > 0.0:
+        growth = np.inf
+    else:
+        growth = 0.0
+    r = 0.0
+    for i in range(m):
+        wi = b[i]
+        for j in range(m):
+            wi += A[i, j] * z[j]
+        if not np.isfinite(wi):
+            return np.inf, np.inf
+        zi = z[i]
+        # s_w > 0 and z_norm > 0 wherever they divide: w = 0 if s_w = 0, z = 0 if z_norm = 0
+        if wi < 0.0:
+            r = max(r, -wi / s_w)
+        if zi < 0.0:
+            r = max(r, -zi / z_norm)
+        p = abs(zi * wi)
+        if p > 0.0:
+            r = max(r, p / z_norm / s_w)
+    return r, growth
+
+
+@njit(cache=True, inline="always")
+def lcp_certified(A, b, m, z, tol):
+    """True iff ``z`` is a certified answer of the LCP ``(A, b)`` of size ``m``: residual
+    (:func:`complementarity_residual`) ``<= tol`` and growth ``||A|| ||z|| / ||b||`` at most
+    :func:`max_growth` ``(m)``. Scale-invariant, about ``m^2`` multiply-adds, no allocation
+    (the check of every LCP answer inside the simulator's step)."""
+    r, growth = _residual_growth(A, b, m, z)
+    return r <= tol and growth <= _growth_limit(m)
+
+
+@njit(cache=True, inline="always")
 def _set_violation(a_norm, b_norm, m, flag, foff, z, w):
     """Relative violation of the complementary basic solution of the index set ``J``.
 
     ``J = {i : flag[foff + i] != 0}``. Returns ``v / s`` with
     ``v = max(0, max_{i in J} -z_i, max_{i not in J} -w_i)`` and
-    ``s = max(||b||_inf, ||A||_inf ||z||_inf)``; ``inf`` if ``z`` or ``w`` is not finite;
-    ``0`` when ``s == 0`` (then ``b = 0`` and ``z = 0``).
+    ``s = max(||b||_inf, ||A||_inf ||z||_inf)``; ``inf`` if ``z`` or ``w`` is not finite or
+    if the growth of ``z`` exceeds :func:`max_growth` (see :data:`W_ACCURACY`); ``0`` when
+    ``s == 0`` (then ``b = 0`` and ``z = 0``).
     """
     v = 0.0
     z_norm = 0.0
@@ -167,7 +252,10 @@ def _set_violation(a_norm, b_norm, m, flag, foff, z, w):
             v = max(v, -zi)
         elif -wi > v:
             v = -wi
-    s = max(b_norm, a_norm * z_norm)
+    az = a_norm * z_norm
+    if az > _growth_limit(m) * b_norm:     # not certifiable (see W_ACCURACY)
+        return np.inf
+    s = max(b_norm, az)
     if v == 0.0:
         return 0.0
     if s == 0.0:
@@ -338,10 +426,13 @@ def _lcp_small_general(A, b, m, z, w, scratch):
     """Non-closed-form part of :func:`lcp_small`: ``m = 3, 4`` and the ``m = 2`` fallback.
 
     Scratch layout: matrix ``[0, 16)``, right-hand side ``[16, 20)``, flags ``[20, 24)``.
+    Murty's answer is kept only if :func:`lcp_certified`; otherwise (round-off in a
+    degenerate problem, or a singular ``A`` whose near-solution is huge) the enumeration
+    looks for a certified index set.
     """
     if m >= 3:
         status, _ = _murty_core(A, b, m, z, w, scratch, 0, 16, scratch, 20, 1 << m)
-        if status == STATUS_OK:
+        if status == STATUS_OK and lcp_certified(A, b, m, z, CERT_TOL):
             return STATUS_OK
     return _enumerate_best(A, b, m, z, w, scratch, 0, 16, 20)
 
@@ -691,28 +782,22 @@ def lcp_lemke(A, b, m, z, w, tableau, basis, max_iter):
 
 @njit(cache=True)
 def lcp_residual(A, b, m, z):
-    """Relative complementarity residual of ``z`` (see :func:`complementarity_residual`).
+    """Relative complementarity residual of ``z`` (see :func:`complementarity_residual`);
+    ``inf`` if ``z`` or ``w`` is not finite; ``0`` for ``m = 0``. No allocation."""
+    return _residual_growth(A, b, m, z)[0]
 
-    ``r = max_i max(|min(z_i, w_i)|, max(-z_i, 0), max(-w_i, 0)) / s`` with
-    ``w = A z + b`` and ``s = max(1, ||b||_inf, ||A||_inf ||z||_inf)``; ``inf`` if ``z`` or
-    ``w`` is not finite; ``0`` for ``m = 0``. No allocation.
-    """
-    r = 0.0
-    z_norm = 0.0
-    for i in range(m):
-        if not np.isfinite(z[i]):
-            return np.inf
-        z_norm = max(z_norm, abs(z[i]))
-    a_norm, b_norm = _norms(A, b, m)
-    for i in range(m):
-        wi = b[i]
-        for j in range(m):
-            wi += A[i, j] * z[j]
-        if not np.isfinite(wi):
-            return np.inf
-        zi = z[i]
-        r = max(r, abs(min(zi, wi)), -zi, -wi)
-    return r / max(1.0, b_norm, a_norm * z_norm)
+
+@njit(cache=True)
+def lcp_growth(A, b, m, z):
+    """Growth ``||A||_inf ||z||_inf / ||b||_inf`` of ``z`` (``inf`` for ``b = 0`` and
+    ``A z != 0``-sized ``z``, or non-finite data); see :data:`W_ACCURACY`."""
+    return _residual_growth(A, b, m, z)[1]
+
+
+def max_growth(m: int) -> float:
+    """Largest certified growth ``||A|| ||z|| / ||b||`` for size ``m``:
+    ``W_ACCURACY / (m eps)`` (see :data:`W_ACCURACY`)."""
+    return W_ACCURACY / (max(int(m), 1) * _EPS)
 
 
 def murty_scratch_size(m: int) -> int:
@@ -791,19 +876,23 @@ def _as_problem(A, b) -> tuple[np.ndarray, np.ndarray]:
 
 
 def complementarity_residual(A, b, z) -> float:
-    """Relative complementarity residual of ``z`` for the LCP ``(A, b)`` [MB08, eq. (2)].
+    """Scale-invariant complementarity residual of ``z`` for the LCP ``(A, b)`` [MB08, eq. (2)].
 
-    With ``w = A z + b``::
+    With ``w = A z + b``, ``s_w = max(||b||_inf, ||A||_inf ||z||_inf)`` (the scale of the
+    terms of ``w``) and ``s_z = ||z||_inf``::
 
-        r = max_i max( |min(z_i, w_i)|, max(-z_i, 0), max(-w_i, 0) )
-            / max(1, ||b||_inf, ||A||_inf ||z||_inf)
+        r = max_i max( max(-w_i, 0) / s_w,          w >= 0
+                       max(-z_i, 0) / s_z,          z >= 0
+                       |z_i w_i| / (s_z s_w) )      z_i w_i = 0 (so z^T w = 0)
 
-    (``||A||_inf`` is the maximum absolute row sum). ``r = 0`` iff ``z`` solves the LCP;
-    the numerator is the violation of ``z >= 0``, ``w >= 0`` and of complementarity
-    componentwise (``|min(z_i, w_i)|`` alone already bounds the negative parts; they are
-    listed for clarity). The denominator makes the residual relative to the size of the
-    terms of ``A z + b``, floored at 1 so that tiny problems are measured absolutely.
-    Returns ``inf`` if ``z`` or ``w`` is not finite and ``0.0`` for ``m = 0``.
+    (``||A||_inf`` is the maximum absolute row sum; a term whose numerator is 0 counts 0).
+    ``r = 0`` iff ``z`` solves the LCP. Every term has the units of its own quantity, so
+    ``r`` is unchanged when ``(A, b)`` is multiplied by ``c > 0`` (``z`` unchanged, ``w``
+    times ``c``) or ``A`` divided by ``c`` (``z`` times ``c``): no floor at 1, so tiny and
+    huge problems are measured alike. Returns ``inf`` if ``z`` or ``w`` is not finite and
+    ``0.0`` for ``m = 0``. A small residual alone does not certify a huge ``z`` (a singular
+    problem without solution has near-solutions of size ``||b|| / (eps ||A||)``): see
+    :data:`W_ACCURACY` and :func:`solve_lcp`.
 
     Parameters
     ----------
@@ -818,6 +907,28 @@ def complementarity_residual(A, b, z) -> float:
     if m == 0:
         return 0.0
     return float(lcp_residual(A, b, m, z))
+
+
+def _within_norm_bound(A: np.ndarray, b: np.ndarray, z: np.ndarray) -> bool:
+    """``||z||_2 <= 2 ||b||_2 / mu`` with ``mu`` the smallest eigenvalue of ``(A + A^T) / 2``
+    when it is positive (every solution satisfies ``mu ||z||^2 <= z^T A z = -b^T z <=
+    ||z|| ||b||`` without the factor 2); True when ``A`` is not positive definite.
+    Evaluated on normalised data (logarithms of the scales), so that no scale overflows."""
+    alpha = float(np.abs(A).max())
+    beta = float(np.abs(b).max())
+    zeta = float(np.abs(z).max())
+    if zeta == 0.0:
+        return True
+    if alpha == 0.0 or beta == 0.0:
+        return False           # b = 0 (or A = 0 with b != 0): a solution of P-LCP is z = 0
+    Ah = A / alpha
+    mu = float(np.linalg.eigvalsh(0.5 * (Ah + Ah.T))[0])
+    if not mu > A.shape[0] * _EPS:
+        return True
+    lhs = np.log(zeta) + np.log(np.linalg.norm(z / zeta))
+    rhs = np.log(2.0) + np.log(beta) - np.log(alpha) + np.log(np.linalg.norm(b / beta)) \
+        - np.log(mu)
+    return bool(lhs <= rhs)
 
 
 def _run_kernel(name: str, A: np.ndarray, b: np.ndarray, max_iter: int):
@@ -846,7 +957,7 @@ def _check_method(method) -> str:
     return method
 
 
-def solve_lcp(A, b, *, method: str = "auto", tol: float = 1e-10,
+def solve_lcp(A, b, *, method: str = "auto", tol: float = CERT_TOL,
               max_iter: int | None = None) -> LCPSolution:
     """Solve ``w = A z + b, 0 <= z ⟂ w >= 0`` [MB08, Definition 1, eq. (2)-(3)].
 
@@ -858,7 +969,7 @@ def solve_lcp(A, b, *, method: str = "auto", tol: float = 1e-10,
     method : ``"auto"`` (default), ``"small"`` (``m <= SMALL_MAX``), ``"murty"``,
         ``"lemke"``. ``"auto"`` tries ``small``, then ``lemke``, then ``murty`` for
         ``m <= SMALL_MAX``, and ``lemke`` then ``murty`` otherwise, returning the first
-        result with residual ``<= tol``.
+        certified result.
     tol : accepted relative residual (:func:`complementarity_residual`), ``> 0``.
     max_iter : iteration limit of ``murty`` / ``lemke``; default
         :func:`default_max_iter` ``(m)``.
@@ -866,7 +977,17 @@ def solve_lcp(A, b, *, method: str = "auto", tol: float = 1e-10,
     Returns
     -------
     LCPSolution
-        A result is accepted iff its residual is ``<= tol`` (whatever the kernel status).
+        A kernel's result is accepted (certified) iff all of:
+
+        * its status is ``STATUS_OK`` (a result the solver itself reports as failed is
+          never returned, whatever its residual);
+        * its scale-invariant residual (:func:`complementarity_residual`) is ``<= tol``;
+        * its growth ``||A|| ||z|| / ||b||`` is at most :func:`max_growth` ``(m)`` (the
+          rounding error of ``A z + b`` stays below ``W_ACCURACY ||b||``, see
+          :data:`W_ACCURACY`);
+        * when ``(A + A^T) / 2`` is positive definite with smallest eigenvalue ``mu``,
+          ``||z||_2 <= 2 ||b||_2 / mu`` (every exact solution satisfies it without the
+          factor 2).
 
     Raises
     ------
@@ -876,14 +997,16 @@ def solve_lcp(A, b, *, method: str = "auto", tol: float = 1e-10,
         Unknown ``method`` (with the closest valid name), ``"small"`` with
         ``m > SMALL_MAX``, bad ``tol`` or ``max_iter``.
     LCPError
-        No solver reached ``tol``; carries the best residual, the method and ``m``.
+        No solver produced a certified result (no solution, or one that cannot be
+        certified in float64); carries the best residual, the method and ``m``.
     """
     method = _check_method(method)
     A, b = _as_problem(A, b)
     m = b.shape[0]
-    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
+    if isinstance(tol, bool) or not (isinstance(tol, (int, float, np.floating))
+                                     and np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a finite number > 0, got {tol!r}; the default is "
-                         f"1e-10.")
+                         f"{CERT_TOL:g}.")
     if max_iter is None:
         max_iter = default_max_iter(m)
     elif isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) \
@@ -901,17 +1024,29 @@ def solve_lcp(A, b, *, method: str = "auto", tol: float = 1e-10,
         chain = ("small", "lemke", "murty") if m <= SMALL_MAX else ("lemke", "murty")
     else:
         chain = (method,)
+    g_max = max_growth(m)
     attempts = []
     for name in chain:
         z, w, status, iterations = _run_kernel(name, A, b, int(max_iter))
         residual = float(lcp_residual(A, b, m, z))
-        if residual <= tol:
+        growth = float(lcp_growth(A, b, m, z))
+        if status == STATUS_OK and residual <= tol and growth <= g_max \
+                and _within_norm_bound(A, b, z):
             return LCPSolution(z, w, residual, name, iterations)
-        attempts.append((residual, name, status, iterations))
+        if status != STATUS_OK:
+            why = STATUS_MESSAGES[status]
+        elif residual > tol:
+            why = f"residual {residual:.3e} > tol"
+        elif growth > g_max:
+            why = (f"z too large to certify: ||A|| ||z|| / ||b|| = {growth:.3e} > "
+                   f"{g_max:.3e}")
+        else:
+            why = "z too large: ||z||_2 > 2 ||b||_2 / lambda_min((A + A^T) / 2)"
+        attempts.append((residual, name, why, iterations))
     best = min(attempts, key=lambda a: a[0])
     tried = "; ".join(
-        f"{name}: {STATUS_MESSAGES[status]} after {iterations} iterations, residual "
-        f"{residual:.3e}" for residual, name, status, iterations in attempts)
+        f"{name}: {why} after {iterations} iterations (residual {residual:.3e})"
+        for residual, name, why, iterations in attempts)
     others = [x for x in METHODS[1:] if x not in chain and not (x == "small" and m > SMALL_MAX)]
     try_other = f"try method={' or '.join(repr(x) for x in others)}, " if others else ""
     raise LCPError(
@@ -919,8 +1054,8 @@ def solve_lcp(A, b, *, method: str = "auto", tol: float = 1e-10,
         f"best relative residual {best[0]:.3e}. A unique solution exists for every b only "
         f"if A is a P-matrix (e.g. a symmetric positive definite Delassus matrix of "
         f"independent constraints) [MB08, Definition 1]: check A for dependent or "
-        f"redundant constraints; otherwise {try_other}increase max_iter (now {max_iter}) "
-        f"or loosen tol.",
+        f"redundant constraints (a singular A may have no solution); otherwise "
+        f"{try_other}increase max_iter (now {max_iter}) or loosen tol.",
         residual=best[0], method=method, size=m,
     )
 

@@ -9,16 +9,19 @@
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 from numba import njit, prange
 
-from sim.config import ArmConfig, PointMassConfig, SimConfig, walls_to_arrays
+from sim.config import ArmConfig, PointMassConfig, SimConfig, check_wall_set, walls_to_arrays
 from sim.errors import (
     ConfigError,
+    ImpactLCPError,
     NonFiniteError,
+    NonFiniteStepError,
     PenetrationError,
     ShapeError,
     SimulationError,
@@ -27,12 +30,17 @@ from sim.errors import (
 from sim.integrator import (
     STEP_BAD_TORQUE,
     STEP_LCP_FAILED,
+    STEP_LCP_NONFINITE,
+    STEP_NONFINITE,
     STEP_OK,
     STEP_STATUS_TEXT,
     StepReport,
     mj_step,
+    report_backup_size,
+    restore_report,
+    save_report,
 )
-from sim.lcp import complementarity_residual
+from sim.lcp import CERT_TOL, lcp_growth, lcp_residual, max_growth
 from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
 from sim.model import Model, gravity_vector, kinematics
 
@@ -84,7 +92,8 @@ class Trajectory:
 # compiled entry points (packed buffers; see sim.layout)
 # ----------------------------------------------------------------------------------------
 @njit(cache=True, _nrt=False)
-def _step_one(params, walls, theta, dtheta, scal, ws, rep, u):
+def _step_one(params, walls, theta, dtheta, scal, ws, rep, u, backup):
+    save_report(rep, backup)
     status = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
     if status == STEP_OK:
         scal[3] += scal[1]
@@ -92,10 +101,10 @@ def _step_one(params, walls, theta, dtheta, scal, ws, rep, u):
 
 
 @njit(cache=True)
-def _step_packed(fb, ib, u):
+def _step_packed(fb, ib, u, backup):
     # unpack() returns arrays, so it must not be compiled in an _nrt=False context
     params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    return _step_one(params, walls, theta, dtheta, scal, ws, rep, u)
+    return _step_one(params, walls, theta, dtheta, scal, ws, rep, u, backup)
 
 
 @njit(cache=True, inline="always")
@@ -112,8 +121,11 @@ def _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u):
 
 @njit(cache=True, _nrt=False)
 def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps, every,
-                 rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u):
+                 rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u, backup):
     """PD law + Moreau–Jean, ``n_steps`` steps, all compiled. Returns (status, steps done).
+
+    ``backup`` receives the report before every step (:func:`save_report`), so that the
+    caller can restore it after a failed step.
 
     Hot loops are compiled with ``_nrt=False``: without numba's runtime they cannot
     allocate (an allocation would not compile) and carry no reference counting, which
@@ -131,6 +143,7 @@ def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n
         r = 1
     for k in range(n_steps):
         _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u)
+        save_report(rep, backup)
         status = mj_step(params, walls, h, mt, theta, dtheta, u, ws, rep)
         if status != STEP_OK:
             return status, k
@@ -150,16 +163,17 @@ def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n
 
 @njit(cache=True)
 def _run_pd_packed(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth, rec_P,
-                   rec_gap, rec_imp, u):
+                   rec_gap, rec_imp, u, backup):
     params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
     return _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps,
-                        every, rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u)
+                        every, rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u, backup)
 
 
 @njit(cache=True, _nrt=False)
-def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub):
+def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup):
     """``n_sub`` steps under a constant torque ``u``. Returns (status, steps done)."""
     for k in range(n_sub):
+        save_report(rep, backup)
         st = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
         if st != STEP_OK:
             return st, k
@@ -168,23 +182,24 @@ def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub):
 
 
 @njit(cache=True, parallel=True)
-def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U):
+def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U, BACKUP):
     empty1 = np.zeros(1)
     empty2 = np.zeros((1, 1))
     empty_i = np.zeros((1, 1), np.int64)
     for b in prange(FB.shape[0]):
         params, walls, theta, dtheta, scal, ws, rep = unpack(FB[b], IB[b])
         st, k = _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, REF[b], gc,
-                             n_steps, 0, empty1, empty2, empty2, empty2, empty2, empty_i, U[b])
+                             n_steps, 0, empty1, empty2, empty2, empty2, empty2, empty_i, U[b],
+                             BACKUP[b])
         status[b] = st
         done[b] = k
 
 
 @njit(cache=True, parallel=True)
-def _step_batch(FB, IB, U, n_sub, status, done):
+def _step_batch(FB, IB, U, n_sub, status, done, BACKUP):
     for b in prange(FB.shape[0]):
         params, walls, theta, dtheta, scal, ws, rep = unpack(FB[b], IB[b])
-        st, k = _hold_loop(params, walls, theta, dtheta, scal, ws, rep, U[b], n_sub)
+        st, k = _hold_loop(params, walls, theta, dtheta, scal, ws, rep, U[b], n_sub, BACKUP[b])
         status[b] = st
         done[b] = k
 
@@ -220,7 +235,70 @@ def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
     view(fb, ib, shapes, "e")[:] = e
 
 
+def _wall_label(walls, i: int) -> str:
+    return walls[i].name or f"wall {i}"
+
+
+def _step_failure(status: int, t: float, step: int, walls, get, *, system: int | None = None,
+                  n_systems: int | None = None) -> Exception:
+    """The exception for a failed step, diagnosed from the failed step's buffers.
+
+    ``get(name)`` returns the named view of the failed system (its report and workspace
+    still hold the failed step's data: call this before restoring the report).
+    """
+    status = int(status)
+    text = STEP_STATUS_TEXT.get(status, f"unknown status {status}")
+    where = f"t = {t:.6g} s (step {step}"
+    where += f", system {system} of {n_systems})" if system is not None else ")"
+    if status == STEP_BAD_TORQUE:
+        return NonFiniteError(f"torque u is not finite at {where}: {text}. Check the "
+                              f"controller or policy that produced it.")
+    residual = float("nan")
+    names: tuple[str, ...] = ()
+    cls = SimulationError
+    detail = text
+    fix = "Check the configuration (masses, inertias) and the torques."
+    if status in (STEP_LCP_FAILED, STEP_LCP_NONFINITE, STEP_NONFINITE):
+        p = int(np.count_nonzero(get("active")))
+        idx = [int(i) for i in get("idx")[:p]]
+        names = tuple(_wall_label(walls, i) for i in idx)
+        A = np.ascontiguousarray(get("A")[:p, :p])
+        b = np.ascontiguousarray(get("b")[:p])
+        if status == STEP_LCP_FAILED:
+            cls = ImpactLCPError
+            z = np.ascontiguousarray(np.maximum(get("z")[:p], 0.0))
+            residual = float(lcp_residual(A, b, p, z)) if p else float("nan")
+            growth = float(lcp_growth(A, b, p, z)) if p else float("nan")
+            detail = (f"{text}: relative complementarity residual of the last iterate "
+                      f"{residual:.3g} (accepted: <= {CERT_TOL:g}), growth ||A|| ||z|| / "
+                      f"||b|| = {growth:.3g} (certified: <= {max_growth(max(p, 1)):.3g})")
+            fix = ("The walls active together may admit no admissible velocity (a "
+                   "singular Delassus matrix: walls that enclose the end effector, nearly "
+                   "parallel or redundant walls, a singular posture of the arm); check the "
+                   "wall set, or try a smaller time step h.")
+        elif status == STEP_LCP_NONFINITE:
+            cls = NonFiniteStepError
+            bad = [a for a in range(p)
+                   if not (np.isfinite(b[a]) and np.all(np.isfinite(A[a])))]
+            names = tuple(names[a] for a in bad) or names
+            fix = ("The velocities overflow: reduce the initial velocity or the torques, "
+                   "or the time step h.")
+        else:
+            cls = NonFiniteStepError
+            detail += (f" after the impulses on {', '.join(repr(x) for x in names)}"
+                       if names else " in free motion (no wall active)")
+            fix = "Try a smaller time step h, or check the torques for blow-up."
+    involved = (f"walls involved: {', '.join(repr(x) for x in names)}" if names
+                else "no wall involved")
+    return cls(
+        f"simulation failed at {where}: {detail} ({involved}). The state and the step "
+        f"report were left at the last successful step. {fix}",
+        t=t, step=step, residual=residual, walls=names, system=system, reason=text,
+    )
+
+
 def _raise_status(status: int, t: float, step: int, residual: float = float("nan")):
+    """Raise the error of a failed step from its status alone (no buffers to diagnose)."""
     text = STEP_STATUS_TEXT.get(int(status), f"unknown status {status}")
     if status == STEP_LCP_FAILED:
         text += f" (relative complementarity residual of the last iterate: {residual:.3g})"
@@ -229,11 +307,53 @@ def _raise_status(status: int, t: float, step: int, residual: float = float("nan
             f"torque u is not finite at t = {t:.6g} s (step {step}): {text}. "
             f"Check the controller or policy that produced it."
         )
-    raise SimulationError(
+    cls = ImpactLCPError if status == STEP_LCP_FAILED else (
+        NonFiniteStepError if status in (STEP_NONFINITE, STEP_LCP_NONFINITE)
+        else SimulationError)
+    raise cls(
         f"simulation failed at t = {t:.6g} s (step {step}): {text}. The state was left at the "
         f"last finite value. Try a smaller time step h, or check the torques for blow-up.",
-        t=t, step=step, residual=residual,
+        t=t, step=step, residual=residual, reason=text,
     )
+
+
+def _check_count(name: str, value, *, minimum: int = 0) -> int:
+    """An integer ``>= minimum`` (bools and non-integral values refused)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(f"{name} must be an integer >= {minimum}, got "
+                          f"{type(value).__name__} {value!r}. Pass a whole number, e.g. "
+                          f"{name}={max(minimum, 1)}.")
+    if value < minimum:
+        raise ConfigError(f"{name} must be >= {minimum}, got {value}.")
+    return int(value)
+
+
+def _as_torque(u, n: int, name: str = "torque u") -> np.ndarray:
+    """``u`` as a C-contiguous, writable float64 (n,) array: the compiled signature (any
+    other layout, read-only flag or dtype would make numba compile a new specialisation,
+    seconds long, at the first call)."""
+    arr = np.asarray(u, dtype=np.float64)
+    if arr.shape != (n,):
+        raise ShapeError(f"{name} must have shape ({n},), got shape {arr.shape}. "
+                         f"Give one torque per joint [N m].")
+    if not (arr.flags.c_contiguous and arr.flags.writeable):
+        arr = np.array(arr, dtype=np.float64, order="C", copy=True)
+    return arr
+
+
+def _as_compiled(arr, shape, name: str) -> np.ndarray:
+    """A C-contiguous writable float64 array of ``shape`` (a copy unless it is already)."""
+    out = np.asarray(arr, dtype=np.float64)
+    if out.shape != tuple(shape):
+        raise ShapeError(f"{name} must have shape {tuple(shape)}, got {out.shape}.")
+    if not (out.flags.c_contiguous and out.flags.writeable):
+        out = np.array(out, dtype=np.float64, order="C", copy=True)
+    return out
+
+
+def _reach(model: Model) -> float:
+    cfg = model.config
+    return float(cfg.reach) if isinstance(cfg, ArmConfig) else math.inf
 
 
 class Simulator:
@@ -261,6 +381,8 @@ class Simulator:
             raise ConfigError(f"config must be a SimConfig, got {type(self.config).__name__}.")
         self.n = self.model.n
         self.m = len(self.walls)
+        walls_to_arrays(self.walls)          # each must be a Wall
+        check_wall_set(self.walls, _reach(self.model))
         header, nf, ni, self._shapes = build_layout(self.n, self.m, int(self.model.params.kind))
         self._fb = np.zeros(nf)
         self._ib = np.zeros(ni, dtype=np.int64)
@@ -274,23 +396,20 @@ class Simulator:
         self.report = StepReport(v("P"), v("active"), v("impact"), v("gap"), v("gap_dot"),
                                  v("v_free"), v("contact"), v("ydot_pre"))
         self._u = np.zeros(self.n)
+        #: the report before the current step (restored after a failed step)
+        self._backup = np.zeros(report_backup_size(self.n, self.m))
         self._steps = 0
         self._is_reset = False
 
     def _view(self, name):
         return view(self._fb, self._ib, self._shapes, name)
 
-    def _lcp_residual(self) -> float:
-        """Residual of the last step's LCP on its index set (after a failed step)."""
-        p = int(np.count_nonzero(self.report.active))
-        if p == 0:
-            return float("nan")
-        A, b, z = self._view("A")[:p, :p], self._view("b")[:p], self._view("z")[:p]
-        return complementarity_residual(A, b, np.maximum(z, 0.0))
-
     def _fail(self, status):
-        res = self._lcp_residual() if status == STEP_LCP_FAILED else float("nan")
-        _raise_status(status, self.t, self._steps, res)
+        """Raise the failed step's error; restore the report first (the state and the
+        contact flags were never written)."""
+        exc = _step_failure(status, self.t, self._steps, self.walls, self._view)
+        restore_report(self.report, self._backup)
+        raise exc
 
     # -- state ---------------------------------------------------------------------------
     @property
@@ -348,16 +467,11 @@ class Simulator:
         :class:`ShapeError` / :class:`NonFiniteError` on a bad torque and
         :class:`SimulationError` if the step fails; the state is then left unchanged.
         """
-        if not (type(u) is np.ndarray and u.dtype == np.float64 and u.shape == (self.n,)):
-            u = np.asarray(u, dtype=np.float64)
-            if u.shape != (self.n,):
-                raise ShapeError(
-                    f"torque u must have shape ({self.n},), got shape {u.shape}. "
-                    f"Give one torque per joint [N m]."
-                )
-            u = np.ascontiguousarray(u)
+        if not (type(u) is np.ndarray and u.dtype == np.float64 and u.shape == (self.n,)
+                and u.flags.c_contiguous and u.flags.writeable):
+            u = _as_torque(u, self.n)
         self._check_reset()
-        status = _step_packed(self._fb, self._ib, u)
+        status = _step_packed(self._fb, self._ib, u, self._backup)
         if status != STEP_OK:
             self._fail(status)
         self._steps += 1
@@ -368,16 +482,14 @@ class Simulator:
         self._check_reset()
         if not isinstance(law, PDLaw):
             raise ConfigError(f"law must be a PDLaw, got {type(law).__name__}.")
-        n_steps = int(n_steps)
-        if n_steps < 0:
-            raise ConfigError(f"n_steps must be >= 0, got {n_steps}.")
+        n_steps = _check_count("n_steps", n_steps)
         kp, kd, ref, gc = law.arrays(self.n)
-        every = int(record_every)
+        every = _check_count("record_every", record_every)
         k = (n_steps // every + 1) if every > 0 else 1
         rec = (np.zeros(k), np.zeros((k, self.n)), np.zeros((k, self.n)),
                np.zeros((k, self.m)), np.zeros((k, self.m)), np.zeros((k, self.m), np.int64))
         status, done = _run_pd_packed(self._fb, self._ib, kp, kd, ref, gc, n_steps, every,
-                                      *rec, self._u)
+                                      *rec, self._u, self._backup)
         self._steps += int(done)
         if status != STEP_OK:
             self._fail(status)
@@ -388,16 +500,28 @@ class BatchSimulator:
     """``B`` independent copies of one system, stepped together (optionally multi-threaded).
 
     ``theta``, ``dtheta`` are (B, n) views; ``report`` fields are (B, m) / (B, n) views.
-    ``threads`` sets numba's thread count for the parallel loops (default: all cores).
+    ``threads``: number of numba threads for the parallel loops, an integer in
+    ``[1, numba.config.NUMBA_NUM_THREADS]`` (default ``None``: numba's current setting).
+    It applies to this batch's calls only: numba's thread count is set around each call
+    and restored afterwards.
     """
 
     def __init__(self, model, walls=(), config: SimConfig | None = None, *, n_systems: int = 1,
                  threads: int | None = None):
-        if int(n_systems) < 1:
-            raise ConfigError(f"n_systems must be >= 1, got {n_systems}.")
+        n_systems = _check_count("n_systems", n_systems, minimum=1)
+        if threads is not None:
+            limit = int(numba.config.NUMBA_NUM_THREADS)
+            if isinstance(threads, (bool, np.bool_)) or not isinstance(
+                    threads, (int, np.integer)) or not 1 <= threads <= limit:
+                raise ConfigError(
+                    f"threads must be None or an integer in [1, {limit}] (numba's "
+                    f"NUMBA_NUM_THREADS on this machine), got {threads!r}. Use None for "
+                    f"numba's current setting."
+                )
+            threads = int(threads)
         proto = Simulator(model, walls, config)
         self.model, self.walls, self.config = proto.model, proto.walls, proto.config
-        self.n, self.m, self.B = proto.n, proto.m, int(n_systems)
+        self.n, self.m, self.B = proto.n, proto.m, n_systems
         self._shapes = proto._shapes
         self._FB = np.tile(proto._fb, (self.B, 1))
         self._IB = np.tile(proto._ib, (self.B, 1))
@@ -415,14 +539,25 @@ class BatchSimulator:
         self.report = StepReport(*(bview(f) for f in (
             "P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre")))
         self._U = np.zeros((self.B, self.n))
+        self._backup = np.zeros((self.B, report_backup_size(self.n, self.m)))
         self._status = np.zeros(self.B, np.int64)
         self._done = np.zeros(self.B, np.int64)
+        self._steps = np.zeros(self.B, np.int64)
         self._proto = proto
         self._is_reset = False
 
-    def _set_threads(self):
-        if self.threads is not None:
-            numba.set_num_threads(int(self.threads))
+    @contextmanager
+    def _thread_count(self):
+        """numba's thread count is ``threads`` inside, and restored on exit."""
+        if self.threads is None:
+            yield
+            return
+        before = numba.get_num_threads()
+        numba.set_num_threads(self.threads)
+        try:
+            yield
+        finally:
+            numba.set_num_threads(before)
 
     def reset(self, theta, dtheta=None) -> None:
         """Reset all systems: ``theta`` is (n,) (same for all) or (B, n)."""
@@ -437,6 +572,7 @@ class BatchSimulator:
             self._proto.reset(th[b], dth[b])
             self._FB[b] = self._proto._fb
             self._IB[b] = self._proto._ib
+        self._steps[:] = 0
         self._is_reset = True
 
     def _check_reset(self):
@@ -444,33 +580,55 @@ class BatchSimulator:
             raise RuntimeError("call reset(theta, dtheta) before stepping the batch simulator.")
 
     def step(self, u, n_substeps: int = 1) -> StepReport:
-        """Hold torques ``u`` (B, n) for ``n_substeps`` steps in every system."""
+        """Hold torques ``u`` (B, n) for ``n_substeps`` (>= 1) steps in every system."""
         self._check_reset()
-        U = np.ascontiguousarray(u, dtype=np.float64)
-        if U.shape != (self.B, self.n):
-            raise ShapeError(f"u must have shape ({self.B}, {self.n}), got {U.shape}.")
+        n_substeps = _check_count("n_substeps", n_substeps, minimum=1)
+        U = _as_compiled(u, (self.B, self.n), "u")
         if not np.all(np.isfinite(U)):
             raise NonFiniteError("u contains NaN or inf; check the controller or policy.")
-        self._set_threads()
-        _step_batch(self._FB, self._IB, U, int(n_substeps), self._status, self._done)
+        with self._thread_count():
+            _step_batch(self._FB, self._IB, U, n_substeps, self._status, self._done,
+                        self._backup)
         self._check()
         return self.report
 
     def run(self, law: PDLaw, n_steps: int, theta_ref=None) -> None:
         """Run ``law`` for ``n_steps`` in every system; ``theta_ref`` (B, n) overrides the law's."""
         self._check_reset()
+        if not isinstance(law, PDLaw):
+            raise ConfigError(f"law must be a PDLaw, got {type(law).__name__}.")
+        n_steps = _check_count("n_steps", n_steps)
         kp, kd, ref, gc = law.arrays(self.n)
-        REF = np.tile(ref, (self.B, 1)) if theta_ref is None else np.ascontiguousarray(
-            theta_ref, dtype=float)
-        if REF.shape != (self.B, self.n):
-            raise ShapeError(f"theta_ref must have shape ({self.B}, {self.n}), got {REF.shape}.")
-        self._set_threads()
-        _run_pd_batch(self._FB, self._IB, kp, kd, REF, gc, int(n_steps), self._status,
-                      self._done, self._U)
+        REF = np.tile(ref, (self.B, 1)) if theta_ref is None else _as_compiled(
+            theta_ref, (self.B, self.n), "theta_ref")
+        if not np.all(np.isfinite(REF)):
+            raise NonFiniteError("theta_ref contains NaN or inf; give finite joint angles.")
+        with self._thread_count():
+            _run_pd_batch(self._FB, self._IB, kp, kd, REF, gc, n_steps, self._status,
+                          self._done, self._U, self._backup)
         self._check()
 
     def _check(self):
+        """Count the steps; raise the error of the first failed system (its report is
+        restored; the other systems keep their new state)."""
+        self._steps += self._done
         bad = np.flatnonzero(self._status != STEP_OK)
-        if bad.size:
-            b = int(bad[0])
-            _raise_status(int(self._status[b]), float(self.t[b]), int(self._done[b]))
+        if bad.size == 0:
+            return
+        excs = []
+        for b in bad:
+            b = int(b)
+
+            def get(name, b=b):
+                return view(self._FB[b], self._IB[b], self._shapes, name)
+
+            excs.append(_step_failure(int(self._status[b]), float(self.t[b]),
+                                      int(self._steps[b]), self.walls, get, system=b,
+                                      n_systems=self.B))
+            restore_report(StepReport(*(f[b] for f in self.report)), self._backup[b])
+        exc = excs[0]
+        if len(bad) > 1:
+            exc.args = (exc.args[0] + f" ({len(bad)} systems failed: "
+                        f"{', '.join(str(int(b)) for b in bad[:20])}"
+                        f"{', ...' if len(bad) > 20 else ''})",)
+        raise exc

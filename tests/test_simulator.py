@@ -600,10 +600,11 @@ def test_batch_run_is_bit_identical_to_independent_simulators(threads, restore_t
     refs = np.array(PRESS_REF) + rng.uniform(-0.03, 0.03, (B, 2))
     law = PDLaw(kp=50.0, kd=10.0, theta_ref=PRESS_REF)
     n = 15_000
+    before = numba.get_num_threads()
     batch = BatchSimulator(cfg, CORNER_WALLS, SimConfig(h=1e-4), n_systems=B, threads=threads)
     batch.reset(theta0)
     batch.run(law, n, theta_ref=refs)
-    assert numba.get_num_threads() == threads
+    assert numba.get_num_threads() == before     # set for the call only, then restored
     for b in range(B):
         s = Simulator(cfg, CORNER_WALLS, SimConfig(h=1e-4))
         s.reset(theta0[b])
@@ -959,7 +960,8 @@ def test_lcp_failure_error_carries_the_residual():
     from sim.integrator import STEP_LCP_FAILED
     from sim.simulator import _raise_status
 
-    with pytest.raises(SimulationError, match=r"impact LCP has no solution.*residual.*0\.25") \
-            as info:
+    with pytest.raises(sim.ImpactLCPError,
+                       match=r"impact LCP has no certified solution.*residual.*0\.25") as info:
         _raise_status(STEP_LCP_FAILED, 1.5, 7, 0.25)
+    assert isinstance(info.value, SimulationError)
     assert info.value.residual == 0.25 and info.value.step == 7 and info.value.t == 1.5
