@@ -19,7 +19,10 @@ from __future__ import annotations
 
 import difflib
 import math
+import warnings
 from dataclasses import dataclass, replace
+
+import numpy as np
 
 from controllers.config import CircleReference, ControllerConfig
 from sim.config import ArmConfig, SimConfig, Wall
@@ -118,4 +121,32 @@ def run_scenario(scenario: Scenario | str, *, cycles: int | None = None,
         sc = replace(sc, cycles=int(cycles))
     ctl = TrackingController(sc.arm, sc.walls, sc.reference, sc.controller)
     theta0 = sc.theta0 if sc.theta0 is not None else ctl.initial_state_on_reference(sc.offset)
-    return run_closed_loop(ctl, sc.sim, theta0, duration=sc.duration, log_every=log_every)
+    result = run_closed_loop(ctl, sc.sim, theta0, duration=sc.duration, log_every=log_every)
+    warn_unfinished_transitions(result, stacklevel=3)
+    return result
+
+
+def warn_unfinished_transitions(result, *, stacklevel: int = 2) -> int:
+    """Warn (``RuntimeWarning``) if the run of ``result`` (a
+    :class:`~controllers.closed_loop.ClosedLoopResult`) ended inside a transition: a
+    transition that started (tau0) but never reached t_f, so that its lambda[I_k] is
+    ``None``. Returns the number of such transitions."""
+    rows = result.transitions
+    if rows.size == 0:
+        return 0
+    open_rows = np.flatnonzero(np.isfinite(rows["tau0"]) & ~np.isfinite(rows["t_f"]))
+    if open_rows.size:
+        k = int(open_rows[0])
+        names = [result.wall_names[i] for i in range(len(result.wall_names))
+                 if int(rows["walls"][k]) >> i & 1]
+        elastic = [w.name or f"wall {i}" for i, w in enumerate(result.controller.walls)
+                   if w.e >= 1.0]
+        why = (f"with e = 1 on {', '.join(repr(x) for x in elastic)} the accumulation of "
+               f"impacts need not end [MB08, Prop. 1]; use e < 1" if elastic else
+               "lengthen the run so that it ends outside a transition")
+        warnings.warn(
+            f"the run ended at t = {result.t_end:.6g} s with {open_rows.size} unfinished "
+            f"transition(s): transition {k} onto {names} started at tau0 = "
+            f"{float(rows['tau0'][k]):.6g} s and never reached t_f, so lambda[I_{k}] is "
+            f"None; {why}.", RuntimeWarning, stacklevel=stacklevel)
+    return int(open_rows.size)

@@ -931,8 +931,27 @@ def _within_norm_bound(A: np.ndarray, b: np.ndarray, z: np.ndarray) -> bool:
     return bool(lhs <= rhs)
 
 
+def _pow2_exponent(x: float) -> int:
+    """The exponent ``k`` of the power of two ``2**k`` nearest ``x > 0`` (0 for x = 0)."""
+    return int(np.frexp(x)[1]) - 1 if x > 0.0 else 0
+
+
 def _run_kernel(name: str, A: np.ndarray, b: np.ndarray, max_iter: int):
-    """Run one kernel on a validated problem; returns ``(z, w, status, iterations)``."""
+    """Run one kernel on a validated problem; returns ``(z, w, status, iterations)``.
+
+    The kernel sees the problem scaled to ``||A||_inf ~ ||b||_inf ~ 1`` by powers of two
+    (exact in floating point): ``LCP(A / 2**a, b / 2**c)`` has the solution ``z 2**(a-c)``,
+    so no kernel tolerance depends on the units of ``A`` and ``b``."""
+    ea = _pow2_exponent(float(np.abs(A).sum(axis=1).max()))
+    eb = _pow2_exponent(float(np.abs(b).max()))
+    z, w, status, iterations = _run_scaled_kernel(name, np.ldexp(A, -ea), np.ldexp(b, -eb),
+                                                  max_iter)
+    z = np.ldexp(z, eb - ea)
+    w = A @ z + b if np.all(np.isfinite(z)) else np.ldexp(w, eb)
+    return z, w, status, iterations
+
+
+def _run_scaled_kernel(name: str, A: np.ndarray, b: np.ndarray, max_iter: int):
     m = b.shape[0]
     z = np.zeros(m)
     w = np.zeros(m)
@@ -1082,8 +1101,9 @@ def enumerate_lcp(A, b, *, accept: float = 1e-8) -> np.ndarray:
 
     For every index set ``J`` the complementary basic solution ``A_JJ z_J = -b_J``,
     ``z_i = 0`` (``i`` not in ``J``) is computed with ``numpy.linalg``; the set with the
-    smallest relative violation ``max(0, -z_J, -w_notJ) / max(||b||, ||A|| ||z||)`` wins.
-    Vectorised over a stack of problems.
+    smallest relative violation ``max(0, -z_J, -w_notJ) / max(||b||, ||A|| ||z||)`` wins;
+    a set whose ``z`` is too large to certify (growth above :func:`max_growth`, see
+    :data:`W_ACCURACY`) does not count. Vectorised over a stack of problems.
 
     Parameters
     ----------
@@ -1126,7 +1146,10 @@ def enumerate_lcp(A, b, *, accept: float = 1e-8) -> np.ndarray:
         scale = np.maximum(b_norm, a_norm * np.abs(z).max(axis=1, initial=0.0))
         with np.errstate(divide="ignore", invalid="ignore"):
             v = np.where(neg == 0.0, 0.0, neg / scale)
-        v = np.where(ok & np.isfinite(v) & np.all(np.isfinite(z), axis=1), v, np.inf)
+        # a z too large to certify (see W_ACCURACY) is not a solution
+        certifiable = a_norm * np.abs(z).max(axis=1, initial=0.0) <= max_growth(m) * b_norm
+        v = np.where(ok & certifiable & np.isfinite(v) & np.all(np.isfinite(z), axis=1), v,
+                     np.inf)
         better = v < best_v
         best_v[better] = v[better]
         best_z[better] = z[better]
