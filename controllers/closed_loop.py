@@ -332,6 +332,7 @@ def transition_row(r, wall_names) -> dict:
         "max_penetration": float(r["max_penetration"]),
         "force_rel_error": fe, "detached": bool(r["detached"]),
         "impacts_after_td": int(r["impacts_after_td"]),
+        "t0_by_contact": bool(r["t0_by_contact"]),
     }
 
 

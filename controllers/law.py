@@ -415,8 +415,12 @@ def detect_events(rp, R, c, n, t, st, cp, cw, rep):
         else:
             ready = 0
     if ph == 1:
+        # t0: the first impact on an approached wall, or a contact with it that began
+        # without one (the arm settled on the wall before or during the approach, e.g. a
+        # heavier plant than the controller's model sagging onto it: a landing at zero
+        # normal velocity, the degenerate impact of Newton's law)
         for i in range(m):
-            if (st.target >> i) & 1 and rep.impact[i] != 0:
+            if (st.target >> i) & 1 and (rep.impact[i] != 0 or rep.contact[i] != 0):
                 ev |= EV_IMPACT
     if ph == 2:
         allc = _all_contact(st.target | st.active, rep, m)
@@ -430,10 +434,13 @@ def detect_events(rp, R, c, n, t, st, cp, cw, rep):
 
 
 @njit(cache=True, inline="always")
-def _entry_after(rp, qnc, i, t):
+def _entry_after(rp, qnc, dqnc, i, t):
     """Next re-entry instant of q^nc w.r.t. wall i at or after t; ``t`` itself if q^nc is
-    already back inside (the transition outlasted the re-entry)."""
-    if qnc[i] >= 0.0:
+    already back inside and moving away from the wall (the transition outlasted the
+    re-entry). Inside but still approaching (a transition that ended before q^nc left,
+    as when the arm was already resting on the wall at tau0), the re-entry is the one
+    after the coming exit."""
+    if qnc[i] >= 0.0 and dqnc[i] >= 0.0:
         return t
     return next_time_after(rp.t_entry[i], rp.period, t)
 
@@ -452,7 +459,7 @@ def plan_release(rp, R, c, n, t, st, cw):
     td = np.inf
     for i in range(m):
         if (st.active >> i) & 1:
-            te = _entry_after(rp, cw.qnc, i, t)
+            te = _entry_after(rp, cw.qnc, cw.dqnc, i, t)
             if np.isfinite(te) and te < td:
                 td = te
     nxt = np.inf
@@ -465,7 +472,7 @@ def plan_release(rp, R, c, n, t, st, cw):
     if np.isfinite(td) and td <= nxt:
         for i in range(m):
             if (st.active >> i) & 1:
-                te = _entry_after(rp, cw.qnc, i, t)
+                te = _entry_after(rp, cw.qnc, cw.dqnc, i, t)
                 if np.isfinite(te) and abs(te - td) < 1e-9:
                     release |= 1 << i
     return release, td
@@ -548,11 +555,22 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
     elif new == 2:  # first impact t0
         st.t0 = t
         stats[row].t0 = t
-        stats[row].n_impacts = 1
         stats[row].V_t0_minus = V
-        st.jump_pending = 1
-        st.first_jump = 1
-        st.rebound_open = 1
+        by_impact = False
+        for i in range(m):
+            if (st.target >> i) & 1 and rep.impact[i] != 0:
+                by_impact = True
+        if by_impact:
+            stats[row].n_impacts = 1
+            st.jump_pending = 1
+            st.first_jump = 1
+            st.rebound_open = 1
+        else:  # a contact without an impact: no jump of V, no rebound
+            stats[row].n_impacts = 0
+            stats[row].t0_by_contact = 1
+            st.jump_pending = 0
+            st.first_jump = 0
+            st.rebound_open = 0
         st.t_contact = t if _all_contact(st.target | st.active, rep, m) else np.nan
         if np.isfinite(st.t_contact):
             stats[row].V_t_f = V

@@ -105,6 +105,7 @@ STATS_DTYPE = np.dtype([
     ("max_penetration", np.float64), ("depth", np.float64),
     ("force_err_sum", np.float64), ("force_ref_sum", np.float64), ("force_n", np.int64),
     ("impacts_after_td", np.int64), ("detached", np.int64),
+    ("t0_by_contact", np.int64),  # 1: t0 was a contact that began without an impact
 ])
 
 

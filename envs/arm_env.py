@@ -42,7 +42,7 @@ class ComplementarityArmEnv(gym.Env):
     |---|---|---|---|
     | `Complementarity/TwoLinkFloor-v0` | `floor` | two-link [MB08 §8] | floor y ≥ 0 |
     | `Complementarity/TwoLinkCorner-v0` | `corner` | two-link | floor and x ≤ 0.7 |
-    | `Complementarity/ThreeLinkCorner-v0` | `corner3` | three-link, orientation held | floor and x ≤ 0.7 |
+    | `Complementarity/ThreeLinkCorner-v0` | `corner3` | three-link, φ held | floor, x ≤ 0.7 |
 
     ## Action Space
     `Box(-1, 1, (n,), float32)`, one entry per joint, held over the control period. Out of
@@ -59,8 +59,12 @@ class ComplementarityArmEnv(gym.Env):
 
     | scenario | residual_scale [N m] | torque_scale [N m] |
     |---|---|---|
-    | floor, corner | (3.0, 1.5) | (25.0, 10.0) |
-    | corner3 | (3.0, 1.5, 0.5) | (25.0, 10.0, 3.0) |
+    | floor | (5.0, 2.5) | (22.0, 8.0) |
+    | corner | (5.0, 2.5) | (27.0, 13.0) |
+    | corner3 | (5.0, 3.0, 1.0) | (32.0, 21.0, 5.0) |
+
+    The torque scales are about 1.5x the largest expert torque of each joint; the residual
+    scales cover the gravity error of a +60 % payload with margin (`envs/config.py`).
 
     ## Observation Space
     `Box(-inf, inf, (d,), float32)`, finite always, concatenated in this order (n joints,
@@ -78,7 +82,7 @@ class ComplementarityArmEnv(gym.Env):
     | phase (E) | 5 | one-hot FREE, APPROACH, IMPACTS, CONSTRAINED, TAKEOFF |
     | cycle_phase | 2 | sin, cos of 2π t / T (T = 10 s, the circle's period) |
     | log_V (E) | 1 | log10(V + 1e-8), V of (13) in J |
-    | int_error | n | only with `observe_integral`: leaky ∫(q − q_d) dt, time constant `integral_tau` |
+    | int_error | n | with `observe_integral`: leaky ∫(q − q_d) dt, time constant integral_tau |
     | params | 2 + n | only with `observe_params`: payload fraction, true e, mass factors |
 
     ## Rewards
@@ -86,21 +90,25 @@ class ComplementarityArmEnv(gym.Env):
 
     | term | value per step | default weight |
     |---|---|---|
-    | lyapunov | −w_lyapunov · log1p(∫V dt / (V_ref · T_c)) over the period | 1.0 |
+    | lyapunov | −w_lyapunov · (T_c / reward_time) · log1p(V̄ / V_ref) | 1.0 |
     | effort | −w_effort · mean(a²) | 0.0 |
     | impacts | −w_impacts · (impacts in the period) | 0.0 |
-    | penetration | −w_penetration · (max penetration in mm) | 0.0 |
+    | penetration | −w_penetration · (max penetration in the period, mm) | 0.0 |
     | force | −w_force · mean excess of the contact force over its design [N] | 0.0 |
-    | failure | on failure: −w_lyapunov · log1p(divergence_V / V_ref) · (steps left) | — |
+    | failure | on failure: the lyapunov term at V̄ = divergence_V, times the steps left | — |
 
-    V is the Lyapunov function (13) of [MB08], ½ sᵀ M_q s + γ1 γ2 q̃ᵀq̃, computed with the
-    *plant's* (true) mass matrix: the reward must rank policies on the same yardstick
-    whatever model the controller holds, and the controller's own V (its nominal mass
-    matrix) is in `info["int_V_controller"]`. log1p(x) is x for small x (near the
-    converged tracking, the cost is linear in V) and logarithmic for large V (V spans 8
-    decades between start-up and converged tracking): with V_ref = 1e-3 J an expert
-    episode of TwoLinkFloor returns about −3 (see the README). The failure term charges the
-    rest of the episode at the divergence bound, so failing early never pays.
+    V̄ is the mean over the control period T_c of the Lyapunov function (13) of [MB08],
+    V = ½ sᵀ M_q s + γ1 γ2 q̃ᵀq̃, computed with the *plant's* (true) mass matrix: the
+    reward must rank policies on one yardstick whatever model the controller holds (the
+    controller's own V, with its nominal mass matrix, is in `info["int_V_controller"]`).
+    V spans eight decades (about 1 J at a poor start, 1e-9 J in converged tracking), so
+    the term is logarithmic: log1p(x) ≈ x below V_ref (linear in V near the target, so any
+    decrease of V is rewarded) and ≈ log x above it (start-up and failures do not swamp
+    the rest). Dividing by reward_time = 0.1 s makes the return independent of T_c. With
+    V_ref = 1e-3 J an expert episode returns about −6 to −23 on TwoLinkFloor, −28 to −44 on
+    TwoLinkCorner and −90 to −104 on ThreeLinkCorner (three seeds each, measured). The
+    failure term charges the rest of the episode at the divergence bound, so that failing
+    early never pays.
 
     ## Starting State
     At reset (from `self.np_random`): with `randomize`, the true model's parameters are
@@ -142,6 +150,7 @@ class ComplementarityArmEnv(gym.Env):
     | init | "random" | "random" or "scenario" |
     | init_offset | 0.01 | radius of the random initial offset [m] |
     | V_ref | 0.001 | reference V of the lyapunov term [J] |
+    | reward_time | 0.1 | the lyapunov term is charged per reward_time seconds [s] |
     | w_lyapunov | 1.0 | weight of the lyapunov term |
     | w_effort | 0.0 | weight of the effort term |
     | w_impacts | 0.0 | weight of the impacts term |
@@ -175,7 +184,8 @@ class ComplementarityArmEnv(gym.Env):
         self.core.rngs[0] = self.np_random
         self.core.reset_row(0, None, options)
         self._ended = False
-        info = {"params": dict(self.core.params[0]), "t": 0.0, "phase": self.core.loop.phase(0).name}
+        info = {"params": dict(self.core.params[0]), "t": 0.0,
+                "phase": self.core.loop.phase(0).name}
         obs = self.core.observation()[0]
         if self.render_mode == "human":
             self.render()

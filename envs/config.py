@@ -20,15 +20,17 @@ INITS = ("random", "scenario")
 RENDER_MODES = (None, "rgb_array", "human")
 
 #: Action scales [N m] per scenario and joint: ``residual`` and ``torque`` modes map the
-#: action a in [-1, 1]^n to ``scale * a``. Measured on expert episodes of the default env
-#: (``python benchmarks/expert_torques.py``): the residual scale is about 20 % of the
-#: largest expert torque of each joint after start-up (enough to cancel a +60 % payload's
-#: gravity error, which is 1.5 / 0.7 N m on the two joints of TwoLinkFloor), the torque
-#: scale about 1.5x the largest expert torque (so a pure-RL policy can reproduce the expert).
+#: action a in [-1, 1]^n to ``scale * a``. From expert episodes of the default env (three
+#: seeds each, ``python benchmarks/expert_torques.py``), largest |u_expert| per joint:
+#: floor (14.4, 4.9), corner (18.0, 8.5), corner3 (21.5, 14.1, 3.2) N m; RMS after the
+#: first second (5.4, 1.4), (5.1, 2.0), (5.6, 3.5, 0.66) N m. The residual scale covers the
+#: gravity error of a +60 % payload at the tip (about 3.8 and 1.8 N m on the two joints of
+#: TwoLinkFloor) with margin; the torque scale is about 1.5x the largest expert torque, so
+#: that a pure-RL policy can reproduce the expert without saturating.
 ACTION_SCALES = {
-    "floor": {"residual": (3.0, 1.5), "torque": (25.0, 10.0)},
-    "corner": {"residual": (3.0, 1.5), "torque": (25.0, 10.0)},
-    "corner3": {"residual": (3.0, 1.5, 0.5), "torque": (25.0, 10.0, 3.0)},
+    "floor": {"residual": (5.0, 2.5), "torque": (22.0, 8.0)},
+    "corner": {"residual": (5.0, 2.5), "torque": (27.0, 13.0)},
+    "corner3": {"residual": (5.0, 3.0, 1.0), "torque": (32.0, 21.0, 5.0)},
 }
 
 
@@ -175,6 +177,7 @@ class EnvConfig:
     init: str = "random"
     init_offset: float = 0.01
     V_ref: float = 1e-3
+    reward_time: float = 0.1
     w_lyapunov: float = 1.0
     w_effort: float = 0.0
     w_impacts: float = 0.0
@@ -231,6 +234,7 @@ class EnvConfig:
         _check_choice("init", self.init, INITS)
         _check_number("init_offset", self.init_offset, lo=0.0, hi=0.05)
         _check_number("V_ref", self.V_ref, lo=0.0, lo_open=True)
+        _check_number("reward_time", self.reward_time, lo=0.0, lo_open=True)
         for name in ("w_lyapunov", "w_effort", "w_impacts", "w_penetration", "w_force"):
             _check_number(name, getattr(self, name), lo=0.0)
         _check_number("divergence_V", self.divergence_V, lo=0.0, lo_open=True)

@@ -102,7 +102,10 @@ class EnvCore:
         self.params = [self._nominal_params() for _ in range(self.B)]
         self.u_external = np.zeros((self.B, self.n))
         self._rows = np.arange(self.B)
-        self._failure_cost = cfg.w_lyapunov * math.log1p(cfg.divergence_V / cfg.V_ref)
+        # the lyapunov term is charged per reward_time seconds: returns do not depend on the
+        # control period
+        self._time_weight = cfg.w_lyapunov * cfg.control_period / cfg.reward_time
+        self._failure_cost = self._time_weight * math.log1p(cfg.divergence_V / cfg.V_ref)
 
     # -- reset -------------------------------------------------------------------------
     def _nominal_params(self) -> dict:
@@ -220,7 +223,7 @@ class EnvCore:
             self.int_error *= decay
             self.int_error += T * err
         # reward terms
-        r_V = -cfg.w_lyapunov * np.log1p(acc[:, 0] / (cfg.V_ref * T))
+        r_V = -self._time_weight * np.log1p(acc[:, 0] / (cfg.V_ref * T))
         r_effort = -cfg.w_effort * np.mean(a * a, axis=1)
         r_impacts = -cfg.w_impacts * acc[:, 4]
         r_pen = -cfg.w_penetration * acc[:, 5] / PENETRATION_UNIT

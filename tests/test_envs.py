@@ -1,0 +1,438 @@
+"""The Gymnasium environments: registration, API checks, determinism, the modes against the
+expert and run_scenario, rewards, failures, bad input, mismatch, the vector env."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import envs
+from controllers.scenarios import run_scenario
+from envs import ENV_IDS, ComplementarityVectorEnv
+from sim.errors import ConfigError
+
+FLOOR = "Complementarity/TwoLinkFloor-v0"
+MODES = ("residual", "torque", "expert")
+
+
+def _rollout(env, n_steps, seed=0, action_seed=1, scale=1.0):
+    """Observations, rewards and infos of ``n_steps`` random-action steps."""
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(action_seed)
+    out = [obs]
+    rewards, infos = [], []
+    for _ in range(n_steps):
+        a = scale * rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+        obs, r, term, trunc, info = env.step(a)
+        out.append(obs)
+        rewards.append(r)
+        infos.append(info)
+        if term or trunc:
+            break
+    return np.array(out), np.array(rewards), infos
+
+
+def _digest(env_id, **kw) -> str:
+    env = gym.make(env_id, **kw)
+    obs, rew, _ = _rollout(env, 60)
+    return hashlib.sha256(obs.tobytes() + rew.tobytes()).hexdigest()
+
+
+# -- registration ------------------------------------------------------------------------
+def test_ids_registered_on_import():
+    for env_id in ENV_IDS:
+        assert env_id in gym.registry
+        assert gym.spec(env_id).vector_entry_point == "envs.vector:ComplementarityVectorEnv"
+
+
+def test_module_prefix_from_a_fresh_interpreter():
+    code = ("import gymnasium as gym; e = gym.make('envs:Complementarity/TwoLinkFloor-v0'); "
+            "o, _ = e.reset(seed=0); print(o.shape)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "(24,)"
+
+
+def test_pprint_registry_shows_ids(capsys):
+    gym.pprint_registry()
+    text = capsys.readouterr().out
+    for env_id in ENV_IDS:
+        assert env_id.split("/")[1] in text
+
+
+def test_unknown_keyword_suggests_closest():
+    with pytest.raises(TypeError, match="Did you mean 'residual_scale'"):
+        gym.make(FLOOR, residual_scal=1.0)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"mode": "resid"}, "Did you mean 'residual'"),
+    ({"mismatch": "payloa"}, "Did you mean 'payload'"),
+    ({"control_period": 0.01234}, "whole number of simulator steps"),
+    ({"cycles": 0}, "cycles must be >= 1"),
+    ({"randomize": True}, "mismatch is None"),
+    ({"residual_scale": (1.0, 2.0, 3.0)}, "one entry per joint"),
+    ({"oracle": "yes"}, "True or False"),
+    ({"init_offset": -1.0}, "init_offset must be >= 0"),
+])
+def test_invalid_options_raise(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        gym.make(FLOOR, **kw)
+
+
+# -- API checks ----------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", list(ENV_IDS))
+@pytest.mark.parametrize("mode", MODES)
+def test_gymnasium_check_env(env_id, mode):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id, mode=mode, disable_env_checker=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env.unwrapped, skip_render_check=True)
+
+
+@pytest.mark.parametrize("env_id", list(ENV_IDS))
+@pytest.mark.parametrize("mode", MODES)
+def test_sb3_check_env(env_id, mode):
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = gym.make(env_id, mode=mode, disable_env_checker=True).unwrapped
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sb3_checker.check_env(env, warn=True)
+
+
+def test_observation_is_float32_and_finite_and_matches_layout():
+    env = gym.make(FLOOR)
+    obs, rew, infos = _rollout(env, 50)
+    assert obs.dtype == np.float32 and np.all(np.isfinite(obs))
+    core = env.unwrapped.core
+    assert obs.shape[1] == sum(size for _, size, _ in core.layout)
+    # sin^2 + cos^2 = 1 and the gap entry equals q[0] (the floor gap)
+    n = core.n
+    np.testing.assert_allclose(obs[:, :n] ** 2 + obs[:, n:2 * n] ** 2, 1.0, atol=1e-6)
+    q0 = obs[:, 3 * n]
+    gap = obs[:, 7 * n]
+    np.testing.assert_array_equal(q0, gap)
+
+
+def test_expert_obs_flag_drops_expert_signals():
+    full = gym.make(FLOOR).unwrapped.core
+    lean = gym.make(FLOOR, expert_obs=False).unwrapped.core
+    names_full = [name for name, _, _ in full.layout]
+    names_lean = [name for name, _, _ in lean.layout]
+    assert {"q_d", "dq_d", "phase", "log_V"} <= set(names_full)
+    assert not {"q_d", "dq_d", "phase", "log_V"} & set(names_lean)
+    obs, _ = gym.make(FLOOR, expert_obs=False).reset(seed=0)
+    assert obs.shape == (lean.obs_dim,) == (24 - 2 - 2 - 5 - 1,)
+
+
+# -- determinism ---------------------------------------------------------------------------
+def test_seeded_rollouts_deterministic_within_process():
+    assert _digest(FLOOR) == _digest(FLOOR)
+    assert _digest(FLOOR) != _digest(FLOOR, init_offset=0.02)
+
+
+def test_seeded_rollouts_deterministic_across_processes():
+    code = ("import sys; sys.path.insert(0, 'tests'); import test_envs as t; "
+            f"print(t._digest({FLOOR!r}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == _digest(FLOOR)
+
+
+# -- the modes against the expert ------------------------------------------------------------
+def test_zero_residual_is_the_expert_bitwise():
+    a = gym.make(FLOOR, mode="residual")
+    b = gym.make(FLOOR, mode="expert")
+    oa, ra, _ = _rollout(a, 400, scale=0.0)
+    ob, rb, _ = _rollout(b, 400, scale=1.0)  # expert mode ignores the action
+    assert np.array_equal(oa, ob) and np.array_equal(ra, rb)
+
+
+@pytest.mark.parametrize("name", ["floor", "corner"])
+def test_expert_mode_reproduces_run_scenario(name):
+    env_id = {v: k for k, v in ENV_IDS.items()}[name]
+    env = gym.make(env_id, mode="expert", init="scenario", cycles=2)
+    env.reset(seed=0)
+    rows, done = [], False
+    while not done:
+        _, _, term, trunc, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        done = term or trunc
+        if info["transition"] is not None:
+            rows.append(info["transition"])
+    assert not term
+    ref = run_scenario(name, cycles=2)
+    ref_rows = [ref._row_dict(r) for r in ref.transitions]
+    assert [r["lambda_I"] for r in rows] == [r["lambda_I"] for r in ref_rows]
+    assert [r["n_impacts"] for r in rows] == [r["n_impacts"] for r in ref_rows]
+
+
+def test_torque_mode_keeps_the_expert_in_the_shadow():
+    env = gym.make(FLOOR, mode="torque")
+    _, _, infos = _rollout(env, 30, scale=0.0)
+    info = infos[-1]
+    assert np.all(np.isfinite(info["u_expert"])) and np.any(info["u_expert"] != 0)
+    # zero action: no torque at all, so the residual is minus the expert's torque
+    np.testing.assert_allclose(info["u_residual"], -info["u_expert"])
+    assert info["phase"] == "FREE" and info["V"] > 0
+
+
+# -- rewards and info ----------------------------------------------------------------------
+def test_reward_terms_sum_to_reward():
+    env = gym.make(FLOOR, mode="residual", w_effort=0.3, w_impacts=0.01, w_penetration=0.2,
+                   w_force=0.05)
+    _, rewards, infos = _rollout(env, 700, scale=0.5)
+    for r, info in zip(rewards, infos):
+        terms = [v for k, v in info.items() if k.startswith("reward_")]
+        assert len(terms) == 6
+        assert r == pytest.approx(sum(terms), abs=1e-12)
+    assert any(info["reward_impacts"] < 0 for info in infos)   # the transition's impacts
+    assert all(info["reward_effort"] < 0 for info in infos)
+
+
+def test_lyapunov_term_is_log_of_period_mean_V():
+    env = gym.make(FLOOR, mode="expert")
+    _, _, infos = _rollout(env, 5)
+    cfg = env.unwrapped.config
+    for info in infos:
+        mean_V = info["int_V"] / cfg.control_period
+        expect = -cfg.control_period / cfg.reward_time * np.log1p(mean_V / cfg.V_ref)
+        assert info["reward_lyapunov"] == pytest.approx(expect, rel=1e-12)
+
+
+def test_info_carries_the_cycle_table_row():
+    env = gym.make(FLOOR, mode="expert")
+    env.reset(seed=3)
+    rows = []
+    for _ in range(700):
+        *_, info = env.step(np.zeros(2, np.float32))
+        if info["transition"] is not None:
+            rows.append(info["transition"])
+    assert len(rows) == 1
+    row = rows[0]
+    assert row["cycle"] == 0 and 0.5 < row["lambda_I"] < 2.0 and row["n_impacts"] > 5
+    assert row["V_tau0"] is not None and row["walls"] == ["floor"]
+
+
+# -- failures and bad input ----------------------------------------------------------------
+def test_bad_actions_raise_value_error():
+    env = gym.make(FLOOR)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0.0], np.float32))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.inf, 0.0]))
+    with pytest.raises(ValueError, match=r"shape \(2,\)"):
+        env.step(np.zeros(3))
+
+
+def test_out_of_range_action_is_clipped_and_counted():
+    a = gym.make(FLOOR)
+    b = gym.make(FLOOR)
+    a.reset(seed=0)
+    b.reset(seed=0)
+    oa, *_, ia = a.step(np.array([5.0, -0.5]))
+    ob, *_, ib = b.step(np.array([1.0, -0.5]))
+    assert np.array_equal(oa, ob)
+    assert ia["action_clipped"] == 1 and ib["action_clipped"] == 0
+    assert ia["clipped_total"] == 1
+
+
+def test_step_after_end_without_reset_raises():
+    env = gym.make(FLOOR, mode="expert", cycles=1, control_period=0.1)
+    env.reset(seed=0)
+    done = False
+    while not done:
+        *_, term, trunc, _ = env.step(np.zeros(2, np.float32))
+        done = term or trunc
+    assert trunc and not term
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(np.zeros(2, np.float32))
+
+
+def test_agent_caused_failure_terminates_with_finite_observation():
+    """Full torque on both joints drives the arm to a singularity (or the walls): the
+    episode terminates, names the failure, and nothing escapes step()."""
+    env = gym.make(FLOOR, mode="torque")
+    env.reset(seed=0)
+    for _ in range(2000):
+        obs, r, term, trunc, info = env.step(np.array([1.0, 1.0], np.float32))
+        assert np.all(np.isfinite(obs))
+        if term:
+            break
+    assert term and info["failure"] in ("singularity", "divergence")
+    assert "at t =" in info["failure_message"]
+    assert info["reward_failure"] < 0
+    assert np.isfinite(r)
+
+
+def test_failure_costs_more_than_continuing():
+    env = gym.make(FLOOR, mode="torque")
+    _, rewards, infos = _rollout(env, 2000, scale=0.0)  # no torque: the arm falls
+    assert infos[-1]["failure"] is not None or len(rewards) == 2000
+    expert = gym.make(FLOOR, mode="expert")
+    _, r_exp, _ = _rollout(expert, 2000)
+    assert rewards.sum() < r_exp.sum()
+
+
+# -- mismatch ----------------------------------------------------------------------------
+def _expert_cost(**kw):
+    env = gym.make(FLOOR, mode="expert", **kw)
+    _, _, infos = _rollout(env, 2000)
+    return sum(i["int_V"] for i in infos), infos
+
+
+def test_mismatch_raises_the_expert_cost_and_oracle_restores_it():
+    matched, _ = _expert_cost()
+    payload, infos = _expert_cost(mismatch="payload")
+    oracle, _ = _expert_cost(mismatch="payload", oracle=True)
+    assert payload > 5 * matched
+    assert oracle < 0.5 * payload
+    assert infos[0]["params"]["payload"] == 0.5
+
+
+def test_no_mismatch_is_bitwise_the_closed_loop():
+    """mismatch=None: the env's plant is the nominal model and the loop is the one of
+    run_closed_loop, step for step."""
+    from controllers.closed_loop import run_closed_loop
+
+    env = gym.make(FLOOR, mode="expert", init="scenario")
+    env.reset(seed=0)
+    for _ in range(300):
+        env.step(np.zeros(2, np.float32))
+    core = env.unwrapped.core
+    sc = core.scenario
+    res = run_closed_loop(core.controller, sc.sim, sc.theta0, duration=3.0, log_every=0)
+    assert np.array_equal(res.final_state["phase"], core.loop.ST["phase"][:1])
+    th_env = core.loop.theta[0]
+    env2 = gym.make(FLOOR, mode="expert", init="scenario")
+    env2.reset(seed=0)
+    for _ in range(300):
+        env2.step(np.zeros(2, np.float32))
+    assert np.array_equal(th_env, env2.unwrapped.core.loop.theta[0])
+
+
+def test_randomized_payload_is_drawn_per_episode_and_hidden():
+    env = gym.make(FLOOR, mismatch="payload", randomize=True)
+    seen = []
+    for seed in range(4):
+        obs, info = env.reset(seed=seed)
+        seen.append(info["params"]["payload"])
+        assert obs.shape == (24,)
+    assert len(set(seen)) == 4 and all(0.0 <= p <= 0.6 for p in seen)
+    env2 = gym.make(FLOOR, mismatch="payload", randomize=True, observe_params=True)
+    obs, info = env2.reset(seed=0)
+    assert obs.shape == (24 + 4,) and obs[-4] == pytest.approx(info["params"]["payload"])
+
+
+# -- vector env ----------------------------------------------------------------------------
+def test_make_vec_uses_the_native_vector_env():
+    vec = gym.make_vec(FLOOR, num_envs=3)
+    assert isinstance(vec.unwrapped, ComplementarityVectorEnv)
+    assert vec.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    obs, _ = vec.reset(seed=0)
+    assert obs.shape == (3, 24) and obs.dtype == np.float32
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_vector_env_is_bitwise_n_single_envs(threads):
+    N, steps = 4, 120
+    vec = gym.make_vec(FLOOR, num_envs=N, threads=threads, mismatch="payload", randomize=True)
+    obs_v, _ = vec.reset(seed=10)
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-1, 1, (steps, N, 2)).astype(np.float32)
+    O, R = [obs_v], []
+    for k in range(steps):
+        o, r, *_ = vec.step(actions[k])
+        O.append(o)
+        R.append(r)
+    O, R = np.array(O), np.array(R)
+    for b in range(N):
+        env = gym.make(FLOOR, mismatch="payload", randomize=True)
+        o, _ = env.reset(seed=10 + b)
+        assert np.array_equal(o, O[0, b])
+        for k in range(steps):
+            o, r, *_ = env.step(actions[k, b])
+            assert np.array_equal(o, O[k + 1, b]) and r == R[k, b], (b, k)
+
+
+def test_vector_autoreset_next_step():
+    vec = ComplementarityVectorEnv(2, mode="expert", cycles=1, control_period=0.5)
+    vec.reset(seed=0)
+    steps = 0
+    while True:
+        _, r, term, trunc, _ = vec.step(np.zeros((2, 2), np.float32))
+        steps += 1
+        if trunc.any():
+            break
+    assert steps == 20 and trunc.all()
+    obs, r, term, trunc, _ = vec.step(np.zeros((2, 2), np.float32))
+    assert np.all(r == 0.0) and not term.any() and not trunc.any()
+    assert np.all(vec.core.steps == 0) and np.all(vec.core.loop.t == 0.0)
+
+
+def test_vector_autoreset_same_step_keeps_final_obs():
+    vec = ComplementarityVectorEnv(2, mode="expert", cycles=1, control_period=0.5,
+                                   autoreset_mode="SameStep")
+    vec.reset(seed=0)
+    for _ in range(19):
+        vec.step(np.zeros((2, 2), np.float32))
+    obs, r, term, trunc, info = vec.step(np.zeros((2, 2), np.float32))
+    assert trunc.all() and info["_final_obs"].all()
+    assert info["final_obs"][0].shape == (24,)
+    assert np.all(vec.core.loop.t == 0.0)  # already reset
+    assert info["final_info"][0]["t"] == pytest.approx(10.0)
+
+
+def test_vector_bad_input():
+    vec = ComplementarityVectorEnv(2)
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(2, 2\)"):
+        vec.step(np.zeros(2))
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        ComplementarityVectorEnv(2, autoreset_mode="sometimes")
+    with pytest.raises(ValueError, match="num_envs"):
+        ComplementarityVectorEnv(0)
+
+
+# -- rendering ---------------------------------------------------------------------------
+def test_rgb_array_render():
+    env = gym.make(FLOOR, render_mode="rgb_array", render_size=128)
+    env.reset(seed=0)
+    env.step(np.zeros(2, np.float32))
+    frame = env.render()
+    assert frame.shape == (128, 128, 3) and frame.dtype == np.uint8
+    vec = ComplementarityVectorEnv(2, render_mode="rgb_array", render_size=96)
+    vec.reset(seed=0)
+    frames = vec.render()
+    assert len(frames) == 2 and frames[1].shape == (96, 96, 3)
+
+
+def test_record_video(tmp_path):
+    pytest.importorskip("moviepy")
+    env = gym.make(FLOOR, render_mode="rgb_array", render_size=128, cycles=1,
+                   control_period=0.5)
+    env = gym.wrappers.RecordVideo(env, str(tmp_path), episode_trigger=lambda k: True,
+                                   disable_logger=True)
+    env.reset(seed=0)
+    done = False
+    while not done:
+        *_, term, trunc, _ = env.step(np.zeros(2, np.float32))
+        done = term or trunc
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000
+
+
+def test_envs_package_exports():
+    assert set(envs.__all__) >= {"ComplementarityArmEnv", "ComplementarityVectorEnv",
+                                 "EnvConfig", "MismatchConfig"}
