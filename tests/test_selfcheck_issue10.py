@@ -121,12 +121,10 @@ def test_rank_deficient_solvable_problem_is_solved(method):
         np.testing.assert_allclose(v + N3.T @ sol.z / mass, 0.0, atol=1e-12)
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", methods_for(5))
 def test_tiny_problem_is_solved_not_floored(method):
     """The issue's snippet: 1e-14 I with b = -1e-14: z = 1 (z = 0 used to pass, its
     residual 1e-14 measured against a floor of 1)."""
-    if method == "small":
-        pytest.skip("m = 5 > SMALL_MAX")
     sol = solve_lcp(1e-14 * np.eye(5), -1e-14 * np.ones(5), method=method)
     np.testing.assert_allclose(sol.z, 1.0, rtol=1e-14)
     assert complementarity_residual(1e-14 * np.eye(5), -1e-14 * np.ones(5), np.zeros(5)) == 1.0
@@ -490,13 +488,11 @@ def test_batch_names_the_failed_system_and_refuses_zero_substeps():
         batch.step(np.zeros((4, 2)), n_substeps=0)
     U = np.zeros((4, 2))
     U[2] = [1.7e308, -1.7e308]
-    before = [f.copy() for f in batch.report]
     with pytest.raises(SimulationError, match=r"\(step \d+, system 2 of 4\)") as info:
         for _ in range(50):
             batch.step(U, n_substeps=3)
     assert info.value.system == 2
     assert np.all(np.isfinite(batch.theta)) and np.all(np.isfinite(batch.report.v_free))
-    del before
 
 
 # ========================================================================================
@@ -535,8 +531,8 @@ def test_purge_uses_numba_cache_dir_when_set(tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     assert not any(f.exists() for f in stale)
     assert (cache / "sources.sha256").read_text() != "old"
-    assert numba_cache_dir(ROOT / "sim") == ROOT / "sim" / "__pycache__" or \
-        os.environ.get("NUMBA_CACHE_DIR")
+    if not os.environ.get("NUMBA_CACHE_DIR"):     # this process: the in-tree cache
+        assert numba_cache_dir(ROOT / "sim") == ROOT / "sim" / "__pycache__"
 
 
 def test_odd_torque_arrays_do_not_recompile():
