@@ -18,11 +18,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numba import njit
 
 from controllers.law import CtrlParams, CtrlWork
 from controllers.reference import RefParams
+from sim.layout import _address
 from sim.model import ModelParams, ModelWork
 
 #: Number of scalar gains and design constants (fields of :data:`CtrlParams`).
@@ -215,119 +217,172 @@ def reset_work(pc: PackedController, row: int | None = None):
         pc.view("wall_row", r)[:] = -1
 
 
+# The views are made with ``numba.carray`` on raw pointers, as in :mod:`sim.layout`: they
+# carry no reference count, so unpacking some sixty of them costs no atomic inc/decrements
+# (slices would cost about 5 µs a call). They are valid while ``cf``/``ci`` are alive, i.e.
+# during the compiled call that unpacked them.
+@njit(cache=True, inline="always")
+def _vec(buf, o, k):
+    return numba.carray(_address(buf, o), (k,))
+
+
+@njit(cache=True, inline="always")
+def _mat(buf, o, r, k):
+    return numba.carray(_address(buf, o), (r, k))
+
+
 @njit(cache=True)
 def unpack_controller(cf, ci):
     """Named views of a packed controller, in the order of :data:`CTRL_FLOAT_FIELDS`:
     ``(model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external, u_expert_mean,
-    impulse_sum, acc, v_scratch, env_scalars)``. Views only (no copy)."""
+    impulse_sum, acc, v_scratch, env_scalars)``. Views only (no copy, no allocation)."""
     n = ci[0]
     m = ci[1]
     kind = ci[2]
     mm = m if m > 1 else 1
     ne = n - 2 if n > 2 else 0
     o = 0
-    l = cf[o:o + n]
+    l = _vec(cf, o, n)
     o += n
-    mass = cf[o:o + n]
+    mass = _vec(cf, o, n)
     o += n
-    com = cf[o:o + n]
+    com = _vec(cf, o, n)
     o += n
-    inertia = cf[o:o + n]
+    inertia = _vec(cf, o, n)
     o += n
     g = cf[o]
     o += 1
     model = ModelParams(kind, n, l, mass, com, inertia, g)
-    center = cf[o:o + 2]
+    center = _vec(cf, o, 2)
     o += 2
     radius, omega, a0, period = cf[o], cf[o + 1], cf[o + 2], cf[o + 3]
     o += 4
-    extra = cf[o:o + ne]
+    extra = _vec(cf, o, ne)
     o += ne
-    t_exit = cf[o:o + m]
+    t_exit = _vec(cf, o, m)
     o += m
-    t_entry = cf[o:o + m]
+    t_entry = _vec(cf, o, m)
     o += m
     rp = RefParams(center, radius, omega, a0, extra, period, t_exit, t_entry)
-    R = cf[o:o + 4].reshape((2, 2))
+    R = _mat(cf, o, 2, 2)
     o += 4
-    c = cf[o:o + 2]
+    c = _vec(cf, o, 2)
     o += 2
-    k = cf[o:o + 18]
+    k = _vec(cf, o, 18)
     o += 18
     cp = CtrlParams(k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], int(k[9]), k[10],
                     k[11], k[12], k[13], k[14], k[15], k[16], k[17])
-    nv = []  # (n,) vectors of CtrlWork from qd to q_frozen are taken in a loop below
-    q = cf[o:o + n]
+    q = _vec(cf, o, n)
     o += n
-    dq = cf[o:o + n]
+    dq = _vec(cf, o, n)
     o += n
-    Jq = cf[o:o + n * n].reshape((n, n))
+    Jq = _mat(cf, o, n, n)
     o += n * n
-    dJq = cf[o:o + n * n].reshape((n, n))
+    dJq = _mat(cf, o, n, n)
     o += n * n
-    Jd = cf[o:o + 2 * n].reshape((2, n))
+    Jd = _mat(cf, o, 2, n)
     o += 2 * n
-    LU = cf[o:o + n * n].reshape((n, n))
+    LU = _mat(cf, o, n, n)
     o += n * n
-    for _ in range(22):
-        nv.append(cf[o:o + n])
-        o += n
-    coef = cf[o:o + 4 * n].reshape((n, 4))
+    qd = _vec(cf, o, n)
+    o += n
+    dqd = _vec(cf, o, n)
+    o += n
+    ddqd = _vec(cf, o, n)
+    o += n
+    qs = _vec(cf, o, n)
+    o += n
+    dqs = _vec(cf, o, n)
+    o += n
+    ddqs = _vec(cf, o, n)
+    o += n
+    qnc = _vec(cf, o, n)
+    o += n
+    dqnc = _vec(cf, o, n)
+    o += n
+    ddqnc = _vec(cf, o, n)
+    o += n
+    qt = _vec(cf, o, n)
+    o += n
+    s = _vec(cf, o, n)
+    o += n
+    sfb = _vec(cf, o, n)
+    o += n
+    dqr = _vec(cf, o, n)
+    o += n
+    ddqr = _vec(cf, o, n)
+    o += n
+    vr = _vec(cf, o, n)
+    o += n
+    ar = _vec(cf, o, n)
+    o += n
+    tmp = _vec(cf, o, n)
+    o += n
+    tmp2 = _vec(cf, o, n)
+    o += n
+    Cvr = _vec(cf, o, n)
+    o += n
+    Cv = _vec(cf, o, n)
+    o += n
+    unc = _vec(cf, o, n)
+    o += n
+    q_frozen = _vec(cf, o, n)
+    o += n
+    coef = _mat(cf, o, n, 4)
     o += 4 * n
-    lam = cf[o:o + mm]
+    lam = _vec(cf, o, mm)
     o += mm
-    lam_d = cf[o:o + mm]
+    lam_d = _vec(cf, o, mm)
     o += mm
-    lam_design = cf[o:o + mm]
+    lam_design = _vec(cf, o, mm)
     o += mm
-    b = cf[o:o + mm]
+    b = _vec(cf, o, mm)
     o += mm
-    A0 = cf[o:o + mm * mm].reshape((mm, mm))
+    A0 = _mat(cf, o, mm, mm)
     o += mm * mm
-    MinvH = cf[o:o + n * mm].reshape((n, mm))
+    MinvH = _mat(cf, o, n, mm)
     o += n * mm
-    a_takeoff = cf[o:o + mm]
+    a_takeoff = _vec(cf, o, mm)
     o += mm
-    oi = 3
-    piv = ci[oi:oi + n]
+    oi = CTRL_HEADER
+    piv = _vec(ci, oi, n)
     oi += n
-    lam_ok = ci[oi:oi + mm]
+    lam_ok = _vec(ci, oi, mm)
     oi += mm
-    wall_row = ci[oi:oi + mm]
-    cw = CtrlWork(q, dq, Jq, dJq, Jd, LU, piv, nv[0], nv[1], nv[2], nv[3], nv[4], nv[5],
-                  nv[6], nv[7], nv[8], nv[9], nv[10], nv[11], nv[12], nv[13], nv[14], nv[15],
-                  nv[16], nv[17], nv[18], nv[19], nv[20], nv[21], coef, lam, lam_d,
-                  lam_design, b, A0, MinvH, a_takeoff, lam_ok, wall_row)
-    jo = cf[o:o + 2 * (n + 1)].reshape((n + 1, 2))
+    wall_row = _vec(ci, oi, mm)
+    cw = CtrlWork(q, dq, Jq, dJq, Jd, LU, piv, qd, dqd, ddqd, qs, dqs, ddqs, qnc, dqnc,
+                  ddqnc, qt, s, sfb, dqr, ddqr, vr, ar, tmp, tmp2, Cvr, Cv, unc, q_frozen,
+                  coef, lam, lam_d, lam_design, b, A0, MinvH, a_takeoff, lam_ok, wall_row)
+    jo = _mat(cf, o, n + 1, 2)
     o += 2 * (n + 1)
-    jc = cf[o:o + 2 * n].reshape((n, 2))
+    jc = _mat(cf, o, n, 2)
     o += 2 * n
-    phi_abs = cf[o:o + n]
+    phi_abs = _vec(cf, o, n)
     o += n
-    dM = cf[o:o + n * n * n].reshape((n, n, n))
+    dM = numba.carray(_address(cf, o), (n, n, n))
     o += n * n * n
     mw = ModelWork(jo, jc, phi_abs, dM)
-    M = cf[o:o + n * n].reshape((n, n))
+    M = _mat(cf, o, n, n)
     o += n * n
-    L = cf[o:o + n * n].reshape((n, n))
+    L = _mat(cf, o, n, n)
     o += n * n
-    G = cf[o:o + n]
+    G = _vec(cf, o, n)
     o += n
-    u_expert = cf[o:o + n]
+    u_expert = _vec(cf, o, n)
     o += n
-    u_apply = cf[o:o + n]
+    u_apply = _vec(cf, o, n)
     o += n
-    u_external = cf[o:o + n]
+    u_external = _vec(cf, o, n)
     o += n
-    u_expert_mean = cf[o:o + n]
+    u_expert_mean = _vec(cf, o, n)
     o += n
-    impulse_sum = cf[o:o + mm]
+    impulse_sum = _vec(cf, o, mm)
     o += mm
-    acc = cf[o:o + 8]
+    acc = _vec(cf, o, 8)
     o += 8
-    v_scratch = cf[o:o + n]
+    v_scratch = _vec(cf, o, n)
     o += n
-    env_scalars = cf[o:o + 3]
+    env_scalars = _vec(cf, o, 3)
     return (model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external,
             u_expert_mean, impulse_sum, acc, v_scratch, env_scalars)
 

@@ -10,22 +10,6 @@ from envs.config import EnvConfig, make_config
 from envs.core import EnvCore
 
 
-def _row_info(core: EnvCore, info: dict, b: int) -> dict:
-    """Row ``b`` of a batched info as a dict of Python scalars and (n,) arrays."""
-    out = {}
-    for key, val in info.items():
-        if isinstance(val, list):
-            out[key] = val[b]
-        elif val.ndim == 1:
-            out[key] = val[b].item()
-        else:
-            out[key] = val[b].copy()
-    out["params"] = dict(core.params[b])
-    out["clipped_total"] = int(core.clipped_total[b])
-    out["steps"] = int(core.steps[b])
-    return out
-
-
 class ComplementarityArmEnv(gym.Env):
     """A planar arm tracks a circle that crosses frictionless walls, with impacts.
 
@@ -195,12 +179,12 @@ class ComplementarityArmEnv(gym.Env):
         if self._ended:
             raise RuntimeError("step() called on an episode that has ended (terminated or "
                                "truncated) or was never started: call reset() first.")
-        obs, reward, terminated, truncated, info = self.core.step(action)
+        obs, reward, terminated, truncated = self.core.step(action)
         term, trunc = bool(terminated[0]), bool(truncated[0])
         self._ended = term or trunc
         if self.render_mode == "human":
             self.render()
-        return obs[0], float(reward[0]), term, trunc, _row_info(self.core, info, 0)
+        return obs[0], float(reward[0]), term, trunc, self.core.row_info(0)
 
     def render(self):
         if self.render_mode is None:

@@ -13,12 +13,14 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numba
 import numpy as np
 
 from controllers.closed_loop import TrackingController, transition_row
 from controllers.phases import Phase
 from controllers.scenarios import SCENARIOS
 from controllers.stepper import FAILURE_NAMES, ClosedLoopBatch, TorqueMode
+from envs import kernels as K
 from envs.config import EnvConfig
 from sim.errors import ConfigError, ShapeError
 
@@ -32,6 +34,9 @@ INIT_MARGIN = 1e-3
 PENETRATION_UNIT = 1e-3
 
 _PHASES = tuple(Phase)
+_PHASE_NAMES = tuple(p.name for p in Phase)
+#: Status of a row whose observation was not finite (never expected; see EnvCore.step).
+STATUS_BAD_OBSERVATION = -1
 
 
 def observation_layout(config: EnvConfig) -> list[tuple[str, int, str]]:
@@ -100,12 +105,40 @@ class EnvCore:
         self.int_error = np.zeros((self.B, self.n))
         self.params_obs = np.zeros((self.B, 2 + self.n))
         self.params = [self._nominal_params() for _ in range(self.B)]
-        self.u_external = np.zeros((self.B, self.n))
-        self._rows = np.arange(self.B)
+        self.threads = threads
         # the lyapunov term is charged per reward_time seconds: returns do not depend on the
         # control period
-        self._time_weight = cfg.w_lyapunov * cfg.control_period / cfg.reward_time
-        self._failure_cost = self._time_weight * math.log1p(cfg.divergence_V / cfg.V_ref)
+        time_weight = cfg.w_lyapunov * cfg.control_period / cfg.reward_time
+        env_p = np.zeros(K.N_ENV_P + self.n)
+        env_p[K.P_T] = self.T
+        env_p[K.P_TIME_WEIGHT] = time_weight
+        env_p[K.P_V_REF_T] = cfg.V_ref * self.T
+        env_p[K.P_W_EFFORT] = cfg.w_effort
+        env_p[K.P_W_IMPACTS] = cfg.w_impacts
+        env_p[K.P_W_PEN] = cfg.w_penetration / PENETRATION_UNIT
+        env_p[K.P_W_FORCE] = cfg.w_force / self.T
+        env_p[K.P_FAIL_COST] = time_weight * math.log1p(cfg.divergence_V / cfg.V_ref)
+        env_p[K.P_PERIOD] = self.period
+        env_p[K.P_FORCE_OBS] = 1.0 / (self.T * FORCE_OBS_SCALE)
+        env_p[K.P_V_FLOOR] = V_OBS_FLOOR
+        env_p[K.P_DECAY] = math.exp(-self.T / cfg.integral_tau)
+        env_p[K.N_ENV_P:] = cfg.action_scale
+        self.env_p = env_p
+        env_i = np.zeros(K.N_ENV_I, np.int64)
+        env_i[K.I_MODE] = int(self.mode)
+        env_i[K.I_N_SUB] = cfg.n_sub
+        env_i[K.I_EXPERT_OBS] = int(cfg.expert_obs)
+        env_i[K.I_OBS_INTEGRAL] = int(cfg.observe_integral)
+        env_i[K.I_OBS_PARAMS] = int(cfg.observe_params)
+        env_i[K.I_MAX_STEPS] = self.max_steps
+        self.env_i = env_i
+        self.obs = np.zeros((self.B, self.obs_dim))
+        self.terms = np.zeros((self.B, K.N_TERMS))
+        self.actions = np.zeros((self.B, self.n))
+        self.skip = np.zeros(self.B, np.int64)
+        self.status = np.zeros(self.B, np.int64)
+        self.done = np.zeros(self.B, np.int64)
+        self.clipped = np.zeros(self.B, np.int64)
 
     # -- reset -------------------------------------------------------------------------
     def _nominal_params(self) -> dict:
@@ -184,15 +217,14 @@ class EnvCore:
     def check_action(self, action) -> np.ndarray:
         """(B, n) float64 actions: shape and finiteness are refused with ``ValueError``."""
         a = np.asarray(action, dtype=np.float64)
-        want = (self.B, self.n)
-        if a.shape != want:
+        if a.shape != self.actions.shape:
             if self.B == 1 and a.shape == (self.n,):
-                a = a.reshape(want)
+                a = a.reshape(self.actions.shape)
             else:
-                shape = (self.n,) if self.B == 1 else want
+                shape = (self.n,) if self.B == 1 else self.actions.shape
                 raise ShapeError(f"action must have shape {shape} (one value in [-1, 1] per "
                                  f"joint), got shape {a.shape}.")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             bad = np.argwhere(~np.isfinite(a))[0].tolist()
             raise ValueError(f"action must be finite, got {a[tuple(bad)]} at index "
                              f"{bad if self.B > 1 else bad[1:]}. NaN or inf actions are "
@@ -200,113 +232,98 @@ class EnvCore:
         return a
 
     def step(self, actions, active=None):
-        """One control period of the rows in ``active`` (all by default). Returns
-        ``obs (B, d), reward (B,), terminated (B,), truncated (B,), info`` where info holds
-        (B, ...) arrays and per-row lists."""
-        a = self.check_action(actions)
-        clipped = np.count_nonzero((a < -1.0) | (a > 1.0), axis=1)
-        a = np.clip(a, -1.0, 1.0)
-        skip = np.zeros(self.B, np.int64) if active is None else (~active).astype(np.int64)
-        np.multiply(a, self.scale, out=self.u_external)
-        status = self.loop.step(self.u_external, self.mode, skip).copy()
-        if active is not None:
-            status[~active] = 0
+        """One control period of the rows in ``active`` (all by default). Writes
+        ``self.obs`` (B, d), ``self.terms`` (B, 6), ``self.status``, ``self.clipped``;
+        returns ``(obs float32, reward, terminated, truncated)``."""
+        self.actions[:] = self.check_action(actions)
         loop = self.loop
-        self.steps += 1 if active is None else active
-        self.clipped_total += clipped
-        acc = loop.acc
-        T = self.T
-        cfg = self.config
-        if cfg.observe_integral:
-            err = loop.q - loop.qd
-            decay = math.exp(-T / cfg.integral_tau)
-            self.int_error *= decay
-            self.int_error += T * err
-        # reward terms
-        r_V = -self._time_weight * np.log1p(acc[:, 0] / (cfg.V_ref * T))
-        r_effort = -cfg.w_effort * np.mean(a * a, axis=1)
-        r_impacts = -cfg.w_impacts * acc[:, 4]
-        r_pen = -cfg.w_penetration * acc[:, 5] / PENETRATION_UNIT
-        r_force = -cfg.w_force * acc[:, 6] / T
-        failed = status != 0
-        remaining = np.maximum(self.max_steps - self.steps, 0)
-        r_fail = np.where(failed, -self._failure_cost * remaining, 0.0)
-        reward = r_V + r_effort + r_impacts + r_pen + r_force + r_fail
-        obs = self.observation()
-        if not np.all(np.isfinite(obs)):  # cannot happen from a finite state; never let it out
-            bad = ~np.all(np.isfinite(obs), axis=1)
-            status[bad & ~failed] = -1
+        args = (loop.FB, loop.IB, loop.pc.cf, loop.pc.ci, loop.ST, loop.STATS, self.actions,
+                self.env_p, self.env_i, self.steps, self.int_error, self.params_obs,
+                self.obs, self.terms)
+        if active is None:
+            self.skip[:] = 0
+        else:
+            np.logical_not(active, out=self.skip, casting="unsafe")
+        outs = (self.skip, self.status, self.done, self.clipped)
+        if self.B == 1 and active is None:
+            K.env_step_one(*args, *outs)
+        elif self.threads is None:
+            K.env_step_batch(*args, *outs)
+        else:
+            prev = numba.get_num_threads()
+            numba.set_num_threads(self.threads)
+            try:
+                K.env_step_batch(*args, *outs)
+            finally:
+                numba.set_num_threads(prev)
+        loop.status[:] = self.status
+        loop.done[:] = self.done
+        self.clipped_total += self.clipped
+        obs = self.obs.astype(np.float32)
+        if not np.isfinite(obs).all():  # cannot come from a finite state; never let it out
+            bad = ~np.isfinite(obs).all(axis=1)
+            self.status[bad & (self.status == 0)] = STATUS_BAD_OBSERVATION
             obs = np.nan_to_num(obs, nan=0.0, posinf=1e6, neginf=-1e6)
-            failed = status != 0
-        terminated = failed
+        reward = self.terms.sum(axis=1)
+        terminated = self.status != 0
         truncated = (self.steps >= self.max_steps) & ~terminated
         if active is not None:
             terminated &= active
             truncated &= active
         self.needs_reset |= terminated | truncated
-        u_exp = loop.u_expert_mean.copy()
-        if self.mode == TorqueMode.TORQUE:
-            u_res = self.u_external - u_exp
-        else:
-            u_res = self.u_external.copy()
-        info = {
-            "reward_lyapunov": r_V, "reward_effort": r_effort, "reward_impacts": r_impacts,
-            "reward_penetration": r_pen, "reward_force": r_force, "reward_failure": r_fail,
-            "V": acc[:, 3].copy(), "int_V": acc[:, 0].copy(), "int_V_controller":
-            acc[:, 1].copy(), "impacts": acc[:, 4].astype(np.int64),
-            "max_penetration": acc[:, 5].copy(), "u_expert": u_exp, "u_residual": u_res,
-            "action_clipped": clipped, "t": loop.t.copy(),
-            "phase": [_PHASES[int(p)].name for p in loop.ST["phase"]],
-            "failure": [self._failure_name(int(s)) for s in status],
-            "failure_message": [None if s == 0 else self._failure_message(b, int(s))
-                                for b, s in enumerate(status)],
-            "transition": self._finished_transitions(),
+        return obs, reward, terminated, truncated
+
+    def row_info(self, b: int) -> dict:
+        """The info of row ``b``'s last step (Python scalars, (n,) arrays)."""
+        t = self.terms[b].tolist()
+        acc = self.loop.acc[b].tolist()
+        s = int(self.status[b])
+        u_exp = self.loop.u_expert_mean[b].copy()
+        u_ext = self.actions[b].clip(-1.0, 1.0) * self.scale
+        return {
+            "reward_lyapunov": t[0], "reward_effort": t[1], "reward_impacts": t[2],
+            "reward_penetration": t[3], "reward_force": t[4], "reward_failure": t[5],
+            "V": acc[3], "int_V": acc[0], "int_V_controller": acc[1], "impacts": int(acc[4]),
+            "max_penetration": acc[5], "u_expert": u_exp,
+            "u_residual": u_ext - u_exp if self.mode == TorqueMode.TORQUE else u_ext,
+            "action_clipped": int(self.clipped[b]), "clipped_total": int(self.clipped_total[b]),
+            "t": float(self.loop.scalars[b, 3]), "steps": int(self.steps[b]),
+            "phase": _PHASE_NAMES[int(self.loop.ST["phase"][b])],
+            "failure": None if s == 0 else self._failure_name(s),
+            "failure_message": None if s == 0 else self._failure_message(b, s),
+            "transition": self._finished_transition(b),
+            "params": dict(self.params[b]),
         }
-        return obs, reward, terminated, truncated, info
 
     def _failure_name(self, s: int):
-        if s == -1:
+        if s == STATUS_BAD_OBSERVATION:
             return "non_finite_observation"
         return FAILURE_NAMES.get(s, f"status_{s}")
 
     def _failure_message(self, b: int, s: int) -> str:
-        if s == -1:
+        if s == STATUS_BAD_OBSERVATION:
             return "the observation was not finite"
         return self.loop.failure_text(b)
 
-    def _finished_transitions(self) -> list:
-        """Per row: the transition I_k (a dict of its table row) whose accumulation of
-        impacts ended (t_f) during this step, else ``None``."""
-        out = [None] * self.B
-        ST, STATS = self.loop.ST, self.loop.STATS
-        rows = ST["row"]
-        for b in np.flatnonzero(rows >= self.next_row):
-            r = int(rows[b])
-            rec = STATS[b, min(r, STATS.shape[1] - 1)]
-            if math.isfinite(rec["t_f"]):
-                row = transition_row(rec, self.wall_names)
-                row["cycle"] = int(rec["cycle"])
-                out[b] = row
-                self.next_row[b] = r + 1
-        return out
+    def _finished_transition(self, b: int):
+        """The transition I_k (a dict of its table row) whose accumulation of impacts ended
+        (t_f) during row ``b``'s last step, else ``None``."""
+        r = int(self.loop.ST["row"][b])
+        if r < self.next_row[b]:
+            return None
+        rec = self.loop.STATS[b, min(r, self.loop.STATS.shape[1] - 1)]
+        if not math.isfinite(rec["t_f"]):
+            return None
+        row = transition_row(rec, self.wall_names)
+        row["cycle"] = int(rec["cycle"])
+        self.next_row[b] = r + 1
+        return row
 
     def observation(self) -> np.ndarray:
-        """(B, d) float32 observation of every row (see :func:`observation_layout`)."""
-        loop, cfg = self.loop, self.config
-        th = loop.theta
-        parts = [np.sin(th), np.cos(th), loop.dtheta, loop.q, loop.dq]
-        if cfg.expert_obs:
-            parts += [loop.qd, loop.dqd]
-        parts += [loop.q[:, :self.m], loop.impulse_sum[:, :self.m] / (self.T * FORCE_OBS_SCALE)]
-        if cfg.expert_obs:
-            parts.append(np.eye(len(_PHASES))[loop.ST["phase"]])
-        ang = (2.0 * math.pi / self.period) * loop.t
-        parts += [np.sin(ang)[:, None], np.cos(ang)[:, None]]
-        if cfg.expert_obs:
-            V = np.clip(loop.acc[:, 3], 0.0, 1e12)
-            parts.append(np.log10(V + V_OBS_FLOOR)[:, None])
-        if cfg.observe_integral:
-            parts.append(self.int_error)
-        if cfg.observe_params:
-            parts.append(self.params_obs)
-        return np.concatenate(parts, axis=1).astype(np.float32)
+        """(B, d) float32 observation of every row, without stepping (after a reset)."""
+        loop = self.loop
+        for b in range(self.B):
+            K.observe_row(loop.FB[b], loop.IB[b], loop.pc.cf[b], loop.pc.ci[b],
+                          loop.ST[b:b + 1], self.env_p, self.env_i, self.int_error[b],
+                          self.params_obs[b], self.obs[b])
+        return self.obs.astype(np.float32)

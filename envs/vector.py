@@ -25,7 +25,8 @@ from gymnasium.vector.utils import batch_space
 
 from envs.arm_env import render_row
 from envs.config import EnvConfig, make_config
-from envs.core import EnvCore
+from controllers.stepper import TorqueMode
+from envs.core import _PHASE_NAMES, EnvCore
 
 
 def _seeds(seed, num_envs: int) -> list:
@@ -94,9 +95,8 @@ class ComplementarityVectorEnv(gym.vector.VectorEnv):
             self._reset_row(int(b), seeds[b], options)
         self._started = True
         obs = self.core.observation()
-        info = {"params": np.array([self.core.params[b] for b in range(self.num_envs)],
-                                   dtype=object),
-                "_params": mask.copy()}
+        params = np.array([dict(p) for p in self.core.params] + [None], dtype=object)[:-1]
+        info = {"params": params, "_params": mask.copy()}
         return obs, info
 
     def _reset_row(self, b: int, seed, options=None):
@@ -117,19 +117,20 @@ class ComplementarityVectorEnv(gym.vector.VectorEnv):
             rows = np.flatnonzero(core.needs_reset).tolist()
             raise RuntimeError(f"rows {rows} have ended and autoreset is disabled: reset "
                                f"them with reset(options={{'reset_mask': mask}}).")
+        pending = None
         if mode == AutoresetMode.NEXT_STEP and self._pending.any():
             pending = self._pending.copy()
             for b in np.flatnonzero(pending):
                 self._reset_row(int(b), None)
-            obs, rew, term, trunc, info = core.step(actions, active=~pending)
+            obs, rew, term, trunc = core.step(actions, active=~pending)
             obs[pending] = core.observation()[pending]
             rew[pending] = 0.0
         else:
-            obs, rew, term, trunc, info = core.step(actions)
+            obs, rew, term, trunc = core.step(actions)
         ended = term | trunc
         if mode == AutoresetMode.NEXT_STEP:
             self._pending = ended.copy()
-        info = self._batched_info(info)
+        info = self._batched_info(pending)
         if mode == AutoresetMode.SAME_STEP and ended.any():
             final_obs = np.full(self.num_envs, None, dtype=object)
             final_info = np.full(self.num_envs, None, dtype=object)
@@ -142,21 +143,47 @@ class ComplementarityVectorEnv(gym.vector.VectorEnv):
             info["final_info"], info["_final_info"] = final_info, ended.copy()
         return obs, rew, term, trunc, info
 
-    def _batched_info(self, info: dict) -> dict:
-        """Gymnasium's vector info: arrays with a leading row axis and ``_key`` masks."""
+    def _batched_info(self, pending) -> dict:
+        """Gymnasium's vector info: arrays with a leading row axis and ``_key`` masks
+        (rows reset in this call by NEXT_STEP autoreset are masked out)."""
+        core, loop = self.core, self.core.loop
+        live = np.ones(self.num_envs, bool) if pending is None else ~pending
+        terms, acc = core.terms, loop.acc
+        status = core.status
+        u_exp = loop.u_expert_mean.copy()
+        u_ext = core.actions.clip(-1.0, 1.0) * core.scale
+        info = {
+            "reward_lyapunov": terms[:, 0].copy(), "reward_effort": terms[:, 1].copy(),
+            "reward_impacts": terms[:, 2].copy(), "reward_penetration": terms[:, 3].copy(),
+            "reward_force": terms[:, 4].copy(), "reward_failure": terms[:, 5].copy(),
+            "V": acc[:, 3].copy(), "int_V": acc[:, 0].copy(),
+            "int_V_controller": acc[:, 1].copy(), "impacts": acc[:, 4].astype(np.int64),
+            "max_penetration": acc[:, 5].copy(), "u_expert": u_exp,
+            "u_residual": u_ext - u_exp if core.mode == TorqueMode.TORQUE else u_ext,
+            "action_clipped": core.clipped.copy(), "t": loop.t.copy(),
+            "steps": core.steps.copy(),
+            "phase": np.array([_PHASE_NAMES[int(p)] for p in loop.ST["phase"]], dtype=object),
+        }
         out = {}
-        ones = np.ones(self.num_envs, bool)
         for key, val in info.items():
-            if isinstance(val, list):
-                arr = np.empty(self.num_envs, dtype=object)
-                arr[:] = val
-                out[key] = arr
-                out["_" + key] = np.array([v is not None for v in val])
-            else:
-                out[key] = val
-                out["_" + key] = ones
-        out["params"] = np.array(self.core.params, dtype=object)
-        out["_params"] = ones
+            out[key] = val
+            out["_" + key] = live
+        failed = (status != 0) & live
+        failure = np.full(self.num_envs, None, dtype=object)
+        message = np.full(self.num_envs, None, dtype=object)
+        for b in np.flatnonzero(failed):
+            failure[b] = core._failure_name(int(status[b]))
+            message[b] = core._failure_message(int(b), int(status[b]))
+        out["failure"], out["_failure"] = failure, failed
+        out["failure_message"], out["_failure_message"] = message, failed.copy()
+        transition = np.full(self.num_envs, None, dtype=object)
+        for b in np.flatnonzero(live):
+            transition[b] = core._finished_transition(int(b))
+        out["transition"] = transition
+        out["_transition"] = np.array([t is not None for t in transition])
+        out["params"] = np.array([dict(p) for p in core.params] + [None],
+                                 dtype=object)[:-1]
+        out["_params"] = live
         return out
 
     # -- render / close ----------------------------------------------------------------------

@@ -1,0 +1,178 @@
+"""The compiled environment step: action -> control period -> observation and reward terms.
+
+One call per environment step (or per batch of steps): it clips and scales the action,
+runs the closed loop's control period (:func:`controllers.stepper._period`, the same code
+as every closed-loop run), and writes the observation of :func:`envs.core.observation_layout`
+and the reward terms. Python then only checks the action and builds ``info``. The single
+and the vector environments call the same per-row function, so they agree bitwise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from controllers.packing import unpack_controller
+from controllers.phases import Phase
+from controllers.stepper import _period
+from sim.integrator import STEP_OK
+from sim.layout import unpack
+
+N_PHASES = len(Phase)
+
+# layout of the float parameters ``env_p`` (then the action scale, n entries)
+P_T, P_TIME_WEIGHT, P_V_REF_T, P_W_EFFORT, P_W_IMPACTS, P_W_PEN, P_W_FORCE, P_FAIL_COST, \
+    P_PERIOD, P_FORCE_OBS, P_V_FLOOR, P_DECAY = range(12)
+N_ENV_P = 12
+# layout of the integer parameters ``env_i``
+I_MODE, I_N_SUB, I_EXPERT_OBS, I_OBS_INTEGRAL, I_OBS_PARAMS, I_MAX_STEPS = range(6)
+N_ENV_I = 6
+# reward terms, in the order of envs.core.REWARD_TERMS
+N_TERMS = 6
+
+
+@njit(cache=True)
+def _env_step_row(fb, ib, cf, ci, st_arr, stats, action, env_p, env_i, steps, int_error,
+                  params_obs, obs, terms):
+    """One environment step of one row. Returns (status, substeps done, clipped count)."""
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    (ctrl_model, rp, R, c, cp, cw, cmw, cM, cL, cG, u_expert, u_apply, u_external,
+     u_expert_mean, impulse_sum, acc, v_scratch, env_scalars) = unpack_controller(cf, ci)
+    n = params.n
+    m = walls.offset.shape[0]
+    # the action: clipped to [-1, 1], scaled, held over the period
+    clipped = 0
+    effort = 0.0
+    for i in range(n):
+        a = action[i]
+        if a > 1.0:
+            a = 1.0
+            clipped += 1
+        elif a < -1.0:
+            a = -1.0
+            clipped += 1
+        effort += a * a
+        u_external[i] = env_p[N_ENV_P + i] * a
+    status, done = _period(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c,
+                           cp, st_arr, stats, cw, cmw, cM, cL, cG, u_expert, u_apply,
+                           u_external, u_expert_mean, impulse_sum, acc, v_scratch,
+                           env_scalars, env_i[I_MODE], env_i[I_N_SUB])
+    steps[0] += 1
+    T = env_p[P_T]
+    if env_i[I_OBS_INTEGRAL] != 0:
+        decay = env_p[P_DECAY]
+        for i in range(n):
+            int_error[i] = decay * int_error[i] + T * (cw.q[i] - cw.qd[i])
+    write_observation(theta, dtheta, cw, impulse_sum, st_arr[0].phase, scal[3], acc[3],
+                      int_error, params_obs, env_p, env_i, n, m, obs)
+    # reward terms: lyapunov, effort, impacts, penetration, force, failure
+    terms[0] = -env_p[P_TIME_WEIGHT] * np.log1p(acc[0] / env_p[P_V_REF_T])
+    terms[1] = -env_p[P_W_EFFORT] * (effort / n)
+    terms[2] = -env_p[P_W_IMPACTS] * acc[4]
+    terms[3] = -env_p[P_W_PEN] * acc[5]
+    terms[4] = -env_p[P_W_FORCE] * acc[6]
+    terms[5] = 0.0
+    if status != STEP_OK:
+        left = env_i[I_MAX_STEPS] - steps[0]
+        if left > 0:
+            terms[5] = -env_p[P_FAIL_COST] * left
+    return status, done, clipped
+
+
+@njit(cache=True, inline="always")
+def write_observation(theta, dtheta, cw, impulse_sum, phase, t, V, int_error, params_obs,
+                      env_p, env_i, n, m, obs):
+    """The observation of :func:`envs.core.observation_layout`, in its order."""
+    k = 0
+    for i in range(n):
+        obs[k] = np.sin(theta[i])
+        k += 1
+    for i in range(n):
+        obs[k] = np.cos(theta[i])
+        k += 1
+    for i in range(n):
+        obs[k] = dtheta[i]
+        k += 1
+    for i in range(n):
+        obs[k] = cw.q[i]
+        k += 1
+    for i in range(n):
+        obs[k] = cw.dq[i]
+        k += 1
+    expert = env_i[I_EXPERT_OBS] != 0
+    if expert:
+        for i in range(n):
+            obs[k] = cw.qd[i]
+            k += 1
+        for i in range(n):
+            obs[k] = cw.dqd[i]
+            k += 1
+    for i in range(m):
+        obs[k] = cw.q[i]
+        k += 1
+    for i in range(m):
+        obs[k] = impulse_sum[i] * env_p[P_FORCE_OBS]
+        k += 1
+    if expert:
+        for p in range(N_PHASES):
+            obs[k] = 1.0 if p == phase else 0.0
+            k += 1
+    ang = 2.0 * np.pi * t / env_p[P_PERIOD]
+    obs[k] = np.sin(ang)
+    obs[k + 1] = np.cos(ang)
+    k += 2
+    if expert:
+        v = V
+        if not v >= 0.0:  # NaN cannot come from a finite state; keep the observation finite
+            v = 0.0
+        if v > 1e12:
+            v = 1e12
+        obs[k] = np.log10(v + env_p[P_V_FLOOR])
+        k += 1
+    if env_i[I_OBS_INTEGRAL] != 0:
+        for i in range(n):
+            obs[k] = int_error[i]
+            k += 1
+    if env_i[I_OBS_PARAMS] != 0:
+        for i in range(params_obs.shape[0]):
+            obs[k] = params_obs[i]
+            k += 1
+
+
+@njit(cache=True)
+def observe_row(fb, ib, cf, ci, st_arr, env_p, env_i, int_error, params_obs, obs):
+    """The observation of a row without stepping (after a reset)."""
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    (ctrl_model, rp, R, c, cp, cw, cmw, cM, cL, cG, u_expert, u_apply, u_external,
+     u_expert_mean, impulse_sum, acc, v_scratch, env_scalars) = unpack_controller(cf, ci)
+    write_observation(theta, dtheta, cw, impulse_sum, st_arr[0].phase, scal[3], acc[3],
+                      int_error, params_obs, env_p, env_i, params.n, walls.offset.shape[0],
+                      obs)
+
+
+@njit(cache=True)
+def env_step_one(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
+                 PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
+    """Row 0 only (the single environment): the code of one row of :func:`env_step_batch`."""
+    s, d, k = _env_step_row(FB[0], IB[0], CF[0], CI[0], ST[0:1], STATS[0], ACTION[0], env_p,
+                            env_i, STEPS[0:1], INT_ERROR[0], PARAMS_OBS[0], OBS[0], TERMS[0])
+    status[0] = s
+    done[0] = d
+    clipped[0] = k
+
+
+@njit(cache=True, parallel=True)
+def env_step_batch(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
+                   PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
+    """Every row whose ``skip`` flag is 0, in parallel (numba prange)."""
+    for b in prange(FB.shape[0]):
+        if skip[b] != 0:
+            status[b] = 0
+            clipped[b] = 0
+            continue
+        s, d, k = _env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b],
+                                ACTION[b], env_p, env_i, STEPS[b:b + 1], INT_ERROR[b],
+                                PARAMS_OBS[b], OBS[b], TERMS[b])
+        status[b] = s
+        done[b] = d
+        clipped[b] = k
