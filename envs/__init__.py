@@ -15,6 +15,16 @@ itself)::
 
 from __future__ import annotations
 
+# ruff: noqa: E402
+from pathlib import Path as _Path
+
+from sim._cache import purge_stale as _purge_stale
+
+# envs/kernels.py inlines the kernels of controllers/ and sim/: an edit there must
+# invalidate our numba cache too
+_root = _Path(__file__).parent
+_purge_stale(_root, depends_on=[_root.parent / "sim", _root.parent / "controllers"])
+
 import gymnasium as gym
 
 from envs.arm_env import ComplementarityArmEnv

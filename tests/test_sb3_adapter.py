@@ -20,7 +20,7 @@ def test_adapter_steps_and_hands_over_terminal_observations():
                            control_period=0.5)
     obs = vec.reset()
     assert obs.shape == (3, 24)
-    for k in range(20):
+    for _ in range(20):
         obs, rew, dones, infos = vec.step(np.zeros((3, 2), np.float32))
         assert rew.dtype == np.float32 and len(infos) == 3
     assert dones.all()
