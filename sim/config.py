@@ -6,6 +6,7 @@ Configs are immutable and validated in ``__post_init__``; vary them with
 
 from __future__ import annotations
 
+import difflib
 import itertools
 import math
 import numbers
@@ -269,19 +270,60 @@ class Wall:
         return self.normal[0] * float(p[0]) + self.normal[1] * float(p[1]) - self.offset
 
 
+#: Names of the smooth schemes of :class:`SimConfig` (``smooth_scheme``).
+SMOOTH_SCHEMES = ("explicit", "theta")
+
+
 @dataclass(frozen=True)
 class SimConfig:
-    """Moreau–Jean time-stepping settings.
+    """Moreau–Jean time-stepping settings: the time step, the θ-method, the impact law.
+
+    All fields are runtime options (packed into the simulator's buffers, read by the
+    compiled step at every step): changing one needs no recompilation. Vary a config with
+    ``dataclasses.replace``; :meth:`standard_newton` and :data:`IMPACT_LAW_PRESETS` name the
+    two impact laws. docs/impact_law.md has the measurements behind the defaults.
 
     Attributes
     ----------
     h: time step [s], > 0.
-    moreau_theta: the θ of the θ-method position update, in (0, 1]; 0.5 is the
-        (energy-friendly) midpoint rule, 1 is implicit Euler. Siconos uses 0.500001.
+    moreau_theta: the θ of the θ-method, in (0, 1]: the position update ``theta_{k+1} =
+        theta_k + h ((1 - θ) v_k + θ v_{k+1})`` and, with ``smooth_scheme="theta"``, the
+        weight of the smooth forces at the step's end; 0.5 is the (energy-friendly) midpoint
+        rule, 1 is implicit Euler. Siconos uses 0.500001.
+    restitution_threshold: an impact (a wall entering the index set) whose approach speed
+        ``-ydot_k`` is at most ``restitution_threshold |ydot_free - ydot_k|`` (that many
+        times the normal speed the smooth forces add in one step) is plastic instead of
+        Newton's ``e`` [-], >= 0. ``0`` disables the rule: Newton's law
+        ``ydot_{k+1} >= -e ydot_k`` on every wall of the index set, whatever the sign of
+        ``ydot_k`` (the standard law). Added against a hovering limit cycle of the ball
+        at coarse h (see :mod:`sim.integrator` and docs/impact_law.md).
+    persistent_plastic: a wall that was already in contact in the previous step (a
+        persistent contact) obeys the plastic law ``ydot_{k+1} >= 0`` instead of Newton's
+        law with ``e``; without it a sliding contact reflects its O(h) normal velocity
+        and chatters.
+    contact_hold_acc: a wall in persistent contact stays in the index set while its
+        predicted gap ``g + (h/2) gdot`` is below ``contact_hold_acc h^2`` [m/s^2], >= 0
+        (0: the plain index set ``g + (h/2) gdot <= 0``).
+    contact_gap_rate: drift correction of a persistent contact: its law becomes
+        ``ydot_{k+1} >= -k max(g_k, 0) / h`` with ``k = contact_gap_rate`` [-], in [0, 1]
+        (0: none; 1 would close the gap in one step).
+    smooth_scheme: ``"explicit"`` — the smooth forces ``u - C(theta, v) v - G(theta)`` at
+        the step's start (``v_free = v_k + h M^{-1} f_k``); ``"theta"`` — the θ-method on
+        the plant's smooth forces ``F(theta, v) = C(theta, v) v + G(theta)`` with their
+        analytic Jacobians, linearised once (one Newton iteration of Siconos's
+        ``MoreauJeanOSI``): ``W = M + h θ dF/dv + h^2 θ^2 dF/dtheta`` and ``W (v_free -
+        v_k) = h (u - F_k) - h^2 θ dF/dtheta v_k``; the impulses enter through ``W^{-1}``.
+        In both, the torque ``u`` is held over the step (sampled control, as from a digital
+        controller with a zero-order hold): it is not re-evaluated at the step's end.
     """
 
     h: float = 1e-4
     moreau_theta: float = 0.5
+    restitution_threshold: float = 2.0
+    persistent_plastic: bool = True
+    contact_hold_acc: float = 1.0
+    contact_gap_rate: float = 0.5
+    smooth_scheme: str = "explicit"
 
     def __post_init__(self):
         h = real_number("SimConfig", "h", self.h, 1e-4)
@@ -293,6 +335,75 @@ class SimConfig:
                 f"moreau_theta must be in (0, 1], got {self.moreau_theta}. "
                 f"Use 0.5 (midpoint) or 1.0 (implicit Euler)."
             )
+        thr = real_number("SimConfig", "restitution_threshold", self.restitution_threshold,
+                          2.0)
+        if not (math.isfinite(thr) and thr >= 0.0):
+            raise ConfigError(
+                f"restitution_threshold must be a finite number >= 0, got "
+                f"{self.restitution_threshold}. Use 0 for Newton's law on every impact, "
+                f"or e.g. 2.0 (the default)."
+            )
+        flag("SimConfig", "persistent_plastic", self.persistent_plastic)
+        hold = real_number("SimConfig", "contact_hold_acc", self.contact_hold_acc, 1.0)
+        if not (math.isfinite(hold) and hold >= 0.0):
+            raise ConfigError(
+                f"contact_hold_acc must be a finite number >= 0 [m/s^2], got "
+                f"{self.contact_hold_acc}. Use 0 for the plain index set."
+            )
+        rate = real_number("SimConfig", "contact_gap_rate", self.contact_gap_rate, 0.5)
+        if not (math.isfinite(rate) and 0.0 <= rate <= 1.0):
+            raise ConfigError(
+                f"contact_gap_rate must be in [0, 1], got {self.contact_gap_rate}. Use 0 "
+                f"for no drift correction, 0.5 (the default) to close a drift over ~2 steps."
+            )
+        if not isinstance(self.smooth_scheme, str) or self.smooth_scheme not in SMOOTH_SCHEMES:
+            close = difflib.get_close_matches(str(self.smooth_scheme), SMOOTH_SCHEMES, n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(
+                f"smooth_scheme must be one of {list(SMOOTH_SCHEMES)}, got "
+                f"{_got(self.smooth_scheme)}.{hint}"
+            )
+        for name, value in (("h", h), ("moreau_theta", moreau_theta),
+                            ("restitution_threshold", thr), ("contact_hold_acc", hold),
+                            ("contact_gap_rate", rate)):
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "persistent_plastic", bool(self.persistent_plastic))
+
+    @classmethod
+    def standard_newton(cls, **overrides) -> SimConfig:
+        """The standard Moreau–Jean scheme with Newton's impact law on the whole index set
+        (what Siconos's ``MoreauJeanOSI`` + ``NewtonImpactNSL`` apply): restitution ``e`` on
+        every wall of the index set ``g + (h/2) gdot <= 0``, persistent or not, with no
+        restitution threshold, no hold band and no drift correction. Every impact then
+        obeys Moreau's rule [MB08, eq. (4)] and the energy law [MB08, eq. (5)] exactly.
+        ``overrides`` are other fields (e.g. ``h``, ``smooth_scheme``)."""
+        base = dict(restitution_threshold=0.0, persistent_plastic=False,
+                    contact_hold_acc=0.0, contact_gap_rate=0.0)
+        base.update(overrides)
+        return cls(**base)
+
+    @property
+    def impact_law(self) -> str:
+        """``"ours"`` or ``"standard"`` if the impact-law fields equal one of
+        :data:`IMPACT_LAW_PRESETS`, else ``"custom"``."""
+        fields = ("restitution_threshold", "persistent_plastic", "contact_hold_acc",
+                  "contact_gap_rate")
+        for name, preset in IMPACT_LAW_PRESETS.items():
+            if all(getattr(self, f) == getattr(preset, f) for f in fields):
+                return name
+        return "custom"
+
+
+#: The named impact laws (the other fields at their defaults; vary them with
+#: ``dataclasses.replace``):
+#:
+#: * ``"ours"`` — the default :class:`SimConfig`: restitution threshold 2, plastic
+#:   persistent contacts, hold band 1 m/s^2 h^2, drift correction 0.5;
+#: * ``"standard"`` — :meth:`SimConfig.standard_newton`: Newton's law on the whole index set,
+#:   as Siconos's ``MoreauJeanOSI`` + ``NewtonImpactNSL``.
+IMPACT_LAW_PRESETS: dict[str, SimConfig] = {}
+IMPACT_LAW_PRESETS["ours"] = SimConfig()
+IMPACT_LAW_PRESETS["standard"] = SimConfig.standard_newton()
 
 
 def walls_to_arrays(walls) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

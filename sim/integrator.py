@@ -42,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from sim.lcp import CERT_TOL, SMALL_MAX, lcp_certified, lcp_lemke, lcp_small
-from sim.linalg import cholesky, cholesky_solve
+from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
 from sim.model import (
     coriolis_vector,
     end_effector,
@@ -50,17 +50,33 @@ from sim.model import (
     jacobian,
     kinematics,
     mass_matrix,
+    smooth_force_jacobians,
 )
 
 #: Walls packed for the kernels: unit normals (m, 2), offsets (m,), restitution (m,).
 WallParams = namedtuple("WallParams", ["normal", "offset", "e"])
 
-#: Scratch arrays of one step (allocated once per simulator).
+#: The workspace of one step (allocated once per simulator): scratch arrays, and
+#: ``scheme`` (SCHEME_SIZE,), the runtime options of the scheme (:class:`sim.SimConfig`'s
+#: impact law and smooth scheme, at the indices ``SCHEME_*``). ``M`` always holds
+#: ``M(theta_k)``; ``L`` the Cholesky factor of the iteration matrix (``M``, or ``W`` of
+#: the θ-method); ``MinvH`` its inverse applied to the gap Jacobians of the index set.
 StepWork = namedtuple(
     "StepWork",
     ["mw", "M", "L", "f", "Cv", "G", "tmp", "J", "pee", "H", "MinvH", "A", "b", "z", "w",
-     "idx", "scratch", "tableau", "basis"],
+     "idx", "scratch", "tableau", "basis", "scheme", "W", "dF_dtheta", "dF_dv", "acc_com",
+     "acc_joint", "piv"],
 )
+
+#: Indices into ``StepWork.scheme`` (filled from :class:`sim.SimConfig` by the simulator).
+SCHEME_RESTITUTION_THRESHOLD = 0
+SCHEME_PERSISTENT_PLASTIC = 1      # 1.0 or 0.0
+SCHEME_CONTACT_HOLD_ACC = 2
+SCHEME_CONTACT_GAP_RATE = 3
+SCHEME_SMOOTH = 4                  # SMOOTH_EXPLICIT or SMOOTH_THETA
+SCHEME_SIZE = 5
+SMOOTH_EXPLICIT = 0.0
+SMOOTH_THETA = 1.0
 
 #: What one step reports (arrays of the simulator, overwritten at every step).
 #: P: (m,) impulses [N s]; active, impact: (m,) int64 flags; gap, gap_dot: (m,) at t_k
@@ -77,6 +93,7 @@ STEP_NONFINITE = 2
 STEP_MASS_NOT_PD = 3
 STEP_BAD_TORQUE = 4
 STEP_LCP_NONFINITE = 5
+STEP_W_SINGULAR = 6
 
 STEP_STATUS_TEXT = {
     STEP_OK: "ok",
@@ -87,6 +104,8 @@ STEP_STATUS_TEXT = {
     STEP_BAD_TORQUE: "the torque u contains NaN or inf",
     STEP_LCP_NONFINITE: "the impact LCP's data (the free normal velocity b or the Delassus "
                         "matrix A) became non-finite (NaN or inf): the motion overflows",
+    STEP_W_SINGULAR: "the θ-method's iteration matrix W = M + hθ dF/dv + h^2 θ^2 dF/dtheta "
+                     "is singular (the smooth forces' Jacobians dominate M at this h)",
 }
 
 #: Every answer of the impact LCP is certified (sim.lcp.lcp_certified) before it is used:
@@ -131,6 +150,10 @@ def restore_report(rep, backup) -> None:
 
 LEMKE_MAX_ITER = 1000
 
+# The three constants below are the defaults of the matching SimConfig fields (runtime
+# options since issue 9: the step reads them from ``ws.scheme``); SimConfig.standard_newton
+# turns all of them off.
+
 #: A wall in persistent contact stays in the index set while its predicted gap is below
 #: CONTACT_HOLD_ACC * h^2 [m] (1e-8 m at h = 1e-4): the O(h^2) drift of the position update
 #: of a sliding contact would otherwise drop it for a step now and then, and each return
@@ -171,15 +194,68 @@ def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
 
 
 @njit(cache=True, inline="always")
+def _theta_free_velocity(p, h, moreau_theta, dtheta, ws, piv, v_free):
+    """The θ-method's free velocity, after :func:`_smooth_arrays` (which left ``f_k =
+    u - F(theta_k, v_k)`` and ``M(theta_k)`` in ``ws``).
+
+    The θ-method on the smooth forces ``F = C(theta, v) v + G(theta)``, ``u`` held over the
+    step, linearised once about ``(theta_k, v_k)`` (one Newton iteration of Siconos's
+    ``MoreauJeanOSI``; Acary & Brogliato 2008, ch. 9):
+    ``M (v_{k+1} - v_k) = h [u - (1 - θ) F_k - θ F_{k+1}] + H P`` with ``F_{k+1} ~ F_k +
+    dF/dtheta (theta_{k+1} - theta_k) + dF/dv (v_{k+1} - v_k)`` and ``theta_{k+1} -
+    theta_k = h v_k + hθ (v_{k+1} - v_k)`` give ``W (v_{k+1} - v_k) = h f_k - h^2 θ
+    dF/dtheta v_k + H P`` with ``W = M + hθ dF/dv + h^2 θ^2 dF/dtheta``.
+
+    ``W`` is not symmetric (``dF/dv = 2 C``): it is LU-factorised in place of ``ws.W``
+    (pivots in ``piv``). Writes ``v_free = v_k + W^{-1} (h f_k - h^2 θ dF/dtheta v_k)``.
+    Returns ``False`` if ``W`` is singular (a zero pivot).
+    """
+    n = p.n
+    M, W, f, tmp = ws.M, ws.W, ws.f, ws.tmp
+    dF_dtheta, dF_dv = ws.dF_dtheta, ws.dF_dv
+    smooth_force_jacobians(p, ws.mw, dtheta, ws.acc_com, ws.acc_joint, dF_dtheta, dF_dv)
+    c_v = h * moreau_theta
+    c_q = c_v * c_v
+    for i in range(n):
+        s = 0.0
+        for k in range(n):
+            W[i, k] = M[i, k] + c_v * dF_dv[i, k] + c_q * dF_dtheta[i, k]
+            s += dF_dtheta[i, k] * dtheta[k]
+        tmp[i] = h * f[i] - h * c_v * s
+    if not (lu_factor(W, W, piv, n) > 0.0):
+        return False
+    lu_solve(W, piv, tmp, v_free, n)
+    for i in range(n):
+        v_free[i] += dtheta[i]
+    return True
+
+
+@njit(cache=True, inline="always")
+def _lu_solve_column(LU, piv, H, i, X, a, n):
+    """``X[:, a] = W^{-1} H[:, i]`` from :func:`sim.linalg.lu_factor`'s ``LU``, ``piv``."""
+    for r in range(n):
+        s = H[piv[r], i]
+        for k in range(r):
+            s -= LU[r, k] * X[k, a]
+        X[r, a] = s
+    for r in range(n - 1, -1, -1):
+        s = X[r, a]
+        for k in range(r + 1, n):
+            s -= LU[r, k] * X[k, a]
+        X[r, a] = s / LU[r, r]
+
+
+@njit(cache=True, inline="always")
 def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
     """Advance ``(theta, dtheta)`` by one Moreau–Jean step of length ``h`` under torque ``u``.
 
-    ``theta``, ``dtheta`` (n,) are updated in place; ``rep`` is overwritten; ``rep.contact``
-    is both read (the previous step's contacts) and written. Returns a ``STEP_*`` status.
-    The answer of the impact LCP is certified (:func:`sim.lcp.lcp_certified`) before it is
-    used; a failed step leaves ``theta``, ``dtheta`` and ``rep.contact`` unchanged (the
-    other report fields are restored by the caller, see :func:`save_report`).
-    Allocation-free.
+    The impact law and the smooth scheme are the runtime options in ``ws.scheme``
+    (``SCHEME_*``, from :class:`sim.SimConfig`). ``theta``, ``dtheta`` (n,) are updated in
+    place; ``rep`` is overwritten; ``rep.contact`` is both read (the previous step's
+    contacts) and written. Returns a ``STEP_*`` status. The answer of the impact LCP is
+    certified (:func:`sim.lcp.lcp_certified`) before it is used; a failed step leaves
+    ``theta``, ``dtheta`` and ``rep.contact`` unchanged (the other report fields are
+    restored by the caller, see :func:`save_report`). Allocation-free.
     """
     normal, offset, e = walls.normal, walls.offset, walls.e
     mw, M, L, f, Cv, G, tmp = ws.mw, ws.M, ws.L, ws.f, ws.Cv, ws.G, ws.tmp
@@ -187,6 +263,12 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
     idx, scratch, tableau, basis = ws.idx, ws.scratch, ws.tableau, ws.basis
     P, active, impact, gap, gap_dot = rep.P, rep.active, rep.impact, rep.gap, rep.gap_dot
     v_free, contact, ydot_pre = rep.v_free, rep.contact, rep.ydot_pre
+    scheme = ws.scheme
+    restitution_threshold = scheme[SCHEME_RESTITUTION_THRESHOLD]
+    persistent_plastic = scheme[SCHEME_PERSISTENT_PLASTIC] != 0.0
+    contact_hold_acc = scheme[SCHEME_CONTACT_HOLD_ACC]
+    contact_gap_rate = scheme[SCHEME_CONTACT_GAP_RATE]
+    theta_method = scheme[SCHEME_SMOOTH] == SMOOTH_THETA
     n = p.n
     m = offset.shape[0]
     for k in range(n):
@@ -194,10 +276,15 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
             return STEP_BAD_TORQUE
     if not _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
         return STEP_MASS_NOT_PD
-    # free velocity v_free = v + h M^{-1} f
-    cholesky_solve(L, f, tmp, n)
-    for i in range(n):
-        v_free[i] = dtheta[i] + h * tmp[i]
+    if theta_method:
+        # v_free = v + W^{-1} (h f - h^2 θ dF/dtheta v); ws.W holds the LU factors of W
+        if not _theta_free_velocity(p, h, moreau_theta, dtheta, ws, ws.piv, v_free):
+            return STEP_W_SINGULAR
+    else:
+        # free velocity v_free = v + h M^{-1} f
+        cholesky_solve(L, f, tmp, n)
+        for i in range(n):
+            v_free[i] = dtheta[i] + h * tmp[i]
     # gaps, gap Jacobians H[:, i] = J^T n_i, index set
     end_effector(p, mw, pee)
     jacobian(p, mw, J)
@@ -217,7 +304,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         impact[i] = 0
         ydot_pre[i] = 0.0
         gp = g + 0.5 * h * gd
-        if gp <= 0.0 or (contact[i] != 0 and gp <= CONTACT_HOLD_ACC * h * h):
+        if gp <= 0.0 or (contact[i] != 0 and gp <= contact_hold_acc * h * h):
             active[i] = 1
             idx[n_act] = i
             n_act += 1
@@ -226,14 +313,18 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
     for k in range(n):
         tmp[k] = v_free[k]
     if n_act > 0:
-        # Delassus matrix A = H_a^T M^{-1} H_a and b = H_a^T v_free + e ydot^-
+        # Delassus matrix A = H_a^T M^{-1} H_a (W^{-1} with the θ-method) and
+        # b = H_a^T v_free + e ydot^-
         for a in range(n_act):
             i = idx[a]
-            for k in range(n):
-                f[k] = H[k, i]
-            cholesky_solve(L, f, f, n)
-            for k in range(n):
-                MinvH[k, a] = f[k]
+            if theta_method:
+                _lu_solve_column(ws.W, ws.piv, H, i, MinvH, a, n)
+            else:
+                for k in range(n):
+                    f[k] = H[k, i]
+                cholesky_solve(L, f, f, n)
+                for k in range(n):
+                    MinvH[k, a] = f[k]
         for a in range(n_act):
             i = idx[a]
             yfree = 0.0
@@ -242,18 +333,22 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
                 yfree += H[k, i] * v_free[k]
                 yk += H[k, i] * dtheta[k]
             ydot_pre[i] = yk
-            if contact[i] == 0:
-                # an impact: Newton's law with restitution, unless the approach is below the
-                # scheme's resolution (see RESTITUTION_THRESHOLD)
-                if -yk > RESTITUTION_THRESHOLD * abs(yfree - yk):
+            if contact[i] == 0 or not persistent_plastic:
+                # Newton's law with restitution, unless the approach is below the scheme's
+                # resolution (restitution_threshold > 0, see RESTITUTION_THRESHOLD)
+                if restitution_threshold <= 0.0 or (
+                        -yk > restitution_threshold * abs(yfree - yk)):
                     b[a] = yfree + e[i] * yk
                 else:
                     b[a] = yfree
+                if contact[i] != 0 and contact_gap_rate > 0.0:
+                    gi = gap[i] if gap[i] > 0.0 else 0.0
+                    b[a] += contact_gap_rate * gi / h
             else:
                 # a persistent contact: plastic, with the gap drift of the velocity-level
-                # scheme removed at the rate CONTACT_GAP_RATE (never pulls: P >= 0)
+                # scheme removed at the rate contact_gap_rate (never pulls: P >= 0)
                 gi = gap[i] if gap[i] > 0.0 else 0.0
-                b[a] = yfree + CONTACT_GAP_RATE * gi / h
+                b[a] = yfree + contact_gap_rate * gi / h
             for c in range(n_act):
                 s = 0.0
                 for k in range(n):

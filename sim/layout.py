@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
 
-from sim.integrator import StepReport, StepWork, WallParams
+from sim.integrator import SCHEME_SIZE, StepReport, StepWork, WallParams
 from sim.lcp import SMALL_SCRATCH
 from sim.model import ModelParams, ModelWork
 
@@ -59,6 +59,13 @@ FLOAT_FIELDS = (
     ("gap_dot", lambda n, m, mm: (m,)),
     ("v_free", lambda n, m, mm: (n,)),
     ("ydot_pre", lambda n, m, mm: (m,)),
+    # appended in issue 9 (the fields above keep their order and meaning)
+    ("scheme", lambda n, m, mm: (SCHEME_SIZE,)),   # runtime options, SCHEME_* indices
+    ("W", lambda n, m, mm: (n, n)),                # θ-method iteration matrix (LU factors)
+    ("dF_dtheta", lambda n, m, mm: (n, n)),
+    ("dF_dv", lambda n, m, mm: (n, n)),
+    ("acc_com", lambda n, m, mm: (n, 2)),
+    ("acc_joint", lambda n, m, mm: (n, 2)),
 )
 INT_FIELDS = (
     ("idx", lambda n, m, mm: (mm,)),
@@ -66,8 +73,10 @@ INT_FIELDS = (
     ("active", lambda n, m, mm: (m,)),
     ("impact", lambda n, m, mm: (m,)),
     ("contact", lambda n, m, mm: (m,)),
+    ("piv", lambda n, m, mm: (n,)),                # pivots of the LU factors of W
 )
-HEADER = 3 + len(FLOAT_FIELDS) + len(INT_FIELDS)
+N_FLOAT_FIELDS = len(FLOAT_FIELDS)
+HEADER = 3 + N_FLOAT_FIELDS + len(INT_FIELDS)
 SCALAR_G, SCALAR_H, SCALAR_THETA, SCALAR_T = 0, 1, 2, 3
 
 
@@ -126,7 +135,7 @@ def _f1(fb, ib, j, k):
 
 @njit(cache=True, inline="always")
 def _i1(ib, j, k):
-    return numba.carray(_address(ib, ib[3 + 35 + j]), (k,))
+    return numba.carray(_address(ib, ib[3 + N_FLOAT_FIELDS + j]), (k,))
 
 
 @njit(cache=True)
@@ -157,10 +166,14 @@ def unpack(fb, ib):
         _f1(fb, ib, 24, mm * mm).reshape((mm, mm)), _f1(fb, ib, 25, mm), _f1(fb, ib, 26, mm),
         _f1(fb, ib, 27, mm), _i1(ib, 0, mm), _f1(fb, ib, 28, ib[3 + 29] - ib[3 + 28]),
         _f1(fb, ib, 29, mm * (2 * mm + 2)).reshape((mm, 2 * mm + 2)), _i1(ib, 1, mm),
+        _f1(fb, ib, 35, SCHEME_SIZE), _f1(fb, ib, 36, n * n).reshape((n, n)),
+        _f1(fb, ib, 37, n * n).reshape((n, n)), _f1(fb, ib, 38, n * n).reshape((n, n)),
+        _f1(fb, ib, 39, 2 * n).reshape((n, 2)), _f1(fb, ib, 40, 2 * n).reshape((n, 2)),
+        _i1(ib, 5, n),
     )
     rep = StepReport(_f1(fb, ib, 30, m), _i1(ib, 2, m), _i1(ib, 3, m), _f1(fb, ib, 31, m),
                      _f1(fb, ib, 32, m), _f1(fb, ib, 33, n), _i1(ib, 4, m), _f1(fb, ib, 34, m))
     return params, walls, theta, dtheta, scal, ws, rep
 
 
-assert len(FLOAT_FIELDS) == 35, "update the constant 35 in _i1 and the indices in unpack"
+assert len(FLOAT_FIELDS) == 41 and len(INT_FIELDS) == 6, "update the indices in unpack"

@@ -280,6 +280,103 @@ def gravity_vector(p, wk, G):
 
 
 @njit(cache=True, inline="always")
+def smooth_force_jacobians(p, wk, dtheta, acc_com, acc_joint, dF_dtheta, dF_dv):
+    """Analytic Jacobians of the smooth forces ``F(theta, v) = C(theta, v) v + G(theta)``
+    (the left-hand side of [MB08, eq. (1)] without M ddtheta; ``u`` is held):
+    ``dF_dtheta[j, r] = dF_j / dtheta_r`` and ``dF_dv[j, r] = dF_j / dv_r``, (n, n) each,
+    at ``(theta, v = dtheta)`` (after :func:`kinematics`). Scratch: ``acc_com`` (n, 2),
+    ``acc_joint`` (n, 2). Allocation-free, O(n^3).
+
+    From the Newton–Euler form of :func:`coriolis_vector`, with gravity written as an
+    upward acceleration ``g e_y`` of the base: ``F_j = sum_{i >= j} m_i r_{j,i} x A_i``,
+    ``r_{j,i} = c_i - o_j``, ``A_i = g e_y - sum_{k<i} l_k w_k^2 e_k - com_i w_i^2 e_i``
+    (``w_k`` the absolute angular velocity of link k, ``e_k = (cos phi_k, sin phi_k)``).
+    Joint r rotates everything distal to it: ``dx/dtheta_r = z x (x - o_r)`` for the
+    points of links ``>= r``, and ``dA_i/dtheta_r = z x (A_i - B_r)`` (i >= r) with ``B_r``
+    the acceleration of joint r's origin (``B_0 = g e_y``). With ``a x (z x b) = a . b``
+    and ``(z x a) x b = -a . b``:
+
+    * ``r <= j``: ``dF_j/dtheta_r = -sum_{i >= j} m_i r_{j,i} . B_r``;
+    * ``r > j``: ``dF_j/dtheta_r = sum_{i >= r} m_i [r_{j,i} . (A_i - B_r)
+      - (c_i - o_r) . A_i]``.
+
+    ``dA_i/dv_m = -2 (sum_{m <= k < i} l_k w_k e_k + [i >= m] com_i w_i e_i)`` gives
+    ``dF_dv``, which equals ``2 C(theta, v)`` (Christoffel C: ``C v`` is quadratic in v
+    with symmetric coefficients).
+    """
+    n = p.n
+    if p.kind == KIND_POINT_MASS:
+        for a in range(n):
+            for b in range(n):
+                dF_dtheta[a, b] = 0.0
+                dF_dv[a, b] = 0.0
+        return
+    # accelerations A_i of the centres of mass and B_i of the joint origins (zero joint
+    # accelerations, gravity as an upward base acceleration)
+    w = 0.0
+    bx = 0.0
+    by = p.g
+    for i in range(n):
+        acc_joint[i, 0] = bx
+        acc_joint[i, 1] = by
+        w += dtheta[i]
+        w2 = w * w
+        ca = np.cos(wk.phi[i])
+        sa = np.sin(wk.phi[i])
+        acc_com[i, 0] = bx - p.com[i] * w2 * ca
+        acc_com[i, 1] = by - p.com[i] * w2 * sa
+        bx -= p.l[i] * w2 * ca
+        by -= p.l[i] * w2 * sa
+    for j in range(n):
+        ojx = wk.o[j, 0]
+        ojy = wk.o[j, 1]
+        for r in range(n):
+            s = 0.0
+            if r <= j:
+                brx = acc_joint[r, 0]
+                bry = acc_joint[r, 1]
+                for i in range(j, n):
+                    s -= p.m[i] * ((wk.c[i, 0] - ojx) * brx + (wk.c[i, 1] - ojy) * bry)
+            else:
+                brx = acc_joint[r, 0]
+                bry = acc_joint[r, 1]
+                orx = wk.o[r, 0]
+                ory = wk.o[r, 1]
+                for i in range(r, n):
+                    cx = wk.c[i, 0]
+                    cy = wk.c[i, 1]
+                    ax = acc_com[i, 0]
+                    ay = acc_com[i, 1]
+                    s += p.m[i] * ((cx - ojx) * (ax - brx) + (cy - ojy) * (ay - bry)
+                                   - (cx - orx) * ax - (cy - ory) * ay)
+            dF_dtheta[j, r] = s
+    # dF/dv: dA_i/dv_m, accumulated over m <= i
+    for j in range(n):
+        for m in range(n):
+            dF_dv[j, m] = 0.0
+    for m in range(n):
+        # w_k for k >= m (absolute angular velocities)
+        sx = 0.0   # -2 sum_{m <= k < i} l_k w_k e_k, built as i increases
+        sy = 0.0
+        w = 0.0
+        for k in range(m):
+            w += dtheta[k]
+        for i in range(m, n):
+            w += dtheta[i]
+            ca = np.cos(wk.phi[i])
+            sa = np.sin(wk.phi[i])
+            dax = sx - 2.0 * p.com[i] * w * ca
+            day = sy - 2.0 * p.com[i] * w * sa
+            mi = p.m[i]
+            cx = wk.c[i, 0]
+            cy = wk.c[i, 1]
+            for j in range(i + 1):
+                dF_dv[j, m] += mi * ((cx - wk.o[j, 0]) * day - (cy - wk.o[j, 1]) * dax)
+            sx -= 2.0 * p.l[i] * w * ca
+            sy -= 2.0 * p.l[i] * w * sa
+
+
+@njit(cache=True, inline="always")
 def potential_energy(p, wk):
     """Gravitational potential ``P(theta) = g sum_i m_i c_i,y`` [J]."""
     if p.kind == KIND_POINT_MASS:
@@ -346,6 +443,25 @@ class Model:
         self._kin(theta)
         out = np.empty(self.n)
         gravity_vector(self.params, self._wk, out)
+        return out
+
+    def smooth_force_jacobians(self, theta, dtheta) -> tuple[np.ndarray, np.ndarray]:
+        """``(dF/dtheta, dF/dv)`` of ``F = C(theta, v) v + G(theta)`` at ``v = dtheta``,
+        shapes (n, n) each [N m/rad], [N m s/rad] (:func:`smooth_force_jacobians`)."""
+        self._kin(theta)
+        dth = as_finite_vector(dtheta, self.n, "dtheta")
+        dF_dtheta = np.empty((self.n, self.n))
+        dF_dv = np.empty((self.n, self.n))
+        smooth_force_jacobians(self.params, self._wk, dth, np.empty((self.n, 2)),
+                               np.empty((self.n, 2)), dF_dtheta, dF_dv)
+        return dF_dtheta, dF_dv
+
+    def coriolis_vector(self, theta, dtheta) -> np.ndarray:
+        """``C(theta, dtheta) dtheta`` by Newton–Euler, shape (n,) [N m]."""
+        self._kin(theta)
+        dth = as_finite_vector(dtheta, self.n, "dtheta")
+        out = np.empty(self.n)
+        coriolis_vector(self.params, self._wk, dth, out)
         return out
 
     def fk(self, theta) -> np.ndarray:

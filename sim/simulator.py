@@ -28,6 +28,13 @@ from sim.errors import (
     as_finite_vector,
 )
 from sim.integrator import (
+    SCHEME_CONTACT_GAP_RATE,
+    SCHEME_CONTACT_HOLD_ACC,
+    SCHEME_PERSISTENT_PLASTIC,
+    SCHEME_RESTITUTION_THRESHOLD,
+    SCHEME_SMOOTH,
+    SMOOTH_EXPLICIT,
+    SMOOTH_THETA,
     STEP_BAD_TORQUE,
     STEP_LCP_FAILED,
     STEP_LCP_NONFINITE,
@@ -229,10 +236,21 @@ def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
     sc[SCALAR_H] = config.h
     sc[SCALAR_THETA] = config.moreau_theta
     sc[SCALAR_T] = 0.0
+    fill_scheme(view(fb, ib, shapes, "scheme"), config)
     normals, offsets, e = walls_to_arrays(walls)
     view(fb, ib, shapes, "normal")[:] = normals
     view(fb, ib, shapes, "offset")[:] = offsets
     view(fb, ib, shapes, "e")[:] = e
+
+
+def fill_scheme(scheme: np.ndarray, config: SimConfig) -> None:
+    """Write the runtime options of ``config`` (impact law, smooth scheme) into a packed
+    system's ``scheme`` field (indices ``SCHEME_*`` of :mod:`sim.integrator`)."""
+    scheme[SCHEME_RESTITUTION_THRESHOLD] = config.restitution_threshold
+    scheme[SCHEME_PERSISTENT_PLASTIC] = 1.0 if config.persistent_plastic else 0.0
+    scheme[SCHEME_CONTACT_HOLD_ACC] = config.contact_hold_acc
+    scheme[SCHEME_CONTACT_GAP_RATE] = config.contact_gap_rate
+    scheme[SCHEME_SMOOTH] = SMOOTH_THETA if config.smooth_scheme == "theta" else SMOOTH_EXPLICIT
 
 
 def _wall_label(walls, i: int) -> str:
@@ -363,7 +381,7 @@ class Simulator:
     ----------
     model: a :class:`sim.Model`, an :class:`ArmConfig` or a :class:`PointMassConfig`.
     walls: sequence of :class:`Wall` (any number, including two meeting at a corner).
-    config: :class:`SimConfig` (time step ``h``, ``moreau_theta``).
+    config: :class:`SimConfig` (time step ``h``, ``moreau_theta``, impact law, smooth scheme).
 
     Example
     -------
