@@ -1,0 +1,245 @@
+"""Training of residual (and pure-RL) agents: the logic behind ``train.py``.
+
+``python train.py --env TwoLinkFloor --algo ppo --mode residual --mismatch payload
+--randomize --timesteps 500000`` trains on the native vector env (one compiled call per
+step for all ``--n-envs``), logs to TensorBoard and CSV in the run folder, checkpoints at
+intervals and at the end (and on Ctrl-C), and resumes with ``--resume``. Several
+``--seed`` values are independent jobs, run through the sweep machinery of
+:mod:`controllers.sweep` (``--backend loky|dask|...``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from agents import _require_sb3
+from agents.config import ALGOS, MODES, TrainConfig, TrainConfigError, parse_env_kwargs
+
+
+def run_dir_of(cfg: TrainConfig) -> Path:
+    return Path(cfg.out_dir) / cfg.run_name
+
+
+def make_training_env(cfg: TrainConfig, *, seed: int | None = None):
+    """The SB3 vector env of a run (VecMonitor, then VecNormalize on observations)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.sb3_vec_env import make_sb3_vec_env
+
+    vec = make_sb3_vec_env(cfg.env_id, cfg.n_envs, seed=cfg.seed if seed is None else seed,
+                           **cfg.env_options())
+    if cfg.normalize_obs:
+        return VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=10.0)
+    return vec
+
+
+def build_model(cfg: TrainConfig, env):
+    """A fresh SB3 model for ``cfg``; in residual mode it outputs exactly zero."""
+    from agents.residual import ALGORITHMS, algorithm_kwargs, zero_residual
+
+    n_actions = int(env.action_space.shape[0])
+    kw = algorithm_kwargs(cfg.algo, cfg.mode, n_actions, dict(cfg.hyperparams))
+    cls = ALGORITHMS[cfg.mode][cfg.algo]
+    model = cls("MlpPolicy", env, learning_rate=cfg.learning_rate, seed=cfg.seed,
+                device="cpu", verbose=0, **kw)
+    if cfg.mode == "residual":
+        zero_residual(model)
+    return model
+
+
+def _vecnorm_of(env):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    return env if isinstance(env, VecNormalize) else None
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dict:
+    """Train (or resume) one run; returns a summary dict. Never overwrites a run."""
+    _require_sb3()
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import configure
+
+    from agents import checkpoint as ck
+
+    torch.set_num_threads(cfg.torch_threads)
+    run_dir = run_dir_of(cfg)
+    has_ck = (run_dir / "checkpoints" / ck.LATEST).exists()
+    if resume and not has_ck:
+        raise ck.CheckpointError(f"--resume: {run_dir} has no checkpoint to resume from. "
+                                 f"Drop --resume to start this run.")
+    if not resume and (has_ck or (run_dir / "summary.json").exists()):
+        raise TrainConfigError(f"the run folder {run_dir} already holds a trained run: "
+                               f"continue it with --resume, or pick another --run-name "
+                               f"(nothing was overwritten).")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    env = make_training_env(cfg)
+    if resume:
+        path = ck.latest(run_dir)
+        model, meta = ck.load(path, env, cfg, replay_buffer=True)
+        done = int(meta["num_timesteps"])
+    else:
+        model = build_model(cfg, env)
+        done = 0
+    remaining = cfg.timesteps - done
+    (run_dir / "config.json").write_text(json.dumps(
+        {"config": cfg.as_dict(), "package_version": ck.package_version(),
+         "git_revision": ck.git_revision()}, indent=1))
+    model.set_logger(configure(str(run_dir / "logs"), ["csv", "tensorboard"]))
+    vecnorm = _vecnorm_of(env)
+    if not quiet:
+        print(f"run {cfg.run_name}: {'resuming at step ' + str(done) if resume else 'new'}, "
+              f"{remaining} steps to go; files in {run_dir.resolve()} (checkpoints/, "
+              f"logs/progress.csv, TensorBoard: tensorboard --logdir {run_dir / 'logs'})",
+              flush=True)
+
+    class Checkpoints(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.next_at = (done // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+
+        def _on_step(self) -> bool:
+            if self.model.num_timesteps >= self.next_at:
+                ck.save(run_dir, self.model, vecnorm, cfg, tag="step",
+                        replay_buffer=cfg.save_replay_buffer, keep=cfg.keep_checkpoints)
+                self.next_at += cfg.checkpoint_every
+            return True
+
+    t0 = time.perf_counter()
+    status = "finished"
+    try:
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, callback=Checkpoints(),
+                        reset_num_timesteps=not resume,
+                        progress_bar=cfg.progress_bar and not quiet)
+    except KeyboardInterrupt:
+        status = "interrupted"
+        ck.save(run_dir, model, vecnorm, cfg, tag="interrupted",
+                replay_buffer=cfg.save_replay_buffer)
+        if not quiet:
+            print(f"\ninterrupted at step {model.num_timesteps}: checkpoint saved in "
+                  f"{run_dir / 'checkpoints' / 'interrupted'}; continue with --resume.",
+                  flush=True)
+        raise
+    finally:
+        env.close()
+    final = ck.save(run_dir, model, vecnorm, cfg, tag="final",
+                    replay_buffer=cfg.save_replay_buffer)
+    wall = time.perf_counter() - t0
+    summary = {"run": cfg.run_name, "run_dir": str(run_dir), "status": status,
+               "num_timesteps": int(model.num_timesteps), "wall_s": round(wall, 1),
+               "checkpoint": str(final)}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    if not quiet:
+        print(f"done: {model.num_timesteps} steps in {wall:.0f} s; final checkpoint {final}",
+              flush=True)
+    return summary
+
+
+def _train_job(cfg_dict: dict, resume: bool) -> dict:
+    return train(TrainConfig.from_dict(cfg_dict), resume=resume, quiet=True)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="train.py", description="Train a residual (or pure-RL) SB3 agent on a "
+        "complementarity-gym environment.")
+    d = TrainConfig()
+    ap.add_argument("--env", default="TwoLinkFloor",
+                    help="env id or short name (TwoLinkFloor, TwoLinkCorner, ThreeLinkCorner)")
+    ap.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="further env options, e.g. cycles=2 control_period=0.02")
+    ap.add_argument("--algo", default=d.algo, help=f"algorithm: {', '.join(ALGOS)}")
+    ap.add_argument("--mode", default=d.mode, help=f"action mode: {', '.join(MODES)}")
+    ap.add_argument("--mismatch", default=None,
+                    help="mismatch preset of the plant: payload, masses, restitution, all")
+    ap.add_argument("--randomize", action=argparse.BooleanOptionalAction, default=False,
+                    help="draw the mismatch parameters anew at every episode (hidden)")
+    ap.add_argument("--timesteps", type=int, default=d.timesteps, help="total env steps")
+    ap.add_argument("--seed", type=int, nargs="+", default=[d.seed],
+                    help="seed(s); several seeds are independent runs in parallel")
+    ap.add_argument("--n-envs", type=int, default=d.n_envs,
+                    help="environments stepped together (native vector env)")
+    ap.add_argument("--out", default=d.out_dir, help="folder of the runs")
+    ap.add_argument("--run-name", default=None,
+                    help="sub-folder of the run (default: from env, algo, mode, mismatch, seed)")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the run from its latest checkpoint (step count included)")
+    ap.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every,
+                    help="env steps between checkpoints")
+    ap.add_argument("--keep-checkpoints", type=int, default=d.keep_checkpoints,
+                    help="interval checkpoints kept (the final one is kept too)")
+    ap.add_argument("--save-replay-buffer", action=argparse.BooleanOptionalAction,
+                    default=d.save_replay_buffer, help="checkpoint the replay buffer (sac, td3)")
+    ap.add_argument("--torch-threads", type=int, default=d.torch_threads,
+                    help="torch threads (1 is fastest for SB3 on 2 cores)")
+    ap.add_argument("--normalize-obs", action=argparse.BooleanOptionalAction,
+                    default=d.normalize_obs, help="running normalisation of observations")
+    ap.add_argument("--memory", action=argparse.BooleanOptionalAction, default=d.memory,
+                    help="observe a leaky integral of the tracking error (hidden payloads)")
+    ap.add_argument("--lr", type=float, default=d.learning_rate, help="learning rate")
+    ap.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="SB3 keywords overriding the defaults, e.g. n_steps=512")
+    ap.add_argument("--progress-bar", action=argparse.BooleanOptionalAction, default=True,
+                    help="show a progress bar")
+    ap.add_argument("--backend", default="loky",
+                    help="several seeds: joblib backend (loky, threading, dask, ray)")
+    ap.add_argument("--scheduler", default=None, help="dask scheduler address")
+    ap.add_argument("--n-jobs", type=int, default=2, help="several seeds: parallel jobs")
+    return ap
+
+
+def configs_from_args(args) -> list[TrainConfig]:
+    out = []
+    for seed in args.seed:
+        out.append(TrainConfig(
+            env_id=args.env, algo=args.algo, mode=args.mode, mismatch=args.mismatch,
+            randomize=args.randomize, env_kwargs=tuple(parse_env_kwargs(args.env_kwargs)
+                                                       .items()),
+            timesteps=args.timesteps, seed=seed, n_envs=args.n_envs, out_dir=args.out,
+            run_name=(None if args.run_name is None else
+                      (args.run_name if len(args.seed) == 1 else f"{args.run_name}-s{seed}")),
+            checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints,
+            save_replay_buffer=args.save_replay_buffer, torch_threads=args.torch_threads,
+            normalize_obs=args.normalize_obs, memory=args.memory, learning_rate=args.lr,
+            progress_bar=args.progress_bar,
+            hyperparams=tuple(parse_env_kwargs(args.hyperparams).items())))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    from agents import checkpoint as ck
+    from sim.errors import ConfigError
+
+    try:
+        configs = configs_from_args(args)
+        if len(configs) == 1:
+            train(configs[0], resume=args.resume)
+            return 0
+        import joblib
+
+        from controllers.sweep import parallel_backend
+
+        with parallel_backend(args.backend, args.n_jobs, args.scheduler) as kw:
+            results = joblib.Parallel(**kw)(
+                joblib.delayed(_train_job)(replace(c, progress_bar=False).as_dict(),
+                                           args.resume) for c in configs)
+        for r in results:
+            print(f"{r['run']}: {r['num_timesteps']} steps in {r['wall_s']} s -> {r['run_dir']}")
+        return 0
+    except (TrainConfigError, ck.CheckpointError, ConfigError, ImportError) as exc:
+        print(f"{ap.prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
