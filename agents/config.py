@@ -88,6 +88,9 @@ class TrainConfig:
         so that a hidden payload shows in the observation.
     learning_rate: the optimiser's step size.
     progress_bar: show SB3's progress bar.
+    max_minutes: stop (and checkpoint) after this wall time, whatever the step count.
+    normalize_reward: scale rewards by a running return std (VecNormalize); None: on for
+        ppo (on-policy value targets of order 100 otherwise), off for sac and td3.
     hyperparams: algorithm keywords overriding the defaults ((key, value) pairs).
     """
 
@@ -110,6 +113,8 @@ class TrainConfig:
     memory: bool = True
     learning_rate: float = 3e-4
     progress_bar: bool = True
+    max_minutes: float | None = None
+    normalize_reward: bool | None = None
     hyperparams: tuple = field(default=())
 
     def __post_init__(self):
@@ -133,6 +138,12 @@ class TrainConfig:
                 math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise TrainConfigError(f"learning_rate must be a number > 0, got "
                                    f"{self.learning_rate!r}.")
+        if self.max_minutes is not None and not (
+                isinstance(self.max_minutes, (int, float)) and self.max_minutes > 0):
+            raise TrainConfigError(f"max_minutes must be a number > 0, got "
+                                   f"{self.max_minutes!r}.")
+        if self.normalize_reward is None:
+            object.__setattr__(self, "normalize_reward", self.algo == "ppo")
         kw = dict(self.env_kwargs)
         for key in ("mode", "mismatch", "randomize"):
             if key in kw:
@@ -174,4 +185,4 @@ class TrainConfig:
 
 #: Fields that may differ between a checkpoint's config and a resumed run's.
 RESUMABLE_FIELDS = ("timesteps", "progress_bar", "checkpoint_every", "keep_checkpoints",
-                    "torch_threads")
+                    "torch_threads", "max_minutes")

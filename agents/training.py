@@ -33,8 +33,9 @@ def make_training_env(cfg: TrainConfig, *, seed: int | None = None):
 
     vec = make_sb3_vec_env(cfg.env_id, cfg.n_envs, seed=cfg.seed if seed is None else seed,
                            **cfg.env_options())
-    if cfg.normalize_obs:
-        return VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=10.0)
+    if cfg.normalize_obs or cfg.normalize_reward:
+        return VecNormalize(vec, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward,
+                            clip_obs=10.0, gamma=dict(cfg.hyperparams).get("gamma", 0.99))
     return vec
 
 
@@ -104,6 +105,11 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
             self.next_at = (done // cfg.checkpoint_every + 1) * cfg.checkpoint_every
 
         def _on_step(self) -> bool:
+            if cfg.max_minutes is not None and \
+                    time.perf_counter() - t0 > 60.0 * cfg.max_minutes:
+                nonlocal status
+                status = "time_limit"
+                return False
             if self.model.num_timesteps >= self.next_at:
                 ck.save(run_dir, self.model, vecnorm, cfg, tag="step",
                         replay_buffer=cfg.save_replay_buffer, keep=cfg.keep_checkpoints)
@@ -187,6 +193,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="SB3 keywords overriding the defaults, e.g. n_steps=512")
     ap.add_argument("--progress-bar", action=argparse.BooleanOptionalAction, default=True,
                     help="show a progress bar")
+    ap.add_argument("--max-minutes", type=float, default=None,
+                    help="stop and checkpoint after this wall time [min]")
+    ap.add_argument("--normalize-reward", action=argparse.BooleanOptionalAction,
+                    default=None, help="running reward scaling (default: on for ppo only)")
     ap.add_argument("--backend", default="loky",
                     help="several seeds: joblib backend (loky, threading, dask, ray)")
     ap.add_argument("--scheduler", default=None, help="dask scheduler address")
@@ -207,7 +217,8 @@ def configs_from_args(args) -> list[TrainConfig]:
             checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints,
             save_replay_buffer=args.save_replay_buffer, torch_threads=args.torch_threads,
             normalize_obs=args.normalize_obs, memory=args.memory, learning_rate=args.lr,
-            progress_bar=args.progress_bar,
+            progress_bar=args.progress_bar, max_minutes=args.max_minutes,
+            normalize_reward=args.normalize_reward,
             hyperparams=tuple(parse_env_kwargs(args.hyperparams).items())))
     return out
 
