@@ -39,6 +39,20 @@ def test_readme_simulator_example_runs():
     assert sim.t > 0.0 and all(abs(x) < 1e3 for x in sim.theta)
 
 
+def test_readme_gym_example_runs():
+    code = next(b for b in _python_blocks(README) if "gym.make(" in b)
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    assert namespace["obs"].shape == namespace["env"].observation_space.shape
+
+
+def test_layering_envs_import_no_torch_or_sb3():
+    for f in (ROOT / "envs").glob("*.py"):
+        text = f.read_text()
+        for banned in ("import torch", "stable_baselines3", "from agents", "import agents"):
+            assert banned not in text, f"envs/{f.name} must not import {banned!r}"
+
+
 def test_layering_sim_and_controllers_import_no_gym_or_torch():
     for pkg in ("sim", "controllers"):
         for f in (ROOT / pkg).glob("*.py"):

@@ -1,0 +1,180 @@
+"""Residual agents: train.py end to end, checkpoints (round trip, resume, refusal of corrupt
+or incompatible ones), the residual initialisation (exactly the expert), clear errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import gymnasium as gym  # noqa: E402
+
+from agents import checkpoint as ck  # noqa: E402
+from agents.config import TrainConfig, TrainConfigError  # noqa: E402
+from agents.training import build_model, make_training_env, train  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+FLOOR = "Complementarity/TwoLinkFloor-v0"
+SMALL = {"ppo": (("n_steps", 32), ("batch_size", 32), ("n_epochs", 2)),
+         "sac": (("learning_starts", 64), ("batch_size", 32)),
+         "td3": (("learning_starts", 64), ("batch_size", 32))}
+
+
+def _cfg(tmp_path, algo="ppo", **kw):
+    base = dict(algo=algo, timesteps=128, n_envs=2, out_dir=str(tmp_path), progress_bar=False,
+                checkpoint_every=64, hyperparams=SMALL[algo])
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_train_py_smoke(tmp_path, algo):
+    hp = [f"{k}={v}" for k, v in SMALL[algo]]
+    cmd = [sys.executable, str(ROOT / "train.py"), "--algo", algo, "--timesteps", "200",
+           "--n-envs", "2", "--out", str(tmp_path), "--checkpoint-every", "100",
+           "--no-progress-bar", "--mismatch", "payload", "--randomize",
+           "--hyperparams", *hp]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    run = tmp_path / f"TwoLinkFloor-{algo}-residual-payload-rand-s0"
+    assert "files in" in out.stdout
+    final = run / "checkpoints" / "final"
+    assert (final / "model.zip").exists() and (final / "meta.json").exists()
+    assert (final / "vecnormalize.pkl").exists()
+    assert (run / "logs" / "progress.csv").exists()
+    assert any((run / "logs").glob("events.out.tfevents*"))  # TensorBoard
+    meta = json.loads((final / "meta.json").read_text())
+    assert meta["num_timesteps"] >= 200 and meta["config"]["algo"] == algo
+    assert meta["git_revision"] and meta["package_version"]
+
+
+def test_fresh_residual_policy_is_exactly_the_expert(tmp_path):
+    for algo in ("ppo", "sac", "td3"):
+        cfg = _cfg(tmp_path, algo)
+        env = make_training_env(cfg)
+        model = build_model(cfg, env)
+        obs = env.reset()
+        for _ in range(5):
+            action, _ = model.predict(obs, deterministic=True)
+            assert np.all(action == 0.0), (algo, action)
+            obs, *_ = env.step(action)
+        env.close()
+    # an episode under the fresh policy equals the expert's, bitwise
+    cfg = _cfg(tmp_path, "sac", normalize_obs=False)
+    model = build_model(cfg, make_training_env(cfg))
+    a = gym.make(FLOOR, **cfg.env_options())
+    b = gym.make(FLOOR, **dict(cfg.env_options(), mode="expert"))
+    oa, _ = a.reset(seed=4)
+    ob, _ = b.reset(seed=4)
+    for _ in range(300):
+        act, _ = model.predict(oa, deterministic=True)
+        oa, ra, *_ = a.step(act)
+        ob, rb, *_ = b.step(act)
+        assert np.array_equal(oa, ob) and ra == rb
+
+
+def test_checkpoint_round_trip_gives_identical_actions(tmp_path):
+    cfg = _cfg(tmp_path, "ppo")
+    train(cfg, quiet=True)
+    run = tmp_path / cfg.run_name
+    env = make_training_env(cfg)
+    model, meta = ck.load(run / "checkpoints" / "final", env, cfg)
+    model2, _ = ck.load(run / "checkpoints" / "final", make_training_env(cfg), cfg)
+    obs = np.random.default_rng(0).normal(size=(16, env.observation_space.shape[0]))
+    a1, _ = model.predict(obs.astype(np.float32), deterministic=True)
+    a2, _ = model2.predict(obs.astype(np.float32), deterministic=True)
+    assert np.array_equal(a1, a2) and meta["num_timesteps"] >= 128
+    from agents.evaluate import AgentPolicy
+
+    pol = AgentPolicy(run)
+    assert pol(obs[0].astype(np.float32)).shape == (2,)
+
+
+def test_resume_continues_the_step_counter(tmp_path):
+    cfg = _cfg(tmp_path, "ppo", timesteps=128)
+    train(cfg, quiet=True)
+    more = _cfg(tmp_path, "ppo", timesteps=256)
+    with pytest.raises(TrainConfigError, match="--resume"):
+        train(more, quiet=True)  # never overwrites a run
+    summary = train(more, resume=True, quiet=True)
+    assert summary["num_timesteps"] >= 256
+    meta = ck.verify(tmp_path / cfg.run_name / "checkpoints" / "final")
+    assert meta["num_timesteps"] == summary["num_timesteps"]
+    progress = (tmp_path / cfg.run_name / "logs" / "progress.csv").read_text().splitlines()
+    steps = [float(r.split(",")[_col(progress[0], "time/total_timesteps")])
+             for r in progress[1:]]
+    assert steps == sorted(steps) and steps[-1] >= 256
+
+
+def _col(header: str, name: str) -> int:
+    return header.split(",").index(name)
+
+
+def test_resume_without_checkpoint_and_incompatible_config_are_refused(tmp_path):
+    cfg = _cfg(tmp_path, "ppo")
+    with pytest.raises(ck.CheckpointError, match="no checkpoint to resume"):
+        train(cfg, resume=True, quiet=True)
+    train(cfg, quiet=True)
+    other = _cfg(tmp_path, "ppo", learning_rate=1e-3, run_name=cfg.run_name)
+    with pytest.raises(ck.CheckpointError, match="learning_rate"):
+        train(other, resume=True, quiet=True)
+
+
+def test_corrupt_checkpoint_is_refused_before_unpickling(tmp_path):
+    cfg = _cfg(tmp_path, "ppo")
+    train(cfg, quiet=True)
+    final = tmp_path / cfg.run_name / "checkpoints" / "final"
+    data = bytearray((final / "model.zip").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (final / "model.zip").write_bytes(bytes(data))
+    with pytest.raises(ck.CheckpointError, match="checksum"):
+        ck.verify(final)
+    meta = json.loads((final / "meta.json").read_text())
+    meta["package_version"] = "0.0.0-other"
+    (final / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(ck.CheckpointError, match="checksum|written by"):
+        ck.verify(final)
+    (final / "meta.json").write_text("{not json")
+    with pytest.raises(ck.CheckpointError, match="corrupt"):
+        ck.verify(final)
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--algo", "ppx"], "Did you mean 'ppo'"),
+    (["--env", "TwoLinkFlor"], "Did you mean 'TwoLinkFloor'"),
+    (["--mismatch", "paylod"], "Did you mean 'payload'"),
+    (["--mode", "residul"], "Did you mean 'residual'"),
+    (["--randomize"], "give --mismatch too"),
+])
+def test_cli_errors_name_the_closest_choice(argv, match, capsys):
+    from agents.training import main
+
+    assert main(argv + ["--timesteps", "10"]) == 2
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err
+
+
+def test_help_has_one_line_per_option():
+    out = subprocess.run([sys.executable, str(ROOT / "train.py"), "--help"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0
+    for opt in ("--env", "--env-kwargs", "--algo", "--mode", "--mismatch", "--timesteps",
+                "--seed", "--n-envs", "--out", "--resume", "--max-minutes"):
+        assert opt in out.stdout
+
+
+def test_rl_zoo3_hyperparameter_file(tmp_path):
+    pytest.importorskip("rl_zoo3")
+    conf = ROOT / "agents" / "hyperparams" / "sac.yml"
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--gym-packages", "envs", "--env", FLOOR,
+           "--algo", "sac", "-conf", str(conf), "-n", "300", "-f", str(tmp_path),
+           "--eval-freq", "-1", "--seed", "0"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert list(tmp_path.rglob("*.zip"))
