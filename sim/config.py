@@ -295,8 +295,11 @@ class SimConfig:
         times the normal speed the smooth forces add in one step) is plastic instead of
         Newton's ``e`` [-], >= 0. ``0`` disables the rule: Newton's law
         ``ydot_{k+1} >= -e ydot_k`` on every wall of the index set, whatever the sign of
-        ``ydot_k`` (the standard law). Added against a hovering limit cycle of the ball
-        at coarse h (see :mod:`sim.integrator` and docs/impact_law.md).
+        ``ydot_k`` (the standard law); the default. The rule (2.0 until issue 9) was
+        added against a hovering limit cycle; measured, it fires in none of the floor /
+        corner / corner3 runs with e <= 0.9 at h = 1e-3 ... 1e-5 nor in the bouncing ball,
+        but under a hard push (50 m/s^2) it makes real impacts plastic. Use 2.0 for e = 1
+        at h = 1e-3 (the corner then chatters without it). See docs/impact_law.md.
     persistent_plastic: a wall that was already in contact in the previous step (a
         persistent contact) obeys the plastic law ``ydot_{k+1} >= 0`` instead of Newton's
         law with ``e``; without it a sliding contact reflects its O(h) normal velocity
@@ -319,7 +322,7 @@ class SimConfig:
 
     h: float = 1e-4
     moreau_theta: float = 0.5
-    restitution_threshold: float = 2.0
+    restitution_threshold: float = 0.0
     persistent_plastic: bool = True
     contact_hold_acc: float = 1.0
     contact_gap_rate: float = 0.5
@@ -336,12 +339,12 @@ class SimConfig:
                 f"Use 0.5 (midpoint) or 1.0 (implicit Euler)."
             )
         thr = real_number("SimConfig", "restitution_threshold", self.restitution_threshold,
-                          2.0)
+                          0.0)
         if not (math.isfinite(thr) and thr >= 0.0):
             raise ConfigError(
                 f"restitution_threshold must be a finite number >= 0, got "
                 f"{self.restitution_threshold}. Use 0 for Newton's law on every impact, "
-                f"or e.g. 2.0 (the default)."
+                f"or e.g. 2.0 (plastic below twice the smooth normal speed increment)."
             )
         flag("SimConfig", "persistent_plastic", self.persistent_plastic)
         hold = real_number("SimConfig", "contact_hold_acc", self.contact_hold_acc, 1.0)
@@ -397,7 +400,7 @@ class SimConfig:
 #: The named impact laws (the other fields at their defaults; vary them with
 #: ``dataclasses.replace``):
 #:
-#: * ``"ours"`` — the default :class:`SimConfig`: restitution threshold 2, plastic
+#: * ``"ours"`` — the default :class:`SimConfig`: no restitution threshold, plastic
 #:   persistent contacts, hold band 1 m/s^2 h^2, drift correction 0.5;
 #: * ``"standard"`` — :meth:`SimConfig.standard_newton`: Newton's law on the whole index set,
 #:   as Siconos's ``MoreauJeanOSI`` + ``NewtonImpactNSL``.

@@ -4,22 +4,28 @@ The scheme (velocity level, the θ-method of Moreau and Jean; see [MB08, §8.2] 
 Acary & Brogliato 2008, ch. 9):
 
 1. *Smooth forces* at the start of the step ``t_k``:
-   ``f_k = u_k - C(theta_k, v_k) v_k - G(theta_k)``.
-2. *Free velocity*: ``v_free = v_k + h M(theta_k)^{-1} f_k``.
+   ``f_k = u_k - C(theta_k, v_k) v_k - G(theta_k)``; ``u_k`` is held over the step
+   (sampled control).
+2. *Free velocity*: ``v_free = v_k + h M(theta_k)^{-1} f_k`` (``smooth_scheme="explicit"``),
+   or the θ-method ``W (v_free - v_k) = h f_k - h^2 θ dF/dtheta v_k``, ``W = M + hθ dF/dv +
+   h^2 θ^2 dF/dtheta`` (``smooth_scheme="theta"``, :func:`_theta_free_velocity`); below,
+   read ``W`` for ``M`` in the impulse map with the θ-method.
 3. *Index set*: walls whose predicted gap ``g_i + (h/2) gdot_i`` is ``<= 0`` (or below
-   ``CONTACT_HOLD_ACC h^2`` for a wall already in contact).
+   ``contact_hold_acc h^2`` for a wall already in contact).
 4. *Newton impact law on the index set* (an LCP of size ``p``, the number of active walls):
    ``0 <= ydot_i^{k+1} + e_i ydot_i^k ⟂ P_i >= 0`` with ``ydot = H^T v``, ``H = grad F``
    and ``v^{k+1} = v_free + M^{-1} H P``; so ``w = A z + b`` with ``A = H^T M^{-1} H`` (the
-   Delassus matrix) and ``b = H^T v_free + e H^T v_k``. Restitution acts on impacts, i.e.
-   on walls that carried no impulse in the previous step; a wall in persistent contact
-   (impulse in the previous step too) obeys the plastic law ``ydot^{k+1} >= -k max(g_k, 0)
-   / h`` (``k`` = :data:`CONTACT_GAP_RATE`, which removes the position drift of the scheme).
-   There
-   ``ydot^k`` is not exactly zero but O(h) (the gap Jacobian moves with the arm), and
-   reflecting it with ``e`` would make a sliding contact chatter; with the plastic law a
-   contact carries a sustained force (``P / h``) without micro-bounces, and an
-   accumulation of impacts ends at a finite step.
+   Delassus matrix) and ``b = H^T v_free + e H^T v_k``. The options of
+   :class:`sim.SimConfig` (read from ``ws.scheme`` at every step) modify this standard law:
+   with ``persistent_plastic`` a wall in persistent contact (in contact in the previous
+   step too) obeys the plastic law ``ydot^{k+1} >= -k max(g_k, 0) / h`` (``k`` =
+   ``contact_gap_rate``, which removes the position drift of the scheme; the drift term is
+   added to any persistent contact). There ``ydot^k`` is not exactly zero but O(h) (the gap
+   Jacobian moves with the arm), and reflecting it with ``e`` makes a sliding contact
+   chatter (measured: docs/impact_law.md); with the plastic law a contact carries a
+   sustained force (``P / h``) without micro-bounces. With ``restitution_threshold > 0`` an
+   impact slower than that many times the smooth normal speed increment is plastic (see
+   :data:`RESTITUTION_THRESHOLD`). :meth:`sim.SimConfig.standard_newton` turns all off.
 
    Relation to Moreau's rule (4) and the energy loss (5): with the *pre-impact velocity*
    ``v^- = v_free + M^{-1} H mu``, ``mu = A^{-1} H^T (v_k - v_free)`` (the free velocity
@@ -150,9 +156,9 @@ def restore_report(rep, backup) -> None:
 
 LEMKE_MAX_ITER = 1000
 
-# The three constants below are the defaults of the matching SimConfig fields (runtime
-# options since issue 9: the step reads them from ``ws.scheme``); SimConfig.standard_newton
-# turns all of them off.
+# CONTACT_HOLD_ACC and CONTACT_GAP_RATE are the defaults of the matching SimConfig fields
+# (runtime options since issue 9: the step reads them from ``ws.scheme``);
+# SimConfig.standard_newton turns them off.
 
 #: A wall in persistent contact stays in the index set while its predicted gap is below
 #: CONTACT_HOLD_ACC * h^2 [m] (1e-8 m at h = 1e-4): the O(h^2) drift of the position update
@@ -169,11 +175,15 @@ CONTACT_HOLD_ACC = 1.0
 #: is: pushing it out would leave a separating velocity and restart the bouncing.
 CONTACT_GAP_RATE = 0.5
 
-#: An impact whose approach speed ``-ydot_k`` is below this multiple of the normal speed
-#: that the smooth forces add in one step, ``|ydot_free - ydot_k|``, is plastic. Without it,
-#: impacts detected from the predicted gap (slightly before contact) feed a hovering limit
-#: cycle of apex ~ g h^2 / (2 (1 - e^2)^2), visible at h = 1e-3: the accumulation of impacts
-#: would never end. The threshold is O(h) and vanishes as h -> 0.
+#: With ``SimConfig(restitution_threshold=k)``, k > 0, an impact whose approach speed
+#: ``-ydot_k`` is below k times the normal speed that the smooth forces add in one step,
+#: ``|ydot_free - ydot_k|``, is plastic. It was the default (k = 2, this value) against a
+#: hovering limit cycle of impacts detected from the predicted gap. Measured for issue 9
+#: (docs/impact_law.md): it fires in none of the floor / corner / corner3 runs with
+#: e <= 0.9 at h = 1e-3, 1e-4, 1e-5 (bitwise the same runs with k = 0) nor in 720 bouncing-
+#: ball runs; it does at e = 1 (corner, h = 1e-3: chatter in the constrained phase without
+#: it), and under a hard push it makes real impacts plastic (k |ydot_free - ydot_k| =
+#: 0.1 m/s at 50 m/s^2, h = 1e-3). The default is now k = 0 (no threshold).
 RESTITUTION_THRESHOLD = 2.0
 
 
