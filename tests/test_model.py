@@ -360,3 +360,44 @@ def test_model_rejects_bad_theta():
         model.M([0.0, 0.0, 0.0])
     with pytest.raises(NonFiniteError, match=r"dtheta must be finite.*indices \[1\]"):
         model.C([0.0, 0.0], [0.0, np.nan])
+
+
+# ----------------------------------------------------------------------------------------
+# Jacobians of the smooth forces (the θ-method's W, issue 9)
+# ----------------------------------------------------------------------------------------
+def test_smooth_force_jacobians_match_finite_differences(model):
+    """``dF/dtheta`` and ``dF/dv`` of ``F = C(theta, v) v + G(theta)`` (analytic, Newton–
+    Euler) equal central differences of ``C v + G`` built from the Christoffel matrix and
+    the gravity vector (independent code paths); ``dF/dv = 2 C`` exactly in exact
+    arithmetic (``C v`` is a quadratic form in v with symmetric coefficients), and
+    ``dG/dtheta`` (the v = 0 part) is symmetric, the Hessian of the potential."""
+    n = model.n
+
+    def force(theta, v):
+        return model.C(theta, v) @ v + model.G(theta)
+
+    eps = 1e-6
+    for theta, dtheta in states(n, count=5):
+        dq, dv = model.smooth_force_jacobians(theta, dtheta)
+        assert dq.shape == dv.shape == (n, n)
+        fq = np.column_stack([(force(theta + eps * d, dtheta) - force(theta - eps * d, dtheta))
+                              / (2 * eps) for d in np.eye(n)])
+        fv = np.column_stack([(force(theta, dtheta + eps * d) - force(theta, dtheta - eps * d))
+                              / (2 * eps) for d in np.eye(n)])
+        scale = 1.0 + np.abs(fq).max() + np.abs(fv).max()
+        np.testing.assert_allclose(dq, fq, rtol=0, atol=1e-8 * scale)
+        np.testing.assert_allclose(dv, fv, rtol=0, atol=1e-8 * scale)
+        np.testing.assert_allclose(dv, 2 * model.C(theta, dtheta), rtol=0, atol=1e-13 * scale)
+        dG, dv0 = model.smooth_force_jacobians(theta, np.zeros(n))
+        np.testing.assert_allclose(dG, dG.T, rtol=0, atol=1e-13 * scale)
+        np.testing.assert_array_equal(dv0, 0.0)
+        if isinstance(model.config, ArmConfig):
+            assert np.abs(dq).max() > 1e-2
+        else:
+            np.testing.assert_array_equal(dq, 0.0)
+
+
+def test_coriolis_vector_equals_christoffel_form(model):
+    for theta, dtheta in states(model.n, count=4):
+        np.testing.assert_allclose(model.coriolis_vector(theta, dtheta),
+                                   model.C(theta, dtheta) @ dtheta, rtol=1e-12, atol=1e-13)

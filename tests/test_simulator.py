@@ -225,15 +225,19 @@ def test_ball_penetration_is_order_h(h):
 # ----------------------------------------------------------------------------------------
 # one impact: Newton's law, Moreau's rule (4) and the energy loss (5)
 # ----------------------------------------------------------------------------------------
-#: Impacts slower than this multiple of the normal velocity the smooth forces add in one
-#: step are plastic by design (documented in sim.integrator; 0 if the scheme has no such rule)
-RESTITUTION_THRESHOLD = getattr(sim.integrator, "RESTITUTION_THRESHOLD", 0.0)
+#: The default config's restitution threshold (0 since issue 9: no threshold); with k > 0,
+#: impacts slower than k times the normal velocity the smooth forces add in one step are
+#: plastic (SimConfig.restitution_threshold). tests/test_impact_law.py checks the standard
+#: law against an oracle with no threshold at all.
+RESTITUTION_THRESHOLD = SimConfig().restitution_threshold
 
 
-def effective_restitution(e, ydot_k, ydot_free):
-    """The restitution the scheme applies: ``e`` if ``-ydot_k > RESTITUTION_THRESHOLD
-    |ydot_free - ydot_k|``, else 0 (an approach below the scheme's resolution, O(h))."""
-    return np.where(-ydot_k > RESTITUTION_THRESHOLD * np.abs(ydot_free - ydot_k), e, 0.0)
+def effective_restitution(e, ydot_k, ydot_free, threshold=RESTITUTION_THRESHOLD):
+    """The restitution the scheme applies: ``e`` if the threshold is 0 or ``-ydot_k >
+    threshold |ydot_free - ydot_k|``, else 0 (an approach below the scheme's resolution)."""
+    if threshold <= 0.0:
+        return np.broadcast_to(np.asarray(e, float), np.shape(ydot_k)).copy()
+    return np.where(-ydot_k > threshold * np.abs(ydot_free - ydot_k), e, 0.0)
 
 
 def check_impact_laws(model: Model, walls, records, *, expect_min: int) -> int:
