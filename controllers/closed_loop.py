@@ -16,11 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from controllers.config import DEPTH_LAWS, CircleReference, ControllerConfig
+from controllers.config import DEPTH_LAWS, T_F_RULES, CircleReference, ControllerConfig
 from controllers.coordinates import (PaperCoordinates, check_dimensions, check_walls,
                                      coordinate_frame)
 from controllers.law import (
     CtrlParams,
+    account_flow,
     account_jump,
     apply_events,
     control_law,
@@ -57,6 +58,7 @@ def control_substep(ctrl_model, rp, R, c, cp, h, t, theta, dtheta, st, stats, cw
     V, V1 = control_law(ctrl_model, rp, R, c, cp, t, theta, dtheta, st, cw, cmw, cM, cL, cG,
                         u)
     account_jump(st, stats, V)
+    account_flow(st, stats, V)
     if st.phase == Phase.APPROACH and not np.isfinite(st.depth):
         set_depth(st, stats, cp, V, V1)
     return V, V1
@@ -105,7 +107,7 @@ def _loop(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c, cp,
                 tr.theta[r, i] = theta[i]
                 tr.q[r, i] = cw.q[i]
                 tr.qd[r, i] = cw.qd[i]
-                tr.qs[r, i] = cw.qs[i]
+                tr.qs[r, i] = cw.q_d_star[i]
                 tr.u[r, i] = u[i]
         status = advance_substep(params, walls, scal, theta, dtheta, u, ws, rep, rp, R, c, cp,
                                  st, stats, cw, V, V1)
@@ -141,7 +143,7 @@ def _ctrl_params(cfg: ControllerConfig) -> CtrlParams:
         float(cfg.delta), float(cfg.descent), float(cfg.depth_min), float(cfg.depth_max),
         int(DEPTH_LAWS.index(cfg.depth_law)), float(cfg.alpha), float(cfg.beta),
         float(cfg.c1), float(cfg.c2), float(cfg.epsilon), float(cfg.takeoff_margin),
-        float(cfg.settle_time), float(cfg.blend_time),
+        float(cfg.settle_time), float(cfg.blend_time), int(T_F_RULES.index(cfg.t_f_rule)),
     )
 
 
@@ -218,22 +220,22 @@ class TrackingController:
                         f"{ref.radius})."
                     )
             else:
-                phi = ref.extra[0]
+                orientation = ref.extra[0]
                 head = np.array(ref.extra[1:]) if self.n > 3 else np.zeros(0)
                 ox = oy = acc = 0.0
                 for k, a in enumerate(head):
                     acc += a
                     ox += lengths[k] * math.cos(acc)
                     oy += lengths[k] * math.sin(acc)
-                wx = p[0] - lengths[-1] * math.cos(phi) - ox
-                wy = p[1] - lengths[-1] * math.sin(phi) - oy
+                wx = p[0] - lengths[-1] * math.cos(orientation) - ox
+                wy = p[1] - lengths[-1] * math.sin(orientation) - oy
                 r = math.hypot(wx, wy)
                 lo = abs(lengths[-3] - lengths[-2]) + self.SINGULAR_MARGIN
                 hi = lengths[-3] + lengths[-2] - self.SINGULAR_MARGIN
                 if not lo <= r <= hi:
                     raise ConfigError(
                         f"the target needs an impossible or singular posture: at the point "
-                        f"{np.round(p, 4).tolist()} with orientation phi = {phi:.3f} rad the "
+                        f"{np.round(p, 4).tolist()} with orientation {orientation:.3f} rad the "
                         f"wrist is {r:.4f} m from the base of the last links, outside "
                         f"[{lo:.3f}, {hi:.3f}] m. Change the orientation (reference.extra) "
                         f"or the circle."
@@ -286,12 +288,20 @@ class ClosedLoopResult:
 
     def cycle_table(self) -> list[dict]:
         """One dict per cycle with the quantities of Prop. 1 / Theorem 1 (first transition of
-        the cycle), and the list of all its transitions."""
+        the cycle), and the list of all its transitions. Each transition carries
+        ``theorem1``, the check of Theorem 1's sufficient conditions
+        (:func:`controllers.theorem1.certificate`); ``theorem1_held``: they held on every
+        transition of the cycle."""
+        from controllers.theorem1 import certificates
+
         rows = self.transitions
+        certs = certificates(self)
         out = []
         for k in sorted(set(int(c) for c in rows["cycle"])):
-            sel = rows[rows["cycle"] == k]
-            trs = [self._row_dict(r) for r in sel]
+            idx = np.flatnonzero(rows["cycle"] == k)
+            trs = [self._row_dict(rows[i]) for i in idx]
+            for tr, i in zip(trs, idx, strict=True):
+                tr["theorem1"] = certs[i]
             first = dict(trs[0])
             first["cycle"] = k
             # detachment of the cycle: the last take-off, clean if no impact after any t_d
@@ -301,6 +311,8 @@ class ClosedLoopResult:
             first["clean_detachment"] = (all(tr["impacts_after_td"] == 0 for tr in trs)
                                          if detached else None)
             first["max_penetration"] = max(tr["max_penetration"] for tr in trs)
+            # Theorem 1's sufficient conditions held on every transition of the cycle
+            first["theorem1_held"] = all(tr["theorem1"]["held"] for tr in trs)
             first["transitions"] = trs
             out.append(first)
         return out
@@ -333,6 +345,13 @@ def transition_row(r, wall_names) -> dict:
         "force_rel_error": fe, "detached": bool(r["detached"]),
         "impacts_after_td": int(r["impacts_after_td"]),
         "t0_by_contact": bool(r["t0_by_contact"]),
+        "t_inf": f(r["t_inf"]), "V_t_inf": f(r["V_t_inf"]),
+        "accumulation": (float(r["t_f"] - r["t0"]) if math.isfinite(r["t_f"])
+                         and math.isfinite(r["t0"]) else None),
+        "n_impulse_steps": int(r["n_impulse_steps"]),
+        "n_jumps_rest": int(r["n_jumps_rest"]),
+        "flow_V_sum": float(r["flow_V_sum"]), "eps_t0": f(r["eps_t0"]),
+        "q_nc_tau0": f(r["q_nc_tau0"]),
     }
 
 
@@ -360,6 +379,27 @@ def check_plant(controller: TrackingController, plant_arm, plant_walls):
     return arm, walls
 
 
+#: settle_time must span at least this many time steps (t_f_rule "settle").
+MIN_SETTLE_STEPS = 3
+
+
+def check_settle_time(config: ControllerConfig, h: float) -> None:
+    """Refuse a settle_time too short to tell a persistent contact from an impact.
+
+    An ordinary impact is one step with an impulse, and at a coarse h the step after it can
+    carry an impulse too while the arm is still pressed on the wall (two consecutive impulse
+    steps: the authors' own t_f rule, ``t_f_rule="two_steps"``). A persistent contact must
+    therefore last at least :data:`MIN_SETTLE_STEPS` steps."""
+    if config.t_f_rule != "settle":
+        return
+    if config.settle_time < MIN_SETTLE_STEPS * h * (1.0 - 1e-9):
+        raise ConfigError(
+            f"settle_time = {config.settle_time:g} s is shorter than {MIN_SETTLE_STEPS} time "
+            f"steps (h = {h:g} s): t_f would be declared at an ordinary impact. Use "
+            f"settle_time >= {MIN_SETTLE_STEPS * h:g} s, or t_f_rule='two_steps' for the "
+            f"authors' rule.")
+
+
 def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta0,
                     dtheta0=None, *, duration: float, log_every: int | None = None,
                     max_trace: int = 200_000, plant_arm: ArmConfig | None = None,
@@ -372,6 +412,7 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
         raise ConfigError(f"duration must be a finite number > 0 [s], got {duration}.")
     ctl = controller
     arm, walls = check_plant(ctl, plant_arm, plant_walls)
+    check_settle_time(ctl.config, sim_config.h)
     sim = Simulator(arm, walls, sim_config)
     sim.reset(theta0, dtheta0)
     n, m = ctl.n, ctl.m
@@ -419,4 +460,5 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
 
 
 __all__ = ["TrackingController", "ClosedLoopResult", "run_closed_loop", "check_plant",
+           "check_settle_time", "MIN_SETTLE_STEPS",
            "transition_row", "Trace", "Wall", "control_substep", "advance_substep"]

@@ -14,7 +14,14 @@ import numpy as np
 from sim.config import real_number, real_sequence
 from sim.errors import ConfigError
 
-DEPTH_LAWS = ("V13", "alpha_sqrt_V1")
+#: Depth laws of q_d* [MB08, eq. (14)]: "V13" phi V^(1/3)(tau0) clamped to [depth_min,
+#: depth_max] (our default), "alpha_sqrt_V1" the authors' code (alpha sqrt(V1(tau0)),
+#: clamped), "printed" (14) exactly as printed: phi V^(1/3)(tau0), no bounds.
+DEPTH_LAWS = ("V13", "alpha_sqrt_V1", "printed")
+#: Rules that end the accumulation of impacts (t_f): "settle" (our default: every
+#: approached wall carried a contact impulse in every step for settle_time) or "two_steps"
+#: (the authors' code: an impulse in two consecutive steps, h-dependent).
+T_F_RULES = ("settle", "two_steps")
 
 
 def _pos(name: str, v: float, *, allow_zero: bool = False,
@@ -33,7 +40,7 @@ class CircleReference:
 
     ``X^nc(t) = center + radius (cos a(t), sin a(t))`` with ``a(t) = start_angle +
     direction 2 pi t / period``. For arms with n > 2 links the extra paper coordinates
-    (end-effector orientation phi for n = 3, then joint angles) are held at ``extra``.
+    (end-effector orientation for n = 3, then joint angles) are held at ``extra``.
 
     Attributes: center (x, y) [m]; radius [m] > 0; period [s] > 0; start_angle [rad];
     direction +1 (counter-clockwise) or -1; extra: tuple of constant extra coordinates.
@@ -104,8 +111,12 @@ class ControllerConfig:
         V(tau0) -> 0 (an almost tangential approach with a vanishing depth).
     depth_max: upper bound on the depth [m, > depth_min]: our choice, keeps the designed
         penetration of q_d* physical when V(tau0) is large (a poorly converged cycle).
-    depth_law: "V13" (default, (14) as printed: ``phi V^(1/3)(tau0)``) or "alpha_sqrt_V1"
-        (the authors' code: ``alpha sqrt(V1(tau0))``, V1 = ½ s' M s).
+    depth_law: "V13" (default: ``phi V^(1/3)(tau0)`` of (14) clamped to [depth_min,
+        depth_max]), "printed" ((14) exactly as printed, ``phi V^(1/3)(tau0)`` with no
+        bounds: as V(tau0) -> 0 the depth, hence the approach speed, vanishes and
+        lambda[I_k] grows; the h-convergence of lambda[I0] under "V13" relies on
+        depth_min) or "alpha_sqrt_V1" (the authors' code: ``alpha sqrt(V1(tau0))``,
+        V1 = ½ s' M s, clamped).
     alpha: α of the "alpha_sqrt_V1" law.
     beta: β of (19)/(22), the contact force designed on constrained phases that end with a
         new impact rather than a detachment [N, > 0].
@@ -115,10 +126,14 @@ class ControllerConfig:
     epsilon: ε of Prop. 4, duration of the take-off [s, > 0].
     takeoff_margin: a - max(0, -A1 lambda_d(t_d-)) of Prop. 4, the excess of the take-off
         acceleration [m/s^2, > 0].
-    settle_time: t_f criterion: the accumulation of impacts is over once every approached
-        wall has carried a contact impulse continuously for ``settle_time`` seconds; t_f is
-        the start of that persistent contact (the numerical t_inf), so lambda[I_k]
-        converges as h -> 0 [s, > 0].
+    settle_time: t_f criterion (``t_f_rule="settle"``): the accumulation of impacts is
+        over once every approached wall has carried a contact impulse (P > 0) in every step
+        for ``settle_time`` seconds. The table's t_inf is the start of that persistent
+        contact (end of its first step, the numerical accumulation point), t_f = t_inf +
+        settle_time the instant U_c takes over [s, > 0; at least 3 time steps, checked by
+        :func:`controllers.closed_loop.run_closed_loop`].
+    t_f_rule: "settle" (default) or "two_steps" (the authors' code: t_f is the second of two
+        consecutive steps with an impulse on the approached walls; settle_time unused).
     blend_time: on a constrained phase the tangential part of q_d moves from its frozen
         value to the projection of q^nc with a C² (quintic) blend of this duration [s, > 0]
         (our choice: the paper's q_d would otherwise jump at t_f).
@@ -142,6 +157,7 @@ class ControllerConfig:
     takeoff_margin: float = 1.0
     settle_time: float = 0.01
     blend_time: float = 0.5
+    t_f_rule: str = "settle"
 
     def __post_init__(self):
         for name in ("gamma1", "gamma2", "phi", "psi", "delta", "descent", "alpha", "beta",
@@ -164,6 +180,14 @@ class ControllerConfig:
                 f"previous step's measured force; with that delay it converges only for "
                 f"K_f < 1."
             )
+        for name, allowed in (("t_f_rule", T_F_RULES),):
+            value = getattr(self, name)
+            if not isinstance(value, str) or value not in allowed:
+                import difflib
+                close = difflib.get_close_matches(str(value), allowed, n=1)
+                hint = f" Did you mean {close[0]!r}?" if close else ""
+                raise ConfigError(f"ControllerConfig.{name} must be one of {allowed}, got "
+                                  f"{value!r}.{hint}")
         if self.depth_law not in DEPTH_LAWS:
             import difflib
             close = difflib.get_close_matches(str(self.depth_law), DEPTH_LAWS, n=1)

@@ -22,6 +22,7 @@ from controllers.phases import (
     EV_IMPACT,
     EV_SETTLED,
     EV_TAKEOFF_DONE,
+    Phase,
     next_phase,
 )
 from controllers.reference import next_time_after, reference_q
@@ -35,20 +36,35 @@ from sim.model import (
     mass_matrix_derivative,
 )
 
-#: Scalar design constants (see :class:`controllers.config.ControllerConfig`).
+#: Scalar design constants (see :class:`controllers.config.ControllerConfig`);
+#: ``depth_law`` is the index in :data:`controllers.config.DEPTH_LAWS`, ``t_f_rule`` the
+#: index in :data:`controllers.config.T_F_RULES`.
 CtrlParams = namedtuple("CtrlParams", [
     "gamma1", "gamma2", "k_f", "phi", "psi", "delta", "descent", "depth_min", "depth_max",
     "depth_law", "alpha", "beta", "c1", "c2", "epsilon", "takeoff_margin", "settle_time",
-    "blend_time",
+    "blend_time", "t_f_rule",
 ])
+
+#: Values of ``CtrlParams.depth_law`` (order of :data:`controllers.config.DEPTH_LAWS`).
+DEPTH_V13_BOUNDED = 0      #: phi V^(1/3)(tau0) clamped to [depth_min, depth_max]
+DEPTH_ALPHA_SQRT_V1 = 1    #: the authors' code: alpha sqrt(V1(tau0)), clamped
+DEPTH_PRINTED = 2          #: (14) exactly as printed: phi V^(1/3)(tau0), no bounds
+#: Values of ``CtrlParams.t_f_rule`` (order of :data:`controllers.config.T_F_RULES`).
+T_F_SETTLE = 0             #: a contact impulse on every approached wall for settle_time
+T_F_TWO_STEPS = 1          #: the authors' code: an impulse in two consecutive steps
 
 #: Work arrays of the law (n DOF, m walls); see :func:`make_ctrl_work`.
 CtrlWork = namedtuple("CtrlWork", [
-    "q", "dq", "Jq", "dJq", "Jd", "LU", "piv", "qd", "dqd", "ddqd", "qs", "dqs", "ddqs",
-    "qnc", "dqnc", "ddqnc", "qt", "s", "sfb", "dqr", "ddqr", "vr", "ar", "tmp", "tmp2",
-    "Cvr", "Cv", "unc", "q_frozen", "coef", "lam", "lam_d", "lam_design", "b", "A0",
-    "MinvH", "a_takeoff", "lam_ok", "wall_row",
+    "q", "dq", "Jq", "dJq", "Jd", "LU", "piv", "qd", "dqd", "ddqd", "q_d_star",
+    "dq_d_star", "ddq_d_star", "qnc", "dqnc", "ddqnc", "qt", "s", "s_bar", "dqr", "ddqr",
+    "vr", "ar", "tmp", "tmp2", "Cvr", "Cv", "unc", "q_frozen", "q_blend0", "coef", "lam",
+    "lam_d", "lam_design", "b", "A0", "MinvH", "a_takeoff", "lam_ok", "wall_row",
 ])
+# q_d_star, s_bar: q_d* and s-bar of (12)-(16). Cvr: C(theta, dtheta) v_r only (q^nc and
+# its derivatives live in qnc, dqnc, ddqnc). q_frozen: the frozen values of (16) at tau0;
+# q_blend0: the start values of the tangential blend after t_f (see base_reference).
+# lam_d: lambda_d of (19)/(22)/(23), the whole desired force (model feed-forward A^{-1} b
+# included); lam_design: its designed level alone (beta, C1 (t_d - t), C2).
 
 
 def make_ctrl_work(n: int, m: int) -> CtrlWork:
@@ -57,7 +73,7 @@ def make_ctrl_work(n: int, m: int) -> CtrlWork:
     return CtrlWork(
         z(n), z(n), z((n, n)), z((n, n)), z((2, n)), z((n, n)), z(n, np.int64), z(n), z(n),
         z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n),
-        z(n), z(n), z(n), z(n), z(n), z(n), z((n, 4)), z(mm), z(mm), z(mm), z(mm),
+        z(n), z(n), z(n), z(n), z(n), z(n), z(n), z((n, 4)), z(mm), z(mm), z(mm), z(mm),
         z((mm, mm)), z((n, mm)), z(mm), z(mm, np.int64), np.full(mm, -1, np.int64),
     )
 
@@ -78,10 +94,13 @@ def _quintic_blend(x):
 
 
 @njit(cache=True, inline="always")
-def base_reference(rp, R, c, n, t, active, t_blend, blend_time, q_frozen, q, dq, ddq):
+def base_reference(rp, R, c, n, t, active, t_blend, blend_time, q_blend0, q, dq, ddq):
     """The reference tracked outside transitions: q^nc projected on the active walls
-    ([MB08, §4, item (ii)]), with the tangential coordinates blended (C²) from their frozen
-    transition values ``q_frozen`` into the projection over ``blend_time`` after t_blend."""
+    ([MB08, §4, item (ii)]), with the tangential coordinates blended (C²) from their values
+    ``q_blend0`` at t_blend (the frozen values of the transition that ended there) into the
+    projection over ``blend_time``. The same blended reference is re-timed by the
+    deceleration of the next transition, so that q_d* is continuous at its tau0 and
+    tau0 + delta even when it starts inside the blend."""
     reference_q(rp, R, c, n, t, q, dq, ddq)
     sg, dsg, ddsg = _quintic_blend((t - t_blend) / blend_time)
     dsg /= blend_time
@@ -93,10 +112,10 @@ def base_reference(rp, R, c, n, t, active, t_blend, blend_time, q_frozen, q, dq,
             dq[i] = 0.0
             ddq[i] = 0.0
         elif sg < 1.0:
-            diff = q[i] - q_frozen[i]
+            diff = q[i] - q_blend0[i]
             ddq[i] = ddsg * diff + 2.0 * dsg * dq[i] + sg * ddq[i]
             dq[i] = dsg * diff + sg * dq[i]
-            q[i] = q_frozen[i] + sg * diff
+            q[i] = q_blend0[i] + sg * diff
 
 
 @njit(cache=True, inline="always")
@@ -112,10 +131,10 @@ def approach_trajectory(rp, R, c, n, t, st, cp, cw):
         dsig = (u - delta) * (3.0 * u - delta) / (delta * delta)
         ddsig = (6.0 * u - 4.0 * delta) / (delta * delta)
         base_reference(rp, R, c, n, st.tau0 + sig, st.active, st.t_blend, cp.blend_time,
-                       cw.q_frozen, cw.qs, cw.dqs, cw.ddqs)
+                       cw.q_blend0, cw.q_d_star, cw.dq_d_star, cw.ddq_d_star)
         for i in range(n):
-            cw.ddqs[i] = cw.ddqs[i] * dsig * dsig + cw.dqs[i] * ddsig
-            cw.dqs[i] = cw.dqs[i] * dsig
+            cw.ddq_d_star[i] = cw.ddq_d_star[i] * dsig * dsig + cw.dq_d_star[i] * ddsig
+            cw.dq_d_star[i] = cw.dq_d_star[i] * dsig
         return
     tp = (u - delta) / cp.descent
     for i in range(n):
@@ -123,21 +142,21 @@ def approach_trajectory(rp, R, c, n, t, st, cp, cw):
             a0 = cw.q_frozen[i]
             A = a0 + st.depth
             if tp < 1.0:
-                cw.qs[i] = 2.0 * A * tp * tp * tp - 3.0 * A * tp * tp + a0
-                cw.dqs[i] = (6.0 * A * tp * tp - 6.0 * A * tp) / cp.descent
-                cw.ddqs[i] = (12.0 * A * tp - 6.0 * A) / (cp.descent * cp.descent)
+                cw.q_d_star[i] = 2.0 * A * tp * tp * tp - 3.0 * A * tp * tp + a0
+                cw.dq_d_star[i] = (6.0 * A * tp * tp - 6.0 * A * tp) / cp.descent
+                cw.ddq_d_star[i] = (12.0 * A * tp - 6.0 * A) / (cp.descent * cp.descent)
             else:
-                cw.qs[i] = -st.depth
-                cw.dqs[i] = 0.0
-                cw.ddqs[i] = 0.0
+                cw.q_d_star[i] = -st.depth
+                cw.dq_d_star[i] = 0.0
+                cw.ddq_d_star[i] = 0.0
         elif i < m and (st.active >> i) & 1:
-            cw.qs[i] = 0.0
-            cw.dqs[i] = 0.0
-            cw.ddqs[i] = 0.0
+            cw.q_d_star[i] = 0.0
+            cw.dq_d_star[i] = 0.0
+            cw.ddq_d_star[i] = 0.0
         else:
-            cw.qs[i] = cw.q_frozen[i]
-            cw.dqs[i] = 0.0
-            cw.ddqs[i] = 0.0
+            cw.q_d_star[i] = cw.q_frozen[i]
+            cw.dq_d_star[i] = 0.0
+            cw.ddq_d_star[i] = 0.0
 
 
 @njit(cache=True, inline="always")
@@ -145,34 +164,34 @@ def desired(rp, R, c, n, t, st, cp, cw):
     """q_d (Lyapunov function) and q_d* (input) of the phase in force, with derivatives."""
     ph = st.phase
     m = rp.t_exit.shape[0]
-    if ph == 0 or ph == 3:  # FREE / CONSTRAINED: the (projected) reference
-        base_reference(rp, R, c, n, t, st.active, st.t_blend, cp.blend_time, cw.q_frozen,
+    if ph == Phase.FREE or ph == Phase.CONSTRAINED:  # FREE / CONSTRAINED: the (projected) reference
+        base_reference(rp, R, c, n, t, st.active, st.t_blend, cp.blend_time, cw.q_blend0,
                        cw.qd, cw.dqd, cw.ddqd)
         for i in range(n):
-            cw.qs[i] = cw.qd[i]
-            cw.dqs[i] = cw.dqd[i]
-            cw.ddqs[i] = cw.ddqd[i]
-    elif ph == 1:  # APPROACH: q_d = q_d*
+            cw.q_d_star[i] = cw.qd[i]
+            cw.dq_d_star[i] = cw.dqd[i]
+            cw.ddq_d_star[i] = cw.ddqd[i]
+    elif ph == Phase.APPROACH:  # APPROACH: q_d = q_d*
         approach_trajectory(rp, R, c, n, t, st, cp, cw)
         for i in range(n):
-            cw.qd[i] = cw.qs[i]
-            cw.dqd[i] = cw.dqs[i]
-            cw.ddqd[i] = cw.ddqs[i]
-    elif ph == 2:  # IMPACTS: (q_d)_p = 0, q_d* = -depth on the approached walls
+            cw.qd[i] = cw.q_d_star[i]
+            cw.dqd[i] = cw.dq_d_star[i]
+            cw.ddqd[i] = cw.ddq_d_star[i]
+    elif ph == Phase.IMPACTS:  # IMPACTS: (q_d)_p = 0, q_d* = -depth on the approached walls
         for i in range(n):
             cw.dqd[i] = 0.0
             cw.ddqd[i] = 0.0
-            cw.dqs[i] = 0.0
-            cw.ddqs[i] = 0.0
+            cw.dq_d_star[i] = 0.0
+            cw.ddq_d_star[i] = 0.0
             if i < m and ((st.target | st.active) >> i) & 1:
                 cw.qd[i] = 0.0
-                cw.qs[i] = -st.depth if (st.target >> i) & 1 else 0.0
+                cw.q_d_star[i] = -st.depth if (st.target >> i) & 1 else 0.0
             else:
                 cw.qd[i] = cw.q_frozen[i]
-                cw.qs[i] = cw.q_frozen[i]
+                cw.q_d_star[i] = cw.q_frozen[i]
     else:  # TAKEOFF: q_r* of (26) on the released walls, projection elsewhere
         base_reference(rp, R, c, n, t, st.active & ~st.release, st.t_blend, cp.blend_time,
-                       cw.q_frozen, cw.qd, cw.dqd, cw.ddqd)
+                       cw.q_blend0, cw.qd, cw.dqd, cw.ddqd)
         x = (t - st.t_d) / cp.epsilon
         eps = cp.epsilon
         for i in range(min(n, m)):
@@ -187,9 +206,9 @@ def desired(rp, R, c, n, t, st, cp, cw):
                 cw.ddqd[i] = (a * eps * eps + 6.0 * k3 * x + 12.0 * k4 * x * x
                               + 20.0 * k5 * x ** 3) / (eps * eps)
         for i in range(n):
-            cw.qs[i] = cw.qd[i]
-            cw.dqs[i] = cw.dqd[i]
-            cw.ddqs[i] = cw.ddqd[i]
+            cw.q_d_star[i] = cw.qd[i]
+            cw.dq_d_star[i] = cw.dqd[i]
+            cw.ddq_d_star[i] = cw.ddqd[i]
 
 
 @njit(cache=True, inline="always")
@@ -198,13 +217,13 @@ def takeoff_coefficients(rp, R, c, n, t_d, cp, cw):
     velocity at t_d, acceleration ``a`` (cw.a_takeoff), and q^nc's value, velocity and
     acceleration at t_d + eps (so that q_d is C² where it rejoins the reference)."""
     eps = cp.epsilon
-    reference_q(rp, R, c, n, t_d + eps, cw.tmp, cw.tmp2, cw.Cvr)
+    reference_q(rp, R, c, n, t_d + eps, cw.qnc, cw.dqnc, cw.ddqnc)
     m = rp.t_exit.shape[0]
     for i in range(min(n, m)):
         a = cw.a_takeoff[i]
-        P = cw.tmp[i] - 0.5 * a * eps * eps
-        Vn = eps * cw.tmp2[i] - a * eps * eps
-        An = eps * eps * cw.Cvr[i] - a * eps * eps
+        P = cw.qnc[i] - 0.5 * a * eps * eps
+        Vn = eps * cw.dqnc[i] - a * eps * eps
+        An = eps * eps * cw.ddqnc[i] - a * eps * eps
         cw.coef[i, 0] = a
         cw.coef[i, 1] = 10.0 * P - 4.0 * Vn + 0.5 * An
         cw.coef[i, 2] = -15.0 * P + 7.0 * Vn - An
@@ -237,10 +256,10 @@ def control_law(p, rp, R, c, cp, t, theta, dtheta, st, cw, mw, M, L, G, u):
     for i in range(n):
         cw.qt[i] = cw.q[i] - cw.qd[i]
         cw.s[i] = cw.dq[i] - cw.dqd[i] + g2 * cw.qt[i]
-        if ph == 2:  # U_t after t0 feeds back s-bar, built on q_d* [MB08, (12)]
-            cw.sfb[i] = cw.dq[i] - cw.dqs[i] + g2 * (cw.q[i] - cw.qs[i])
+        if ph == Phase.IMPACTS:  # U_t after t0 feeds back s-bar, built on q_d* [MB08, (12)]
+            cw.s_bar[i] = cw.dq[i] - cw.dq_d_star[i] + g2 * (cw.q[i] - cw.q_d_star[i])
         else:
-            cw.sfb[i] = cw.s[i]
+            cw.s_bar[i] = cw.s[i]
         cw.dqr[i] = cw.dqd[i] - g2 * cw.qt[i]
         cw.ddqr[i] = cw.ddqd[i] - g2 * (cw.dq[i] - cw.dqd[i])
     # v_r = Jq^{-1} dq_r, a_r = Jq^{-1} (ddq_r - dJq v_r)
@@ -256,7 +275,7 @@ def control_law(p, rp, R, c, cp, t, theta, dtheta, st, cw, mw, M, L, G, u):
     for i in range(n):
         s = cw.Cvr[i] + G[i]
         for k in range(n):
-            s += M[i, k] * cw.ar[k] - g1 * cw.Jq[k, i] * cw.sfb[k]
+            s += M[i, k] * cw.ar[k] - g1 * cw.Jq[k, i] * cw.s_bar[k]
         cw.unc[i] = s
         u[i] = s
     # V = 1/2 s' M_q s + gamma1 gamma2 q~' q~  [MB08, (13)], M_q = Jq^{-T} M Jq^{-1}
@@ -270,12 +289,12 @@ def control_law(p, rp, R, c, cp, t, theta, dtheta, st, cw, mw, M, L, G, u):
     V = V1 + g1 * g2 * qq
     # force control on the walls the arm is constrained on
     force = st.active
-    if ph == 4:
+    if ph == Phase.TAKEOFF:
         force = st.active & ~st.release
     for i in range(m):
         cw.lam_d[i] = 0.0
         cw.lam_design[i] = 0.0
-    if force != 0 or (ph == 3 and st.release != 0):
+    if force != 0 or (ph == Phase.CONSTRAINED and st.release != 0):
         _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph)
     return V, V1
 
@@ -310,7 +329,7 @@ def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
             for k in range(n):
                 s += cw.Jq[i, k] * cw.MinvH[k, j]
             cw.A0[i, j] = s
-    rel = st.release if ph == 3 else 0
+    rel = st.release if ph == Phase.CONSTRAINED else 0
     keep = force & ~rel
     # A = (1 + K_f) A0; lambda_d on the walls in `force`
     ramp = cp.c1 * (st.t_d - t) if rel != 0 else 0.0
@@ -320,7 +339,7 @@ def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
         # (22): lambda_d = beta + A^{-1} b on the active set (beta -> C2 during a take-off),
         # or (23) with p - r = 0: lambda_d,r = A1^{-1} b_r + C1 (t_d - t)
         mask = force if rel == 0 else rel
-        level = ramp if rel != 0 else (cp.c2 if ph == 4 else cp.beta)
+        level = ramp if rel != 0 else (cp.c2 if ph == Phase.TAKEOFF else cp.beta)
         _solve_on(cw, mask, m, 1.0 + kf)
         for i in range(m):
             if (mask >> i) & 1:
@@ -344,11 +363,7 @@ def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
         cw.lam_d[ik] = lk
         cw.lam_design[ir] = ramp
         cw.lam_design[ik] = cp.c2
-    # take-off acceleration of Prop. 4: a > max(0, -A1 lambda_d,r(t_d-))
-    for i in range(m):
-        if (rel >> i) & 1:
-            a = -(1.0 + kf) * cw.A0[i, i] * cw.lam_d[i]
-            cw.a_takeoff[i] = (a if a > 0.0 else 0.0) + cp.takeoff_margin
+    takeoff_acceleration(cw, rel, m, 1.0 + kf, cp.takeoff_margin)
     # U_c = U_nc + sum_i H_i (-lambda_d,i + K_f (lambda_i - lambda_d,i)). During a
     # transition (new walls being approached) the measured P/h of the walls already active
     # is dominated by the impulses of the impacts, not a contact force: there the desired
@@ -356,7 +371,7 @@ def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
     # The measured force is fed back only where it is a force: the wall carried an impulse
     # in the previous step without an impact there (an impact's P/h is a Dirac's trace, and
     # feeding it back would kick the arm off the wall and re-excite the bouncing).
-    fb = kf if (ph == 3 or ph == 4) else 0.0
+    fb = kf if (ph == Phase.CONSTRAINED or ph == Phase.TAKEOFF) else 0.0
     for i in range(m):
         if (force >> i) & 1:
             f = -cw.lam_d[i]
@@ -364,6 +379,21 @@ def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
                 f += fb * (cw.lam[i] - cw.lam_d[i])
             for k in range(n):
                 u[k] += cw.Jq[i, k] * f
+
+
+@njit(cache=True, inline="always")
+def takeoff_acceleration(cw, rel, m, scale, margin):
+    """The take-off acceleration of Prop. 4 on the released walls ``rel``:
+    ``a > max(0, -A1 lambda_d,r(t_d-))`` componentwise, with A1 = scale * A0[r, r] the whole
+    block of the released walls (two walls released together are coupled through its
+    off-diagonal terms), plus ``margin`` [m/s^2]."""
+    for i in range(m):
+        if (rel >> i) & 1:
+            a = 0.0
+            for j in range(m):
+                if (rel >> j) & 1:
+                    a -= scale * cw.A0[i, j] * cw.lam_d[j]
+            cw.a_takeoff[i] = (a if a > 0.0 else 0.0) + margin
 
 
 @njit(cache=True, inline="always")
@@ -396,7 +426,7 @@ def detect_events(rp, R, c, n, t, st, cp, cw, rep):
     ev = 0
     ready = 0
     ph = st.phase
-    if ph == 0 or ph == 3:
+    if ph == Phase.FREE or ph == Phase.CONSTRAINED:
         # (17): walls not active whose reference gap is <= psi and decreasing, and that the
         # circle does cross
         reference_q(rp, R, c, n, t, cw.qnc, cw.dqnc, cw.ddqnc)
@@ -414,7 +444,7 @@ def detect_events(rp, R, c, n, t, st, cp, cw, rep):
             ev |= EV_APPROACH
         else:
             ready = 0
-    if ph == 1:
+    if ph == Phase.APPROACH:
         # t0: the first impact on an approached wall, or a contact with it that began
         # without one (the arm settled on the wall before or during the approach, e.g. a
         # heavier plant than the controller's model sagging onto it: a landing at zero
@@ -422,13 +452,16 @@ def detect_events(rp, R, c, n, t, st, cp, cw, rep):
         for i in range(m):
             if (st.target >> i) & 1 and (rep.impact[i] != 0 or rep.contact[i] != 0):
                 ev |= EV_IMPACT
-    if ph == 2:
-        allc = _all_contact(st.target | st.active, rep, m)
-        if allc and np.isfinite(st.t_contact) and t - st.t_contact >= cp.settle_time - 1e-12:
-            ev |= EV_SETTLED
-    if ph == 3 and st.release != 0 and t >= st.t_d - 1e-12:
+    # t_f: the accumulation is over once every approached (and active) wall has carried a
+    # contact impulse in every step for settle_time (t - t_inf >= settle_time, t_inf the end
+    # of the first step of that run), or, with the authors' rule, in two consecutive steps
+    if (ph == Phase.IMPACTS and _all_impulse(st.target | st.active, rep, m)
+            and np.isfinite(st.t_contact)
+            and (cp.t_f_rule == T_F_TWO_STEPS or t - st.t_contact >= cp.settle_time - 1e-12)):
+        ev |= EV_SETTLED
+    if ph == Phase.CONSTRAINED and st.release != 0 and t >= st.t_d - 1e-12:
         ev |= EV_DETACH
-    if ph == 4 and t >= st.t_d + cp.epsilon - 1e-12:
+    if ph == Phase.TAKEOFF and t >= st.t_d + cp.epsilon - 1e-12:
         ev |= EV_TAKEOFF_DONE
     return ev, ready
 
@@ -492,11 +525,11 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
             pen = -rep.gap[i]
             if pen > stats[row].max_penetration:
                 stats[row].max_penetration = pen
-        if (ph == 2 or ph == 1) and st.rebound_open != 0:
+        if (ph == Phase.IMPACTS or ph == Phase.APPROACH) and st.rebound_open != 0:
             for i in range(m):
                 if (st.target >> i) & 1 and rep.gap[i] > stats[row].H:
                     stats[row].H = rep.gap[i]
-        if ph == 3:
+        if ph == Phase.CONSTRAINED:
             for i in range(m):
                 if (st.active >> i) & 1:
                     stats[row].force_err_sum += abs(cw.lam[i] - cw.lam_design[i])
@@ -509,24 +542,35 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
         if rep.impact[i] != 0 and wr >= 0 and (stats[wr].detached >> i) & 1 \
                 and not (st.active >> i) & 1 and not (st.target >> i) & 1:
             stats[wr].impacts_after_td += 1
-    if ph == 2:
-        # impacts and the persistent contact of the approached walls
+    if ph == Phase.IMPACTS:
+        # impacts, impulse steps and the persistent contact of the approached walls
+        impact = False
+        impulse = False
         for i in range(m):
-            if (st.target >> i) & 1 and rep.impact[i] != 0:
-                stats[row].n_impacts += 1
-                st.rebound_open = 0
-                st.jump_pending = 1
-        if _all_contact(st.target | st.active, rep, m):
+            if (st.target >> i) & 1:
+                if rep.impact[i] != 0:
+                    impact = True
+                if rep.P[i] > 0.0:
+                    impulse = True
+        if impact:
+            stats[row].n_impacts += 1
+            st.rebound_open = 0
+            st.jump_pending = 1
+        else:
+            st.flow_pending = 1  # V changes by the flow of (10)-(12) only: condition (c)
+        if impulse:
+            stats[row].n_impulse_steps += 1
+        if _all_impulse(st.target | st.active, rep, m):
             if not np.isfinite(st.t_contact):
                 st.t_contact = t
-                stats[row].V_t_f = V
+                stats[row].V_t_inf = V
         else:
             st.t_contact = np.nan
     new = next_phase(ph, ev, (st.active & ~st.release) != 0)
     if new == ph:
         return
-    if new == 1:  # a transition starts: tau0
-        if ph == 0:
+    if new == Phase.APPROACH:  # a transition starts: tau0
+        if ph == Phase.FREE:
             st.cycle += 1
         # the statistics table is preallocated: past its end the last row is reused (the
         # Python side warns), so that every stats[row] below stays in bounds
@@ -541,25 +585,34 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
         st.t_contact = np.nan
         st.depth = np.nan  # set from V(tau0) by the first APPROACH step
         st.release = 0
-        # frozen values of (16): the reference at tau0
-        base_reference(rp, R, c, n, t, st.active, st.t_blend, cp.blend_time, cw.q_frozen,
-                       cw.tmp, cw.tmp2, cw.Cvr)
-        for i in range(n):
-            cw.q_frozen[i] = cw.tmp[i]
-        st.t_blend = -np.inf
+        # frozen values of (16): the reference at tau0, blended if a blend is running (the
+        # blend goes on under the deceleration of the approach: q_d* stays continuous)
+        base_reference(rp, R, c, n, t, st.active, st.t_blend, cp.blend_time, cw.q_blend0,
+                       cw.q_frozen, cw.tmp, cw.tmp2)
         stats[row].cycle = st.cycle
         stats[row].walls = ready
+        nrm = 0.0
+        for i in range(m):
+            if (ready >> i) & 1:
+                nrm += cw.qnc[i] * cw.qnc[i]  # q^nc(tau0), from detect_events at this t
+        stats[row].q_nc_tau0 = np.sqrt(nrm)
         stats[row].tau0 = t
         stats[row].tau1 = st.tau1
         stats[row].n_impacts = 0
-    elif new == 2:  # first impact t0
+    elif new == Phase.IMPACTS:  # first impact t0
         st.t0 = t
         stats[row].t0 = t
         stats[row].V_t0_minus = V
         by_impact = False
+        gap2 = 0.0
         for i in range(m):
-            if (st.target >> i) & 1 and rep.impact[i] != 0:
-                by_impact = True
+            if (st.target >> i) & 1:
+                gap2 += rep.gap[i] * rep.gap[i]
+                if rep.P[i] > 0.0:
+                    stats[row].n_impulse_steps = 1
+                if rep.impact[i] != 0:
+                    by_impact = True
+        stats[row].eps_t0 = np.sqrt(gap2)  # ||q_p(t0)||: the epsilon of a p_eps-impact
         if by_impact:
             stats[row].n_impacts = 1
             st.jump_pending = 1
@@ -571,31 +624,37 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
             st.jump_pending = 0
             st.first_jump = 0
             st.rebound_open = 0
-        st.t_contact = t if _all_contact(st.target | st.active, rep, m) else np.nan
+        st.t_contact = t if _all_impulse(st.target | st.active, rep, m) else np.nan
         if np.isfinite(st.t_contact):
-            stats[row].V_t_f = V
-    elif new == 3 and ph == 2:  # accumulation over: t_f
-        st.t_f = st.t_contact
-        stats[row].t_f = st.t_contact
+            stats[row].V_t_inf = V
+    elif new == Phase.CONSTRAINED and ph == Phase.IMPACTS:
+        # accumulation over: t_f = now, the instant U_c takes over (the phase timeline
+        # switches here too); t_inf = the start of the persistent contact that decided it
+        st.t_f = t
+        stats[row].t_f = t
+        stats[row].t_inf = st.t_contact
         for i in range(m):
             if (st.target >> i) & 1:
                 cw.wall_row[i] = row
         st.active |= st.target
         st.target = 0
+        # the tangential blend starts from the frozen values of this transition
+        for i in range(n):
+            cw.q_blend0[i] = cw.q_frozen[i]
         st.t_blend = t
         st.release, st.t_d = plan_release(rp, R, c, n, t, st, cw)
-    elif new == 4:  # detachment t_d, recorded in the row of the transition of each wall
+    elif new == Phase.TAKEOFF:  # detachment t_d, recorded in the row of the transition of each wall
         for i in range(m):
             if (st.release >> i) & 1 and cw.wall_row[i] >= 0:
                 stats[cw.wall_row[i]].t_d = st.t_d
                 stats[cw.wall_row[i]].detached |= 1 << i
         takeoff_coefficients(rp, R, c, n, st.t_d, cp, cw)
-    elif new == 3 and ph == 4:  # take-off over, some walls stay active
+    elif new == Phase.CONSTRAINED and ph == Phase.TAKEOFF:  # take-off over, some walls stay active
         st.active &= ~st.release
         st.release = 0
         st.release, st.t_d = plan_release(rp, R, c, n, t, st, cw)
         st.t_blend = -np.inf
-    elif new == 0:  # back to free motion
+    elif new == Phase.FREE:  # back to free motion
         st.active &= ~st.release
         st.release = 0
         st.t_blend = -np.inf
@@ -603,9 +662,10 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
 
 
 @njit(cache=True, inline="always")
-def _all_contact(mask, rep, m):
+def _all_impulse(mask, rep, m):
+    """Every wall of ``mask`` carried a contact impulse (P > 0) in the step."""
     for i in range(m):
-        if (mask >> i) & 1 and rep.contact[i] == 0:
+        if (mask >> i) & 1 and not rep.P[i] > 0.0:
             return False
     return True
 
@@ -622,22 +682,38 @@ def account_jump(st, stats, V):
         st.first_jump = 0
     else:
         stats[row].sigma_V_rest += sig
+        stats[row].n_jumps_rest += 1
         if sig > stats[row].sigma_V_rest_max:
             stats[row].sigma_V_rest_max = sig
+    stats[row].V_t_f = V  # V after the latest step of [t0, t_f]: V(t_f) once it is over
     st.jump_pending = 0
 
 
 @njit(cache=True, inline="always")
+def account_flow(st, stats, V):
+    """The change of V over the step just taken in [t0, t_f] without an impact: the flow
+    between impacts of condition (c) of Prop. 1 [MB08, (30)-(33)]."""
+    if st.flow_pending == 0:
+        return
+    stats[st.row].flow_V_sum += V - st.V_prev
+    stats[st.row].V_t_f = V  # V after the latest step of [t0, t_f]: V(t_f) once it is over
+    st.flow_pending = 0
+
+
+@njit(cache=True, inline="always")
 def set_depth(st, stats, cp, V, V1):
-    """The depth of (14) from V(tau0), clamped to [depth_min, depth_max]."""
-    if cp.depth_law == 0:
-        d = cp.phi * V ** (1.0 / 3.0)
-    else:
+    """The depth of (14) from V(tau0) [MB08, eq. (14)]: ``phi V^(1/3)(tau0)`` as printed
+    (DEPTH_PRINTED), or clamped to [depth_min, depth_max] (DEPTH_V13_BOUNDED), or the
+    authors' ``alpha sqrt(V1(tau0))`` clamped (DEPTH_ALPHA_SQRT_V1)."""
+    if cp.depth_law == DEPTH_ALPHA_SQRT_V1:
         d = cp.alpha * np.sqrt(V1)
-    if d < cp.depth_min:
-        d = cp.depth_min
-    if d > cp.depth_max:
-        d = cp.depth_max
+    else:
+        d = cp.phi * V ** (1.0 / 3.0)
+    if cp.depth_law != DEPTH_PRINTED:
+        if d < cp.depth_min:
+            d = cp.depth_min
+        if d > cp.depth_max:
+            d = cp.depth_max
     st.depth = d
     st.V_tau0 = V
     st.V1_tau0 = V1

@@ -75,15 +75,15 @@ CTRL_FLOAT_FIELDS = (
     ("qd", lambda n, m, mm, ne: (n,)),
     ("dqd", lambda n, m, mm, ne: (n,)),
     ("ddqd", lambda n, m, mm, ne: (n,)),
-    ("qs", lambda n, m, mm, ne: (n,)),
-    ("dqs", lambda n, m, mm, ne: (n,)),
-    ("ddqs", lambda n, m, mm, ne: (n,)),
+    ("q_d_star", lambda n, m, mm, ne: (n,)),
+    ("dq_d_star", lambda n, m, mm, ne: (n,)),
+    ("ddq_d_star", lambda n, m, mm, ne: (n,)),
     ("qnc", lambda n, m, mm, ne: (n,)),
     ("dqnc", lambda n, m, mm, ne: (n,)),
     ("ddqnc", lambda n, m, mm, ne: (n,)),
     ("qt", lambda n, m, mm, ne: (n,)),
     ("s", lambda n, m, mm, ne: (n,)),
-    ("sfb", lambda n, m, mm, ne: (n,)),
+    ("s_bar", lambda n, m, mm, ne: (n,)),
     ("dqr", lambda n, m, mm, ne: (n,)),
     ("ddqr", lambda n, m, mm, ne: (n,)),
     ("vr", lambda n, m, mm, ne: (n,)),
@@ -94,6 +94,7 @@ CTRL_FLOAT_FIELDS = (
     ("Cv", lambda n, m, mm, ne: (n,)),
     ("unc", lambda n, m, mm, ne: (n,)),
     ("q_frozen", lambda n, m, mm, ne: (n,)),
+    ("q_blend0", lambda n, m, mm, ne: (n,)),
     ("coef", lambda n, m, mm, ne: (n, 4)),
     ("lam", lambda n, m, mm, ne: (mm,)),
     ("lam_d", lambda n, m, mm, ne: (mm,)),
@@ -268,10 +269,10 @@ def unpack_controller(cf, ci):
     o += 4
     c = _vec(cf, o, 2)
     o += 2
-    k = _vec(cf, o, 18)
-    o += 18
+    k = _vec(cf, o, 19)
+    o += 19
     cp = CtrlParams(k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], int(k[9]), k[10],
-                    k[11], k[12], k[13], k[14], k[15], k[16], k[17])
+                    k[11], k[12], k[13], k[14], k[15], k[16], k[17], int(k[18]))
     q = _vec(cf, o, n)
     o += n
     dq = _vec(cf, o, n)
@@ -290,11 +291,11 @@ def unpack_controller(cf, ci):
     o += n
     ddqd = _vec(cf, o, n)
     o += n
-    qs = _vec(cf, o, n)
+    q_d_star = _vec(cf, o, n)
     o += n
-    dqs = _vec(cf, o, n)
+    dq_d_star = _vec(cf, o, n)
     o += n
-    ddqs = _vec(cf, o, n)
+    ddq_d_star = _vec(cf, o, n)
     o += n
     qnc = _vec(cf, o, n)
     o += n
@@ -306,7 +307,7 @@ def unpack_controller(cf, ci):
     o += n
     s = _vec(cf, o, n)
     o += n
-    sfb = _vec(cf, o, n)
+    s_bar = _vec(cf, o, n)
     o += n
     dqr = _vec(cf, o, n)
     o += n
@@ -327,6 +328,8 @@ def unpack_controller(cf, ci):
     unc = _vec(cf, o, n)
     o += n
     q_frozen = _vec(cf, o, n)
+    o += n
+    q_blend0 = _vec(cf, o, n)
     o += n
     coef = _mat(cf, o, n, 4)
     o += 4 * n
@@ -350,9 +353,10 @@ def unpack_controller(cf, ci):
     lam_ok = _vec(ci, oi, mm)
     oi += mm
     wall_row = _vec(ci, oi, mm)
-    cw = CtrlWork(q, dq, Jq, dJq, Jd, LU, piv, qd, dqd, ddqd, qs, dqs, ddqs, qnc, dqnc,
-                  ddqnc, qt, s, sfb, dqr, ddqr, vr, ar, tmp, tmp2, Cvr, Cv, unc, q_frozen,
-                  coef, lam, lam_d, lam_design, b, A0, MinvH, a_takeoff, lam_ok, wall_row)
+    cw = CtrlWork(q, dq, Jq, dJq, Jd, LU, piv, qd, dqd, ddqd, q_d_star, dq_d_star,
+                  ddq_d_star, qnc, dqnc, ddqnc, qt, s, s_bar, dqr, ddqr, vr, ar, tmp, tmp2,
+                  Cvr, Cv, unc, q_frozen, q_blend0, coef, lam, lam_d, lam_design, b, A0,
+                  MinvH, a_takeoff, lam_ok, wall_row)
     jo = _mat(cf, o, n + 1, 2)
     o += 2 * (n + 1)
     jc = _mat(cf, o, n, 2)
@@ -387,8 +391,8 @@ def unpack_controller(cf, ci):
             u_expert_mean, impulse_sum, acc, v_scratch, env_scalars)
 
 
-assert N_CTRL_PARAMS == 18, "update the slice of ctrl_params in unpack_controller"
+assert N_CTRL_PARAMS == 19, "update the slice of ctrl_params in unpack_controller"
 assert N_ACC == 8, "update the slice of acc in unpack_controller"
 assert N_ENV_SCALARS == 3, "update the slice of env_scalars in unpack_controller"
-assert CtrlWork._fields[7:29] == tuple(name for name, _ in CTRL_FLOAT_FIELDS[19:41]), \
+assert CtrlWork._fields[7:30] == tuple(name for name, _ in CTRL_FLOAT_FIELDS[19:42]), \
     "the (n,) vectors of CtrlWork and CTRL_FLOAT_FIELDS must be in the same order"

@@ -49,28 +49,28 @@ def next_phase(phase, events, walls_remain):
     returns to CONSTRAINED on them, else to FREE). At most one transition per step;
     detachment takes precedence over a new approach in a constrained phase.
     """
-    if phase == 0:  # FREE
+    if phase == Phase.FREE:
         if events & EV_APPROACH:
-            return 1
-        return 0
-    if phase == 1:  # APPROACH
+            return Phase.APPROACH
+        return Phase.FREE
+    if phase == Phase.APPROACH:
         if events & EV_IMPACT:
-            return 2
-        return 1
-    if phase == 2:  # IMPACTS
+            return Phase.IMPACTS
+        return Phase.APPROACH
+    if phase == Phase.IMPACTS:
         if events & EV_SETTLED:
-            return 3
-        return 2
-    if phase == 3:  # CONSTRAINED
+            return Phase.CONSTRAINED
+        return Phase.IMPACTS
+    if phase == Phase.CONSTRAINED:
         if events & EV_DETACH:
-            return 4
+            return Phase.TAKEOFF
         if events & EV_APPROACH:
-            return 1
-        return 3
-    if phase == 4:  # TAKEOFF
+            return Phase.APPROACH
+        return Phase.CONSTRAINED
+    if phase == Phase.TAKEOFF:
         if events & EV_TAKEOFF_DONE:
-            return 3 if walls_remain else 0
-        return 4
+            return Phase.CONSTRAINED if walls_remain else Phase.FREE
+        return Phase.TAKEOFF
     return phase
 
 
@@ -92,6 +92,7 @@ STATE_DTYPE = np.dtype([
     ("first_jump", np.int64),   # 1: that impact step was t0
     ("rebound_open", np.int64),  # 1: between t0 and the second impact (height H)
     ("n_rows", np.int64),
+    ("flow_pending", np.int64),  # 1: the step just taken was a flow step of [t0, t_f]
 ])
 
 #: Per-transition statistics (Prop. 1 / Theorem 1 quantities), one row per I_k.
@@ -106,6 +107,17 @@ STATS_DTYPE = np.dtype([
     ("force_err_sum", np.float64), ("force_ref_sum", np.float64), ("force_n", np.int64),
     ("impacts_after_td", np.int64), ("detached", np.int64),
     ("t0_by_contact", np.int64),  # 1: t0 was a contact that began without an impact
+    # t_f is the instant U_c takes over (end of I_k, the phase switch); t_inf the end of the
+    # first step of the persistent contact that decided it (the numerical accumulation point)
+    # V_t_f: V at the end of the step that ended I_k (its accounted value, see account_jump);
+    # V_t_inf: V at the start of the first step of that persistent contact
+    ("t_inf", np.float64), ("V_t_inf", np.float64),
+    ("n_impulse_steps", np.int64),  # steps in [t0, t_f] with an impulse on an approached wall
+    ("n_jumps_rest", np.int64),     # jumps sigma_V(t_l), l >= 1, recorded (= n_impacts - 1)
+    ("flow_V_sum", np.float64),     # sum of V's changes over the steps of [t0, t_f] without
+                                    # an impact (condition (c) of Prop. 1, [t_inf, t_f] incl.)
+    ("eps_t0", np.float64),         # ||q_p(t0)||, the epsilon of the p_eps-impact t0
+    ("q_nc_tau0", np.float64),      # ||q_p^nc(tau0)|| (<= psi by (17))
 ])
 
 
@@ -132,6 +144,7 @@ def new_stats(max_rows: int) -> np.ndarray:
     s["sigma_V_rest_max"] = -np.inf
     s["max_penetration"] = 0.0
     s["H"] = 0.0
+    s["flow_V_sum"] = 0.0
     return s
 
 

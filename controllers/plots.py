@@ -28,6 +28,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Polygon, Rectangle
 
 from controllers.phases import Phase
+from controllers.results_io import atomic_write, filled
 
 FIGURE_FILES = ("xy_path.png", "gap.png", "lyapunov.png", "contact_force.png", "phases.png")
 
@@ -59,7 +60,6 @@ def _figure(nrows: int = 1, height: float = 4.2, width: float = 9.0, **gridspec)
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    from controllers.evaluate import atomic_write
     return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=DPI))
 
 
@@ -382,8 +382,6 @@ def make_figures(result, out_dir, name: str | None = None) -> list[Path]:
 
     ``name``: optional scenario name used as a prefix of the titles.
     """
-    from controllers.evaluate import filled
-
     result = filled(result)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

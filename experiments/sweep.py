@@ -8,7 +8,7 @@ simulation: the failure is recorded in the result (``ok: False`` and the message
 :func:`run_sweep` runs many cells in parallel with joblib and caches every finished cell
 on disk, so that an interrupted sweep resumes without losing finished cells::
 
-    from controllers.sweep import Cell, run_sweep
+    from experiments.sweep import Cell, run_sweep
     cells = [Cell("floor", {"controller.gamma2": g2, "reference.period": 5.0}, h=1e-4,
                   duration=30.0) for g2 in (2.0, 30.0, 55.0)]
     sweep = run_sweep(cells, cache_dir="reproduction/cache", backend="loky")
@@ -64,10 +64,11 @@ TRACE_FIELDS = ("phase", "V", "theta", "q", "qd", "qs", "gap", "lam", "lam_d", "
                 "u", "impact")
 #: Sources whose change invalidates cached results (with this file and the versions of
 #: numpy/numba/python).
-SALT_SOURCES = ("sim/*.py", "controllers/closed_loop.py", "controllers/config.py",
+SALT_SOURCES = ("sim/*.py", "experiments/impact_law.py", "controllers/closed_loop.py",
+                "controllers/config.py",
                 "controllers/coordinates.py", "controllers/law.py", "controllers/phases.py",
                 "controllers/reference.py", "controllers/scenarios.py",
-                "controllers/sweep.py")
+                "controllers/theorem1.py", "experiments/sweep.py")
 
 
 class SweepError(RuntimeError):
@@ -152,6 +153,9 @@ class Cell:
         every wall that the reference crosses has finished its first transition (t_f
         finite) — enough for the quantities of I_0 at a fraction of the cost.
     trace: what part of the trace to keep (:class:`TraceSpec`), ``None`` for none.
+    impact_law: ``"ours"`` (the scenario's SimConfig) or ``"standard_newton"`` (the standard
+        Moreau–Jean Newton law on the whole index set, ``SimConfig.standard_newton``; see
+        :mod:`experiments.impact_law`). The ``sim.*`` overrides apply on top of it.
     """
 
     scenario: str
@@ -160,6 +164,7 @@ class Cell:
     duration: float = 30.0
     stop: str = "duration"
     trace: TraceSpec | None = None
+    impact_law: str = "ours"
 
     def __post_init__(self):
         ov = self.overrides
@@ -186,6 +191,11 @@ class Cell:
             raise SweepError(f"duration must be a finite number > 0 [s], got {self.duration}.")
         if self.stop not in STOP_MODES:
             raise SweepError(f"stop must be one of {STOP_MODES}, got {self.stop!r}.")
+        from experiments.impact_law import IMPACT_LAWS
+
+        if self.impact_law not in IMPACT_LAWS:
+            raise SweepError(f"impact_law must be one of {IMPACT_LAWS}, got "
+                             f"{self.impact_law!r}.")
         if self.trace is not None and not isinstance(self.trace, TraceSpec):
             raise SweepError(f"trace must be a TraceSpec or None, got {self.trace!r}.")
 
@@ -218,7 +228,10 @@ class Cell:
         walls = tuple(rep(w, groups["walls"], "walls") for w in sc.walls)
         ref = rep(sc.reference, groups["reference"], "reference")
         ctrl = rep(sc.controller, groups["controller"], "controller")
-        simc = rep(dataclasses.replace(sc.sim, h=float(self.h)), groups["sim"], "sim")
+        from experiments.impact_law import sim_config_for
+
+        base = sim_config_for(self.impact_law, dataclasses.replace(sc.sim, h=float(self.h)))
+        simc = rep(base, groups["sim"], "sim")
         return sc, arm, walls, ref, ctrl, simc
 
     def resolved(self) -> dict:
@@ -236,12 +249,13 @@ class Cell:
             "duration": float(self.duration),
             "stop": self.stop,
             "trace": None if self.trace is None else _jsonable(dataclasses.asdict(self.trace)),
+            "impact_law": self.impact_law,
         }
 
     def describe(self) -> dict:
         """Short JSON description: scenario, overrides, h, duration, stop, trace."""
         return {"scenario": self.scenario, "overrides": dict(self.overrides), "h": self.h,
-                "duration": self.duration, "stop": self.stop,
+                "duration": self.duration, "stop": self.stop, "impact_law": self.impact_law,
                 "trace": None if self.trace is None else _jsonable(
                     dataclasses.asdict(self.trace))}
 
@@ -338,6 +352,7 @@ def run_cell(cell: Cell) -> dict:
                            "error": None}
     try:
         from controllers.closed_loop import TrackingController, run_closed_loop
+        from experiments.impact_law import standard_newton_available
 
         sc, arm, walls, ref, ctrl, simc = cell.build()
         ctl = TrackingController(arm, walls, ref, ctrl)
@@ -373,6 +388,7 @@ def run_cell(cell: Cell) -> dict:
             cycles_simulated=float(res.t_end / ref.period),
             loop_wall_time=float(res.wall_time), loop_cpu_time=float(cpu),
             walls=list(res.wall_names), walls_crossed=crossed, transitions=rows,
+            impact_law_applied=(cell.impact_law == "ours" or standard_newton_available()),
         )
         if cell.trace is not None:
             out["_trace"] = _extract_trace(res, cell.trace)
@@ -682,10 +698,10 @@ def _summary(res: dict) -> str:
     return "; ".join(parts) + f"  ({res['loop_wall_time']:.2f} s)"
 
 
-def main(argv=None) -> int:
+def main(argv=None, prog: str = "python -m experiments.sweep") -> int:
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m controllers.sweep",
+    p = argparse.ArgumentParser(prog=prog,
                                 description="Run a cached, parallel grid of closed-loop cells "
                                             "and print the first transition onto each wall.")
     p.add_argument("scenario", help="preset name (floor, corner, corner3)")

@@ -39,6 +39,7 @@ from controllers.coordinates import PaperCoordinates
 from controllers.law import desired, make_ctrl_work, set_depth, takeoff_coefficients
 from controllers.phases import Phase, SwitchingState, new_state, new_stats
 from controllers.scenarios import SCENARIOS, run_scenario
+from controllers.theorem1 import approach_time
 from sim.config import ArmConfig, SimConfig, Wall
 from sim.errors import ConfigError
 
@@ -227,7 +228,7 @@ class Approach:
         c = self.ctl
         desired(c.rp, c.R, c.c, c.n, float(t), self.rec[0], c.cp, self.cw)
         cw = self.cw
-        return cw.qs.copy(), cw.dqs.copy(), cw.ddqs.copy(), cw.qd.copy()
+        return cw.q_d_star.copy(), cw.dq_d_star.copy(), cw.ddq_d_star.copy(), cw.qd.copy()
 
     def cubic_accel(self):
         """ddq_d* of the cubic (14)-(15) at t' = 0 (value -6 A / descent², A = a0 + depth)."""
@@ -374,7 +375,7 @@ def takeoff(request):
 
     def at(t):
         desired(ctl.rp, ctl.R, ctl.c, ctl.n, float(t), rec[0], ctl.cp, cw)
-        return cw.qs.copy(), cw.dqs.copy(), cw.ddqs.copy(), cw.qd.copy()
+        return cw.q_d_star.copy(), cw.dq_d_star.copy(), cw.ddq_d_star.copy(), cw.qd.copy()
 
     return ctl, t_d, rel, active & ~release, at
 
@@ -818,9 +819,9 @@ def _on_reference_run(depth_min: float):
 def test_depth_min_keeps_transitions_finite_as_V_tau0_vanishes():
     """Started exactly on the reference: V(0) ~ 0 and V(tau0) ~ 3.4e-12 (the O(h²) residual
     of the scheme), so phi V^(1/3) ~ 1.5e-7 m and depth = depth_min = 0.03 m: both
-    transitions end, lambda[I_k] = 1.07 s (measured). The control run with depth_min = 0
-    (depth 1.5e-7 m) takes 5.5 s for the first transition, beyond the 2 s of the
-    scenarios: depth_min is what keeps lambda[I_k] bounded."""
+    transitions end, with the closed-form approach of depth_min. The control run with
+    depth_min = 0 (depth 1.5e-7 m) has not even reached the wall at tau1: depth_min is what
+    keeps lambda[I_k] bounded."""
     res = _on_reference_run(0.03)
     tr = res.transitions
     assert res.trace.V[0] < 1e-20
@@ -828,6 +829,12 @@ def test_depth_min_keeps_transitions_finite_as_V_tau0_vanishes():
     assert (res.controller.config.phi * tr["V_tau0"] ** (1 / 3) < 1e-6).all()
     assert (tr["depth"] == 0.03).all()
     lam = tr["t_f"] - tr["tau0"]
-    assert np.all(np.isfinite(lam)) and np.all((lam > 0) & (lam <= 2.0))
+    cfg = res.controller.config
+    # derived: with d = depth_min the approach is the closed form for a0 <= psi (+ h and the
+    # tracking error), the accumulation at least settle_time
+    slowest = approach_time(delta=cfg.delta, descent=cfg.descent, depth=0.03, a0=cfg.psi)
+    assert np.all(np.isfinite(lam))
+    assert np.all(tr["t0"] - tr["tau0"] <= slowest + H_FINE + 1e-3)
+    assert np.all(tr["t_f"] - tr["t0"] >= cfg.settle_time - 1e-9)
     lam0 = _on_reference_run(0.0).transitions
-    assert lam0["t_f"][0] - lam0["tau0"][0] > 2.0
+    assert lam0["t0"][0] - lam0["tau0"][0] > cfg.delta + cfg.descent  # q_d* never dives

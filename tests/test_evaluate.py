@@ -218,3 +218,22 @@ def test_bad_scenario_from_the_shell_exits_2_with_a_suggestion():
     assert proc.stdout == ""
     assert "Did you mean 'floor'?" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_no_import_cycle_between_evaluate_and_plots():
+    """plots draws, evaluate runs and writes: plots imports neither evaluate nor the CLI;
+    both share controllers.results_io."""
+    src = (ROOT / "controllers" / "plots.py").read_text()
+    assert "controllers.evaluate" not in src and "import evaluate" not in src
+
+
+def test_the_library_does_not_import_the_experiments():
+    """Imports flow one way (experiments -> controllers): only the two CLI aliases mention
+    experiments, under ``if __name__ == "__main__"``."""
+    for path in sorted((ROOT / "controllers").glob("*.py")):
+        text = path.read_text()
+        if path.name in ("reproduce.py", "sweep.py"):
+            head, _, _ = text.partition('if __name__ == "__main__":')
+            assert "from experiments" not in head, path
+        else:
+            assert "experiments" not in text.replace("experiments/", ""), path

@@ -1,6 +1,7 @@
 """The §8 reproduction CLI and the cached parallel sweep it runs on.
 
-* ``python -m controllers.reproduce --quick`` end to end in a temporary folder: every table
+* ``python -m controllers.reproduce --quick`` (the alias of ``experiments.reproduce``) end
+  to end in a temporary folder: every table
   cell is a finite number or an explicit recorded failure/skip, ``tables.json`` holds the
   paper and ours side by side, every figure is a valid PNG that matplotlib reads back;
 * the cache: an interrupted sweep resumes (only missing cells are recomputed), a truncated
@@ -20,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers import reproduce, sweep
-from controllers.sweep import Cell, SweepError, TraceSpec, clear_cache, run_sweep
+from experiments import plan, sweep, tables
+from experiments.sweep import Cell, SweepError, TraceSpec, clear_cache, run_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -51,8 +52,9 @@ def test_quick_writes_report_tables_and_figures(quick_run):
     out, proc = quick_run
     md = (out / "REPRODUCTION.md").read_text()
     assert "--quick" in md and "QUICK" in md
-    for title in ("Table 1", "Table 2", "Table 3", "Verdicts", "Why our numbers differ",
-                  "Parameters the paper does not print", "corner"):
+    for title in ("Table 1", "Table 2", "Table 3", "Verdicts", "Why the two rows differ",
+                  "Constants the paper does not print", "corner", "Theorem 1, cycle by cycle",
+                  "contradicts itself", "faithful", "relies on depth_min"):
         assert title in md, title
     assert "Verdicts:" in proc.stdout
 
@@ -62,6 +64,7 @@ def test_quick_tables_json_paper_beside_ours(quick_run):
     doc = json.loads((out / "reproduction" / "tables.json").read_text())
     tables = doc["tables"]
     expected = {f"table{i}_{s}" for i in (1, 2, 3) for s in ("floor", "corner")}
+    expected |= {f"table{i}_floor_{c}" for i in (1, 2, 3) for c in plan.CONFIGS if c != "ours"}
     assert expected <= set(tables)
     for name, table in tables.items():
         assert table["cells"], name
@@ -79,11 +82,11 @@ def test_quick_tables_json_paper_beside_ours(quick_run):
         assert n_ok > 0, name
     # the paper's numbers sit beside ours in the floor tables
     t1 = tables["table1_floor"]
-    lam = reproduce.pick(t1, quantity="lambda_I0", wall="floor", h=1e-4)
+    lam = tables.pick(t1, quantity="lambda_I0", wall="floor", h=1e-4)
     assert lam["paper"] == 0.9536 and lam["status"] == "ok"
-    n = reproduce.pick(tables["table2_floor"], quantity="n_i", wall="floor", e=0.95, h=1e-3)
+    n = tables.pick(tables["table2_floor"], quantity="n_i", wall="floor", e=0.95, h=1e-3)
     assert n["paper"] == 32 and isinstance(n["ours"], int)
-    h3 = reproduce.pick(tables["table3_floor"], quantity="H", wall="floor", gamma2=55.0)
+    h3 = tables.pick(tables["table3_floor"], quantity="H", wall="floor", gamma2=55.0)
     assert h3["paper"] == 0.00056
     assert doc["verdicts"] and all(v["ours"] in ("holds", "does not hold", "undetermined")
                                    for v in doc["verdicts"])
@@ -94,7 +97,7 @@ def test_quick_figures_are_valid_pngs(quick_run):
 
     out, _ = quick_run
     fig_dir = out / "reproduction" / "figures"
-    for name in reproduce.FIGURES:
+    for name in plan.FIGURES:
         path = fig_dir / name
         assert path.is_file(), name
         data = path.read_bytes()
@@ -233,13 +236,63 @@ def test_dask_backend_gives_the_loky_results(tmp_path, warm):
 # the verdict rules on the paper's own numbers
 # ----------------------------------------------------------------------------------------
 def test_verdict_rules_agree_with_the_paper_on_its_numbers():
-    lam = [reproduce.PAPER_T1_LAMBDA[h] for h in reproduce.H_ALL]
-    assert reproduce.check_converges(lam)[0] == "holds"
-    assert reproduce.check_converges([0.9, 0.5, 0.2, 0.1])[0] == "does not hold"
-    assert reproduce.check_converges(lam[:2])[0] == "undetermined"
-    ve, _, vh, _ = reproduce.check_ni({e: list(v) for e, v in reproduce.PAPER_T2.items()})
+    lam = [plan.PAPER_T1_LAMBDA[h] for h in plan.H_ALL]
+    assert tables.check_converges(lam)[0] == "holds"
+    assert tables.check_converges([0.9, 0.5, 0.2, 0.1])[0] == "does not hold"
+    assert tables.check_converges(lam[:2])[0] == "undetermined"
+    ve, _, vh, _ = tables.check_ni({e: list(v) for e, v in plan.PAPER_T2.items()})
     assert (ve, vh) == ("holds", "holds")
-    assert reproduce.check_ni({0.2: [3, 2], 0.5: [4, 5]})[2] == "does not hold"
-    assert reproduce.check_gamma2(reproduce.PAPER_T3)[0] == "holds"
-    assert reproduce.check_gamma1({5.0: 0.1, 10.0: 0.05, 20.0: 0.01})[0] == "holds"
-    assert reproduce.check_gamma1({5.0: 0.1, 10.0: 0.2})[0] == "does not hold"
+    assert tables.check_ni({0.2: [3, 2], 0.5: [4, 5]})[2] == "does not hold"
+    assert tables.check_gamma2(plan.PAPER_T3)[0] == "holds"
+    assert tables.check_gamma1({5.0: 0.1, 10.0: 0.05, 20.0: 0.01})[0] == "holds"
+    assert tables.check_gamma1({5.0: 0.1, 10.0: 0.2})[0] == "does not hold"
+
+
+def test_quick_provenance_and_fallback_labels(quick_run):
+    """The stamp names the code (commit, tree hash, dirty flag); without
+    SimConfig.standard_newton every standard-law cell is labelled a fallback."""
+    from experiments.impact_law import standard_newton_available
+
+    out, _ = quick_run
+    doc = json.loads((out / "reproduction" / "tables.json").read_text())
+    meta = doc["meta"]
+    assert {"commit", "tree", "dirty", "standard_newton"} <= set(meta)
+    md = (out / "REPRODUCTION.md").read_text()
+    assert f"tree `{meta['tree']}`" in md
+    assert ("**dirty**" in md) == bool(meta["dirty"])
+    cells = [c for c in doc["tables"]["table1_floor_faithful"]["cells"] if c["status"] == "ok"]
+    assert cells
+    if standard_newton_available():
+        assert not any("fallback" in c for c in cells)
+    else:
+        assert all("fallback" in c for c in cells) and "FALLBACK" in md.upper()
+
+
+def test_slopes_on_the_papers_numbers():
+    """Table 2's per-decade slope: the paper's own e = 0.7 row (9, 16, 23, 29) gains 6.7
+    impacts per decade, vs 1/log10(1/0.7) = 6.46 for a bouncing ball."""
+    empty = {"cells": []}
+    res = tables.table2_slopes({"table2_floor": empty, "table2_floor_faithful": empty})
+    row = next(r for r in res["rows"] if r["e"] == 0.7)
+    assert row["paper"]["slope"] == pytest.approx(6.7, abs=1e-9)
+    assert row["bouncing_ball"] == pytest.approx(1 / math.log10(1 / 0.7), rel=1e-12)
+    assert row["paper"]["offset"] == pytest.approx(9.2, abs=1e-9)  # the fit at h = 1e-3
+
+
+def test_attribution_arithmetic():
+    """total = faithful - ours, each option = (ours + option) - ours, interaction = the
+    rest."""
+    def t(v):
+        return {"cells": [{"quantity": "lambda_I0", "wall": "floor", "h": 1e-4,
+                           "ours": v}]}
+    tabs = {}
+    for i in (1, 2, 3):
+        tabs[f"table{i}_floor"] = t(1.0) if i == 1 else {"cells": []}
+        tabs[f"table{i}_floor_faithful"] = t(1.5) if i == 1 else {"cells": []}
+        for k, v in zip(plan.OPTIONS, (1.1, 1.0, 1.3), strict=True):
+            tabs[f"table{i}_floor_ours+{k}"] = t(v) if i == 1 else {"cells": []}
+    row = tables.attribution(tabs)["cells"][0]
+    assert row["total"] == pytest.approx(0.5)
+    assert row["by_option"] == pytest.approx(dict(zip(plan.OPTIONS, (0.1, 0.0, 0.3),
+                                                      strict=True)))
+    assert row["interaction"] == pytest.approx(0.1)

@@ -2,8 +2,9 @@
 
 For floor, corner and corner3 at h = 1e-3 and 1e-4 (20 cycles, ~0.2-2.6 s each once
 compiled) and h = 1e-5 (3 cycles, slow): every transition has a finite t_f (Assumption 1,
-a finite accumulation of impacts, and our t_f criterion), ``lambda[I_k] = t_f - tau0`` in
-(0, 2] s and at least one impact; one transition per wall per cycle. The slow convergence
+a finite accumulation of impacts, and our t_f criterion), its approach t0 - tau0 between
+delta and the closed form of the slowest design, its accumulation at least settle_time, and
+at least one impact; one transition per wall per cycle. The slow convergence
 test compares lambda[I_k] at h = 1e-4 and 1e-5.
 
 No timing is asserted anywhere (steps/s depends on the machine).
@@ -13,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from controllers.theorem1 import approach_time
 
 SCENARIO_NAMES = ("floor", "corner", "corner3")
 FAST_H = (1e-3, 1e-4)
@@ -31,8 +34,19 @@ def check_transitions(res, name: str, cycles: int):
     assert np.array_equal(tr["walls"], np.tile([1, 2][:WALLS[name]], cycles))
     assert np.all(np.isfinite(tr["t_f"])), f"unfinished transitions: {tr[~np.isfinite(tr['t_f'])]}"
     lam = tr["t_f"] - tr["tau0"]
-    assert np.all((lam > 0.0) & (lam <= 2.0)), lam
-    assert np.all(tr["t0"] > tr["tau0"]) and np.all(tr["t_f"] >= tr["t0"])
+    cfg = res.controller.config
+    h = res.sim_config.h
+    # derived bounds: the approach is at most the closed form of the slowest design (a0 = psi,
+    # d = depth_min; q_d* reaches the wall at t' < 1), plus a step and 10 ms of tracking
+    # error; it is at least delta (q_d* stays on the re-timed reference, which does not
+    # reach the wall within delta from psi at the circle's speed); the accumulation lasts at
+    # least settle_time (the t_f rule) and, with e <= 0.7, less than the approach
+    slowest = approach_time(delta=cfg.delta, descent=cfg.descent, depth=cfg.depth_min,
+                            a0=cfg.psi)
+    approach = tr["t0"] - tr["tau0"]
+    assert np.all((approach > cfg.delta) & (approach <= slowest + h + 0.01)), approach
+    acc = tr["t_f"] - tr["t0"]
+    assert np.all((acc >= cfg.settle_time - 1e-9) & (acc <= approach)), acc
     assert np.all(tr["n_impacts"] >= 1)
     return lam
 
@@ -40,16 +54,14 @@ def check_transitions(res, name: str, cycles: int):
 @pytest.mark.parametrize("h", FAST_H)
 @pytest.mark.parametrize("name", SCENARIO_NAMES)
 def test_every_transition_ends(scenario_run, name, h):
-    """Measured lambda[I_k] [s]: floor 0.950-0.955 (h=1e-3), 0.957-1.070 (1e-4); corner
-    0.757-1.031, 0.762-1.141; corner3 0.494-0.642, 0.522-0.645; 9-18 impacts each."""
+    """Every transition ends, within the derived bounds of :func:`check_transitions`."""
     check_transitions(scenario_run(name, h), name, CYCLES)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SCENARIO_NAMES)
 def test_every_transition_ends_at_h_1e5(scenario_run, name):
-    """Measured lambda[I_k] [s]: floor 0.958-1.071, corner 0.763-1.141, corner3 0.522-0.646;
-    22-24 impacts each."""
+    """Every transition ends at h = 1e-5, within the same derived bounds."""
     check_transitions(scenario_run(name, SLOW_H, cycles=SLOW_CYCLES), name, SLOW_CYCLES)
 
 
