@@ -90,10 +90,14 @@ class SB3VecEnv(VecEnv):
 
 
 def make_sb3_vec_env(env_id: str, n_envs: int = 8, *, seed: int | None = None,
-                     monitor: bool = True, threads: int | None = None, **env_kwargs):
+                     monitor: bool = True, threads: int | None = 1, **env_kwargs):
     """N environments of ``env_id`` as one SB3 ``VecEnv`` (one compiled call per step),
     wrapped in ``VecMonitor`` (episode returns and lengths for SB3's logger) by default.
-    ``env_kwargs`` are the environment's options (``mode=``, ``mismatch=``, ...)."""
+    ``env_kwargs`` are the environment's options (``mode=``, ``mismatch=``, ...).
+
+    ``threads=1`` (default) steps the rows in the calling thread: beside SB3's learner on
+    a 2-core machine, a thread pool for the envs oversubscribes the cores (measured under
+    load: 8 envs on 2 numba threads ran 1.1 k steps/s against 20 k on one)."""
     venv = gym.make_vec(env_id, num_envs=int(n_envs), autoreset_mode=AutoresetMode.SAME_STEP,
                         threads=threads, **env_kwargs)
     vec = SB3VecEnv(venv)

@@ -247,6 +247,8 @@ class EnvCore:
         outs = (self.skip, self.status, self.done, self.clipped)
         if self.B == 1 and active is None:
             K.env_step_one(*args, *outs)
+        elif self.threads == 1:
+            K.env_step_serial(*args, *outs)
         elif self.threads is None:
             K.env_step_batch(*args, *outs)
         else:

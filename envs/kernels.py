@@ -161,6 +161,24 @@ def env_step_one(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERR
     clipped[0] = k
 
 
+@njit(cache=True)
+def env_step_serial(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
+                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
+    """Every row whose ``skip`` flag is 0, one after the other in the calling thread (no
+    thread pool: the right choice on a loaded machine, or beside a learner)."""
+    for b in range(FB.shape[0]):
+        if skip[b] != 0:
+            status[b] = 0
+            clipped[b] = 0
+            continue
+        s, d, k = _env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b],
+                                ACTION[b], env_p, env_i, STEPS[b:b + 1], INT_ERROR[b],
+                                PARAMS_OBS[b], OBS[b], TERMS[b])
+        status[b] = s
+        done[b] = d
+        clipped[b] = k
+
+
 @njit(cache=True, parallel=True)
 def env_step_batch(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
