@@ -57,6 +57,7 @@ from sim import (
 H = 1e-4
 KP, KD = 50.0, 10.0
 PRESS_STEPS = 20_000        # 2 s with the target inside the walls
+SMOOTH_SCHEME = "explicit"  # SimConfig.smooth_scheme of the cases (--smooth-scheme)
 LIFT_STEPS = 5_000          # 0.5 s with the target in free space
 
 
@@ -89,7 +90,7 @@ def make_case(name: str):
     th_lift = inverse_kinematics(model, np.array(lift), guess)
 
     def factory():
-        return Simulator(model, walls, SimConfig(h=H))
+        return Simulator(model, walls, SimConfig(h=H, smooth_scheme=SMOOTH_SCHEME))
 
     return factory, th_lift, th_press, th_lift
 
@@ -240,19 +241,30 @@ def main(argv=None) -> int:
                     help="steps per compiled case (default 2e6)")
     ap.add_argument("--quick", action="store_true",
                     help="1e5 steps per case, small batch, no start-up subprocesses")
+    ap.add_argument("--smooth-scheme", choices=["explicit", "theta"], default="explicit",
+                    help="SimConfig.smooth_scheme of the compiled cases (default explicit)")
+    ap.add_argument("--cases-only", action="store_true",
+                    help="only the compiled cases (no Python step, batch, start-up)")
     args = ap.parse_args(argv)
+    global SMOOTH_SCHEME
+    SMOOTH_SCHEME = args.smooth_scheme
     steps = 100_000 if args.quick else args.steps
     result = {
         "load_avg_1min_before": os.getloadavg()[0],
+        "smooth_scheme": SMOOTH_SCHEME,
         "cases": [bench_case(name, steps) for name in CASES],
-        "python_step_us": bench_python_step(20_000 if args.quick else 300_000),
-        "batch": bench_batch(8 if args.quick else 64, 2_000 if args.quick else 50_000),
-        "startup": {} if args.quick else bench_startup(),
     }
+    if not args.cases_only:
+        result.update({
+            "python_step_us": bench_python_step(20_000 if args.quick else 300_000),
+            "batch": bench_batch(8 if args.quick else 64, 2_000 if args.quick else 50_000),
+            "startup": {} if args.quick else bench_startup(),
+        })
     if args.json:
         print(json.dumps(result))
         return 0
-    print(f"Simulator.run (PD law + Moreau-Jean, compiled), h = {H:g}  "
+    print(f"Simulator.run (PD law + Moreau-Jean, compiled), h = {H:g}, smooth_scheme = "
+          f"{SMOOTH_SCHEME}  "
           f"[1-min load average before the run: {result['load_avg_1min_before']:.2f} on "
           f"{os.cpu_count()} cores; other processes skew the figures, the batch speed-up most]")
     print(f"{'case':<22}{'steps':>10}{'seconds':>10}{'steps/s':>14}{'contact':>9}"
@@ -260,6 +272,8 @@ def main(argv=None) -> int:
     for c in result["cases"]:
         print(f"{c['case']:<22}{c['steps']:>10d}{c['seconds']:>10.3f}{c['steps_per_s']:>14,.0f}"
               f"{c['contact_fraction']:>9.1%}{c['impacts_per_cycle']:>15.1f}")
+    if args.cases_only:
+        return 0
     print(f"\nSimulator.step(u) from Python: {result['python_step_us']:.2f} µs per call")
     b = result["batch"]
     print(f"\nBatchSimulator.run, {b['systems']} systems x {b['steps']} steps ({b['case']}):")
