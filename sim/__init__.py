@@ -8,6 +8,9 @@ Public API::
     sim.reset(theta=[0.9, -1.6])
     report = sim.step([0.0, 0.0])          # one step, torques [N m]
     sim.run(PDLaw(kp=50, kd=10, theta_ref=(0.5, -1.6)), n_steps=10_000)  # compiled loop
+    Simulator(ArmConfig.two_link(), [Wall.floor()], SimConfig.standard_newton(h=1e-4))
+    # impact laws: IMPACT_LAW_PRESETS["ours"] (= SimConfig()), ["standard"] (Siconos's law);
+    # smooth scheme: SimConfig(smooth_scheme="theta"); see docs/impact_law.md
 
 Only numpy, scipy and numba are imported here (no gymnasium, no torch).
 """
@@ -19,7 +22,14 @@ from sim._cache import purge_stale as _purge_stale
 
 _purge_stale(_Path(__file__).parent)
 
-from sim.config import STANDARD_GRAVITY, ArmConfig, PointMassConfig, SimConfig, Wall
+from sim.config import (
+    IMPACT_LAW_PRESETS,
+    STANDARD_GRAVITY,
+    ArmConfig,
+    PointMassConfig,
+    SimConfig,
+    Wall,
+)
 from sim.errors import (
     ComplementarityGymError,
     ConfigError,
@@ -37,7 +47,8 @@ from sim.model import Model
 from sim.simulator import BatchSimulator, PDLaw, Simulator, Trajectory
 
 __all__ = [
-    "STANDARD_GRAVITY", "ArmConfig", "PointMassConfig", "SimConfig", "Wall", "Model",
+    "STANDARD_GRAVITY", "IMPACT_LAW_PRESETS", "ArmConfig", "PointMassConfig", "SimConfig",
+    "Wall", "Model",
     "Simulator", "BatchSimulator", "PDLaw", "Trajectory", "StepReport", "solve_lcp",
     "LCPSolution", "complementarity_residual", "ComplementarityGymError", "ConfigError",
     "LCPError", "NonFiniteError", "PenetrationError", "ShapeError", "SimulationError",
