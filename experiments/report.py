@@ -144,7 +144,12 @@ def constants_table(plan, sens: dict) -> str:
         if r is None:
             return ["—", "not perturbed"]
         if not r["run"]:
-            return ["—", "not a runtime option in this checkout"]
+            group, _, name = key.partition(".")
+            obj = sc.sim if group == "sim" else cfg
+            v = getattr(obj, name, None)
+            if v is None:
+                return ["—", "not a runtime option in this checkout"]
+            return ["—", f"not perturbed: its value is {v:g} (off); {name} × factor = 0"]
         if "delta" not in r:
             return [f"×{r['factor']:g}", f"FAILED: {r.get('error')}"]
         d = r["delta"]

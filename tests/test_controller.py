@@ -707,7 +707,7 @@ FLOOR = (Wall.floor(),)
     # corner3 with the end effector pointing back (phi = pi): the wrist is out of reach
     (SCENARIOS["corner3"].arm, SCENARIOS["corner3"].walls,
      replace(SCENARIOS["corner3"].reference, extra=(math.pi,)),
-     r"needs an impossible or singular posture.*phi = 3\.142.*Change the orientation"),
+     r"needs an impossible or singular posture.*orientation 3\.142 rad.*Change the orientation"),
     # a three-link arm without its orientation coordinate
     (SCENARIOS["corner3"].arm, SCENARIOS["corner3"].walls,
      replace(SCENARIOS["corner3"].reference, extra=()),

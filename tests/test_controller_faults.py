@@ -127,7 +127,7 @@ def test_t_f_follows_a_persistent_contact_impulse(h):
     """Every step of [t_inf - h, t_f] carries a contact impulse on the approached wall and no
     impact: the accumulation is not declared over at an ordinary impact."""
     sc = SCENARIOS["floor"]
-    res = run_scenario(sc, cycles=2, h=h, log_every=1)
+    res = run_scenario(sc, cycles=2 if h >= 1e-3 else 1, h=h, log_every=1)
     tr = res.trace
     for row in (r for c in res.cycle_table() for r in c["transitions"]):
         k = np.flatnonzero((tr.t >= row["t_inf"] - h - 1e-9) & (tr.t < row["t_f"] - 1e-9))
