@@ -93,7 +93,8 @@ def header(meta: dict, plan) -> list[str]:
          f"(`{meta['cache_dir']}`). Code: commit `{meta['commit']}`, tree "
          f"`{meta['tree']}`, code salt `{meta['salt']}`, "
          + (f"**dirty**: uncommitted changes in {', '.join(f'`{f}`' for f in dirty)}"
-            if dirty else "clean (no uncommitted change in sim/, controllers/, experiments/)")
+            if dirty else "clean (no uncommitted change in the sources the results depend on: "
+            "the code-salt files of sim/ and controllers/, and experiments/)")
          + ". Do not edit by hand: rerun the command.\n",
          "Machine-readable: `reproduction/tables.json`. Figures: `reproduction/figures/`. "
          "All runs use the `floor` preset of `controllers/scenarios.py` (the `corner` preset "

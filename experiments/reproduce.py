@@ -30,6 +30,7 @@ from experiments.plan import SCENARIOS_T, build_plan
 from experiments.report import write_report
 from experiments.sweep import (
     BACKENDS,
+    SALT_SOURCES,
     SweepError,
     _atomic_write_bytes,
     clear_cache,
@@ -39,8 +40,9 @@ from experiments.sweep import (
 from sim.errors import ComplementarityGymError
 
 ROOT = Path(__file__).resolve().parent.parent
-#: The folders whose uncommitted changes make the report "dirty".
-CODE_PATHS = ("sim", "controllers", "experiments")
+#: The files whose uncommitted changes make the report "dirty": the sources hashed into the
+#: cells' code salt (everything a cell's result depends on) and the experiments package.
+CODE_PATHS = tuple(SALT_SOURCES) + ("experiments/*.py",)
 
 
 def build_parser(prog: str = "python -m experiments.reproduce") -> argparse.ArgumentParser:
@@ -76,7 +78,8 @@ def code_state() -> dict:
         except (OSError, subprocess.SubprocessError):
             return ""
 
-    dirty = [line[3:].strip() for line in git("status", "--porcelain", "--", *CODE_PATHS)
+    dirty = [line[3:].strip() for line in git("status", "--porcelain", "--",
+                                              *(f":(glob){p}" for p in CODE_PATHS))
              .splitlines() if len(line) > 3 and not line[3:].strip().endswith(".pyc")]
     return {"commit": git("rev-parse", "--short", "HEAD").strip() or "unknown",
             "tree": git("rev-parse", "--short", "HEAD^{tree}").strip() or "unknown",
