@@ -88,6 +88,21 @@ class TorqueMode(IntEnum):
     TORQUE = 2
 
 
+@njit(cache=True, inline="always")
+def plant_lyapunov(cw, M, v, n, g1g2):
+    """V (13) = ½ sᵀ M_q s + γ1 γ2 q̃ᵀ q̃ with the mass matrix ``M`` of the plant [MB08,
+    (13)]: with M_q = Jq^{-T} M Jq^{-1}, ½ sᵀ M_q s = ½ vᵀ M v for v = Jq^{-1} s. Uses the
+    law's s, q̃ and LU factors of Jq (``cw``); ``v`` (n,) is scratch."""
+    lu_solve(cw.LU, cw.piv, cw.s, v, n)
+    V1 = 0.0
+    qq = 0.0
+    for i in range(n):
+        for j in range(n):
+            V1 += 0.5 * v[i] * M[i, j] * v[j]
+        qq += cw.qt[i] * cw.qt[i]
+    return V1 + g1g2 * qq
+
+
 @njit(cache=True, _nrt=False)
 def _period(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c, cp, st_arr,
             stats, cw, cmw, cM, cL, cG, u_expert, u_apply, u_external, u_expert_mean,
@@ -144,14 +159,7 @@ def _period(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c, c
             return status, k
         # V (13) with the plant's mass matrix, at the state the law saw: ws.M holds
         # M(theta_k) of the true model (mj_step computed it), cw.s and cw.LU the law's s, Jq
-        lu_solve(cw.LU, cw.piv, cw.s, v_scratch, n)
-        V1_true = 0.0
-        qq = 0.0
-        for i in range(n):
-            for j in range(n):
-                V1_true += 0.5 * v_scratch[i] * ws.M[i, j] * v_scratch[j]
-            qq += cw.qt[i] * cw.qt[i]
-        V_true = V1_true + g1g2 * qq
+        V_true = plant_lyapunov(cw, ws.M, v_scratch, n, g1g2)
         acc[0] += V_true * h
         acc[1] += V * h
         if V_true > acc[2]:
@@ -222,14 +230,7 @@ def _prime_row(fb, ib, cf, ci, st_arr):
                 cG, u_expert)
     kinematics(params, theta, ws.mw)
     mass_matrix(params, ws.mw, ws.M)
-    lu_solve(cw.LU, cw.piv, cw.s, v_scratch, n)
-    V1_true = 0.0
-    qq = 0.0
-    for i in range(n):
-        for j in range(n):
-            V1_true += 0.5 * v_scratch[i] * ws.M[i, j] * v_scratch[j]
-        qq += cw.qt[i] * cw.qt[i]
-    acc[3] = V1_true + cp.gamma1 * cp.gamma2 * qq
+    acc[3] = plant_lyapunov(cw, ws.M, v_scratch, n, cp.gamma1 * cp.gamma2)
 
 
 def singular_scale(arm: ArmConfig) -> float:

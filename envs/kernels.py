@@ -167,16 +167,24 @@ def env_step_serial(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_
     """Every row whose ``skip`` flag is 0, one after the other in the calling thread (no
     thread pool: the right choice on a loaded machine, or beside a learner)."""
     for b in range(FB.shape[0]):
-        if skip[b] != 0:
-            status[b] = 0
-            clipped[b] = 0
-            continue
-        s, d, k = _env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b],
-                                ACTION[b], env_p, env_i, STEPS[b:b + 1], INT_ERROR[b],
-                                PARAMS_OBS[b], OBS[b], TERMS[b])
-        status[b] = s
-        done[b] = d
-        clipped[b] = k
+        _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
+                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped)
+
+
+@njit(cache=True, inline="always")
+def _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
+                PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
+    """Row ``b`` of a batch (nothing if its ``skip`` flag is set)."""
+    if skip[b] != 0:
+        status[b] = 0
+        clipped[b] = 0
+        return
+    s, d, k = _env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b], ACTION[b],
+                            env_p, env_i, STEPS[b:b + 1], INT_ERROR[b], PARAMS_OBS[b],
+                            OBS[b], TERMS[b])
+    status[b] = s
+    done[b] = d
+    clipped[b] = k
 
 
 @njit(cache=True, parallel=True)
@@ -184,13 +192,5 @@ def env_step_batch(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_E
                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
     """Every row whose ``skip`` flag is 0, in parallel (numba prange)."""
     for b in prange(FB.shape[0]):
-        if skip[b] != 0:
-            status[b] = 0
-            clipped[b] = 0
-            continue
-        s, d, k = _env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b],
-                                ACTION[b], env_p, env_i, STEPS[b:b + 1], INT_ERROR[b],
-                                PARAMS_OBS[b], OBS[b], TERMS[b])
-        status[b] = s
-        done[b] = d
-        clipped[b] = k
+        _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
+                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped)

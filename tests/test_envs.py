@@ -51,11 +51,20 @@ def test_ids_registered_on_import():
         assert gym.spec(env_id).vector_entry_point == "envs.vector:ComplementarityVectorEnv"
 
 
-def test_module_prefix_from_a_fresh_interpreter():
+@pytest.fixture(scope="module")
+def warm_cache():
+    """Compile (or load) the kernels in this process first, so that the subprocesses below
+    read them from numba's on-disk cache instead of compiling them again."""
+    env = gym.make(FLOOR)
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+
+
+def test_module_prefix_from_a_fresh_interpreter(warm_cache):
     code = ("import gymnasium as gym; e = gym.make('envs:Complementarity/TwoLinkFloor-v0'); "
             "o, _ = e.reset(seed=0); print(o.shape)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=600)
+                         timeout=1200)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "(24,)"
 
@@ -140,11 +149,11 @@ def test_seeded_rollouts_deterministic_within_process():
     assert _digest(FLOOR) != _digest(FLOOR, init_offset=0.02)
 
 
-def test_seeded_rollouts_deterministic_across_processes():
+def test_seeded_rollouts_deterministic_across_processes(warm_cache):
     code = ("import sys; sys.path.insert(0, 'tests'); import test_envs as t; "
             f"print(t._digest({FLOOR!r}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=600)
+                         timeout=1200)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == _digest(FLOOR)
 
