@@ -16,7 +16,7 @@ and its reward terms, the RMS end-effector tracking error, impacts per cycle and
 the maximum contact force, and the failure rate. It writes ``<out>.json`` (with the
 command in ``meta``), ``<out>.md`` (a Markdown table) and PNG plots (learning curves; V(t)
 and the xy path of each policy on one episode). Episodes are independent jobs, run
-through :func:`controllers.sweep.parallel_backend` (``--backend loky|dask|...``).
+through :func:`experiments.sweep.parallel_backend` (``--backend loky|dask|...``).
 """
 
 from __future__ import annotations
@@ -208,7 +208,7 @@ def evaluate(env_id: str, env_kwargs: dict, seeds, *, residual=None, torque=None
     """Every policy on ``seeds``; returns ``{policy: summary, ..., "meta": {...}}``."""
     import joblib
 
-    from controllers.sweep import parallel_backend
+    from experiments.sweep import parallel_backend
 
     base = dict(env_kwargs)
     jobs = {"expert": ("none", None, dict(base, mode="expert")),
@@ -376,7 +376,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n-jobs", type=int, default=2, help="parallel episodes")
     args = ap.parse_args(argv)
     from agents.checkpoint import CheckpointError
-    from controllers.sweep import SweepError
+    from experiments.sweep import SweepError
     from sim.errors import ConfigError
 
     try:

@@ -5,7 +5,7 @@
 step for all ``--n-envs``), logs to TensorBoard and CSV in the run folder, checkpoints at
 intervals and at the end (and on Ctrl-C), and resumes with ``--resume``. Several
 ``--seed`` values are independent jobs, run through the sweep machinery of
-:mod:`controllers.sweep` (``--backend loky|dask|...``).
+:mod:`experiments.sweep` (``--backend loky|dask|...``).
 """
 
 from __future__ import annotations
@@ -236,7 +236,7 @@ def main(argv=None) -> int:
             return 0
         import joblib
 
-        from controllers.sweep import parallel_backend
+        from experiments.sweep import parallel_backend
 
         with parallel_backend(args.backend, args.n_jobs, args.scheduler) as kw:
             results = joblib.Parallel(**kw)(
