@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import plan, sweep, tables
+from experiments import plan, sweep
+from experiments import tables as repro_tables
 from experiments.sweep import Cell, SweepError, TraceSpec, clear_cache, run_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,11 +83,11 @@ def test_quick_tables_json_paper_beside_ours(quick_run):
         assert n_ok > 0, name
     # the paper's numbers sit beside ours in the floor tables
     t1 = tables["table1_floor"]
-    lam = tables.pick(t1, quantity="lambda_I0", wall="floor", h=1e-4)
+    lam = repro_tables.pick(t1, quantity="lambda_I0", wall="floor", h=1e-4)
     assert lam["paper"] == 0.9536 and lam["status"] == "ok"
-    n = tables.pick(tables["table2_floor"], quantity="n_i", wall="floor", e=0.95, h=1e-3)
+    n = repro_tables.pick(tables["table2_floor"], quantity="n_i", wall="floor", e=0.95, h=1e-3)
     assert n["paper"] == 32 and isinstance(n["ours"], int)
-    h3 = tables.pick(tables["table3_floor"], quantity="H", wall="floor", gamma2=55.0)
+    h3 = repro_tables.pick(tables["table3_floor"], quantity="H", wall="floor", gamma2=55.0)
     assert h3["paper"] == 0.00056
     assert doc["verdicts"] and all(v["ours"] in ("holds", "does not hold", "undetermined")
                                    for v in doc["verdicts"])
@@ -237,15 +238,15 @@ def test_dask_backend_gives_the_loky_results(tmp_path, warm):
 # ----------------------------------------------------------------------------------------
 def test_verdict_rules_agree_with_the_paper_on_its_numbers():
     lam = [plan.PAPER_T1_LAMBDA[h] for h in plan.H_ALL]
-    assert tables.check_converges(lam)[0] == "holds"
-    assert tables.check_converges([0.9, 0.5, 0.2, 0.1])[0] == "does not hold"
-    assert tables.check_converges(lam[:2])[0] == "undetermined"
-    ve, _, vh, _ = tables.check_ni({e: list(v) for e, v in plan.PAPER_T2.items()})
+    assert repro_tables.check_converges(lam)[0] == "holds"
+    assert repro_tables.check_converges([0.9, 0.5, 0.2, 0.1])[0] == "does not hold"
+    assert repro_tables.check_converges(lam[:2])[0] == "undetermined"
+    ve, _, vh, _ = repro_tables.check_ni({e: list(v) for e, v in plan.PAPER_T2.items()})
     assert (ve, vh) == ("holds", "holds")
-    assert tables.check_ni({0.2: [3, 2], 0.5: [4, 5]})[2] == "does not hold"
-    assert tables.check_gamma2(plan.PAPER_T3)[0] == "holds"
-    assert tables.check_gamma1({5.0: 0.1, 10.0: 0.05, 20.0: 0.01})[0] == "holds"
-    assert tables.check_gamma1({5.0: 0.1, 10.0: 0.2})[0] == "does not hold"
+    assert repro_tables.check_ni({0.2: [3, 2], 0.5: [4, 5]})[2] == "does not hold"
+    assert repro_tables.check_gamma2(plan.PAPER_T3)[0] == "holds"
+    assert repro_tables.check_gamma1({5.0: 0.1, 10.0: 0.05, 20.0: 0.01})[0] == "holds"
+    assert repro_tables.check_gamma1({5.0: 0.1, 10.0: 0.2})[0] == "does not hold"
 
 
 def test_quick_provenance_and_fallback_labels(quick_run):
@@ -272,7 +273,7 @@ def test_slopes_on_the_papers_numbers():
     """Table 2's per-decade slope: the paper's own e = 0.7 row (9, 16, 23, 29) gains 6.7
     impacts per decade, vs 1/log10(1/0.7) = 6.46 for a bouncing ball."""
     empty = {"cells": []}
-    res = tables.table2_slopes({"table2_floor": empty, "table2_floor_faithful": empty})
+    res = repro_tables.table2_slopes({"table2_floor": empty, "table2_floor_faithful": empty})
     row = next(r for r in res["rows"] if r["e"] == 0.7)
     assert row["paper"]["slope"] == pytest.approx(6.7, abs=1e-9)
     assert row["bouncing_ball"] == pytest.approx(1 / math.log10(1 / 0.7), rel=1e-12)
@@ -291,7 +292,7 @@ def test_attribution_arithmetic():
         tabs[f"table{i}_floor_faithful"] = t(1.5) if i == 1 else {"cells": []}
         for k, v in zip(plan.OPTIONS, (1.1, 1.0, 1.3), strict=True):
             tabs[f"table{i}_floor_ours+{k}"] = t(v) if i == 1 else {"cells": []}
-    row = tables.attribution(tabs)["cells"][0]
+    row = repro_tables.attribution(tabs)["cells"][0]
     assert row["total"] == pytest.approx(0.5)
     assert row["by_option"] == pytest.approx(dict(zip(plan.OPTIONS, (0.1, 0.0, 0.3),
                                                       strict=True)))
