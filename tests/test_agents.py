@@ -13,11 +13,11 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-import gymnasium as gym  # noqa: E402
+import gymnasium as gym
 
-from agents import checkpoint as ck  # noqa: E402
-from agents.config import TrainConfig, TrainConfigError  # noqa: E402
-from agents.training import build_model, make_training_env, train  # noqa: E402
+from agents import checkpoint as ck
+from agents.config import TrainConfig, TrainConfigError
+from agents.training import build_model, make_training_env, train
 
 ROOT = Path(__file__).resolve().parent.parent
 FLOOR = "Complementarity/TwoLinkFloor-v0"
