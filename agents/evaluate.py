@@ -225,7 +225,9 @@ def evaluate(env_id: str, env_kwargs: dict, seeds, *, residual=None, torque=None
     for name, run in (("residual", residual), ("torque", torque)):
         if run is not None:
             pol = AgentPolicy(run)
-            kw = pol.env_kwargs()
+            # the agent's observation options, under the evaluation's mismatch
+            kw = dict(pol.env_kwargs())
+            kw.update({k: base[k] for k in ("mismatch", "randomize") if k in base})
             jobs[name] = ("run", str(run), kw)
             meta[f"{name}_run"] = str(run)
             meta[f"{name}_config"] = pol.config.as_dict()
