@@ -1,0 +1,36 @@
+"""The committed benchmark results: shaped as documented, and their agents' checkpoints
+intact (verified without unpickling anything)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = sorted((ROOT / "results").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", RESULTS, ids=[p.stem for p in RESULTS])
+def test_result_files_are_shaped_as_documented(path):
+    data = json.loads(path.read_text())
+    for policy in ("expert", "oracle", "constant_residual", "residual", "torque"):
+        assert policy in data, policy
+        row = data[policy]
+        assert row["v_cost"] >= 0 and row["v_cost_std"] >= 0
+        assert 0.0 <= row["failure_rate"] <= 1.0 and row["episodes"] >= 5
+    meta = data["meta"]
+    assert meta["command"].startswith("python -m agents.evaluate")
+    assert set(meta["seeds"]).isdisjoint(meta["fit_seeds"])  # held-out seeds
+
+
+def test_committed_agents_verify():
+    pytest.importorskip("stable_baselines3")
+    from agents import checkpoint as ck
+
+    runs = sorted((ROOT / "results" / "agents").iterdir())
+    assert runs
+    for run in runs:
+        meta = ck.verify(ck.latest(run))
+        assert meta["num_timesteps"] > 1_000_000
