@@ -13,9 +13,9 @@ true model) receives
 ``u_external`` is held over the period (zero-order hold). The call accumulates what an
 environment's observation and reward need: ∫V dt with the plant's and the controller's mass
 matrices, impacts, penetration, impulses per wall, the excess of the contact force over the
-design, and the conditioning of the paper coordinates. A batch of B closed loops is stepped
-by one parallel call; each row runs exactly the code of a single loop, so batched results
-are bitwise those of single loops.
+design, and the conditioning of the paper coordinates. The environments' compiled step
+(:mod:`envs.kernels`) calls :func:`_period` once per row, serially or in parallel, so
+batched results are bitwise those of single loops.
 
 :class:`ClosedLoopBatch` holds B closed loops (B = 1 for a single environment). Its plant
 and controller models can be changed per row at reset (model mismatch, randomisation).
@@ -27,7 +27,7 @@ from enum import IntEnum
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from controllers.closed_loop import (
     STATUS_BAD_TORQUE,
@@ -39,7 +39,6 @@ from controllers.closed_loop import (
 from controllers.coordinates import paper_coordinates
 from controllers.law import control_law, desired
 from controllers.packing import (
-    ACC,
     PackedController,
     pack_controller,
     reset_work,
@@ -190,35 +189,6 @@ def _period(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c, c
 
 
 @njit(cache=True)
-def _period_row(fb, ib, cf, ci, st_arr, stats, mode, n_sub):
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    (ctrl_model, rp, R, c, cp, cw, cmw, cM, cL, cG, u_expert, u_apply, u_external,
-     u_expert_mean, impulse_sum, acc, v_scratch, env_scalars) = unpack_controller(cf, ci)
-    return _period(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c, cp,
-                   st_arr, stats, cw, cmw, cM, cL, cG, u_expert, u_apply, u_external,
-                   u_expert_mean, impulse_sum, acc, v_scratch, env_scalars, mode, n_sub)
-
-
-@njit(cache=True)
-def _period_one(FB, IB, CF, CI, ST, STATS, mode, n_sub, skip, status, done):
-    """Row 0 only (a single environment): the same code as one row of the batch."""
-    s, d = _period_row(FB[0], IB[0], CF[0], CI[0], ST[0:1], STATS[0], mode, n_sub)
-    status[0] = s
-    done[0] = d
-
-
-@njit(cache=True, parallel=True)
-def _period_batch(FB, IB, CF, CI, ST, STATS, mode, n_sub, skip, status, done):
-    """Every row whose ``skip`` flag is 0, in parallel (numba prange)."""
-    for b in prange(FB.shape[0]):
-        if skip[b] != 0:
-            continue
-        s, d = _period_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b], mode, n_sub)
-        status[b] = s
-        done[b] = d
-
-
-@njit(cache=True)
 def _prime_row(fb, ib, cf, ci, st_arr):
     """The controller's view of a freshly reset state without stepping: q, dq, q_d, dq_d
     and V (plant's mass matrix) into ``acc[3]``, as the first period would see them."""
@@ -296,10 +266,6 @@ class ClosedLoopBatch:
         self._fresh_stats = new_stats(int(max_transitions))
         self.status = np.zeros(self.B, np.int64)
         self.done = np.zeros(self.B, np.int64)
-        self.skip = np.zeros(self.B, np.int64)
-        self.mode = TorqueMode.EXPERT
-        _, off, shape = self.pc.shapes["u_external"]
-        self._u_ext_slice = slice(off, off + shape[0])
         # named views, (B, ...) for the batch
         self.theta = self._plant_view("theta")
         self.dtheta = self._plant_view("dtheta")
@@ -359,35 +325,6 @@ class ClosedLoopBatch:
         _prime_row(self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
                    self.ST[row:row + 1])
 
-    def step(self, u_external=None, mode: TorqueMode | None = None, skip=None):
-        """One control period of every loop (rows with ``skip[b] != 0`` are left as they
-        are). ``u_external``: (B, n) torques [N m] held over the period. Returns the status
-        array (B,) (:data:`FAILURE_NAMES` names them)."""
-        mode = self.mode if mode is None else TorqueMode(mode)
-        if u_external is not None:
-            self.pc.cf[:, self._u_ext_slice] = u_external
-        if skip is None:
-            self.skip[:] = 0
-        else:
-            self.skip[:] = skip
-        if self.B == 1:
-            if self.skip[0] == 0:
-                _period_one(self.FB, self.IB, self.pc.cf, self.pc.ci, self.ST, self.STATS,
-                            int(mode), self.n_sub, self.skip, self.status, self.done)
-            return self.status
-        if self.threads is None:
-            _period_batch(self.FB, self.IB, self.pc.cf, self.pc.ci, self.ST, self.STATS,
-                          int(mode), self.n_sub, self.skip, self.status, self.done)
-        else:
-            prev = numba.get_num_threads()
-            numba.set_num_threads(self.threads)
-            try:
-                _period_batch(self.FB, self.IB, self.pc.cf, self.pc.ci, self.ST, self.STATS,
-                              int(mode), self.n_sub, self.skip, self.status, self.done)
-            finally:
-                numba.set_num_threads(prev)
-        return self.status
-
     def failure_text(self, row: int = 0) -> str | None:
         """A sentence on why loop ``row`` failed in its last period (``None``: it did not)."""
         s = int(self.status[row])
@@ -403,10 +340,5 @@ class ClosedLoopBatch:
         return self.STATS[row, :k]
 
 
-def acc_index(name: str) -> int:
-    """Column of the accumulator ``name`` (see :data:`controllers.packing.ACC_FIELDS`)."""
-    return ACC[name]
-
-
 __all__ = ["ClosedLoopBatch", "TorqueMode", "FAILURE_NAMES", "STATUS_SINGULAR",
-           "STATUS_DIVERGED", "singular_scale", "acc_index", "STATE_DTYPE"]
+           "STATUS_DIVERGED", "singular_scale", "STATE_DTYPE"]
