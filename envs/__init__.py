@@ -16,6 +16,7 @@ itself)::
 from __future__ import annotations
 
 # ruff: noqa: E402
+import difflib as _difflib
 from pathlib import Path as _Path
 
 from sim._cache import purge_stale as _purge_stale
@@ -45,6 +46,24 @@ ENV_IDS = {
 }
 
 
+def episode_steps(env_id: str, **options) -> int:
+    """Environment steps per episode of ``env_id`` with these ``gym.make`` options:
+    ``cycles`` periods of the target circle, ``cycles * 10 s / control_period`` (2000 for
+    the defaults, the ids' registered ``max_episode_steps``). Pass it to ``gym.make`` or
+    ``gym.make_vec`` as ``max_episode_steps`` when ``cycles`` or ``control_period`` change,
+    so that Gymnasium's ``TimeLimit`` and the env end the episode at the same step::
+
+        kw = dict(cycles=5)
+        env = gym.make(env_id, max_episode_steps=envs.episode_steps(env_id, **kw), **kw)
+    """
+    if env_id not in ENV_IDS:
+        close = _difflib.get_close_matches(str(env_id), list(ENV_IDS), n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"unknown environment id {env_id!r}; the ids are "
+                         f"{list(ENV_IDS)}.{hint}")
+    return make_config("episode_steps", scenario=ENV_IDS[env_id], **options).max_steps
+
+
 def _register():
     for env_id, scenario in ENV_IDS.items():
         if env_id in gym.registry:
@@ -54,6 +73,9 @@ def _register():
             entry_point="envs.arm_env:ComplementarityArmEnv",
             vector_entry_point="envs.vector:ComplementarityVectorEnv",
             kwargs={"scenario": scenario},
+            # the env truncates by itself after `cycles` periods; gym.make's TimeLimit must
+            # agree (see the "Episode End" section of ComplementarityArmEnv)
+            max_episode_steps=episode_steps(env_id),
             disable_env_checker=False,
         )
 
@@ -61,4 +83,4 @@ def _register():
 _register()
 
 __all__ = ["ComplementarityArmEnv", "ComplementarityVectorEnv", "EnvConfig", "MismatchConfig",
-           "MISMATCH_PRESETS", "ACTION_SCALES", "ENV_IDS", "make_config"]
+           "MISMATCH_PRESETS", "ACTION_SCALES", "ENV_IDS", "make_config", "episode_steps"]

@@ -31,7 +31,7 @@ class ComplementarityArmEnv(gym.Env):
     ## Action Space
     `Box(-1, 1, (n,), float32)`, one entry per joint, held over the control period. Out of
     range values are clipped (counted in `info["action_clipped"]`); NaN, inf or a wrong
-    shape raise `ValueError`.
+    shape raise `ValueError`, a batch-shaped (1, n) action included.
 
     | mode | torque applied at every simulator step [N m] |
     |---|---|
@@ -103,7 +103,16 @@ class ComplementarityArmEnv(gym.Env):
     `reset(options={"theta": ..., "dtheta": ...})` gives an explicit state.
 
     ## Episode End
-    * Truncation after `cycles` periods of the target circle (2 × 10 s = 2000 steps).
+    * Truncation after `cycles` periods of the target circle: cycles · 10 s / control_period
+      steps, 2000 for the defaults. The ids register `max_episode_steps=2000`
+      (`gym.spec(id).max_episode_steps`), so `gym.make`'s `TimeLimit` and the env truncate
+      at the same step and `truncated=True` comes once. Fewer steps (e.g. `cycles=1` or a
+      longer `control_period`): the env ends first, the TimeLimit is never reached. More
+      steps: pass the same number to `gym.make(..., max_episode_steps=N)` (or `-1`), with
+      `N = envs.episode_steps(id, **options)`; otherwise the TimeLimit truncates at 2000,
+      as for any registered env, and the env warns at the next reset. `gym.make_vec` hands
+      `max_episode_steps` to the native vector env, which applies it the same way. The
+      failure term always counts the steps left to the env's own end.
     * Termination on failure, with `info["failure"]` naming it: `singularity` (|det Jq|
       below `singular_tol`, which includes the reach limit), `divergence` (V above
       `divergence_V`), `lcp_failure`, `non_finite_state`, `non_finite_torque`,
@@ -152,8 +161,8 @@ class ComplementarityArmEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
 
     def __init__(self, **kwargs):
-        self.config: EnvConfig = make_config(**kwargs)
-        self.core = EnvCore(self.config, num_envs=1)
+        self.config: EnvConfig = make_config(f"{type(self).__name__}.__init__", **kwargs)
+        self.core = EnvCore(self.config, num_envs=1, single=True)
         n = self.core.n
         self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (self.core.obs_dim,), np.float32)
@@ -164,6 +173,7 @@ class ComplementarityArmEnv(gym.Env):
 
     # -- gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._warn_if_cut_by_time_limit()
         super().reset(seed=seed)
         self.core.rngs[0] = self.np_random
         self.core.reset_row(0, None, options)
@@ -185,6 +195,28 @@ class ComplementarityArmEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs[0], float(reward[0]), term, trunc, self.core.row_info(0)
+
+    def _warn_if_cut_by_time_limit(self):
+        """gym.make wraps the env in ``TimeLimit(max_episode_steps)``, the id's registered
+        value unless the caller passes another. If ``cycles`` or ``control_period`` make
+        the env's own episode longer, that TimeLimit ends it first. The env cannot see the
+        wrapper, but it sees the symptom: a reset before its own end, exactly at the
+        registered limit. Say so once."""
+        steps, own = int(self.core.steps[0]), self.core.max_steps
+        if self._ended or self.spec is None or getattr(self, "_warned_cut", False):
+            return
+        registered = getattr(gym.registry.get(self.spec.id), "max_episode_steps", None)
+        if registered is None or steps != registered or steps >= own:
+            return
+        self._warned_cut = True
+        cfg = self.config
+        gym.logger.warn(
+            f"{self.spec.id}: this episode was reset at step {steps}, the id's registered "
+            f"max_episode_steps, before its own end at step {own} (cycles={cfg.cycles}, "
+            f"control_period={cfg.control_period:g} s): gym.make's TimeLimit truncated it. "
+            f"Pass max_episode_steps={own} to gym.make (envs.episode_steps(id, **options) "
+            f"computes it) so that the two agree, or max_episode_steps=-1 to leave "
+            f"truncation to the env.")
 
     def render(self):
         if self.render_mode is None:

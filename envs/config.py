@@ -273,14 +273,19 @@ class EnvConfig:
         return given if given is not None else ACTION_SCALES[self.scenario][self.mode][:n]
 
 
-def make_config(**kwargs) -> EnvConfig:
-    """An :class:`EnvConfig` from keywords; an unknown keyword raises ``TypeError`` naming
-    the closest valid one."""
+def make_config(owner: str = "make_config", /, **kwargs) -> EnvConfig:
+    """An :class:`EnvConfig` from keywords.
+
+    An unknown keyword raises ``TypeError`` in Python's own wording,
+    ``"<owner>() got an unexpected keyword argument 'NAME'"`` (libraries such as TorchRL
+    probe optional keywords like ``frameskip`` and recognise an unsupported one by that
+    phrase), followed by the closest valid name and the list of valid ones. ``owner`` is
+    the callable that received the keywords, e.g. ``"ComplementarityArmEnv.__init__"``."""
     valid = [f.name for f in fields(EnvConfig)]
     for key in kwargs:
         if key not in valid:
             close = difflib.get_close_matches(key, valid, n=1)
             hint = f" Did you mean {close[0]!r}?" if close else ""
-            raise TypeError(f"unknown environment option {key!r}.{hint} Valid options: "
-                            f"{', '.join(valid)}.")
+            raise TypeError(f"{owner}() got an unexpected keyword argument {key!r}."
+                            f"{hint} Valid environment options: {', '.join(valid)}.")
     return EnvConfig(**kwargs)

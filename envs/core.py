@@ -72,7 +72,11 @@ def observation_layout(config: EnvConfig) -> list[tuple[str, int, str]]:
 class EnvCore:
     """B environment rows over one batch of closed loops."""
 
-    def __init__(self, config: EnvConfig, num_envs: int = 1, threads: int | None = None):
+    def __init__(self, config: EnvConfig, num_envs: int = 1, threads: int | None = None, *,
+                 single: bool = False, max_episode_steps: int | None = None):
+        """``single``: the rows are one ``gym.Env``, whose action has shape (n,) (a vector
+        env's has shape (B, n), even for B = 1). ``max_episode_steps``: Gymnasium's limit,
+        which truncates an episode before its own end (``cycles`` periods) when smaller."""
         self.config = cfg = config
         sc = SCENARIOS[cfg.scenario]
         self.scenario = sc
@@ -83,6 +87,11 @@ class EnvCore:
         self.period = sc.reference.period
         self.T = cfg.control_period
         self.max_steps = cfg.max_steps
+        # truncation: the env's own end, or Gymnasium's max_episode_steps if that comes first
+        # (the failure term still charges up to the env's own end, as in a single env under
+        # gym.make's TimeLimit)
+        self.truncate_at = self.max_steps if max_episode_steps is None \
+            else min(self.max_steps, int(max_episode_steps))
         max_rows = int(cfg.cycles * (self.m + 1) * 2 + 8)
         self.loop = ClosedLoopBatch(self.controller, self.sim_config, n_sub=cfg.n_sub,
                                     n_envs=self.B, singular_tol=cfg.singular_tol,
@@ -135,6 +144,7 @@ class EnvCore:
         self.obs = np.zeros((self.B, self.obs_dim))
         self.terms = np.zeros((self.B, K.N_TERMS))
         self.actions = np.zeros((self.B, self.n))
+        self.action_shape = (self.n,) if single else (self.B, self.n)
         self.skip = np.zeros(self.B, np.int64)
         self.status = np.zeros(self.B, np.int64)
         self.done = np.zeros(self.B, np.int64)
@@ -215,20 +225,27 @@ class EnvCore:
 
     # -- step ------------------------------------------------------------------------------
     def check_action(self, action) -> np.ndarray:
-        """(B, n) float64 actions: shape and finiteness are refused with ``ValueError``."""
+        """(B, n) float64 actions: shape and finiteness are refused with ``ValueError``.
+
+        A single env takes exactly shape (n,): a batch-shaped (1, n) action is refused, not
+        flattened (it is almost always a policy that kept its batch axis), as MuJoCo's
+        ``do_simulation`` refuses a wrong shape."""
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != self.actions.shape:
-            if self.B == 1 and a.shape == (self.n,):
-                a = a.reshape(self.actions.shape)
-            else:
-                shape = (self.n,) if self.B == 1 else self.actions.shape
-                raise ShapeError(f"action must have shape {shape} (one value in [-1, 1] per "
-                                 f"joint), got shape {a.shape}.")
+        if a.shape != self.action_shape:
+            single = self.action_shape == (self.n,)
+            what = "per joint" if single else "per joint and environment"
+            hint = ""
+            if single and a.size == self.n:
+                hint = (" A single environment takes one action, not a batch: drop the batch "
+                        "axis (action[0]), or use gym.make_vec for several environments.")
+            raise ShapeError(f"action must have shape {self.action_shape} (one value in "
+                             f"[-1, 1] {what}), got shape {a.shape}.{hint}")
+        a = a.reshape(self.actions.shape)
         if not np.isfinite(a).all():
             bad = np.argwhere(~np.isfinite(a))[0].tolist()
             raise ValueError(f"action must be finite, got {a[tuple(bad)]} at index "
-                             f"{bad if self.B > 1 else bad[1:]}. NaN or inf actions are "
-                             f"refused; check the policy's output.")
+                             f"{bad if len(self.action_shape) > 1 else bad[1:]}. NaN or inf "
+                             f"actions are refused; check the policy's output.")
         return a
 
     def step(self, actions, active=None):
@@ -268,7 +285,7 @@ class EnvCore:
             obs = np.nan_to_num(obs, nan=0.0, posinf=1e6, neginf=-1e6)
         reward = self.terms.sum(axis=1)
         terminated = self.status != 0
-        truncated = (self.steps >= self.max_steps) & ~terminated
+        truncated = (self.steps >= self.truncate_at) & ~terminated
         if active is not None:
             terminated &= active
             truncated &= active

@@ -46,22 +46,46 @@ class ComplementarityVectorEnv(gym.vector.VectorEnv):
 
     Parameters: ``num_envs``; ``threads`` (numba threads of the batched call, ``None``:
     numba's default, all cores); ``autoreset_mode`` (an ``AutoresetMode`` or its value);
-    every other keyword is an :class:`envs.EnvConfig` field, as for the single env.
+    ``max_episode_steps`` (``gym.make_vec`` passes the id's registered value, 2000, or the
+    caller's: an episode is truncated there if that comes before its own end of ``cycles``
+    periods, as ``gym.make``'s ``TimeLimit`` truncates a single env; ``None`` or ``-1``:
+    no such limit); every other keyword is an :class:`envs.EnvConfig` field, as for the
+    single env.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25,
                 "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, *, threads: int | None = None,
-                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **kwargs):
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 max_episode_steps: int | None = None, **kwargs):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) \
                 or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}.")
         if kwargs.get("render_mode") == "human":
             raise ValueError("the vector environment renders 'rgb_array' frames only (one "
                              "per row); use a single environment for render_mode='human'.")
-        self.config: EnvConfig = make_config(**kwargs)
-        self.core = EnvCore(self.config, num_envs=int(num_envs), threads=threads)
+        if max_episode_steps is not None and (
+                isinstance(max_episode_steps, bool)
+                or not isinstance(max_episode_steps, (int, np.integer))
+                or not (max_episode_steps >= 1 or max_episode_steps == -1)):
+            raise ValueError(f"max_episode_steps must be an integer >= 1, or -1 or None for "
+                             f"no limit, got {max_episode_steps!r}.")
+        if max_episode_steps == -1:
+            max_episode_steps = None
+        self.config: EnvConfig = make_config(f"{type(self).__name__}.__init__", **kwargs)
+        self.core = EnvCore(self.config, num_envs=int(num_envs), threads=threads,
+                            max_episode_steps=max_episode_steps)
+        own = self.core.max_steps
+        registered = EnvConfig(scenario=self.config.scenario).max_steps
+        if max_episode_steps is not None and max_episode_steps == registered < own:
+            gym.logger.warn(
+                f"max_episode_steps={max_episode_steps} (the ids' registered value, which "
+                f"gym.make_vec passes unless told otherwise) truncates episodes before their "
+                f"own end at step {own} (cycles={self.config.cycles}, control_period="
+                f"{self.config.control_period:g} s). Pass max_episode_steps={own} to "
+                f"gym.make_vec (envs.episode_steps(id, **options) computes it) so that the "
+                f"two agree.")
         self.num_envs = int(num_envs)
         try:
             mode = AutoresetMode(autoreset_mode)
