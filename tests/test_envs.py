@@ -4,6 +4,7 @@ expert and run_scenario, rewards, failures, bad input, mismatch, the vector env.
 from __future__ import annotations
 
 import hashlib
+import re
 import subprocess
 import sys
 import warnings
@@ -79,6 +80,81 @@ def test_pprint_registry_shows_ids(capsys):
 def test_unknown_keyword_suggests_closest():
     with pytest.raises(TypeError, match="Did you mean 'residual_scale'"):
         gym.make(FLOOR, residual_scal=1.0)
+
+
+@pytest.mark.parametrize("make", [
+    lambda kw: gym.make(FLOOR, **kw),
+    lambda kw: ComplementarityVectorEnv(2, **kw),
+])
+def test_unknown_keyword_uses_pythons_standard_phrase(make):
+    """TorchRL's GymEnv probes ``frameskip`` (and others ``render_mode``) and drops it when
+    the TypeError reads like Python's own; the closest-name hint stays."""
+    with pytest.raises(TypeError, match=r"__init__\(\) got an unexpected keyword argument "
+                                        r"'frameskip'"):
+        make({"frameskip": 1})
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'cycle'\. "
+                                        r"Did you mean 'cycles'\?"):
+        make({"cycle": 3})
+
+
+# -- episode length: the env's own truncation and Gymnasium's TimeLimit ------------------
+def _episode(env, seed=0):
+    """(steps, number of truncated=True, terminated) of one zero-action episode."""
+    env.reset(seed=seed)
+    zero = np.zeros(env.action_space.shape, np.float32)
+    steps = n_trunc = 0
+    while True:
+        *_, term, trunc, _ = env.step(zero)
+        steps += 1
+        n_trunc += bool(trunc)
+        if term or trunc:
+            return steps, n_trunc, term
+
+
+@pytest.mark.parametrize("env_id", list(ENV_IDS))
+def test_registered_max_episode_steps_is_the_envs_own_episode(env_id):
+    assert gym.spec(env_id).max_episode_steps == 2000 == envs.episode_steps(env_id)
+    assert gym.make(env_id).spec.max_episode_steps == 2000   # the TimeLimit applied
+
+
+def test_default_episode_truncates_once_at_step_2000():
+    env = gym.make(FLOOR, mode="expert")
+    assert env.unwrapped.core.max_steps == 2000
+    steps, n_trunc, term = _episode(env)
+    assert (steps, n_trunc, term) == (2000, 1, False)
+
+
+def test_shorter_episode_is_ended_by_the_env_before_the_time_limit():
+    """cycles=1: 1000 steps, ended by the env, once; the TimeLimit (2000) never fires."""
+    env = gym.make(FLOOR, mode="expert", cycles=1)
+    assert envs.episode_steps(FLOOR, cycles=1) == 1000
+    assert _episode(env) == (1000, 1, False)
+    assert _episode(env, seed=1) == (1000, 1, False)   # and again after a reset
+
+
+def test_longer_episode_needs_max_episode_steps_and_is_then_whole():
+    """control_period=5 ms: 4000 steps. With max_episode_steps = envs.episode_steps(...)
+    the TimeLimit and the env agree; without it the registered TimeLimit cuts at 2000, as
+    for any registered env, and the env says so at the next reset."""
+    kw = dict(mode="expert", control_period=0.005)
+    n = envs.episode_steps(FLOOR, **kw)
+    assert n == 4000
+    env = gym.make(FLOOR, max_episode_steps=n, **kw)
+    assert env.spec.max_episode_steps == 4000
+    assert _episode(env) == (4000, 1, False)
+    assert env.unwrapped.core.steps[0] == 4000           # the env's own end
+    cut = gym.make(FLOOR, **kw)
+    assert _episode(cut) == (2000, 1, False)
+    with pytest.warns(UserWarning, match=r"reset at step 2000.*own end at step 4000.*"
+                                         r"max_episode_steps=4000"):
+        cut.reset(seed=1)
+
+
+def test_episode_steps_refuses_an_unknown_id_or_option():
+    with pytest.raises(ValueError, match="Did you mean 'Complementarity/TwoLinkFloor-v0'"):
+        envs.episode_steps("Complementarity/TwoLinkFlor-v0")
+    with pytest.raises(TypeError, match="unexpected keyword argument 'cycle'"):
+        envs.episode_steps(FLOOR, cycle=2)
 
 
 @pytest.mark.parametrize("kw, match", [
@@ -218,6 +294,26 @@ def test_lyapunov_term_is_log_of_period_mean_V():
         assert info["reward_lyapunov"] == pytest.approx(expect, rel=1e-12)
 
 
+def test_lyapunov_term_uses_the_plants_V_under_mismatch():
+    """With a +50 % payload the plant's mass matrix exceeds the controller's by a positive
+    semidefinite term, so the plant's ∫V is at least the controller's, step by step; the
+    reward is the documented formula of the plant's ∫V (the controller's ∫V is about 6 %
+    lower, and a reward taken from it measurably different)."""
+    env = gym.make(FLOOR, mode="expert", mismatch="payload")
+    _, rewards, infos = _rollout(env, 800)
+    cfg = env.unwrapped.config
+    k = cfg.control_period / cfg.reward_time
+    plant = np.array([i["int_V"] for i in infos])
+    ctrl = np.array([i["int_V_controller"] for i in infos])
+    lyap = np.array([i["reward_lyapunov"] for i in infos])
+    assert np.all(plant >= ctrl * (1 - 1e-12)) and plant.sum() > 1.04 * ctrl.sum()
+    expect = -k * np.log1p(plant / cfg.control_period / cfg.V_ref)
+    np.testing.assert_allclose(lyap, expect, rtol=1e-12)
+    from_ctrl = -k * np.log1p(ctrl / cfg.control_period / cfg.V_ref)
+    assert abs(from_ctrl.sum() - lyap.sum()) > 0.005 * abs(lyap.sum())
+    np.testing.assert_allclose(rewards, lyap, rtol=1e-12)   # the other weights are 0
+
+
 def test_info_carries_the_cycle_table_row():
     env = gym.make(FLOOR, mode="expert")
     env.reset(seed=3)
@@ -244,6 +340,27 @@ def test_bad_actions_raise_value_error():
         env.step(np.zeros(3))
 
 
+@pytest.mark.parametrize("shape", [(1, 2), (2, 1), (1, 1, 2)])
+def test_batch_shaped_action_to_a_single_env_is_refused(shape):
+    """A (1, n) action is a policy that kept its batch axis: refused with the expected and
+    the found shape (MuJoCo's do_simulation does the same), never flattened."""
+    env = gym.make(FLOOR)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=rf"must have shape \(2,\).*got shape "
+                                         rf"{re.escape(str(shape))}.*batch axis"):
+        env.step(np.zeros(shape, np.float32))
+    env.step(np.zeros(2, np.float32))   # the env is still usable
+
+
+def test_vector_env_of_one_wants_its_batch_axis():
+    vec = ComplementarityVectorEnv(1)
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match=r"must have shape \(1, 2\).*got shape \(2,\)"):
+        vec.step(np.zeros(2, np.float32))
+    obs, *_ = vec.step(np.zeros((1, 2), np.float32))
+    assert obs.shape == (1, 24)
+
+
 def test_out_of_range_action_is_clipped_and_counted():
     a = gym.make(FLOOR)
     b = gym.make(FLOOR)
@@ -254,6 +371,25 @@ def test_out_of_range_action_is_clipped_and_counted():
     assert np.array_equal(oa, ob)
     assert ia["action_clipped"] == 1 and ib["action_clipped"] == 0
     assert ia["clipped_total"] == 1
+
+
+@pytest.mark.parametrize("action, clipped_to, count", [
+    ((-5.0, 0.5), (-1.0, 0.5), 1),
+    ((0.3, -1.5), (0.3, -1.0), 1),
+    ((-3.0, 7.0), (-1.0, 1.0), 2),
+    ((-1.0, 1.0), (-1.0, 1.0), 0),          # the bounds themselves are not clipped
+])
+def test_action_below_minus_one_is_clipped_and_counted(action, clipped_to, count):
+    a, b = gym.make(FLOOR), gym.make(FLOOR)
+    a.reset(seed=0)
+    b.reset(seed=0)
+    oa, ra, *_, ia = a.step(np.array(action))
+    ob, rb, *_, ib = b.step(np.array(clipped_to))
+    assert np.array_equal(oa, ob) and ra == rb
+    assert ia["action_clipped"] == count and ib["action_clipped"] == 0
+    np.testing.assert_allclose(ia["u_residual"], np.array(clipped_to) * (5.0, 2.5))
+    *_, ia2 = a.step(np.array(action))
+    assert ia2["clipped_total"] == 2 * count
 
 
 def test_step_after_end_without_reset_raises():
@@ -350,6 +486,71 @@ def test_make_vec_uses_the_native_vector_env():
     assert vec.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
     obs, _ = vec.reset(seed=0)
     assert obs.shape == (3, 24) and obs.dtype == np.float32
+
+
+@pytest.mark.parametrize("mode, kw", [
+    ("sync", {}),
+    ("async", {}),
+    ("vector_entry_point", {}),
+])
+def test_make_vec_modes_agree_under_mismatch(mode, kw):
+    """Each vectorization mode of gym.make_vec builds the env with mismatch options, and all
+    three give the same rollout as single envs seeded seed, seed + 1 (the native env is
+    bitwise N single envs; sync and async are N single envs)."""
+    N, steps, options = 2, 30, dict(mismatch="payload", randomize=True, mode="residual")
+    vec = gym.make_vec(FLOOR, num_envs=N, vectorization_mode=mode, **kw, **options)
+    try:
+        assert vec.spec.kwargs["vectorization_mode"] == mode
+        obs, info = vec.reset(seed=7)
+        assert obs.shape == (N, 24) and obs.dtype == np.float32
+        params = info["params"]   # sync/async merge the dicts key by key; native: per row
+        payloads = [float(x) for x in (params["payload"] if isinstance(params, dict)
+                                       else [p["payload"] for p in params])]
+        assert len(set(payloads)) == N and all(0 <= p <= 0.6 for p in payloads)
+        actions = np.random.default_rng(3).uniform(-1, 1, (steps, N, 2)).astype(np.float32)
+        O, R = [obs], []
+        for a in actions:
+            o, r, term, trunc, _ = vec.step(a)
+            assert not term.any() and not trunc.any()
+            O.append(o)
+            R.append(r)
+    finally:
+        vec.close()
+    for b in range(N):
+        env = gym.make(FLOOR, **options)
+        o, i = env.reset(seed=7 + b)
+        assert i["params"]["payload"] == payloads[b]
+        np.testing.assert_array_equal(o, O[0][b])
+        for k in range(steps):
+            o, r, *_ = env.step(actions[k, b])
+            np.testing.assert_array_equal(o, O[k + 1][b])
+            assert r == R[k][b]
+
+
+def test_make_vec_native_honours_max_episode_steps():
+    """gym.make_vec hands the registered max_episode_steps (2000) to the native env, which
+    truncates there as gym.make's TimeLimit does for a single env; a longer own episode
+    needs the caller's max_episode_steps, a shorter one ends by itself."""
+    zero = np.zeros((1, 2), np.float32)
+
+    def length(vec):
+        vec.reset(seed=0)
+        for k in range(1, 5000):
+            *_, term, trunc, _ = vec.step(zero)
+            if term[0] or trunc[0]:
+                assert trunc[0] and not term[0]
+                return k
+
+    kw = dict(mode="expert", control_period=0.005)
+    with pytest.warns(UserWarning, match=r"max_episode_steps=2000.*own end at step 4000"):
+        cut = gym.make_vec(FLOOR, num_envs=1, **kw)
+    assert length(cut) == 2000
+    whole = gym.make_vec(FLOOR, num_envs=1, max_episode_steps=4000, **kw)
+    assert length(whole) == 4000
+    assert length(gym.make_vec(FLOOR, num_envs=1, mode="expert", cycles=1)) == 1000
+    assert length(gym.make_vec(FLOOR, num_envs=1, max_episode_steps=300, **kw)) == 300
+    with pytest.raises(ValueError, match="max_episode_steps must be an integer >= 1"):
+        ComplementarityVectorEnv(1, max_episode_steps=0)
 
 
 @pytest.mark.parametrize("threads", [1, 2])
