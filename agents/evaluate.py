@@ -37,9 +37,11 @@ POLICIES = ("expert", "oracle", "constant_residual", "residual", "torque")
 def _make_env(env_id: str, env_kwargs: dict):
     import gymnasium as gym
 
-    import envs  # noqa: F401
+    import envs
 
-    return gym.make(env_id, disable_env_checker=True, **env_kwargs)
+    # the TimeLimit must end the episode where the env does (cycles, control_period)
+    return gym.make(env_id, disable_env_checker=True,
+                    max_episode_steps=envs.episode_steps(env_id, **env_kwargs), **env_kwargs)
 
 
 def _projected_reference(ctl, t: float) -> np.ndarray:

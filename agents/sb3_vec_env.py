@@ -20,7 +20,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 
-import envs  # noqa: F401  (registers the ids)
+import envs  # registers the ids
 from envs.vector import ComplementarityVectorEnv
 
 #: info keys copied into SB3's per-environment info dicts (scalars and small arrays).
@@ -98,8 +98,10 @@ def make_sb3_vec_env(env_id: str, n_envs: int = 8, *, seed: int | None = None,
     ``threads=1`` (default) steps the rows in the calling thread: beside SB3's learner on
     a 2-core machine, a thread pool for the envs oversubscribes the cores (measured under
     load: 8 envs on 2 numba threads ran 1.1 k steps/s against 20 k on one)."""
+    # max_episode_steps: the env's own episode, whatever cycles and control_period are
     venv = gym.make_vec(env_id, num_envs=int(n_envs), autoreset_mode=AutoresetMode.SAME_STEP,
-                        threads=threads, **env_kwargs)
+                        threads=threads, **env_kwargs,
+                        max_episode_steps=envs.episode_steps(env_id, **env_kwargs))
     vec = SB3VecEnv(venv)
     if seed is not None:
         vec.seed(seed)

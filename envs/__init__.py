@@ -56,6 +56,7 @@ def episode_steps(env_id: str, **options) -> int:
         kw = dict(cycles=5)
         env = gym.make(env_id, max_episode_steps=envs.episode_steps(env_id, **kw), **kw)
     """
+    env_id = str(env_id).rpartition(":")[2]     # "envs:Complementarity/..." as gym.make
     if env_id not in ENV_IDS:
         close = _difflib.get_close_matches(str(env_id), list(ENV_IDS), n=1)
         hint = f" Did you mean {close[0]!r}?" if close else ""
