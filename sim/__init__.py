@@ -41,6 +41,7 @@ from sim.errors import (
     ShapeError,
     SimulationError,
 )
+from sim.friction import Slip
 from sim.integrator import StepReport
 from sim.lcp import LCPSolution, complementarity_residual, solve_lcp
 from sim.model import Model
@@ -52,5 +53,5 @@ __all__ = [
     "Simulator", "BatchSimulator", "PDLaw", "Trajectory", "StepReport", "solve_lcp",
     "LCPSolution", "complementarity_residual", "ComplementarityGymError", "ConfigError",
     "LCPError", "NonFiniteError", "PenetrationError", "ShapeError", "SimulationError",
-    "ImpactLCPError", "NonFiniteStepError",
+    "ImpactLCPError", "NonFiniteStepError", "Slip",
 ]

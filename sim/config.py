@@ -209,18 +209,23 @@ class PointMassConfig:
 
 @dataclass(frozen=True)
 class Wall:
-    """A frictionless unilateral wall on the end effector: the half-plane
+    """A unilateral wall on the end effector: the half-plane
     ``gap(theta) = normal . p(theta) - offset >= 0`` ([MB08, eq. (1)], F_i(X) >= 0).
 
     ``normal`` points into the admissible side and is normalised on construction
     (``offset`` is divided by the same norm, so the half-plane is unchanged and ``gap`` is
     a true distance in metres). ``e`` is Newton's restitution coefficient of this wall.
+    ``mu`` >= 0 is its Coulomb friction coefficient (0, the default: frictionless, the
+    step of [MB08]); the tangent is ``t = (-n_y, n_x)``, the normal turned by +90° (for the
+    floor, ``t = (-1, 0)``), and the tangential impulse ``P_t`` is reported along it
+    (:mod:`sim.friction`, docs/friction.md).
     """
 
     normal: tuple[float, float]
     offset: float
     e: float = 0.7
     name: str = ""
+    mu: float = 0.0
 
     def __post_init__(self):
         normal = real_sequence("Wall", "normal", self.normal, (0.0, 1.0))
@@ -246,24 +251,33 @@ class Wall:
                 f"restitution e must be in [0, 1], got {self.e} for wall {self.name or self}. "
                 f"e = 0 is plastic, e = 1 elastic."
             )
+        mu = real_number("Wall", "mu", self.mu, 0.3)
+        if not (math.isfinite(mu) and mu >= 0.0):
+            raise ConfigError(
+                f"friction coefficient mu must be a finite number >= 0, got {self.mu!r} for "
+                f"wall {self.name or self}. Use mu=0 for a frictionless wall, or a Coulomb "
+                f"coefficient such as mu=0.3."
+            )
         object.__setattr__(self, "normal", (nx / norm, ny / norm))
         object.__setattr__(self, "offset", off / norm)
         object.__setattr__(self, "e", e)
+        object.__setattr__(self, "mu", mu)
 
     @classmethod
-    def floor(cls, y: float = 0.0, e: float = 0.7, name: str = "floor") -> Wall:
-        """The half-plane ``y >= y0``."""
-        return cls(normal=(0.0, 1.0), offset=y, e=e, name=name)
+    def floor(cls, y: float = 0.0, e: float = 0.7, name: str = "floor",
+              mu: float = 0.0) -> Wall:
+        """The half-plane ``y >= y0`` (tangent ``t = (-1, 0)``)."""
+        return cls(normal=(0.0, 1.0), offset=y, e=e, name=name, mu=mu)
 
     @classmethod
-    def x_max(cls, x: float, e: float = 0.7, name: str = "wall") -> Wall:
-        """The half-plane ``x <= x0`` (a vertical wall on the right)."""
-        return cls(normal=(-1.0, 0.0), offset=-x, e=e, name=name)
+    def x_max(cls, x: float, e: float = 0.7, name: str = "wall", mu: float = 0.0) -> Wall:
+        """The half-plane ``x <= x0`` (a vertical wall on the right; tangent ``t = (0, -1)``)."""
+        return cls(normal=(-1.0, 0.0), offset=-x, e=e, name=name, mu=mu)
 
     @classmethod
-    def x_min(cls, x: float, e: float = 0.7, name: str = "wall") -> Wall:
-        """The half-plane ``x >= x0`` (a vertical wall on the left)."""
-        return cls(normal=(1.0, 0.0), offset=x, e=e, name=name)
+    def x_min(cls, x: float, e: float = 0.7, name: str = "wall", mu: float = 0.0) -> Wall:
+        """The half-plane ``x >= x0`` (a vertical wall on the left; tangent ``t = (0, 1)``)."""
+        return cls(normal=(1.0, 0.0), offset=x, e=e, name=name, mu=mu)
 
     def gap_of_point(self, p) -> float:
         """Signed distance of a task-space point ``p = (x, y)`` [m] to the wall."""

@@ -47,6 +47,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from sim.friction import friction_impulses, friction_report
 from sim.lcp import CERT_TOL, SMALL_MAX, lcp_certified, lcp_lemke, lcp_small
 from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
 from sim.model import (
@@ -59,19 +60,21 @@ from sim.model import (
     smooth_force_jacobians,
 )
 
-#: Walls packed for the kernels: unit normals (m, 2), offsets (m,), restitution (m,).
-WallParams = namedtuple("WallParams", ["normal", "offset", "e"])
+#: Walls packed for the kernels: unit normals (m, 2), offsets (m,), restitution (m,),
+#: Coulomb friction coefficients (m,) (issue 17; sim.friction).
+WallParams = namedtuple("WallParams", ["normal", "offset", "e", "mu"])
 
 #: The workspace of one step (allocated once per simulator): scratch arrays, and
 #: ``scheme`` (SCHEME_SIZE,), the runtime options of the scheme (:class:`sim.SimConfig`'s
 #: impact law and smooth scheme, at the indices ``SCHEME_*``). ``M`` always holds
 #: ``M(theta_k)``; ``L`` the Cholesky factor of the iteration matrix (``M``, or ``W`` of
-#: the θ-method); ``MinvH`` its inverse applied to the gap Jacobians of the index set.
+#: the θ-method); ``MinvH`` its inverse applied to the gap Jacobians of the index set;
+#: ``friction`` the workspace of the frictional step (:data:`sim.friction.FrictionWork`).
 StepWork = namedtuple(
     "StepWork",
     ["mw", "M", "L", "f", "Cv", "G", "tmp", "J", "pee", "H", "MinvH", "A", "b", "z", "w",
      "idx", "scratch", "tableau", "basis", "scheme", "W", "dF_dtheta", "dF_dv", "acc_com",
-     "acc_joint", "piv"],
+     "acc_joint", "piv", "friction"],
 )
 
 #: Indices into ``StepWork.scheme`` (filled from :class:`sim.SimConfig` by the simulator).
@@ -89,8 +92,12 @@ SMOOTH_THETA = 1.0
 #: [m], [m/s]; v_free: (n,) [rad/s]; contact: (m,) int64, 1 where P > 0 (the contact state
 #: the next step reads: set by an impulse, kept while the wall stays in the index set);
 #: ydot_pre: (m,) normal velocity H^T v_k used in Newton's law.
+#: P_t: (m,) tangential impulses [N s] along the wall's tangent t_i = (-n_y, n_x) (0 on a
+#: frictionless wall); slip: (m,) int64 contact state, a sim.friction.Slip (0 none, 1
+#: stick, 2 slip along +t, 3 slip along -t; always 0 on a frictionless wall).
 StepReport = namedtuple(
-    "StepReport", ["P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre"]
+    "StepReport", ["P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre",
+                   "P_t", "slip"]
 )
 
 STEP_OK = 0
@@ -322,6 +329,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
             active[i] = 0
     for k in range(n):
         tmp[k] = v_free[k]
+    friction = False
     if n_act > 0:
         # Delassus matrix A = H_a^T M^{-1} H_a (W^{-1} with the θ-method) and
         # b = H_a^T v_free + e ydot^-
@@ -370,12 +378,21 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
                 finite = finite and np.isfinite(A[a, c])
             if not finite:
                 return STEP_LCP_NONFINITE
+        for a in range(n_act):
+            if walls.mu[idx[a]] > 0.0:
+                friction = True
         status = 1
-        if n_act <= SMALL_MAX:
+        if friction:
+            # Coulomb friction on a wall of the index set: the frictional LCP (sim.friction,
+            # an ordinary compiled call: the frictionless step does not run it); it writes
+            # z[:n_act] and adds the tangential impulses to tmp
+            status = friction_impulses(walls, idx, n_act, theta_method, ws, rep.slip,
+                                       v_free, tmp)
+        elif n_act <= SMALL_MAX:
             status = lcp_small(A, b, n_act, z, w, scratch)
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
                 status = 1
-        if status != 0:
+        if status != 0 and not friction:
             status, _it = lcp_lemke(A, b, n_act, z, w, tableau, basis,
                                     LEMKE_MAX_ITER)
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
@@ -413,4 +430,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         # P = 0 on a wall still in the index set: a contact stays a contact (a lightly
         # loaded sliding contact may carry no impulse for a step); it ends when the wall
         # leaves the index set
+    if friction or ws.friction.state[0] != 0:
+        # tangential impulses and stick/slip states (zeros after the last frictional step)
+        friction_report(friction, idx, n_act, rep, ws.friction)
     return STEP_OK

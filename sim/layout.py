@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
 
+from sim.friction import FrictionWork
 from sim.integrator import SCHEME_SIZE, StepReport, StepWork, WallParams
 from sim.lcp import SMALL_SCRATCH
 from sim.model import ModelParams, ModelWork
@@ -66,6 +67,21 @@ FLOAT_FIELDS = (
     ("dF_dv", lambda n, m, mm: (n, n)),
     ("acc_com", lambda n, m, mm: (n, 2)),
     ("acc_joint", lambda n, m, mm: (n, 2)),
+    # appended in issue 17, Coulomb friction (sim.friction; K = 4 mm, R = 2 mm)
+    ("mu", lambda n, m, mm: (m,)),                 # friction coefficient per wall
+    ("P_t", lambda n, m, mm: (m,)),                # report: tangential impulses
+    ("fr_Ht", lambda n, m, mm: (n, mm)),
+    ("fr_MinvHt", lambda n, m, mm: (n, mm)),
+    ("fr_A", lambda n, m, mm: (4 * mm, 4 * mm)),
+    ("fr_b", lambda n, m, mm: (4 * mm,)),
+    ("fr_z", lambda n, m, mm: (4 * mm,)),
+    ("fr_w", lambda n, m, mm: (4 * mm,)),
+    ("fr_tableau", lambda n, m, mm: (4 * mm, 8 * mm + 2)),
+    ("fr_G", lambda n, m, mm: (2 * mm, 2 * mm + 1)),
+    ("fr_x", lambda n, m, mm: (2 * mm,)),
+    ("fr_scale", lambda n, m, mm: (mm,)),
+    ("fr_vt", lambda n, m, mm: (mm,)),
+    ("fr_P_t", lambda n, m, mm: (mm,)),
 )
 INT_FIELDS = (
     ("idx", lambda n, m, mm: (mm,)),
@@ -74,6 +90,14 @@ INT_FIELDS = (
     ("impact", lambda n, m, mm: (m,)),
     ("contact", lambda n, m, mm: (m,)),
     ("piv", lambda n, m, mm: (n,)),                # pivots of the LU factors of W
+    # appended in issue 17, Coulomb friction
+    ("slip", lambda n, m, mm: (m,)),               # report: sim.friction.Slip per wall
+    ("fr_basis", lambda n, m, mm: (4 * mm,)),
+    ("fr_perm", lambda n, m, mm: (2 * mm,)),
+    ("fr_cols", lambda n, m, mm: (2 * mm,)),
+    ("fr_contact_of", lambda n, m, mm: (mm,)),
+    ("fr_mode", lambda n, m, mm: (mm,)),
+    ("fr_state", lambda n, m, mm: (2,)),
 )
 N_FLOAT_FIELDS = len(FLOAT_FIELDS)
 HEADER = 3 + N_FLOAT_FIELDS + len(INT_FIELDS)
@@ -152,7 +176,17 @@ def unpack(fb, ib):
     params = ModelParams(kind, n, _f1(fb, ib, 0, n), _f1(fb, ib, 1, n), _f1(fb, ib, 2, n),
                          _f1(fb, ib, 3, n), scal[0])
     walls = WallParams(_f1(fb, ib, 5, 2 * m).reshape((m, 2)), _f1(fb, ib, 6, m),
-                       _f1(fb, ib, 7, m))
+                       _f1(fb, ib, 7, m), _f1(fb, ib, 41, m))
+    kf = 4 * mm
+    friction = FrictionWork(
+        _f1(fb, ib, 43, n * mm).reshape((n, mm)), _f1(fb, ib, 44, n * mm).reshape((n, mm)),
+        _f1(fb, ib, 45, kf * kf).reshape((kf, kf)), _f1(fb, ib, 46, kf), _f1(fb, ib, 47, kf),
+        _f1(fb, ib, 48, kf), _f1(fb, ib, 49, kf * (2 * kf + 2)).reshape((kf, 2 * kf + 2)),
+        _i1(ib, 7, kf), _f1(fb, ib, 50, 2 * mm * (2 * mm + 1)).reshape((2 * mm, 2 * mm + 1)),
+        _f1(fb, ib, 51, 2 * mm), _i1(ib, 8, 2 * mm), _i1(ib, 9, 2 * mm), _i1(ib, 10, mm),
+        _i1(ib, 11, mm), _f1(fb, ib, 52, mm), _f1(fb, ib, 53, mm), _f1(fb, ib, 54, mm),
+        _i1(ib, 12, 2),
+    )
     theta = _f1(fb, ib, 8, n)
     dtheta = _f1(fb, ib, 9, n)
     mw = ModelWork(_f1(fb, ib, 10, 2 * (n + 1)).reshape((n + 1, 2)),
@@ -169,11 +203,12 @@ def unpack(fb, ib):
         _f1(fb, ib, 35, SCHEME_SIZE), _f1(fb, ib, 36, n * n).reshape((n, n)),
         _f1(fb, ib, 37, n * n).reshape((n, n)), _f1(fb, ib, 38, n * n).reshape((n, n)),
         _f1(fb, ib, 39, 2 * n).reshape((n, 2)), _f1(fb, ib, 40, 2 * n).reshape((n, 2)),
-        _i1(ib, 5, n),
+        _i1(ib, 5, n), friction,
     )
     rep = StepReport(_f1(fb, ib, 30, m), _i1(ib, 2, m), _i1(ib, 3, m), _f1(fb, ib, 31, m),
-                     _f1(fb, ib, 32, m), _f1(fb, ib, 33, n), _i1(ib, 4, m), _f1(fb, ib, 34, m))
+                     _f1(fb, ib, 32, m), _f1(fb, ib, 33, n), _i1(ib, 4, m), _f1(fb, ib, 34, m),
+                     _f1(fb, ib, 42, m), _i1(ib, 6, m))
     return params, walls, theta, dtheta, scal, ws, rep
 
 
-assert len(FLOAT_FIELDS) == 41 and len(INT_FIELDS) == 6, "update the indices in unpack"
+assert len(FLOAT_FIELDS) == 55 and len(INT_FIELDS) == 13, "update the indices in unpack"

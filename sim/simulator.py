@@ -47,6 +47,7 @@ from sim.integrator import (
     restore_report,
     save_report,
 )
+from sim.friction import friction_lcp_size
 from sim.lcp import CERT_TOL, lcp_growth, lcp_residual, max_growth
 from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
 from sim.model import Model, gravity_vector, kinematics
@@ -241,6 +242,7 @@ def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
     view(fb, ib, shapes, "normal")[:] = normals
     view(fb, ib, shapes, "offset")[:] = offsets
     view(fb, ib, shapes, "e")[:] = e
+    view(fb, ib, shapes, "mu")[:] = [w.mu for w in walls]
 
 
 def fill_scheme(scheme: np.ndarray, config: SimConfig) -> None:
@@ -282,14 +284,25 @@ def _step_failure(status: int, t: float, step: int, walls, get, *, system: int |
         names = tuple(_wall_label(walls, i) for i in idx)
         A = np.ascontiguousarray(get("A")[:p, :p])
         b = np.ascontiguousarray(get("b")[:p])
+        n_fric = int(np.count_nonzero(get("mu")[idx] > 0.0))
+        z_name = "z"
+        if status == STEP_LCP_FAILED and n_fric:
+            # the frictional LCP of sim.friction (size p + 3 p_f) failed
+            p = friction_lcp_size(p, n_fric)
+            A = np.ascontiguousarray(get("fr_A")[:p, :p])
+            b = np.ascontiguousarray(get("fr_b")[:p])
+            z_name = "fr_z"
         if status == STEP_LCP_FAILED:
             cls = ImpactLCPError
-            z = np.ascontiguousarray(np.maximum(get("z")[:p], 0.0))
+            z = np.ascontiguousarray(np.maximum(get(z_name)[:p], 0.0))
             residual = float(lcp_residual(A, b, p, z)) if p else float("nan")
             growth = float(lcp_growth(A, b, p, z)) if p else float("nan")
             detail = (f"{text}: relative complementarity residual of the last iterate "
                       f"{residual:.3g} (accepted: <= {CERT_TOL:g}), growth ||A|| ||z|| / "
                       f"||b|| = {growth:.3g} (certified: <= {max_growth(max(p, 1)):.3g})")
+            if z_name == "fr_z":
+                detail += (f", in the frictional LCP of size {p} ({n_fric} wall(s) with "
+                           f"mu > 0; sim.friction)")
             fix = ("The walls active together may admit no admissible velocity (a "
                    "singular Delassus matrix: walls that enclose the end effector, nearly "
                    "parallel or redundant walls, a singular posture of the arm); check the "
@@ -412,7 +425,8 @@ class Simulator:
         self._scal = v("scalars")
         #: The last step's report (views, overwritten at every step); see StepReport.
         self.report = StepReport(v("P"), v("active"), v("impact"), v("gap"), v("gap_dot"),
-                                 v("v_free"), v("contact"), v("ydot_pre"))
+                                 v("v_free"), v("contact"), v("ydot_pre"), v("P_t"),
+                                 v("slip"))
         self._u = np.zeros(self.n)
         #: the report before the current step (restored after a failed step)
         self._backup = np.zeros(report_backup_size(self.n, self.m))
@@ -555,7 +569,8 @@ class BatchSimulator:
         self.dtheta = bview("dtheta")
         self.t = bview("scalars")[:, SCALAR_T]
         self.report = StepReport(*(bview(f) for f in (
-            "P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre")))
+            "P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre", "P_t",
+            "slip")))
         self._U = np.zeros((self.B, self.n))
         self._backup = np.zeros((self.B, report_backup_size(self.n, self.m)))
         self._status = np.zeros(self.B, np.int64)
