@@ -89,13 +89,18 @@ class Slip(IntEnum):
 #: * ``scale`` (mm,): ``s_c``; ``vt`` (mm,): ``ydot_t^{k+1}`` of contact ``c`` [m/s];
 #: * ``P_t`` (mm,): the tangential impulse of active wall ``a`` [N s] (the report is
 #:   written from it only after the step succeeded);
-#: * ``state`` (2,) int: ``[0]`` 1 while the report holds a frictional step's ``P_t`` and
-#:   ``slip``; ``[1]`` the size ``K`` of the last frictional LCP.
+#: * ``state`` (4,) int: ``[STATE_WRITTEN]`` 1 while the report holds a frictional step's
+#:   ``P_t`` and ``slip``; ``[STATE_K]``, ``[STATE_P]``, ``[STATE_PF]`` the sizes ``K``,
+#:   ``p``, ``p_f`` of the last frictional LCP. (The kernels pass sizes through this
+#:   array, not as integer arguments: numba would compile a kernel called with an integer
+#:   counter once more for its literal initial value.)
 FrictionWork = namedtuple(
     "FrictionWork",
     ["Ht", "MinvHt", "A", "b", "z", "w", "tableau", "basis", "G", "x", "perm", "cols",
      "contact_of", "mode", "scale", "vt", "P_t", "state"],
 )
+STATE_WRITTEN, STATE_K, STATE_P, STATE_PF = 0, 1, 2, 3
+STATE_SIZE = 4
 
 #: Lemke's pivot limit in the frictional step (a few times K in practice).
 FRICTION_LEMKE_MAX_ITER = 1000
@@ -115,13 +120,58 @@ def friction_lcp_size(p: int, p_f: int) -> int:
     return p + 3 * p_f
 
 
-@njit(cache=True)
-def _solve_guess(fw, r):
-    """Solve ``G[:r, :r] x = G[:r, r]`` by Gaussian elimination with complete pivoting;
-    unknowns whose pivot falls below ``GUESS_PIVOT_TOL`` times the largest entry are set
-    to 0 (the solution is then a basic one of a rank-deficient system; the caller
-    certifies it). Writes ``fw.x[:r]``."""
-    G, x, perm = fw.G, fw.x, fw.perm
+@njit(cache=True, _nrt=False)
+def _guess_answer(mu, idx, fw):
+    """The LCP answer ``fw.z`` of the contact modes in ``fw.mode`` (sizes in ``fw.state``).
+
+    Each active wall in contact (mode != NONE) has an unknown ``P_n`` with ``w_n = 0``; a
+    sticking contact an unknown ``P_t`` with ``ydot_t^{k+1} = 0``; a sliding one ``P_t =
+    -/+ mu P_n``. The linear system (at most ``p + p_f`` unknowns) is solved by Gaussian
+    elimination with complete pivoting; unknowns whose pivot falls below
+    ``GUESS_PIVOT_TOL`` times the largest entry are set to 0 (a basic solution of a
+    rank-deficient system). The caller certifies the answer.
+    """
+    A, b, z, G, x, perm = fw.A, fw.b, fw.z, fw.G, fw.x, fw.perm
+    cols, mode, contact_of = fw.cols, fw.mode, fw.contact_of
+    p = fw.state[STATE_P]
+    nf = fw.state[STATE_PF]
+    mm = contact_of.shape[0]
+    r = 0
+    for a in range(p):
+        if mode[a] != Slip.NONE:
+            cols[a] = r
+            r += 1
+        else:
+            cols[a] = -1
+    for c in range(nf):
+        if mode[contact_of[c]] == Slip.STICK:
+            cols[mm + c] = r
+            r += 1
+        else:
+            cols[mm + c] = -1
+    for i in range(r):
+        for j in range(r + 1):
+            G[i, j] = 0.0
+    # equations: w_n[a] = 0 of the walls in contact, ydot_t[c] = 0 of the sticking
+    # contacts (LCP rows a and p + c): A[row, a2] P_n[a2] + A[row, p + c] P_t[c] = -b[row]
+    for row in range(p + nf):
+        ge = cols[row] if row < p else cols[mm + row - p]
+        if ge < 0:
+            continue
+        G[ge, r] = -b[row]
+        for a2 in range(p):
+            if cols[a2] >= 0:
+                G[ge, cols[a2]] += A[row, a2]
+        for c in range(nf):
+            a2 = contact_of[c]
+            md = mode[a2]
+            if md == Slip.STICK:
+                G[ge, cols[mm + c]] += A[row, p + c]
+            elif md == Slip.SLIP_POS:
+                G[ge, cols[a2]] -= mu[idx[a2]] * A[row, p + c]
+            elif md == Slip.SLIP_NEG:
+                G[ge, cols[a2]] += mu[idx[a2]] * A[row, p + c]
+    # complete pivoting, rank-revealing
     for j in range(r):
         perm[j] = j
     big0 = 0.0
@@ -168,53 +218,7 @@ def _solve_guess(fw, r):
         for j in range(k + 1, rank):
             s -= G[k, j] * x[perm[j]]
         x[perm[k]] = s / G[k, k]
-
-
-@njit(cache=True)
-def _guess_answer(mu, idx, p, nf, fw):
-    """The LCP answer ``fw.z`` of the contact modes in ``fw.mode``: each active wall in
-    contact (mode != NONE) has an unknown ``P_n`` with ``w_n = 0``; a sticking contact an
-    unknown ``P_t`` with ``ydot_t^{k+1} = 0``; a sliding one ``P_t = -/+ mu P_n``."""
-    A, b, z, G, cols, mode, contact_of = fw.A, fw.b, fw.z, fw.G, fw.cols, fw.mode, fw.contact_of
-    mm = contact_of.shape[0]
-    r = 0
-    for a in range(p):
-        if mode[a] != Slip.NONE:
-            cols[a] = r
-            r += 1
-        else:
-            cols[a] = -1
-    for c in range(nf):
-        if mode[contact_of[c]] == Slip.STICK:
-            cols[mm + c] = r
-            r += 1
-        else:
-            cols[mm + c] = -1
-    for i in range(r):
-        for j in range(r + 1):
-            G[i, j] = 0.0
-    # rows: w_n[a] = 0 of the walls in contact, ydot_t[c] = 0 of the sticking contacts;
-    # row `row` of the LCP: A[row, a2] P_n[a2] + A[row, p + c] P_t[c] + b[row]
-    for eq in range(p + nf):
-        ge = cols[eq] if eq < p else cols[mm + eq - p]
-        if ge < 0:
-            continue
-        row = eq                     # the normal row a = eq, or the beta_+ row p + c
-        G[ge, r] = -b[row]
-        for a2 in range(p):
-            if cols[a2] >= 0:
-                G[ge, cols[a2]] += A[row, a2]
-        for c in range(nf):
-            a2 = contact_of[c]
-            md = mode[a2]
-            if md == Slip.STICK:
-                G[ge, cols[mm + c]] += A[row, p + c]
-            elif md == Slip.SLIP_POS:
-                G[ge, cols[a2]] -= mu[idx[a2]] * A[row, p + c]
-            elif md == Slip.SLIP_NEG:
-                G[ge, cols[a2]] += mu[idx[a2]] * A[row, p + c]
-    _solve_guess(fw, r)
-    x = fw.x
+    # z = (P_n, beta_+, beta_-, sigma / s)
     for a in range(p):
         z[a] = x[cols[a]] if cols[a] >= 0 else 0.0
     for c in range(nf):
@@ -229,7 +233,7 @@ def _guess_answer(mu, idx, p, nf, fw):
             pt = mu[idx[a2]] * z[a2]
         z[p + c] = pt if pt > 0.0 else 0.0
         z[p + nf + c] = -pt if pt < 0.0 else 0.0
-    # sigma = |ydot_t^{k+1}| (the least sigma that the beta rows admit)
+    # sigma = |ydot_t^{k+1}|, the least sigma that the beta rows admit
     for c in range(nf):
         vt = b[p + c]
         for j in range(p + 2 * nf):
@@ -237,44 +241,34 @@ def _guess_answer(mu, idx, p, nf, fw):
         z[p + 2 * nf + c] = abs(vt) / fw.scale[c]
 
 
-@njit(cache=True)
-def _lu_solve_into(LU, piv, rhs, X, c, n):
-    """``X[:, c] = W^{-1} rhs`` from :func:`sim.linalg.lu_factor`'s ``LU``, ``piv``."""
-    for r in range(n):
-        s = rhs[piv[r]]
-        for k in range(r):
-            s -= LU[r, k] * X[k, c]
-        X[r, c] = s
-    for r in range(n - 1, -1, -1):
-        s = X[r, c]
-        for k in range(r + 1, n):
-            s -= LU[r, k] * X[k, c]
-        X[r, c] = s / LU[r, r]
-
-
-@njit(cache=True)
-def friction_impulses(walls, idx, n_act, theta_method, ws, slip_prev, v_free, v_new):
+@njit(cache=True, _nrt=False)
+def friction_impulses(normal, mu, active, idx, J, H, MinvH, A_n, b_n, z_n, L, W, piv, f,
+                      theta_method, slip_prev, v_free, v_new, fw):
     """The impulses of a step whose index set holds a wall with ``mu > 0``.
 
-    Called by :func:`sim.integrator.mj_step` after it built the normal Delassus matrix
-    ``ws.A`` and right-hand side ``ws.b`` (the impact law's normal rows) of the ``n_act``
-    active walls ``idx[:n_act]``. Builds the frictional LCP (module docstring) in
-    ``ws.friction``, tries the previous step's contact modes (``slip_prev``, the report's
-    ``slip``), else lexicographic Lemke, and certifies the answer. On success writes the
-    normal impulses into ``ws.z[:n_act]`` (mj_step applies them), adds the tangential
-    ones ``M^{-1} H_t P_t`` to ``v_new`` (n,), and leaves ``P_t`` and the contact modes of
-    the active walls in ``ws.friction.P_t`` / ``.mode`` for :func:`friction_report`.
-    Returns ``FRICTION_OK`` or ``FRICTION_FAILED`` (no certified answer). No allocation.
+    Called by :func:`sim.integrator.mj_step` once it has built, for the active walls
+    ``idx`` (in the order of the flags ``active``), the gap Jacobians ``H`` (n, m), ``J``
+    (2, n), ``MinvH = M^{-1} H_a`` (or ``W^{-1} H_a``), the normal Delassus matrix ``A_n``
+    and the impact law's normal right-hand side ``b_n``. ``L`` is the Cholesky factor of
+    ``M``; with ``theta_method``, ``W``/``piv`` the LU factors of the θ-method's matrix;
+    ``f`` (n,) is scratch. Builds the frictional LCP (module docstring) in ``fw`` (a
+    :data:`FrictionWork`), tries the previous step's contact modes (``slip_prev``, the
+    report's ``slip``), else lexicographic Lemke, and certifies the answer. On success
+    writes the normal impulses into ``z_n`` (mj_step applies them), adds the tangential
+    ones ``M^{-1} H_t P_t`` to ``v_new`` (n,), and leaves ``P_t`` and the modes of the
+    active walls in ``fw.P_t`` / ``fw.mode`` for :func:`friction_report`. Returns
+    ``FRICTION_OK`` or ``FRICTION_FAILED`` (no certified answer). No allocation.
     """
-    normal, mu = walls.normal, walls.mu
-    fw = ws.friction
-    H, MinvH, J, f = ws.H, ws.MinvH, ws.J, ws.f
     Ht, MinvHt, A, b, z = fw.Ht, fw.MinvHt, fw.A, fw.b, fw.z
     contact_of, mode, scale = fw.contact_of, fw.mode, fw.scale
     n = v_free.shape[0]
-    p = n_act
+    m = active.shape[0]
+    p = 0
+    for i in range(m):
+        if active[i] != 0:
+            p += 1
     # frictional contacts c = 0..nf-1 (active index contact_of[c]), H_t = J^T t_i and
-    # M^{-1} H_t (W^{-1} H_t with the θ-method: ws.W holds its LU factors)
+    # M^{-1} H_t (W^{-1} H_t with the θ-method)
     nf = 0
     for a in range(p):
         i = idx[a]
@@ -289,22 +283,33 @@ def friction_impulses(walls, idx, n_act, theta_method, ws, slip_prev, v_free, v_
         for k in range(n):
             f[k] = Ht[k, c]
         if theta_method:
-            _lu_solve_into(ws.W, ws.piv, f, MinvHt, c, n)
+            for r in range(n):              # forward and back substitution, LU of W
+                s = f[piv[r]]
+                for k in range(r):
+                    s -= W[r, k] * MinvHt[k, c]
+                MinvHt[r, c] = s
+            for r in range(n - 1, -1, -1):
+                s = MinvHt[r, c]
+                for k in range(r + 1, n):
+                    s -= W[r, k] * MinvHt[k, c]
+                MinvHt[r, c] = s / W[r, r]
         else:
-            cholesky_solve(ws.L, f, f, n)
+            cholesky_solve(L, f, f, n)
             for k in range(n):
                 MinvHt[k, c] = f[k]
     K = p + 3 * nf
-    fw.state[1] = K
+    fw.state[STATE_K] = K
+    fw.state[STATE_P] = p
+    fw.state[STATE_PF] = nf
     for r in range(K):
         for c in range(K):
             A[r, c] = 0.0
     # normal rows: [A_nn, A_nt, -A_nt, 0], b_n of the impact law
     for a in range(p):
         i = idx[a]
-        b[a] = ws.b[a]
+        b[a] = b_n[a]
         for a2 in range(p):
-            A[a, a2] = ws.A[a, a2]
+            A[a, a2] = A_n[a, a2]
         for c in range(nf):
             s = 0.0
             for k in range(n):
@@ -345,36 +350,36 @@ def friction_impulses(walls, idx, n_act, theta_method, ws, slip_prev, v_free, v_
         A[p + 2 * nf + c, a] = s_c * mu[idx[a]]
         A[p + 2 * nf + c, p + c] = -s_c
         A[p + 2 * nf + c, p + nf + c] = -s_c
-    # the guess: each wall keeps the previous step's mode; a wall that had none is
-    # guessed in contact if its normal law is violated at P = 0, sliding along its free
-    # tangential velocity
+    # the guess: each frictional wall keeps the previous step's mode; a wall that had
+    # none is in contact if its normal law is violated at P = 0, sliding along its free
+    # tangential velocity (a frictionless wall: STICK here means "in contact")
     for a in range(p):
-        mode[a] = Slip.NONE
-    for a in range(p):
-        if b[a] < 0.0:
-            mode[a] = Slip.STICK        # in contact (a frictionless wall: normal only)
+        mode[a] = Slip.STICK if b[a] < 0.0 else Slip.NONE
     for c in range(nf):
         a = contact_of[c]
         prev = slip_prev[idx[a]]
         if prev != Slip.NONE:
             mode[a] = prev
         elif mode[a] != Slip.NONE:
-            vt = b[p + c]
-            if vt > 0.0:
+            if b[p + c] > 0.0:
                 mode[a] = Slip.SLIP_POS
-            elif vt < 0.0:
+            elif b[p + c] < 0.0:
                 mode[a] = Slip.SLIP_NEG
-    _guess_answer(mu, idx, p, nf, fw)
-    ok = lcp_certified(A, b, K, z, CERT_TOL)
-    if not ok:
-        status, _it = lcp_lemke(A, b, K, z, fw.w, fw.tableau, fw.basis,
-                                FRICTION_LEMKE_MAX_ITER)
-        ok = status == 0 and lcp_certified(A, b, K, z, CERT_TOL)
-    if not ok:
-        return FRICTION_FAILED
+    _guess_answer(mu, idx, fw)
+    # accept the guess if it is certified, else Lemke's answer if it is
+    for attempt in range(2):
+        if attempt == 1:
+            status, _it = lcp_lemke(A, b, K, z, fw.w, fw.tableau, fw.basis,
+                                    FRICTION_LEMKE_MAX_ITER)
+            if status != 0:
+                return FRICTION_FAILED
+        if lcp_certified(A, b, K, z, CERT_TOL):
+            break
+        if attempt == 1:
+            return FRICTION_FAILED
     # the answer: normal impulses to mj_step, tangential ones into v_new, modes
     for a in range(p):
-        ws.z[a] = z[a]
+        z_n[a] = z[a]
         fw.P_t[a] = 0.0
         mode[a] = Slip.NONE
     for c in range(nf):
@@ -397,22 +402,28 @@ def friction_impulses(walls, idx, n_act, theta_method, ws, slip_prev, v_free, v_
     return FRICTION_OK
 
 
-@njit(cache=True)
-def friction_report(friction, idx, n_act, rep, fw):
-    """Write ``rep.P_t`` and ``rep.slip`` after a successful step: from ``fw`` if the step
-    was frictional (``friction``), else zeros (only if a frictional step wrote them)."""
-    m = rep.P_t.shape[0]
+@njit(cache=True, _nrt=False)
+def friction_report(mu, active, P_t, slip, fw):
+    """Write the report's ``P_t`` and ``slip`` (m,) after a successful step: from ``fw``
+    if a wall with ``mu > 0`` was ``active`` (the step was frictional), else zeros (called
+    only when a frictional step wrote them)."""
+    m = active.shape[0]
+    frictional = False
     for i in range(m):
-        rep.P_t[i] = 0.0
-        rep.slip[i] = Slip.NONE
-    if friction:
-        for a in range(n_act):
-            i = idx[a]
-            rep.P_t[i] = fw.P_t[a]
-            rep.slip[i] = fw.mode[a]
-        fw.state[0] = 1
+        P_t[i] = 0.0
+        slip[i] = Slip.NONE
+        if active[i] != 0 and mu[i] > 0.0:
+            frictional = True
+    if frictional:
+        a = 0
+        for i in range(m):
+            if active[i] != 0:
+                P_t[i] = fw.P_t[a]
+                slip[i] = fw.mode[a]
+                a += 1
+        fw.state[STATE_WRITTEN] = 1
     else:
-        fw.state[0] = 0
+        fw.state[STATE_WRITTEN] = 0
 
 
 def tangent(normal) -> np.ndarray:

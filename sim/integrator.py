@@ -47,6 +47,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from sim.friction import STATE_WRITTEN as FRICTION_STATE_WRITTEN
 from sim.friction import friction_impulses, friction_report
 from sim.lcp import CERT_TOL, SMALL_MAX, lcp_certified, lcp_lemke, lcp_small
 from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
@@ -386,8 +387,9 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
             # Coulomb friction on a wall of the index set: the frictional LCP (sim.friction,
             # an ordinary compiled call: the frictionless step does not run it); it writes
             # z[:n_act] and adds the tangential impulses to tmp
-            status = friction_impulses(walls, idx, n_act, theta_method, ws, rep.slip,
-                                       v_free, tmp)
+            status = friction_impulses(normal, walls.mu, active, idx, J, H, MinvH, A, b, z,
+                                       L, ws.W, ws.piv, f, theta_method, rep.slip, v_free,
+                                       tmp, ws.friction)
         elif n_act <= SMALL_MAX:
             status = lcp_small(A, b, n_act, z, w, scratch)
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
@@ -430,7 +432,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         # P = 0 on a wall still in the index set: a contact stays a contact (a lightly
         # loaded sliding contact may carry no impulse for a step); it ends when the wall
         # leaves the index set
-    if friction or ws.friction.state[0] != 0:
+    if friction or ws.friction.state[FRICTION_STATE_WRITTEN] != 0:
         # tangential impulses and stick/slip states (zeros after the last frictional step)
-        friction_report(friction, idx, n_act, rep, ws.friction)
+        friction_report(walls.mu, active, rep.P_t, rep.slip, ws.friction)
     return STEP_OK

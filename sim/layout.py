@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
 
+from sim.friction import STATE_SIZE as FRICTION_STATE_SIZE
 from sim.friction import FrictionWork
 from sim.integrator import SCHEME_SIZE, StepReport, StepWork, WallParams
 from sim.lcp import SMALL_SCRATCH
@@ -97,7 +98,7 @@ INT_FIELDS = (
     ("fr_cols", lambda n, m, mm: (2 * mm,)),
     ("fr_contact_of", lambda n, m, mm: (mm,)),
     ("fr_mode", lambda n, m, mm: (mm,)),
-    ("fr_state", lambda n, m, mm: (2,)),
+    ("fr_state", lambda n, m, mm: (FRICTION_STATE_SIZE,)),
 )
 N_FLOAT_FIELDS = len(FLOAT_FIELDS)
 HEADER = 3 + N_FLOAT_FIELDS + len(INT_FIELDS)
@@ -185,7 +186,7 @@ def unpack(fb, ib):
         _i1(ib, 7, kf), _f1(fb, ib, 50, 2 * mm * (2 * mm + 1)).reshape((2 * mm, 2 * mm + 1)),
         _f1(fb, ib, 51, 2 * mm), _i1(ib, 8, 2 * mm), _i1(ib, 9, 2 * mm), _i1(ib, 10, mm),
         _i1(ib, 11, mm), _f1(fb, ib, 52, mm), _f1(fb, ib, 53, mm), _f1(fb, ib, 54, mm),
-        _i1(ib, 12, 2),
+        _i1(ib, 12, FRICTION_STATE_SIZE),
     )
     theta = _f1(fb, ib, 8, n)
     dtheta = _f1(fb, ib, 9, n)
