@@ -8,7 +8,10 @@
     persistent contact) and 5 cm above it (0.5 s: take-off and free motion);
   - ``two_link_floor_wall``: the same with the wall x <= 0.7, target pressed into the
     corner (0.72, -0.02) / lifted to (0.6, 0.08);
-  - ``three_link_corner``: ``ArmConfig.three_link()``, floor and x <= 0.7, same targets.
+  - ``three_link_corner``: ``ArmConfig.three_link()``, floor and x <= 0.7, same targets;
+  - the same three cases with Coulomb friction ``mu = 0.5`` on every wall (``+mu``; issue
+    17, two walls in the last two), run in the same process, with their speed relative to
+    the frictionless case (target >= 0.7x).
 
   The fraction of steps with an active contact and the impacts per cycle are measured on a
   separate recorded run and printed with each case.
@@ -26,6 +29,7 @@ Run from the repository root::
     python benchmarks/bench_sim.py            # table
     python benchmarks/bench_sim.py --json     # one JSON object
     python benchmarks/bench_sim.py --quick    # fewer steps, no start-up runs (smoke test)
+    python benchmarks/bench_sim.py --cases-only --mu 0.3   # another friction coefficient
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ KP, KD = 50.0, 10.0
 PRESS_STEPS = 20_000        # 2 s with the target inside the walls
 SMOOTH_SCHEME = "explicit"  # SimConfig.smooth_scheme of the cases (--smooth-scheme)
 LIFT_STEPS = 5_000          # 0.5 s with the target in free space
+FRICTION_MU = 0.5           # Wall.mu of the frictional cases (--mu)
 
 
 def inverse_kinematics(model: Model, p, guess) -> np.ndarray:
@@ -72,16 +77,19 @@ def inverse_kinematics(model: Model, p, guess) -> np.ndarray:
     return least_squares(residual, guess, xtol=1e-14, ftol=1e-14).x
 
 
-def make_case(name: str):
-    """``(simulator factory, initial theta, press target, lift target)`` of a case."""
+def make_case(name: str, mu: float = 0.0):
+    """``(simulator factory, initial theta, press target, lift target)`` of a case; ``mu``
+    is the friction coefficient of every wall."""
     if name == "two_link_floor":
-        cfg, walls = ArmConfig.two_link(), [Wall.floor(e=0.7)]
+        cfg, walls = ArmConfig.two_link(), [Wall.floor(e=0.7, mu=mu)]
         press, lift, guess = (0.6, -0.03), (0.6, 0.05), (0.9, -1.8)
     elif name == "two_link_floor_wall":
-        cfg, walls = ArmConfig.two_link(), [Wall.floor(e=0.7), Wall.x_max(0.7, e=0.7)]
+        cfg = ArmConfig.two_link()
+        walls = [Wall.floor(e=0.7, mu=mu), Wall.x_max(0.7, e=0.7, mu=mu)]
         press, lift, guess = (0.72, -0.02), (0.6, 0.08), (0.9, -1.8)
     elif name == "three_link_corner":
-        cfg, walls = ArmConfig.three_link(), [Wall.floor(e=0.7), Wall.x_max(0.7, e=0.7)]
+        cfg = ArmConfig.three_link()
+        walls = [Wall.floor(e=0.7, mu=mu), Wall.x_max(0.7, e=0.7, mu=mu)]
         press, lift, guess = (0.72, -0.02), (0.6, 0.08), (0.9, -1.0, -0.6)
     else:
         raise ValueError(f"unknown case {name!r}")
@@ -128,8 +136,8 @@ def contact_stats(factory, theta0, press, lift):
     return active / n, impacts / 3
 
 
-def bench_case(name: str, n_steps: int, repeats: int = 3) -> dict:
-    factory, theta0, press, lift = make_case(name)
+def bench_case(name: str, n_steps: int, repeats: int = 3, mu: float = 0.0) -> dict:
+    factory, theta0, press, lift = make_case(name, mu)
     warm = factory()
     warm.reset(theta0)
     run_cycles(warm, press, lift, 2 * (PRESS_STEPS + LIFT_STEPS))      # compile / warm up
@@ -141,7 +149,8 @@ def bench_case(name: str, n_steps: int, repeats: int = 3) -> dict:
         done = run_cycles(s, press, lift, n_steps)
         best = min(best, time.perf_counter() - t0)
     frac, imp = contact_stats(factory, theta0, press, lift)
-    return {"case": name, "h": H, "steps": int(done), "seconds": best,
+    return {"case": name + ("+mu" if mu > 0 else ""), "mu": mu, "h": H, "steps": int(done),
+            "seconds": best,
             "steps_per_s": done / best, "contact_fraction": frac, "impacts_per_cycle": imp}
 
 
@@ -245,14 +254,23 @@ def main(argv=None) -> int:
                     help="SimConfig.smooth_scheme of the compiled cases (default explicit)")
     ap.add_argument("--cases-only", action="store_true",
                     help="only the compiled cases (no Python step, batch, start-up)")
+    ap.add_argument("--mu", type=float, default=FRICTION_MU,
+                    help=f"friction coefficient of the +mu cases (default {FRICTION_MU}; "
+                         f"0 skips them)")
     args = ap.parse_args(argv)
     global SMOOTH_SCHEME
     SMOOTH_SCHEME = args.smooth_scheme
     steps = 100_000 if args.quick else args.steps
+    cases = []
+    for name in CASES:               # each frictional case right after its frictionless one
+        cases.append(bench_case(name, steps))
+        if args.mu > 0:
+            cases.append(bench_case(name, steps, mu=args.mu))
+            cases[-1]["vs_frictionless"] = cases[-1]["steps_per_s"] / cases[-2]["steps_per_s"]
     result = {
         "load_avg_1min_before": os.getloadavg()[0],
         "smooth_scheme": SMOOTH_SCHEME,
-        "cases": [bench_case(name, steps) for name in CASES],
+        "cases": cases,
     }
     if not args.cases_only:
         result.update({
@@ -267,11 +285,12 @@ def main(argv=None) -> int:
           f"{SMOOTH_SCHEME}  "
           f"[1-min load average before the run: {result['load_avg_1min_before']:.2f} on "
           f"{os.cpu_count()} cores; other processes skew the figures, the batch speed-up most]")
-    print(f"{'case':<22}{'steps':>10}{'seconds':>10}{'steps/s':>14}{'contact':>9}"
-          f"{'impacts/cycle':>15}")
+    print(f"{'case':<25}{'steps':>10}{'seconds':>10}{'steps/s':>14}{'contact':>9}"
+          f"{'impacts/cycle':>15}{'vs mu=0':>9}")
     for c in result["cases"]:
-        print(f"{c['case']:<22}{c['steps']:>10d}{c['seconds']:>10.3f}{c['steps_per_s']:>14,.0f}"
-              f"{c['contact_fraction']:>9.1%}{c['impacts_per_cycle']:>15.1f}")
+        ratio = f"{c['vs_frictionless']:>8.2f}x" if "vs_frictionless" in c else ""
+        print(f"{c['case']:<25}{c['steps']:>10d}{c['seconds']:>10.3f}{c['steps_per_s']:>14,.0f}"
+              f"{c['contact_fraction']:>9.1%}{c['impacts_per_cycle']:>15.1f}{ratio}")
     if args.cases_only:
         return 0
     print(f"\nSimulator.step(u) from Python: {result['python_step_us']:.2f} µs per call")

@@ -53,11 +53,12 @@ from __future__ import annotations
 from collections import namedtuple
 from enum import IntEnum
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic
 
 from sim.lcp import CERT_TOL, lcp_certified, lcp_lemke
-from sim.linalg import cholesky_solve
 
 
 class Slip(IntEnum):
@@ -73,42 +74,102 @@ class Slip(IntEnum):
     SLIP_NEG = 3
 
 
-#: Workspace of the frictional step (views into the simulator's buffers; ``mm = max(m, 1)``,
-#: ``K = 4 mm`` the largest LCP, ``R = 2 mm`` the largest guessed system):
+#: The frictional kernels take the packed system itself (``fb``, ``ib``, the simulator's
+#: float and int buffers; see :mod:`sim.layout`) and make their views from the offsets in
+#: ``offsets`` (the int field ``fr_offsets``, filled by :func:`friction_offsets`): a call
+#: with a few arguments costs a few ns, one with the 36 arrays that they use ~90 ns (numba
+#: passes every array as its 7-9 members). ``state`` (:data:`STATE_SIZE`,) int is the
+#: field ``fr_state``, which mj_step reads to know whether the report needs clearing.
+FrictionWork = namedtuple("FrictionWork", ["fb", "ib", "offsets", "state"])
+
+#: The fields the kernels use, in the order of ``offsets``: the step's (walls, Jacobians,
+#: Delassus matrix, factors, velocities, report) and the friction workspace, whose own
+#: fields (``fr_*`` in sim.layout; ``mm = max(m, 1)``, ``K = 4 mm`` the largest LCP,
+#: ``R = 2 mm`` the largest guessed system) are:
 #:
-#: * ``Ht`` (n, mm): tangential Jacobians ``J^T t_i`` of the frictional contacts (column c);
-#: * ``MinvHt`` (n, mm): ``M^{-1} Ht`` (``W^{-1} Ht`` with the θ-method);
-#: * ``A`` (K, K), ``b``, ``z``, ``w`` (K,): the LCP; ``tableau`` (K, 2K + 2) and ``basis``
-#:   (K,) int: Lemke's work arrays;
-#: * ``G`` (R, R + 1): the linear system of a guessed contact mode (right-hand side in the
-#:   last column); ``x`` (R,) its solution; ``perm`` (R,) int its column order;
-#: * ``cols`` (2 mm,) int: column of ``P_n`` of active wall a (``[a]``) and of ``P_t`` of
-#:   frictional contact c (``[mm + c]``) in ``G``, -1 if not an unknown;
-#: * ``contact_of`` (mm,) int: active index ``a`` of frictional contact ``c``;
-#: * ``mode`` (mm,) int: :class:`Slip` of active wall ``a`` (guessed, then solved);
-#: * ``scale`` (mm,): ``s_c``; ``vt`` (mm,): ``ydot_t^{k+1}`` of contact ``c`` [m/s];
-#: * ``P_t`` (mm,): the tangential impulse of active wall ``a`` [N s] (the report is
+#: * ``fr_Ht`` (n, mm): tangential Jacobians ``J^T t_i`` of the frictional contacts
+#:   (column c); ``fr_MinvHt`` (n, mm): ``M^{-1} Ht`` (``W^{-1} Ht`` with the θ-method);
+#: * ``fr_A`` (K, K), ``fr_b``, ``fr_z``, ``fr_w`` (K,): the LCP; ``fr_tableau``
+#:   (K, 2K + 2) and ``fr_basis`` (K,) int: Lemke's work arrays;
+#: * ``fr_G`` (R, R + 1): the linear system of guessed contact modes (right-hand side in
+#:   the last column); ``fr_x`` (R,) its solution; ``fr_perm`` (R,) int its column order;
+#:   ``fr_cols`` (2 mm,) int: the column of ``P_n`` of active wall a (``[a]``) and of
+#:   ``P_t`` of frictional contact c (``[mm + c]``), -1 if not an unknown;
+#: * ``fr_contact_of`` (mm,) int: active index ``a`` of frictional contact ``c``;
+#: * ``fr_mode`` (mm,) int: :class:`Slip` of active wall ``a`` (guessed, then solved);
+#: * ``fr_scale`` (mm,): ``s_c``; ``fr_vt`` (mm,): ``ydot_t^{k+1}`` of contact c [m/s];
+#: * ``fr_P_t`` (mm,): the tangential impulse of active wall ``a`` [N s] (the report is
 #:   written from it only after the step succeeded);
-#: * ``state`` (4,) int: ``[STATE_WRITTEN]`` 1 while the report holds a frictional step's
-#:   ``P_t`` and ``slip``; ``[STATE_K]``, ``[STATE_P]``, ``[STATE_PF]`` the sizes ``K``,
-#:   ``p``, ``p_f`` of the last frictional LCP. (The kernels pass sizes through this
-#:   array, not as integer arguments: numba would compile a kernel called with an integer
-#:   counter once more for its literal initial value.)
-FrictionWork = namedtuple(
-    "FrictionWork",
-    ["Ht", "MinvHt", "A", "b", "z", "w", "tableau", "basis", "G", "x", "perm", "cols",
-     "contact_of", "mode", "scale", "vt", "P_t", "state"],
+#: * ``fr_state`` (6,) int: ``[STATE_WRITTEN]`` 1 while the report holds a frictional
+#:   step's ``P_t`` and ``slip``; ``[STATE_K]``, ``[STATE_P]``, ``[STATE_PF]`` the sizes
+#:   ``K``, ``p``, ``p_f`` of the last frictional LCP (passed to the helpers through this
+#:   array, not as integer arguments: numba compiles a kernel called with an integer
+#:   counter once more for the counter's literal initial value); ``[STATE_STEPS]`` the
+#:   number of frictional LCPs solved and ``[STATE_LEMKE]`` how many of them needed Lemke's
+#:   method (diagnostics, since the simulator was built).
+FRICTION_FLOAT_VIEWS = (
+    "normal", "mu", "J", "H", "MinvH", "A", "b", "z", "L", "W", "f", "v_free", "tmp", "P_t",
+    "fr_Ht", "fr_MinvHt", "fr_A", "fr_b", "fr_z", "fr_w", "fr_tableau", "fr_G", "fr_x",
+    "fr_scale", "fr_vt", "fr_P_t",
 )
+FRICTION_INT_VIEWS = (
+    "active", "idx", "piv", "slip", "fr_basis", "fr_perm", "fr_cols", "fr_contact_of",
+    "fr_mode", "fr_state",
+)
+(V_NORMAL, V_MU, V_J, V_H, V_MINVH, V_A, V_B, V_Z, V_L, V_W, V_F, V_V_FREE, V_TMP, V_P_T,
+ V_HT, V_MINVHT, V_FA, V_FB, V_FZ, V_FW, V_TABLEAU, V_G, V_X, V_SCALE, V_VT,
+ V_PENDING_P_T) = range(len(FRICTION_FLOAT_VIEWS))
+(V_ACTIVE, V_IDX, V_PIV, V_SLIP, V_BASIS, V_PERM, V_COLS, V_CONTACT_OF, V_MODE,
+ V_STATE) = range(len(FRICTION_FLOAT_VIEWS),
+                  len(FRICTION_FLOAT_VIEWS) + len(FRICTION_INT_VIEWS))
+N_VIEWS = len(FRICTION_FLOAT_VIEWS) + len(FRICTION_INT_VIEWS)
+
 STATE_WRITTEN, STATE_K, STATE_P, STATE_PF = 0, 1, 2, 3
-STATE_SIZE = 4
+STATE_STEPS, STATE_LEMKE = 4, 5
+STATE_SIZE = 6
+
+
+def friction_offsets(shapes) -> list[int]:
+    """The ``fr_offsets`` of a packed system: the offset of every field in
+    :data:`FRICTION_FLOAT_VIEWS` + :data:`FRICTION_INT_VIEWS` (``shapes`` from
+    :func:`sim.layout.build_layout`)."""
+    out = []
+    for names, which in ((FRICTION_FLOAT_VIEWS, "f"), (FRICTION_INT_VIEWS, "i")):
+        for name in names:
+            kind, off, _shape = shapes[name]
+            assert kind == which, name
+            out.append(off)
+    return out
+
+
+@intrinsic
+def _address(typingctx, arr, offset):
+    """Pointer to ``arr[offset]`` (``arr`` 1-D contiguous); as in :mod:`sim.layout`, the
+    views made from it carry no reference count."""
+    sig = types.CPointer(arr.dtype)(arr, offset)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        return builder.gep(ary.data, [args[1]])
+
+    return sig, codegen
 
 #: Lemke's pivot limit in the frictional step (a few times K in practice).
 FRICTION_LEMKE_MAX_ITER = 1000
+#: Contact-mode guesses tried before Lemke's method with several frictional contacts (the
+#: previous step's modes, then corrections of the modes that the last guess violated).
+GUESS_MAX_ITER = 4
 #: A pivot of the guessed system counts as zero below this fraction of its largest entry:
 #: the unknowns left are set to 0 (statically indeterminate friction, e.g. a two-link arm
 #: in a corner, where both tangential velocities vanish with the normal ones); the
 #: certification of the whole LCP decides whether that answer holds.
 GUESS_PIVOT_TOL = 1e-12
+
+#: A contact in the report slides only if ``|ydot_t^{k+1}|`` exceeds this fraction of the
+#: LCP's velocity scale ``max |b|``; below it the tangential velocity is round-off (e.g. in
+#: a corner, where the normal constraints alone fix the velocity) and it is reported as
+#: sticking.
+SLIP_TOL = 1e-12
 
 FRICTION_OK = 0
 FRICTION_FAILED = 1
@@ -120,9 +181,9 @@ def friction_lcp_size(p: int, p_f: int) -> int:
     return p + 3 * p_f
 
 
-@njit(cache=True, _nrt=False)
-def _guess_answer(mu, idx, fw):
-    """The LCP answer ``fw.z`` of the contact modes in ``fw.mode`` (sizes in ``fw.state``).
+@njit(cache=True)
+def _guess_answer(mu, idx, A, b, z, G, x, perm, cols, mode, contact_of, scale, state):
+    """The LCP answer ``z`` of the contact modes in ``mode`` (sizes in ``state``).
 
     Each active wall in contact (mode != NONE) has an unknown ``P_n`` with ``w_n = 0``; a
     sticking contact an unknown ``P_t`` with ``ydot_t^{k+1} = 0``; a sliding one ``P_t =
@@ -131,10 +192,8 @@ def _guess_answer(mu, idx, fw):
     ``GUESS_PIVOT_TOL`` times the largest entry are set to 0 (a basic solution of a
     rank-deficient system). The caller certifies the answer.
     """
-    A, b, z, G, x, perm = fw.A, fw.b, fw.z, fw.G, fw.x, fw.perm
-    cols, mode, contact_of = fw.cols, fw.mode, fw.contact_of
-    p = fw.state[STATE_P]
-    nf = fw.state[STATE_PF]
+    p = state[STATE_P]
+    nf = state[STATE_PF]
     mm = contact_of.shape[0]
     r = 0
     for a in range(p):
@@ -143,17 +202,16 @@ def _guess_answer(mu, idx, fw):
             r += 1
         else:
             cols[a] = -1
+    r_n = r                              # the P_n unknowns come first
     for c in range(nf):
         if mode[contact_of[c]] == Slip.STICK:
             cols[mm + c] = r
             r += 1
         else:
             cols[mm + c] = -1
-    for i in range(r):
-        for j in range(r + 1):
-            G[i, j] = 0.0
     # equations: w_n[a] = 0 of the walls in contact, ydot_t[c] = 0 of the sticking
     # contacts (LCP rows a and p + c): A[row, a2] P_n[a2] + A[row, p + c] P_t[c] = -b[row]
+    # (every entry of G is set before it is added to: no zeroing pass)
     for row in range(p + nf):
         ge = cols[row] if row < p else cols[mm + row - p]
         if ge < 0:
@@ -161,17 +219,18 @@ def _guess_answer(mu, idx, fw):
         G[ge, r] = -b[row]
         for a2 in range(p):
             if cols[a2] >= 0:
-                G[ge, cols[a2]] += A[row, a2]
+                G[ge, cols[a2]] = A[row, a2]
         for c in range(nf):
             a2 = contact_of[c]
             md = mode[a2]
             if md == Slip.STICK:
-                G[ge, cols[mm + c]] += A[row, p + c]
+                G[ge, cols[mm + c]] = A[row, p + c]
             elif md == Slip.SLIP_POS:
                 G[ge, cols[a2]] -= mu[idx[a2]] * A[row, p + c]
             elif md == Slip.SLIP_NEG:
                 G[ge, cols[a2]] += mu[idx[a2]] * A[row, p + c]
-    # complete pivoting, rank-revealing
+    # complete pivoting, rank-revealing, P_n columns first: a rank-deficient system (a
+    # statically indeterminate contact) keeps the normal impulses and drops friction
     for j in range(r):
         perm[j] = j
     big0 = 0.0
@@ -185,10 +244,17 @@ def _guess_answer(mu, idx, fw):
         big = 0.0
         for i in range(k, r):
             for j in range(k, r):
-                if abs(G[i, j]) > big:
+                if perm[j] < r_n and abs(G[i, j]) > big:
                     big = abs(G[i, j])
                     pi = i
                     pj = j
+        if not big > GUESS_PIVOT_TOL * big0:
+            for i in range(k, r):
+                for j in range(k, r):
+                    if abs(G[i, j]) > big:
+                        big = abs(G[i, j])
+                        pi = i
+                        pj = j
         if not big > GUESS_PIVOT_TOL * big0:
             rank = k
             break
@@ -238,29 +304,147 @@ def _guess_answer(mu, idx, fw):
         vt = b[p + c]
         for j in range(p + 2 * nf):
             vt += A[p + c, j] * z[j]
-        z[p + 2 * nf + c] = abs(vt) / fw.scale[c]
+        z[p + 2 * nf + c] = abs(vt) / scale[c]
 
 
-@njit(cache=True, _nrt=False)
-def friction_impulses(normal, mu, active, idx, J, H, MinvH, A_n, b_n, z_n, L, W, piv, f,
-                      theta_method, slip_prev, v_free, v_new, fw):
+@njit(cache=True)
+def _correct_modes(mu, idx, A, b, z, mode, contact_of, state):
+    """Change the modes in ``mode`` that the guessed answer ``z`` violates (as an
+    active-set method does): a wall in contact with ``P_n < 0`` opens; an open wall with
+    ``w_n < 0`` closes (sliding along its tangential velocity); a sticking contact outside
+    the cone slides against its impulse; a sliding contact whose velocity reversed sticks.
+    Returns ``True`` if a mode changed."""
+    p = state[STATE_P]
+    nf = state[STATE_PF]
+    changed = False
+    for a in range(p):
+        w_n = b[a]
+        for j in range(p + 2 * nf):
+            w_n += A[a, j] * z[j]
+        if mode[a] == Slip.NONE and w_n < 0.0:
+            mode[a] = Slip.STICK
+            changed = True
+        elif mode[a] != Slip.NONE and z[a] < 0.0:
+            mode[a] = Slip.NONE
+            changed = True
+    for c in range(nf):
+        a = contact_of[c]
+        vt = b[p + c]
+        for j in range(p + 2 * nf):
+            vt += A[p + c, j] * z[j]
+        pt = z[p + c] - z[p + nf + c]
+        md = mode[a]
+        cone = mu[idx[a]] * z[a]
+        if md == Slip.STICK and z[a] >= 0.0 and pt > cone:
+            mode[a] = Slip.SLIP_NEG
+            changed = True
+        elif md == Slip.STICK and z[a] >= 0.0 and pt < -cone:
+            mode[a] = Slip.SLIP_POS
+            changed = True
+        elif (md == Slip.SLIP_POS and vt < 0.0) or (md == Slip.SLIP_NEG and vt > 0.0):
+            mode[a] = Slip.STICK
+            changed = True
+    return changed
+
+
+@njit(cache=True)
+def _single_contact(md, A, b, z, mu0, s_c):
+    """The answer ``z`` of mode ``md`` when the index set is one frictional wall (the
+    LCP of size 4), in closed form from the Delassus terms ``a_nn, a_nt, a_tn, a_tt``:
+    ``P_n = -b_n / (a_nn -/+ mu a_nt)`` when sliding along ±t, the 2x2 solve when
+    sticking. Returns ``False`` if the mode is inconsistent (a sign, the cone or a zero
+    denominator) so that certifying it is not worth it."""
+    a_nn, a_nt, a_tn, a_tt = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
+    b_n, b_t = b[0], b[1]
+    if md == Slip.NONE:
+        if b_n < 0.0:
+            return False
+        p_n, p_t, v_t = 0.0, 0.0, b_t
+    elif md == Slip.STICK:
+        det = a_nn * a_tt - a_nt * a_tn
+        if det == 0.0:
+            return False
+        p_n = (a_nt * b_t - a_tt * b_n) / det
+        p_t = (a_tn * b_n - a_nn * b_t) / det
+        v_t = 0.0
+        if not (p_n >= 0.0 and abs(p_t) <= mu0 * p_n):
+            return False
+    else:
+        sign = -1.0 if md == Slip.SLIP_POS else 1.0      # P_t = sign mu P_n
+        d = a_nn + sign * mu0 * a_nt
+        if d == 0.0:
+            return False
+        p_n = -b_n / d
+        p_t = sign * mu0 * p_n
+        v_t = b_t + a_tn * p_n + a_tt * p_t
+        if not (p_n >= 0.0 and sign * v_t <= 0.0):
+            return False
+    z[0] = p_n
+    z[1] = p_t if p_t > 0.0 else 0.0
+    z[2] = -p_t if p_t < 0.0 else 0.0
+    z[3] = abs(v_t) / s_c
+    return True
+
+
+@njit(cache=True, _nrt=True)  # makes views: NRT even when called from _nrt=False loops
+def friction_impulses(fb, ib, offsets, theta_method):
     """The impulses of a step whose index set holds a wall with ``mu > 0``.
 
-    Called by :func:`sim.integrator.mj_step` once it has built, for the active walls
-    ``idx`` (in the order of the flags ``active``), the gap Jacobians ``H`` (n, m), ``J``
-    (2, n), ``MinvH = M^{-1} H_a`` (or ``W^{-1} H_a``), the normal Delassus matrix ``A_n``
-    and the impact law's normal right-hand side ``b_n``. ``L`` is the Cholesky factor of
-    ``M``; with ``theta_method``, ``W``/``piv`` the LU factors of the θ-method's matrix;
-    ``f`` (n,) is scratch. Builds the frictional LCP (module docstring) in ``fw`` (a
-    :data:`FrictionWork`), tries the previous step's contact modes (``slip_prev``, the
-    report's ``slip``), else lexicographic Lemke, and certifies the answer. On success
-    writes the normal impulses into ``z_n`` (mj_step applies them), adds the tangential
-    ones ``M^{-1} H_t P_t`` to ``v_new`` (n,), and leaves ``P_t`` and the modes of the
-    active walls in ``fw.P_t`` / ``fw.mode`` for :func:`friction_report`. Returns
-    ``FRICTION_OK`` or ``FRICTION_FAILED`` (no certified answer). No allocation.
+    ``fb``, ``ib`` are the packed system (views of the simulator's buffers) and ``offsets``
+    its ``fr_offsets`` (see :data:`FrictionWork`). Called by
+    :func:`sim.integrator.mj_step` once it has built, for the active walls ``idx`` (in the
+    order of the flags ``active``), the gap Jacobians ``H``, ``J``, ``MinvH = M^{-1} H_a``
+    (``W^{-1} H_a`` with ``theta_method``), the normal Delassus matrix ``A`` and the impact
+    law's normal right-hand side ``b``, with ``tmp = v_free``. Builds the frictional LCP
+    (module docstring) in the ``fr_*`` fields and solves it: with one frictional wall
+    alone, the closed form of its four modes (the previous step's first); otherwise the
+    previous step's modes and their corrections; then lexicographic Lemke. The first
+    answer that passes :func:`sim.lcp.lcp_certified` is taken. On success writes the
+    normal impulses into ``z`` (mj_step applies them), adds the tangential ones
+    ``M^{-1} H_t P_t`` to ``tmp``, and leaves ``P_t`` and the modes of the active walls in
+    ``fr_P_t``, ``fr_mode`` for :func:`friction_report`. Returns ``FRICTION_OK`` or
+    ``FRICTION_FAILED`` (no certified answer). No allocation.
     """
-    Ht, MinvHt, A, b, z = fw.Ht, fw.MinvHt, fw.A, fw.b, fw.z
-    contact_of, mode, scale = fw.contact_of, fw.mode, fw.scale
+    n = ib[0]
+    m = ib[1]
+    mm = m if m > 1 else 1
+    kf = 4 * mm
+    rf = 2 * mm
+    normal = numba.carray(_address(fb, offsets[V_NORMAL]), (m, 2))
+    mu = numba.carray(_address(fb, offsets[V_MU]), (m,))
+    J = numba.carray(_address(fb, offsets[V_J]), (2, n))
+    H = numba.carray(_address(fb, offsets[V_H]), (n, mm))
+    MinvH = numba.carray(_address(fb, offsets[V_MINVH]), (n, mm))
+    A_n = numba.carray(_address(fb, offsets[V_A]), (mm, mm))
+    b_n = numba.carray(_address(fb, offsets[V_B]), (mm,))
+    z_n = numba.carray(_address(fb, offsets[V_Z]), (mm,))
+    L = numba.carray(_address(fb, offsets[V_L]), (n, n))
+    W = numba.carray(_address(fb, offsets[V_W]), (n, n))
+    f = numba.carray(_address(fb, offsets[V_F]), (n,))
+    v_free = numba.carray(_address(fb, offsets[V_V_FREE]), (n,))
+    v_new = numba.carray(_address(fb, offsets[V_TMP]), (n,))
+    Ht = numba.carray(_address(fb, offsets[V_HT]), (n, mm))
+    MinvHt = numba.carray(_address(fb, offsets[V_MINVHT]), (n, mm))
+    A = numba.carray(_address(fb, offsets[V_FA]), (kf, kf))
+    b = numba.carray(_address(fb, offsets[V_FB]), (kf,))
+    z = numba.carray(_address(fb, offsets[V_FZ]), (kf,))
+    w = numba.carray(_address(fb, offsets[V_FW]), (kf,))
+    tableau = numba.carray(_address(fb, offsets[V_TABLEAU]), (kf, 2 * kf + 2))
+    G = numba.carray(_address(fb, offsets[V_G]), (rf, rf + 1))
+    x = numba.carray(_address(fb, offsets[V_X]), (rf,))
+    scale = numba.carray(_address(fb, offsets[V_SCALE]), (mm,))
+    vt_new = numba.carray(_address(fb, offsets[V_VT]), (mm,))
+    pending_P_t = numba.carray(_address(fb, offsets[V_PENDING_P_T]), (mm,))
+    active = numba.carray(_address(ib, offsets[V_ACTIVE]), (m,))
+    idx = numba.carray(_address(ib, offsets[V_IDX]), (mm,))
+    piv = numba.carray(_address(ib, offsets[V_PIV]), (n,))
+    slip_prev = numba.carray(_address(ib, offsets[V_SLIP]), (m,))
+    basis = numba.carray(_address(ib, offsets[V_BASIS]), (kf,))
+    perm = numba.carray(_address(ib, offsets[V_PERM]), (rf,))
+    cols = numba.carray(_address(ib, offsets[V_COLS]), (rf,))
+    contact_of = numba.carray(_address(ib, offsets[V_CONTACT_OF]), (mm,))
+    mode = numba.carray(_address(ib, offsets[V_MODE]), (mm,))
+    state = numba.carray(_address(ib, offsets[V_STATE]), (STATE_SIZE,))
     n = v_free.shape[0]
     m = active.shape[0]
     p = 0
@@ -279,12 +463,13 @@ def friction_impulses(normal, mu, active, idx, J, H, MinvH, A_n, b_n, z_n, L, W,
             for k in range(n):
                 Ht[k, nf] = J[0, k] * tx + J[1, k] * ty
             nf += 1
+    if not theta_method:
+        for r in range(n):                  # 1 / L_rr (independent divisions)
+            f[r] = 1.0 / L[r, r]
     for c in range(nf):
-        for k in range(n):
-            f[k] = Ht[k, c]
         if theta_method:
             for r in range(n):              # forward and back substitution, LU of W
-                s = f[piv[r]]
+                s = Ht[piv[r], c]
                 for k in range(r):
                     s -= W[r, k] * MinvHt[k, c]
                 MinvHt[r, c] = s
@@ -294,62 +479,95 @@ def friction_impulses(normal, mu, active, idx, J, H, MinvH, A_n, b_n, z_n, L, W,
                     s -= W[r, k] * MinvHt[k, c]
                 MinvHt[r, c] = s / W[r, r]
         else:
-            cholesky_solve(L, f, f, n)
-            for k in range(n):
-                MinvHt[k, c] = f[k]
+            for r in range(n):              # L y = Ht, then L^T x = y (M = L L^T)
+                s = Ht[r, c]
+                for k in range(r):
+                    s -= L[r, k] * MinvHt[k, c]
+                MinvHt[r, c] = s * f[r]
+            for r in range(n - 1, -1, -1):
+                s = MinvHt[r, c]
+                for k in range(r + 1, n):
+                    s -= L[k, r] * MinvHt[k, c]
+                MinvHt[r, c] = s * f[r]
     K = p + 3 * nf
-    fw.state[STATE_K] = K
-    fw.state[STATE_P] = p
-    fw.state[STATE_PF] = nf
-    for r in range(K):
-        for c in range(K):
-            A[r, c] = 0.0
-    # normal rows: [A_nn, A_nt, -A_nt, 0], b_n of the impact law
-    for a in range(p):
-        i = idx[a]
-        b[a] = b_n[a]
-        for a2 in range(p):
-            A[a, a2] = A_n[a, a2]
+    state[STATE_K] = K
+    state[STATE_P] = p
+    state[STATE_PF] = nf
+    single = p == 1 and nf == 1
+    if single:
+        # one frictional wall alone (the common case): the four Delassus terms
+        i = idx[0]
+        a_nt = 0.0
+        a_tn = 0.0
+        a_tt = 0.0
+        b_t = 0.0
+        for k in range(n):
+            a_nt += H[k, i] * MinvHt[k, 0]
+            a_tn += Ht[k, 0] * MinvH[k, 0]
+            a_tt += Ht[k, 0] * MinvHt[k, 0]
+            b_t += Ht[k, 0] * v_free[k]
+        s_c = a_tt if a_tt > 0.0 else 1.0
+        scale[0] = s_c
+        A[0, 0], A[0, 1], A[0, 2], A[0, 3] = A_n[0, 0], a_nt, -a_nt, 0.0
+        A[1, 0], A[1, 1], A[1, 2], A[1, 3] = a_tn, a_tt, -a_tt, s_c
+        A[2, 0], A[2, 1], A[2, 2], A[2, 3] = -a_tn, -a_tt, a_tt, s_c
+        A[3, 0], A[3, 1], A[3, 2], A[3, 3] = s_c * mu[i], -s_c, -s_c, 0.0
+        b[0], b[1], b[2], b[3] = b_n[0], b_t, -b_t, 0.0
+    else:
+        # every entry of the K x K block is written once (a separate zeroing pass costs
+        # a memset call per row)
         for c in range(nf):
             s = 0.0
             for k in range(n):
-                s += H[k, i] * MinvHt[k, c]
-            A[a, p + c] = s
-            A[a, p + nf + c] = -s
-    # tangential rows: +-[A_tn, A_tt, -A_tt] + S sigma, b = +-H_t^T v_free
-    for c in range(nf):
-        vt = 0.0
-        for k in range(n):
-            vt += Ht[k, c] * v_free[k]
-        b[p + c] = vt
-        b[p + nf + c] = -vt
-        b[p + 2 * nf + c] = 0.0
-        for a2 in range(p):
-            s = 0.0
+                s += Ht[k, c] * MinvHt[k, c]
+            scale[c] = s if s > 0.0 else 1.0   # 1 for a tangent the arm cannot move along
+        # normal rows: [A_nn, A_nt, -A_nt, 0], b_n of the impact law
+        for a in range(p):
+            i = idx[a]
+            b[a] = b_n[a]
+            for a2 in range(p):
+                A[a, a2] = A_n[a, a2]
+            for c in range(nf):
+                s = 0.0
+                for k in range(n):
+                    s += H[k, i] * MinvHt[k, c]
+                A[a, p + c] = s
+                A[a, p + nf + c] = -s
+                A[a, p + 2 * nf + c] = 0.0
+        # tangential rows: +-[A_tn, A_tt, -A_tt] + S sigma, b = +-H_t^T v_free; the
+        # friction-cone rows [S mu, -S, -S, 0] (S mu P_n - S beta_+ - S beta_-)
+        for c in range(nf):
+            r_plus = p + c
+            r_minus = p + nf + c
+            r_cone = p + 2 * nf + c
+            vt = 0.0
             for k in range(n):
-                s += Ht[k, c] * MinvH[k, a2]
-            A[p + c, a2] = s
-            A[p + nf + c, a2] = -s
-        for c2 in range(nf):
-            s = 0.0
-            for k in range(n):
-                s += Ht[k, c] * MinvHt[k, c2]
-            A[p + c, p + c2] = s
-            A[p + c, p + nf + c2] = -s
-            A[p + nf + c, p + c2] = -s
-            A[p + nf + c, p + nf + c2] = s
-    # sigma's column and the friction-cone rows S (mu P_n - beta_+ - beta_-)
-    for c in range(nf):
-        s_c = A[p + c, p + c]
-        if not s_c > 0.0:           # a tangent the arm cannot move along (singular posture)
-            s_c = 1.0
-        scale[c] = s_c
-        a = contact_of[c]
-        A[p + c, p + 2 * nf + c] = s_c
-        A[p + nf + c, p + 2 * nf + c] = s_c
-        A[p + 2 * nf + c, a] = s_c * mu[idx[a]]
-        A[p + 2 * nf + c, p + c] = -s_c
-        A[p + 2 * nf + c, p + nf + c] = -s_c
+                vt += Ht[k, c] * v_free[k]
+            b[r_plus] = vt
+            b[r_minus] = -vt
+            b[r_cone] = 0.0
+            s_c = scale[c]
+            for a2 in range(p):
+                s = 0.0
+                for k in range(n):
+                    s += Ht[k, c] * MinvH[k, a2]
+                A[r_plus, a2] = s
+                A[r_minus, a2] = -s
+                A[r_cone, a2] = s_c * mu[idx[a2]] if a2 == contact_of[c] else 0.0
+            for c2 in range(nf):
+                s = 0.0
+                for k in range(n):
+                    s += Ht[k, c] * MinvHt[k, c2]
+                d = s_c if c2 == c else 0.0
+                A[r_plus, p + c2] = s
+                A[r_plus, p + nf + c2] = -s
+                A[r_plus, p + 2 * nf + c2] = d
+                A[r_minus, p + c2] = -s
+                A[r_minus, p + nf + c2] = s
+                A[r_minus, p + 2 * nf + c2] = d
+                A[r_cone, p + c2] = -d
+                A[r_cone, p + nf + c2] = -d
+                A[r_cone, p + 2 * nf + c2] = 0.0
     # the guess: each frictional wall keeps the previous step's mode; a wall that had
     # none is in contact if its normal law is violated at P = 0, sliding along its free
     # tangential velocity (a frictionless wall: STICK here means "in contact")
@@ -365,49 +583,80 @@ def friction_impulses(normal, mu, active, idx, J, H, MinvH, A_n, b_n, z_n, L, W,
                 mode[a] = Slip.SLIP_POS
             elif b[p + c] < 0.0:
                 mode[a] = Slip.SLIP_NEG
-    _guess_answer(mu, idx, fw)
-    # accept the guess if it is certified, else Lemke's answer if it is
-    for attempt in range(2):
-        if attempt == 1:
-            status, _it = lcp_lemke(A, b, K, z, fw.w, fw.tableau, fw.basis,
-                                    FRICTION_LEMKE_MAX_ITER)
-            if status != 0:
-                return FRICTION_FAILED
-        if lcp_certified(A, b, K, z, CERT_TOL):
+    state[STATE_STEPS] += 1
+    # candidates, each accepted only if certified: one frictional wall alone, its four
+    # modes in closed form (the guessed one first); else the guessed modes and up to
+    # GUESS_MAX_ITER - 1 corrections; then Lemke's answer
+    n_guess = 5 if single else GUESS_MAX_ITER
+    guess = mode[0]
+    stalled = False
+    for attempt in range(n_guess + 1):
+        if attempt == n_guess:
+            state[STATE_LEMKE] += 1
+            status, _it = lcp_lemke(A, b, K, z, w, tableau, basis, FRICTION_LEMKE_MAX_ITER)
+            ready = status == 0
+        elif single:
+            md = guess if attempt == 0 else attempt - 1      # then NONE, STICK, SLIP_+-
+            ready = (attempt == 0 or md != guess) and _single_contact(
+                md, A, b, z, mu[idx[0]], scale[0])
+        elif stalled:
+            ready = False
+        else:
+            if attempt > 0 and not _correct_modes(mu, idx, A, b, z, mode, contact_of, state):
+                stalled = True
+                continue
+            _guess_answer(mu, idx, A, b, z, G, x, perm, cols, mode, contact_of, scale, state)
+            ready = True
+        if ready and lcp_certified(A, b, K, z, CERT_TOL):
             break
-        if attempt == 1:
+        if attempt == n_guess:
             return FRICTION_FAILED
-    # the answer: normal impulses to mj_step, tangential ones into v_new, modes
+    # the answer: normal impulses to mj_step, tangential ones into v_new, modes (a
+    # tangential velocity below SLIP_TOL times the LCP's velocity scale is round-off)
+    v_scale = 0.0
     for a in range(p):
         z_n[a] = z[a]
-        fw.P_t[a] = 0.0
+        pending_P_t[a] = 0.0
         mode[a] = Slip.NONE
+        v_scale = max(v_scale, abs(b[a]))
+    for c in range(nf):
+        v_scale = max(v_scale, abs(b[p + c]))
+    v_tol = SLIP_TOL * v_scale
     for c in range(nf):
         a = contact_of[c]
         pt = z[p + c] - z[p + nf + c]
-        fw.P_t[a] = pt
+        pending_P_t[a] = pt
         for k in range(n):
             v_new[k] += MinvHt[k, c] * pt
         vt = b[p + c]
         for j in range(p + 2 * nf):
             vt += A[p + c, j] * z[j]
-        fw.vt[c] = vt
+        vt_new[c] = vt
         if z[a] > 0.0:
-            if z[p + 2 * nf + c] > 0.0 and vt > 0.0:
+            if z[p + 2 * nf + c] > 0.0 and vt > v_tol:
                 mode[a] = Slip.SLIP_POS
-            elif z[p + 2 * nf + c] > 0.0 and vt < 0.0:
+            elif z[p + 2 * nf + c] > 0.0 and vt < -v_tol:
                 mode[a] = Slip.SLIP_NEG
             else:
                 mode[a] = Slip.STICK
     return FRICTION_OK
 
 
-@njit(cache=True, _nrt=False)
-def friction_report(mu, active, P_t, slip, fw):
-    """Write the report's ``P_t`` and ``slip`` (m,) after a successful step: from ``fw``
-    if a wall with ``mu > 0`` was ``active`` (the step was frictional), else zeros (called
-    only when a frictional step wrote them)."""
-    m = active.shape[0]
+@njit(cache=True, _nrt=True)  # makes views: NRT even when called from _nrt=False loops
+def friction_report(fb, ib, offsets):
+    """Write the report's ``P_t`` and ``slip`` (m,) after a successful step: from
+    ``fr_P_t``, ``fr_mode`` if a wall with ``mu > 0`` was active (the step was
+    frictional), else zeros (mj_step calls it then only if a frictional step wrote them).
+    ``fb``, ``ib``, ``offsets`` as in :func:`friction_impulses`."""
+    m = ib[1]
+    mm = m if m > 1 else 1
+    mu = numba.carray(_address(fb, offsets[V_MU]), (m,))
+    P_t = numba.carray(_address(fb, offsets[V_P_T]), (m,))
+    pending_P_t = numba.carray(_address(fb, offsets[V_PENDING_P_T]), (mm,))
+    active = numba.carray(_address(ib, offsets[V_ACTIVE]), (m,))
+    slip = numba.carray(_address(ib, offsets[V_SLIP]), (m,))
+    mode = numba.carray(_address(ib, offsets[V_MODE]), (mm,))
+    state = numba.carray(_address(ib, offsets[V_STATE]), (STATE_SIZE,))
     frictional = False
     for i in range(m):
         P_t[i] = 0.0
@@ -418,12 +667,12 @@ def friction_report(mu, active, P_t, slip, fw):
         a = 0
         for i in range(m):
             if active[i] != 0:
-                P_t[i] = fw.P_t[a]
-                slip[i] = fw.mode[a]
+                P_t[i] = pending_P_t[a]
+                slip[i] = mode[a]
                 a += 1
-        fw.state[STATE_WRITTEN] = 1
+        state[STATE_WRITTEN] = 1
     else:
-        fw.state[STATE_WRITTEN] = 0
+        state[STATE_WRITTEN] = 0
 
 
 def tangent(normal) -> np.ndarray:

@@ -385,11 +385,11 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         status = 1
         if friction:
             # Coulomb friction on a wall of the index set: the frictional LCP (sim.friction,
-            # an ordinary compiled call: the frictionless step does not run it); it writes
-            # z[:n_act] and adds the tangential impulses to tmp
-            status = friction_impulses(normal, walls.mu, active, idx, J, H, MinvH, A, b, z,
-                                       L, ws.W, ws.piv, f, theta_method, rep.slip, v_free,
-                                       tmp, ws.friction)
+            # an ordinary compiled call: the frictionless step does not run it); it reads
+            # this step's arrays through the packed buffers, writes z[:n_act] and adds the
+            # tangential impulses to tmp
+            status = friction_impulses(ws.friction.fb, ws.friction.ib, ws.friction.offsets,
+                                       theta_method)
         elif n_act <= SMALL_MAX:
             status = lcp_small(A, b, n_act, z, w, scratch)
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
@@ -434,5 +434,5 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         # leaves the index set
     if friction or ws.friction.state[FRICTION_STATE_WRITTEN] != 0:
         # tangential impulses and stick/slip states (zeros after the last frictional step)
-        friction_report(walls.mu, active, rep.P_t, rep.slip, ws.friction)
+        friction_report(ws.friction.fb, ws.friction.ib, ws.friction.offsets)
     return STEP_OK

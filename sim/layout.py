@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
 
+from sim.friction import N_VIEWS as FRICTION_N_VIEWS
 from sim.friction import STATE_SIZE as FRICTION_STATE_SIZE
 from sim.friction import FrictionWork
 from sim.integrator import SCHEME_SIZE, StepReport, StepWork, WallParams
@@ -99,6 +100,7 @@ INT_FIELDS = (
     ("fr_contact_of", lambda n, m, mm: (mm,)),
     ("fr_mode", lambda n, m, mm: (mm,)),
     ("fr_state", lambda n, m, mm: (FRICTION_STATE_SIZE,)),
+    ("fr_offsets", lambda n, m, mm: (FRICTION_N_VIEWS,)),  # sim.friction.friction_offsets
 )
 N_FLOAT_FIELDS = len(FLOAT_FIELDS)
 HEADER = 3 + N_FLOAT_FIELDS + len(INT_FIELDS)
@@ -178,16 +180,10 @@ def unpack(fb, ib):
                          _f1(fb, ib, 3, n), scal[0])
     walls = WallParams(_f1(fb, ib, 5, 2 * m).reshape((m, 2)), _f1(fb, ib, 6, m),
                        _f1(fb, ib, 7, m), _f1(fb, ib, 41, m))
-    kf = 4 * mm
-    friction = FrictionWork(
-        _f1(fb, ib, 43, n * mm).reshape((n, mm)), _f1(fb, ib, 44, n * mm).reshape((n, mm)),
-        _f1(fb, ib, 45, kf * kf).reshape((kf, kf)), _f1(fb, ib, 46, kf), _f1(fb, ib, 47, kf),
-        _f1(fb, ib, 48, kf), _f1(fb, ib, 49, kf * (2 * kf + 2)).reshape((kf, 2 * kf + 2)),
-        _i1(ib, 7, kf), _f1(fb, ib, 50, 2 * mm * (2 * mm + 1)).reshape((2 * mm, 2 * mm + 1)),
-        _f1(fb, ib, 51, 2 * mm), _i1(ib, 8, 2 * mm), _i1(ib, 9, 2 * mm), _i1(ib, 10, mm),
-        _i1(ib, 11, mm), _f1(fb, ib, 52, mm), _f1(fb, ib, 53, mm), _f1(fb, ib, 54, mm),
-        _i1(ib, 12, FRICTION_STATE_SIZE),
-    )
+    # the frictional kernels take the packed system and make their own views
+    friction = FrictionWork(numba.carray(_address(fb, 0), (fb.shape[0],)),
+                            numba.carray(_address(ib, 0), (ib.shape[0],)),
+                            _i1(ib, 13, FRICTION_N_VIEWS), _i1(ib, 12, FRICTION_STATE_SIZE))
     theta = _f1(fb, ib, 8, n)
     dtheta = _f1(fb, ib, 9, n)
     mw = ModelWork(_f1(fb, ib, 10, 2 * (n + 1)).reshape((n + 1, 2)),
@@ -212,4 +208,4 @@ def unpack(fb, ib):
     return params, walls, theta, dtheta, scal, ws, rep
 
 
-assert len(FLOAT_FIELDS) == 55 and len(INT_FIELDS) == 13, "update the indices in unpack"
+assert len(FLOAT_FIELDS) == 55 and len(INT_FIELDS) == 14, "update the indices in unpack"
