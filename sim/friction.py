@@ -41,6 +41,16 @@ acceptance of the frictionless step); otherwise the lexicographic Lemke method
 (:func:`sim.lcp.lcp_lemke`) solves it and its answer is certified the same way. A contact
 that keeps its mode (a sustained slide or stick) therefore costs one small solve.
 
+*The plastic fallback.* Newton's restitution with Coulomb friction has no solution in some
+configurations (measured: the two-link arm struck into the corner of two walls with
+restitution on both and ``mu_1 mu_2 >= 1``, a self-locking corner, in which the friction
+impulse of each wall acts along the other wall's normal: the LCP is feasible but has no
+complementary solution). The velocity-level law with ``e = 0`` always has one (Stewart &
+Trinkle 1996; Anitescu & Potra 1997). When no certified answer exists, the step drops the
+restitution terms that ask for a rebound, ``b_n <- max(b_n, H_n^T v_free)``, and solves
+that LCP, whose answer is certified the same way; ``fr_state[STATE_PLASTIC]`` counts these
+steps. Only if that fails too does the step fail (``ImpactLCPError``).
+
 These kernels are ordinary compiled functions (``@njit(cache=True)``, not inlined):
 :func:`sim.integrator.mj_step` calls them only when a wall with ``mu > 0`` is in the index
 set, so the frictionless step runs the code it ran before friction existed.
@@ -100,13 +110,14 @@ FrictionWork = namedtuple("FrictionWork", ["fb", "ib", "offsets", "state"])
 #: * ``fr_scale`` (mm,): ``s_c``; ``fr_vt`` (mm,): ``ydot_t^{k+1}`` of contact c [m/s];
 #: * ``fr_P_t`` (mm,): the tangential impulse of active wall ``a`` [N s] (the report is
 #:   written from it only after the step succeeded);
-#: * ``fr_state`` (6,) int: ``[STATE_WRITTEN]`` 1 while the report holds a frictional
+#: * ``fr_state`` (7,) int: ``[STATE_WRITTEN]`` 1 while the report holds a frictional
 #:   step's ``P_t`` and ``slip``; ``[STATE_K]``, ``[STATE_P]``, ``[STATE_PF]`` the sizes
 #:   ``K``, ``p``, ``p_f`` of the last frictional LCP (passed to the helpers through this
 #:   array, not as integer arguments: numba compiles a kernel called with an integer
 #:   counter once more for the counter's literal initial value); ``[STATE_STEPS]`` the
-#:   number of frictional LCPs solved and ``[STATE_LEMKE]`` how many of them needed Lemke's
-#:   method (diagnostics, since the simulator was built).
+#:   number of frictional LCPs solved, ``[STATE_LEMKE]`` the calls of Lemke's method and
+#:   ``[STATE_PLASTIC]`` the steps that fell back to the plastic law
+#:   (module docstring) (diagnostics, since the simulator was built).
 FRICTION_FLOAT_VIEWS = (
     "normal", "mu", "J", "H", "MinvH", "A", "b", "z", "L", "W", "f", "v_free", "tmp", "P_t",
     "fr_Ht", "fr_MinvHt", "fr_A", "fr_b", "fr_z", "fr_w", "fr_tableau", "fr_G", "fr_x",
@@ -125,8 +136,8 @@ FRICTION_INT_VIEWS = (
 N_VIEWS = len(FRICTION_FLOAT_VIEWS) + len(FRICTION_INT_VIEWS)
 
 STATE_WRITTEN, STATE_K, STATE_P, STATE_PF = 0, 1, 2, 3
-STATE_STEPS, STATE_LEMKE = 4, 5
-STATE_SIZE = 6
+STATE_STEPS, STATE_LEMKE, STATE_PLASTIC = 4, 5, 6
+STATE_SIZE = 7
 
 
 def friction_offsets(shapes) -> list[int]:
@@ -586,12 +597,29 @@ def friction_impulses(fb, ib, offsets, theta_method):
     state[STATE_STEPS] += 1
     # candidates, each accepted only if certified: one frictional wall alone, its four
     # modes in closed form (the guessed one first); else the guessed modes and up to
-    # GUESS_MAX_ITER - 1 corrections; then Lemke's answer
+    # GUESS_MAX_ITER - 1 corrections; then Lemke's answer; then, if that fails too,
+    # Lemke's answer of the plastic law
     n_guess = 5 if single else GUESS_MAX_ITER
     guess = mode[0]
     stalled = False
-    for attempt in range(n_guess + 1):
-        if attempt == n_guess:
+    for attempt in range(n_guess + 2):
+        if attempt == n_guess + 1:
+            # no answer with Newton's restitution (the plastic fallback of the module
+            # docstring): drop the restitution terms that ask for a rebound,
+            # b_n <- max(b_n, H_n^T v_free), and solve again
+            plastic = False
+            for a in range(p):
+                i = idx[a]
+                y_free = 0.0
+                for k in range(n):
+                    y_free += H[k, i] * v_free[k]
+                if b[a] < y_free:
+                    b[a] = y_free
+                    plastic = True
+            if not plastic:
+                return FRICTION_FAILED
+            state[STATE_PLASTIC] += 1
+        if attempt >= n_guess:
             state[STATE_LEMKE] += 1
             status, _it = lcp_lemke(A, b, K, z, w, tableau, basis, FRICTION_LEMKE_MAX_ITER)
             ready = status == 0
@@ -609,7 +637,7 @@ def friction_impulses(fb, ib, offsets, theta_method):
             ready = True
         if ready and lcp_certified(A, b, K, z, CERT_TOL):
             break
-        if attempt == n_guess:
+        if attempt == n_guess + 1:
             return FRICTION_FAILED
     # the answer: normal impulses to mj_step, tangential ones into v_new, modes (a
     # tangential velocity below SLIP_TOL times the LCP's velocity scale is round-off)
