@@ -33,11 +33,17 @@ Acary & Brogliato 2008, ch. 9):
    increment absorbed by the contact), ``v^{k+1} = v^- + M^{-1} H (P - mu)`` is exactly
    Moreau's rule applied to ``v^-`` whenever ``P - mu >= 0`` (every active wall impacts),
    hence (5) holds exactly for ``(v^-, v^{k+1})``. Without smooth forces ``v^- = v_free``.
+
+   *Coulomb friction* (issue 17): when a wall with ``Wall.mu > 0`` is in the index set, the
+   impulses come instead from the frictional LCP of :mod:`sim.friction` (the same normal
+   rows ``b``, plus the tangential impulses and the stick/slip states; docs/friction.md),
+   an ordinary compiled call made only then: the frictionless step is unchanged.
 5. *Positions*: ``theta_{k+1} = theta_k + h [(1 - θ) v_k + θ v_{k+1}]``.
 
 The step writes a report: impulse ``P`` per wall [N s] (``P / h`` estimates the contact
 force [N]), the index set, impact flags (new contacts with ``P > 0``), the gaps and their
-rates at the start of the step, and the free velocity.
+rates at the start of the step, the free velocity, and the tangential impulses ``P_t`` and
+stick/slip states ``slip`` (zero on frictionless walls).
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ from sim import (
     Wall,
     complementarity_residual,
 )
-from sim.friction import STATE_PLASTIC, STATE_STEPS, tangent
+from sim.friction import STATE_LEMKE, STATE_PLASTIC, STATE_STEPS, tangent
 
 G = 9.81
 LAWS = {"ours": SimConfig, "standard": SimConfig.standard_newton}
@@ -177,9 +177,11 @@ def _sliding_reference(model, theta0, dtheta0, u, mu):
     return t_stop, sol.y_events[0][0]
 
 
-def test_two_link_tip_slides_to_a_stop_like_the_event_driven_reference():
+@pytest.mark.parametrize("smooth_scheme", ["explicit", "theta"])
+def test_two_link_tip_slides_to_a_stop_like_the_event_driven_reference(smooth_scheme):
     """The tip pressed on the floor by a constant torque, sliding at 0.4 m/s towards the
-    base: stop time within h and tip position at the stop converging with order 1."""
+    base: stop time within h and tip position at the stop converging with order 1 (with the
+    θ-method the impulses enter through W^{-1}, W not symmetric)."""
     model = Model(ArmConfig.two_link())
     mu = 0.3
     J0 = model.jacobian(ARM_THETA0)
@@ -189,7 +191,7 @@ def test_two_link_tip_slides_to_a_stop_like_the_event_driven_reference():
     floor = floor_at_tip(model, ARM_THETA0, e=0.0, mu=mu)
     errors = []
     for h in (1e-3, 1e-4):
-        s = Simulator(model, [floor], SimConfig(h=h))
+        s = Simulator(model, [floor], SimConfig(h=h, smooth_scheme=smooth_scheme))
         s.reset(ARM_THETA0, dtheta0)
         k = 0
         while True:
@@ -455,6 +457,7 @@ def test_random_frictional_impacts_are_solutions_of_the_textbook_lcp():
     model = Model(ArmConfig.two_link())
     checked = {1: 0, 2: 0}
     plastic = []                   # mu_1 mu_2 of the steps that fell back
+    lemke = 0                      # steps solved by Lemke's method
     for _ in range(300):
         theta = np.array([rng.uniform(-2.6, -0.4), rng.uniform(-2.6, 2.6)])
         J = model.jacobian(theta)
@@ -485,7 +488,8 @@ def test_random_frictional_impacts_are_solutions_of_the_textbook_lcp():
                 assert rep.slip[i] != Slip.NONE
                 assert abs(rep.P_t[i]) <= walls[i].mu * rep.P[i] * (1 + 1e-12)
         checked[act.size] += 1
-    assert checked[1] > 50 and checked[2] > 30, checked
+        lemke += int(s._view("fr_state")[STATE_LEMKE] > 0)
+    assert checked[1] > 50 and checked[2] > 30 and lemke > 20, (checked, lemke)
     assert 0 < len(plastic) < checked[2] and min(plastic) >= 1.0, plastic
 
 
