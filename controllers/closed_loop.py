@@ -10,131 +10,39 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from controllers.config import DEPTH_LAWS, T_F_RULES, CircleReference, ControllerConfig
 from controllers.coordinates import (PaperCoordinates, check_dimensions, check_walls,
                                      coordinate_frame)
-from controllers.law import (
-    CtrlParams,
-    account_flow,
-    account_jump,
-    apply_events,
-    control_law,
-    detect_events,
-    set_depth,
+from controllers.law import CtrlParams
+from controllers.loop import (
+    STATUS_BAD_TORQUE,
+    Trace,
+    TorqueMode,
+    advance_substep,
+    closed_loop_steps,
+    control_substep,
+    new_trace,
 )
-from controllers.packing import pack_controller, unpack_controller
+from controllers.packing import pack_controller
 from controllers.phases import Phase, mask_to_walls, new_state, new_stats
 from controllers.reference import make_ref_params
 from sim.config import ArmConfig, SimConfig, Wall
 from sim.errors import ConfigError, NonFiniteError, SimulationError
-from sim.integrator import STEP_OK, STEP_STATUS_TEXT, mj_step
-from sim.layout import unpack
+from sim.integrator import STEP_OK, STEP_STATUS_TEXT
 from sim.model import make_params
 from sim.simulator import Simulator
+from sim.jit import compile_notice, kernel
 
-#: Decimated trace of a run (arrays with one row per sample).
-Trace = namedtuple("Trace", ["t", "phase", "V", "theta", "q", "qd", "qs", "gap", "lam",
-                             "lam_d", "lam_design", "u", "impact"])
-
-STATUS_BAD_TORQUE = 100
-
-
-@njit(cache=True, inline="always")
-def control_substep(ctrl_model, rp, R, c, cp, h, t, theta, dtheta, st, stats, cw, cmw, cM, cL,
-                    cG, rep, u):
-    """The controller's half of a closed-loop step at time ``t``: the measured forces of
-    the previous step, the law (torque ``u``, from the controller's model ``ctrl_model``),
-    the jump of V and the depth of q_d* ([MB08, (13), (14)]). Returns ``(V, V1)``."""
-    m = rp.t_exit.shape[0]
-    for i in range(m):
-        cw.lam[i] = rep.P[i] / h
-        cw.lam_ok[i] = 1 if (rep.contact[i] != 0 and rep.impact[i] == 0) else 0
-    V, V1 = control_law(ctrl_model, rp, R, c, cp, t, theta, dtheta, st, cw, cmw, cM, cL, cG,
-                        u)
-    account_jump(st, stats, V)
-    account_flow(st, stats, V)
-    if st.phase == Phase.APPROACH and not np.isfinite(st.depth):
-        set_depth(st, stats, cp, V, V1)
-    return V, V1
-
-
-@njit(cache=True, inline="always")
-def advance_substep(params, walls, scal, theta, dtheta, u, ws, rep, rp, R, c, cp, st, stats,
-                    cw, V, V1):
-    """The plant's half: one Moreau–Jean step of the true model ``params`` under ``u``, then
-    the events of that step and the phase machine. Returns the step's ``STEP_*`` status."""
-    h = scal[1]
-    status = mj_step(params, walls, h, scal[2], theta, dtheta, u, ws, rep)
-    if status != STEP_OK:
-        return status
-    t_new = scal[3] + h
-    scal[3] = t_new
-    ev, ready = detect_events(rp, R, c, params.n, t_new, st, cp, cw, rep)
-    apply_events(rp, R, c, params.n, t_new, st, stats, cp, cw, rep, ev, ready, V, V1)
-    st.V_prev = V
-    return STEP_OK
-
-
-@njit(cache=True, _nrt=False)
-def _loop(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c, cp, st_arr, stats,
-          cw, cmw, cM, cL, cG, u, n_steps, every, tr):
-    """``n_steps`` steps of control law + Moreau–Jean step; returns (status, steps done).
-
-    ``params`` is the plant (true model), ``ctrl_model`` the controller's model."""
-    h = scal[1]
-    n = params.n
-    m = walls.offset.shape[0]
-    st = st_arr[0]
-    r = 0
-    for k in range(n_steps):
-        t = scal[3]
-        V, V1 = control_substep(ctrl_model, rp, R, c, cp, h, t, theta, dtheta, st, stats, cw,
-                                cmw, cM, cL, cG, rep, u)
-        for i in range(n):
-            if not np.isfinite(u[i]):
-                return STATUS_BAD_TORQUE, k
-        if every > 0 and k % every == 0 and r < tr.t.shape[0]:
-            tr.t[r] = t
-            tr.phase[r] = st.phase
-            tr.V[r] = V
-            for i in range(n):
-                tr.theta[r, i] = theta[i]
-                tr.q[r, i] = cw.q[i]
-                tr.qd[r, i] = cw.qd[i]
-                tr.qs[r, i] = cw.q_d_star[i]
-                tr.u[r, i] = u[i]
-        status = advance_substep(params, walls, scal, theta, dtheta, u, ws, rep, rp, R, c, cp,
-                                 st, stats, cw, V, V1)
-        if status != STEP_OK:
-            return status, k
-        if every > 0 and k % every == 0 and r < tr.t.shape[0]:
-            for i in range(m):
-                tr.gap[r, i] = rep.gap[i]
-                tr.lam[r, i] = rep.P[i] / h
-                tr.lam_d[r, i] = cw.lam_d[i]
-                tr.lam_design[r, i] = cw.lam_design[i]
-                tr.impact[r, i] = rep.impact[i]
-            r += 1
-        elif every > 0 and r > 0:
-            for i in range(m):  # keep impacts visible in a decimated trace
-                if rep.impact[i] != 0:
-                    tr.impact[r - 1, i] = 1
-    return STEP_OK, n_steps
-
-
-@njit(cache=True)
-def _run_packed(fb, ib, cf, ci, st_arr, stats, n_steps, every, tr):
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    (ctrl_model, rp, R, c, cp, cw, cmw, cM, cL, cG, u, _u_apply, _u_ext, _u_mean, _imp, _acc,
-     _vs, _env) = unpack_controller(cf, ci)
-    return _loop(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c, cp, st_arr,
-                 stats, cw, cmw, cM, cL, cG, u, n_steps, every, tr)
+@kernel
+def _run_packed(fb, ib, cf, ci, switching_arr, stats, n_steps, every, trace):
+    """``n_steps`` steps of the closed loop on packed buffers, the expert's torque applied
+    (:func:`controllers.loop.closed_loop_steps`). Returns (status, steps done, rows)."""
+    return closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, TorqueMode.EXPERT,
+                             n_steps, every, trace)
 
 
 def _ctrl_params(cfg: ControllerConfig) -> CtrlParams:
@@ -421,17 +329,15 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     if log_every is None:
         log_every = max(1, int(round(1e-3 / h)))  # one sample per millisecond
     K = min(n_steps // log_every + 1, max_trace) if log_every > 0 else 1
-    tr = Trace(np.zeros(K), np.zeros(K, np.int64), np.zeros(K), np.zeros((K, n)),
-               np.zeros((K, n)), np.zeros((K, n)), np.zeros((K, n)), np.zeros((K, m)),
-               np.zeros((K, m)), np.zeros((K, m)), np.zeros((K, m)), np.zeros((K, n)),
-               np.zeros((K, m), np.int64))
+    tr = new_trace(K, n, m)
     n_periods = duration / ctl.reference.period
     stats = new_stats(int(n_periods * (m + 1)) + 8)
     st = new_state()
     pc = pack_controller(ctl, make_params(ctl.arm))
     t0 = time.perf_counter()
-    status, done = _run_packed(sim._fb, sim._ib, pc.cf, pc.ci, st, stats, n_steps,
-                               int(log_every), tr)
+    with compile_notice(_run_packed, "the closed loop (controller + plant)"):
+        status, done, _rows = _run_packed(sim._fb, sim._ib, pc.cf, pc.ci, st, stats, n_steps,
+                                          int(log_every), tr)
     wall = time.perf_counter() - t0
     if status != STEP_OK:
         t_fail = sim.t

@@ -23,11 +23,11 @@ import math
 import warnings
 
 import numpy as np
-from numba import njit
 
 from sim.config import ArmConfig, Wall
 from sim.errors import ConfigError, as_finite_vector
 from sim.model import KIND_ARM, Model, jacobian_dot
+from sim.jit import inlined
 
 #: |det R| below this means the wall normals are (nearly) parallel.
 DEPENDENT_TOL = 1e-6
@@ -147,7 +147,7 @@ def check_walls(arm: ArmConfig, walls, config=None) -> None:
             RuntimeWarning, stacklevel=3)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def paper_coordinates(p, mw, theta, dtheta, R, c, q, dq, Jq, dJq, Jd):
     """q = Q(theta), dq, Jq = dq/dtheta (n, n) and its time derivative dJq (n, n).
 

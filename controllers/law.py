@@ -13,8 +13,8 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
 
+from sim.jit import inlined, kernel
 from controllers.coordinates import paper_coordinates
 from controllers.phases import (
     EV_APPROACH,
@@ -81,7 +81,7 @@ def make_ctrl_work(n: int, m: int) -> CtrlWork:
 # ----------------------------------------------------------------------------------------
 # desired trajectories
 # ----------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@inlined
 def _quintic_blend(x):
     """sigma(x) = 10x^3 - 15x^4 + 6x^5 and its derivatives (C² rest-to-rest ramp)."""
     if x <= 0.0:
@@ -93,7 +93,7 @@ def _quintic_blend(x):
             60.0 * x * (1.0 - x) * (1.0 - 2.0 * x))
 
 
-@njit(cache=True, inline="always")
+@inlined
 def base_reference(rp, R, c, n, t, active, t_blend, blend_time, q_blend0, q, dq, ddq):
     """The reference tracked outside transitions: q^nc projected on the active walls
     ([MB08, §4, item (ii)]), with the tangential coordinates blended (C²) from their values
@@ -118,7 +118,7 @@ def base_reference(rp, R, c, n, t, active, t_blend, blend_time, q_blend0, q, dq,
             q[i] = q_blend0[i] + sg * diff
 
 
-@njit(cache=True, inline="always")
+@inlined
 def approach_trajectory(rp, R, c, n, t, st, cp, cw):
     """q_d* (= q_d) on [tau0, t0): the deceleration of §4.2 over delta, then the cubic (14)-
     (15) of the approached coordinates down to -depth, the other coordinates frozen (16)."""
@@ -159,7 +159,7 @@ def approach_trajectory(rp, R, c, n, t, st, cp, cw):
             cw.ddq_d_star[i] = 0.0
 
 
-@njit(cache=True, inline="always")
+@inlined
 def desired(rp, R, c, n, t, st, cp, cw):
     """q_d (Lyapunov function) and q_d* (input) of the phase in force, with derivatives."""
     ph = st.phase
@@ -211,7 +211,7 @@ def desired(rp, R, c, n, t, st, cp, cw):
             cw.ddq_d_star[i] = cw.ddqd[i]
 
 
-@njit(cache=True, inline="always")
+@kernel
 def takeoff_coefficients(rp, R, c, n, t_d, cp, cw):
     """Quintic q_r*(t_d + x eps) = a eps² x²/2 + k3 x³ + k4 x⁴ + k5 x⁵ of (26): zero value and
     velocity at t_d, acceleration ``a`` (cw.a_takeoff), and q^nc's value, velocity and
@@ -233,7 +233,7 @@ def takeoff_coefficients(rp, R, c, n, t_d, cp, cw):
 # ----------------------------------------------------------------------------------------
 # the law
 # ----------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@inlined
 def control_law(p, rp, R, c, cp, t, theta, dtheta, st, cw, mw, M, L, G, u):
     """Joint torques ``u`` of the phase in force at (t, theta, dtheta); returns (V, V1).
 
@@ -299,7 +299,7 @@ def control_law(p, rp, R, c, cp, t, theta, dtheta, st, cw, mw, M, L, G, u):
     return V, V1
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
     """lambda_d of (19)/(22) (beta) or (23) with C1 (t_d - t) (Prop. 4), and
     U_c = U_nc - P_d + K_f (P_q - P_d) [MB08, (12)] on the walls in ``force``."""
@@ -381,7 +381,7 @@ def _force_control(p, rp, cp, t, dtheta, st, cw, mw, L, G, u, force, ph):
                 u[k] += cw.Jq[i, k] * f
 
 
-@njit(cache=True, inline="always")
+@inlined
 def takeoff_acceleration(cw, rel, m, scale, margin):
     """The take-off acceleration of Prop. 4 on the released walls ``rel``:
     ``a > max(0, -A1 lambda_d,r(t_d-))`` componentwise, with A1 = scale * A0[r, r] the whole
@@ -396,7 +396,7 @@ def takeoff_acceleration(cw, rel, m, scale, margin):
             cw.a_takeoff[i] = (a if a > 0.0 else 0.0) + margin
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _solve_on(cw, mask, m, scale):
     """cw.lam_d[mask] = (scale * A0[mask, mask])^{-1} b[mask] (m <= 2), zero elsewhere."""
     if m == 1 or mask == 1 or mask == 2:
@@ -417,7 +417,7 @@ def _solve_on(cw, mask, m, scale):
 # ----------------------------------------------------------------------------------------
 # events and the phase machine
 # ----------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@inlined
 def detect_events(rp, R, c, n, t, st, cp, cw, rep):
     """Event flags at time ``t`` (end of the step whose report is ``rep``).
 
@@ -466,7 +466,7 @@ def detect_events(rp, R, c, n, t, st, cp, cw, rep):
     return ev, ready
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _entry_after(rp, qnc, dqnc, i, t):
     """Next re-entry instant of q^nc w.r.t. wall i at or after t; ``t`` itself if q^nc is
     already back inside and moving away from the wall (the transition outlasted the
@@ -478,7 +478,7 @@ def _entry_after(rp, qnc, dqnc, i, t):
     return next_time_after(rp.t_entry[i], rp.period, t)
 
 
-@njit(cache=True, inline="always")
+@kernel
 def plan_release(rp, R, c, n, t, st, cw):
     """On entering a constrained phase on ``st.active``: the walls to release next and t_d.
 
@@ -511,7 +511,7 @@ def plan_release(rp, R, c, n, t, st, cw):
     return release, td
 
 
-@njit(cache=True, inline="always")
+@inlined
 def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
     """Move the phase machine after a step and record the statistics of Prop. 1/Thm. 1.
 
@@ -661,7 +661,7 @@ def apply_events(rp, R, c, n, t, st, stats, cp, cw, rep, ev, ready, V, V1):
     st.phase = new
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _all_impulse(mask, rep, m):
     """Every wall of ``mask`` carried a contact impulse (P > 0) in the step."""
     for i in range(m):
@@ -670,7 +670,7 @@ def _all_impulse(mask, rep, m):
     return True
 
 
-@njit(cache=True, inline="always")
+@inlined
 def account_jump(st, stats, V):
     """sigma_V of the impact step just taken: V(t_l+) - V(t_l-) [MB08, (34)-(37)]."""
     if st.jump_pending == 0:
@@ -689,7 +689,7 @@ def account_jump(st, stats, V):
     st.jump_pending = 0
 
 
-@njit(cache=True, inline="always")
+@inlined
 def account_flow(st, stats, V):
     """The change of V over the step just taken in [t0, t_f] without an impact: the flow
     between impacts of condition (c) of Prop. 1 [MB08, (30)-(33)]."""
@@ -700,7 +700,7 @@ def account_flow(st, stats, V):
     st.flow_pending = 0
 
 
-@njit(cache=True, inline="always")
+@kernel
 def set_depth(st, stats, cp, V, V1):
     """The depth of (14) from V(tau0) [MB08, eq. (14)]: ``phi V^(1/3)(tau0)`` as printed
     (DEPTH_PRINTED), or clamped to [depth_min, depth_max] (DEPTH_V13_BOUNDED), or the

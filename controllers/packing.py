@@ -18,14 +18,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
-from numba import njit
 
 from controllers.law import CtrlParams, CtrlWork
 from controllers.reference import RefParams
-from sim.layout import _address
+from sim.layout import _address, pointer_view
 from sim.model import ModelParams, ModelWork
+from sim.jit import expanded
 
 #: Number of scalar gains and design constants (fields of :data:`CtrlParams`).
 N_CTRL_PARAMS = len(CtrlParams._fields)
@@ -222,17 +221,17 @@ def reset_work(pc: PackedController, row: int | None = None):
 # carry no reference count, so unpacking some sixty of them costs no atomic inc/decrements
 # (slices would cost about 5 µs a call). They are valid while ``cf``/``ci`` are alive, i.e.
 # during the compiled call that unpacked them.
-@njit(cache=True, inline="always")
+@expanded
 def _vec(buf, o, k):
-    return numba.carray(_address(buf, o), (k,))
+    return pointer_view(_address(buf, o), (k,))
 
 
-@njit(cache=True, inline="always")
+@expanded
 def _mat(buf, o, r, k):
-    return numba.carray(_address(buf, o), (r, k))
+    return pointer_view(_address(buf, o), (r, k))
 
 
-@njit(cache=True)
+@expanded
 def unpack_controller(cf, ci):
     """Named views of a packed controller, in the order of :data:`CTRL_FLOAT_FIELDS`:
     ``(model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external, u_expert_mean,
@@ -363,7 +362,7 @@ def unpack_controller(cf, ci):
     o += 2 * n
     phi_abs = _vec(cf, o, n)
     o += n
-    dM = numba.carray(_address(cf, o), (n, n, n))
+    dM = pointer_view(_address(cf, o), (n, n, n))
     o += n * n * n
     mw = ModelWork(jo, jc, phi_abs, dM)
     M = _mat(cf, o, n, n)

@@ -12,9 +12,9 @@ import math
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
 
 from controllers.config import CircleReference
+from sim.jit import inlined
 
 #: Numba-side circle: centre (2,), radius, omega (signed), start angle, extra (n - 2,),
 #: period, and per wall the exit/entry times in [0, period) (NaN: never crosses).
@@ -66,7 +66,7 @@ def make_ref_params(ref: CircleReference, walls, n: int) -> RefParams:
                      float(ref.start_angle), extra, float(ref.period), t_exit, t_entry)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def reference_q(rp, R, c, n, t, q, dq, ddq):
     """q^nc(t), dq^nc(t), ddq^nc(t) (n,) in paper coordinates."""
     a = rp.a0 + rp.omega * t
@@ -92,7 +92,7 @@ def reference_q(rp, R, c, n, t, q, dq, ddq):
         ddq[k] = 0.0
 
 
-@njit(cache=True, inline="always")
+@inlined
 def next_time_after(t_mod, period, t):
     """The first instant >= t congruent to ``t_mod`` modulo ``period`` (NaN stays NaN)."""
     if not np.isfinite(t_mod):

@@ -62,11 +62,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from sim.config import ArmConfig, PointMassConfig, real_number, real_sequence
 from sim.errors import ConfigError, NonFiniteError, ShapeError, as_finite_vector
 from sim.model import KIND_ARM, Model, ModelParams, make_params
+from sim.jit import kernel
 
 #: Parameters per link: mass, first moment along the link, inertia about the joint.
 PARAMS_PER_LINK = 3
@@ -171,7 +171,7 @@ def arm_from_parameters(pi, like: ArmConfig) -> ArmConfig:
 # ----------------------------------------------------------------------------------------
 # the regressor
 # ----------------------------------------------------------------------------------------
-@njit(cache=True)
+@kernel
 def joint_regressor(p, theta, dtheta, v_r, a_r, Y):
     """``Y`` (n, 3n) with ``Y pi = M(theta) a_r + C(theta, dtheta) v_r + G(theta)``.
 
@@ -335,7 +335,7 @@ class ParameterBounds:
         return out[0], out[1], out[2]
 
 
-@njit(cache=True)
+@kernel
 def project_parameters_into(pi_hat, m_min, m_max, I_min):
     """Project ``pi_hat`` (3n,) in place onto the physically consistent set; returns the
     number of entries changed. ``m_min``, ``m_max``, ``I_min``: (n,) bounds.

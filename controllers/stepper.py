@@ -1,43 +1,27 @@
-"""The closed loop advanced one control period at a time, with an external torque.
+"""B closed loops stepped one control period at a time, with an external torque.
 
-This is the narrow call behind the Gymnasium environments: one compiled call runs the
-``n_sub`` simulator steps of a control period. At every step the [MB08] controller computes
-``u_expert`` from its own model of the arm; the plant (the simulator's, possibly different,
-true model) receives
-
-* ``TorqueMode.EXPERT``:   ``u = u_expert``;
-* ``TorqueMode.RESIDUAL``: ``u = u_expert + u_external`` (a residual policy);
-* ``TorqueMode.TORQUE``:   ``u = u_external`` (the expert runs in the shadow, so that its
-  phase, q_d and V stay defined).
-
-``u_external`` is held over the period (zero-order hold). The call accumulates what an
-environment's observation and reward need: ∫V dt with the plant's and the controller's mass
-matrices, impacts, penetration, impulses per wall, the excess of the contact force over the
-design, and the conditioning of the paper coordinates. The environments' compiled step
-(:mod:`envs.kernels`) calls :func:`_period` once per row, serially or in parallel, so
-batched results are bitwise those of single loops.
-
-:class:`ClosedLoopBatch` holds B closed loops (B = 1 for a single environment). Its plant
-and controller models can be changed per row at reset (model mismatch, randomisation).
+This is the narrow call behind the Gymnasium environments. :class:`ClosedLoopBatch` holds
+B closed loops (B = 1 for a single environment) in packed buffers; the environments'
+compiled step (:mod:`envs.kernels`) advances a row by one control period with
+:func:`controllers.loop.closed_loop_steps`, the same compiled body as every closed-loop
+run, so batched results are bitwise those of single loops and of
+:func:`controllers.closed_loop.run_closed_loop`. The plant and controller models can be
+changed per row at reset (model mismatch, randomisation).
 """
 
 from __future__ import annotations
 
-from enum import IntEnum
-
-import numba
 import numpy as np
-from numba import njit
 
-from controllers.closed_loop import (
+from controllers.closed_loop import TrackingController, check_plant
+from controllers.law import control_law
+from controllers.loop import (
     STATUS_BAD_TORQUE,
-    TrackingController,
-    advance_substep,
-    check_plant,
-    control_substep,
+    STATUS_DIVERGED,
+    STATUS_SINGULAR,
+    TorqueMode,
+    plant_lyapunov,
 )
-from controllers.coordinates import paper_coordinates
-from controllers.law import control_law, desired
 from controllers.packing import (
     PackedController,
     pack_controller,
@@ -50,14 +34,9 @@ from sim.config import ArmConfig, SimConfig
 from sim.errors import ConfigError
 from sim.integrator import STEP_OK, STEP_STATUS_TEXT
 from sim.layout import unpack
-from sim.linalg import lu_solve
 from sim.model import kinematics, make_params, mass_matrix
 from sim.simulator import Simulator
-
-#: The paper coordinates are (nearly) singular: |det Jq| below the tolerance.
-STATUS_SINGULAR = 101
-#: V (plant's mass matrix) exceeded the divergence bound at the end of a period.
-STATUS_DIVERGED = 102
+from sim.jit import compile_notice, kernel
 
 #: Failure names of the statuses a period can end with (``None``: no failure).
 FAILURE_NAMES = {
@@ -79,128 +58,20 @@ STATUS_TEXT.update({
 })
 
 
-class TorqueMode(IntEnum):
-    """How the external torque combines with the expert's (see the module docstring)."""
-
-    EXPERT = 0
-    RESIDUAL = 1
-    TORQUE = 2
-
-
-@njit(cache=True, inline="always")
-def plant_lyapunov(cw, M, v, n, g1g2):
-    """V (13) = ½ sᵀ M_q s + γ1 γ2 q̃ᵀ q̃ with the mass matrix ``M`` of the plant [MB08,
-    (13)]: with M_q = Jq^{-T} M Jq^{-1}, ½ sᵀ M_q s = ½ vᵀ M v for v = Jq^{-1} s. Uses the
-    law's s, q̃ and LU factors of Jq (``cw``); ``v`` (n,) is scratch."""
-    lu_solve(cw.LU, cw.piv, cw.s, v, n)
-    V1 = 0.0
-    qq = 0.0
-    for i in range(n):
-        for j in range(n):
-            V1 += 0.5 * v[i] * M[i, j] * v[j]
-        qq += cw.qt[i] * cw.qt[i]
-    return V1 + g1g2 * qq
-
-
-@njit(cache=True, _nrt=False)
-def _period(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c, cp, st_arr,
-            stats, cw, cmw, cM, cL, cG, u_expert, u_apply, u_external, u_expert_mean,
-            impulse_sum, acc, v_scratch, env_scalars, mode, n_sub):
-    """One control period: ``n_sub`` steps of controller + plant. Returns (status, done)."""
-    h = scal[1]
-    n = params.n
-    m = walls.offset.shape[0]
-    st = st_arr[0]
-    g1g2 = cp.gamma1 * cp.gamma2
-    singular_scale = env_scalars[0]
-    singular_tol = env_scalars[1]
-    V_bound = env_scalars[2]
-    acc[0] = 0.0
-    acc[1] = 0.0
-    acc[2] = 0.0
-    acc[3] = 0.0
-    acc[4] = 0.0
-    acc[5] = 0.0
-    acc[6] = 0.0
-    acc[7] = np.inf
-    for i in range(n):
-        u_expert_mean[i] = 0.0
-    for i in range(m):
-        impulse_sum[i] = 0.0
-    V_true = 0.0
-    for k in range(n_sub):
-        t = scal[3]
-        phase_start = st.phase
-        V, V1 = control_substep(ctrl_model, rp, R, c, cp, h, t, theta, dtheta, st, stats, cw,
-                                cmw, cM, cL, cG, rep, u_expert)
-        for i in range(n):
-            if not np.isfinite(u_expert[i]):
-                return STATUS_BAD_TORQUE, k
-        det = 1.0
-        for i in range(n):
-            det *= cw.LU[i, i]
-        ratio = abs(det) / singular_scale
-        if ratio < acc[7]:
-            acc[7] = ratio
-        if ratio < singular_tol:
-            return STATUS_SINGULAR, k
-        for i in range(n):
-            if mode == TorqueMode.RESIDUAL:
-                u_apply[i] = u_expert[i] + u_external[i]
-            elif mode == TorqueMode.TORQUE:
-                u_apply[i] = u_external[i]
-            else:
-                u_apply[i] = u_expert[i]
-            u_expert_mean[i] += u_expert[i]
-        status = advance_substep(params, walls, scal, theta, dtheta, u_apply, ws, rep, rp, R,
-                                 c, cp, st, stats, cw, V, V1)
-        if status != STEP_OK:
-            return status, k
-        # V (13) with the plant's mass matrix, at the state the law saw: ws.M holds
-        # M(theta_k) of the true model (mj_step computed it), cw.s and cw.LU the law's s, Jq
-        V_true = plant_lyapunov(cw, ws.M, v_scratch, n, g1g2)
-        acc[0] += V_true * h
-        acc[1] += V * h
-        if V_true > acc[2]:
-            acc[2] = V_true
-        force_phase = phase_start == Phase.CONSTRAINED or phase_start == Phase.TAKEOFF
-        for i in range(m):
-            impulse_sum[i] += rep.P[i]
-            if rep.impact[i] != 0:
-                acc[4] += 1.0
-            elif force_phase and rep.P[i] > 0.0:
-                x = rep.P[i] / h - cw.lam_design[i]
-                if x > 0.0:
-                    acc[6] += x * h
-            pen = -rep.gap[i]
-            if pen > acc[5]:
-                acc[5] = pen
-    acc[3] = V_true
-    for i in range(n):
-        u_expert_mean[i] /= n_sub
-    # the controller's view of the end state (q, dq, q_d, dq_d at the period's end), for the
-    # observation; the next period recomputes all of it
-    kinematics(ctrl_model, theta, cmw)
-    paper_coordinates(ctrl_model, cmw, theta, dtheta, R, c, cw.q, cw.dq, cw.Jq, cw.dJq, cw.Jd)
-    desired(rp, R, c, n, scal[3], st, cp, cw)
-    if not V_true <= V_bound:
-        return STATUS_DIVERGED, n_sub
-    return STEP_OK, n_sub
-
-
-@njit(cache=True)
+@kernel
 def _prime_row(fb, ib, cf, ci, st_arr):
     """The controller's view of a freshly reset state without stepping: q, dq, q_d, dq_d
     and V (plant's mass matrix) into ``acc[3]``, as the first period would see them."""
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    (ctrl_model, rp, R, c, cp, cw, cmw, cM, cL, cG, u_expert, _u_apply, _u_ext, _u_mean,
-     _imp, acc, v_scratch, _env) = unpack_controller(cf, ci)
-    n = params.n
-    control_law(ctrl_model, rp, R, c, cp, scal[3], theta, dtheta, st_arr[0], cw, cmw, cM, cL,
-                cG, u_expert)
-    kinematics(params, theta, ws.mw)
-    mass_matrix(params, ws.mw, ws.M)
-    acc[3] = plant_lyapunov(cw, ws.M, v_scratch, n, cp.gamma1 * cp.gamma2)
+    plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
+    (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
+     u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, acc, v_scratch,
+     _env_scalars) = unpack_controller(cf, ci)
+    control_law(ctrl_model, ref, R, c, ctrl_params, scalars[3], theta, dtheta, st_arr[0],
+                ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G, u_expert)
+    kinematics(plant, theta, step_work.mw)
+    mass_matrix(plant, step_work.mw, step_work.M)
+    acc[3] = plant_lyapunov(ctrl_work, step_work.M, v_scratch, plant.n,
+                            ctrl_params.gamma1 * ctrl_params.gamma2)
 
 
 def singular_scale(arm: ArmConfig) -> float:
@@ -225,12 +96,11 @@ class ClosedLoopBatch:
         (the sine of the elbow angle, for two links).
     V_bound: a period fails when V exceeds this [J].
     max_transitions: rows of the per-loop transition table.
-    threads: numba threads for B > 1 (``None``: numba's default).
     """
 
     def __init__(self, controller: TrackingController, sim_config: SimConfig, *, n_sub: int,
                  n_envs: int = 1, singular_tol: float = 0.02, V_bound: float = 1e3,
-                 max_transitions: int = 64, threads: int | None = None):
+                 max_transitions: int = 64):
         if not isinstance(controller, TrackingController):
             raise ConfigError(f"controller must be a TrackingController, got "
                               f"{type(controller).__name__}.")
@@ -241,16 +111,10 @@ class ClosedLoopBatch:
             raise ConfigError(f"n_sub must be an integer >= 1, got {n_sub!r}.")
         if int(n_envs) != n_envs or n_envs < 1:
             raise ConfigError(f"n_envs must be an integer >= 1, got {n_envs!r}.")
-        if threads is not None and not (int(threads) == threads
-                                        and 1 <= threads <= numba.config.NUMBA_NUM_THREADS):
-            raise ConfigError(f"threads must be an integer in [1, "
-                              f"{numba.config.NUMBA_NUM_THREADS}] (numba's thread pool), got "
-                              f"{threads!r}.")
         self.controller = controller
         self.sim_config = sim_config
         self.n_sub = int(n_sub)
         self.B = int(n_envs)
-        self.threads = None if threads is None else int(threads)
         self.n, self.m = controller.n, controller.m
         env_scalars = (singular_scale(controller.arm), float(singular_tol), float(V_bound))
         self._nominal = make_params(controller.arm)
@@ -322,8 +186,9 @@ class ClosedLoopBatch:
         self.done[row] = 0
         self.acc[row] = 0.0
         self.impulse_sum[row] = 0.0
-        _prime_row(self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
-                   self.ST[row:row + 1])
+        with compile_notice(_prime_row, "the controller's law (reset)"):
+            _prime_row(self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
+                       self.ST[row:row + 1])
 
     def failure_text(self, row: int = 0) -> str | None:
         """A sentence on why loop ``row`` failed in its last period (``None``: it did not)."""

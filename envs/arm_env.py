@@ -194,7 +194,7 @@ class ComplementarityArmEnv(gym.Env):
         self._ended = term or trunc
         if self.render_mode == "human":
             self.render()
-        return obs[0], float(reward[0]), term, trunc, self.core.row_info(0)
+        return obs[0], float(reward[0]), term, trunc, self.core.info(0)
 
     def _warn_if_cut_by_time_limit(self):
         """gym.make wraps the env in ``TimeLimit(max_episode_steps)``, the id's registered

@@ -23,6 +23,7 @@ from controllers.stepper import FAILURE_NAMES, ClosedLoopBatch, TorqueMode
 from envs import kernels as K
 from envs.config import EnvConfig
 from sim.errors import ConfigError, ShapeError
+from sim.jit import compile_notice
 
 #: Contact forces are observed divided by this [N] (the design forces are 1.5-5 N).
 FORCE_OBS_SCALE = 10.0
@@ -77,6 +78,12 @@ class EnvCore:
         """``single``: the rows are one ``gym.Env``, whose action has shape (n,) (a vector
         env's has shape (B, n), even for B = 1). ``max_episode_steps``: Gymnasium's limit,
         which truncates an episode before its own end (``cycles`` periods) when smaller."""
+        if threads is not None and not (isinstance(threads, (int, np.integer))
+                                        and not isinstance(threads, bool)
+                                        and 1 <= threads <= numba.config.NUMBA_NUM_THREADS):
+            raise ConfigError(f"threads must be None or an integer in [1, "
+                              f"{numba.config.NUMBA_NUM_THREADS}] (numba's thread pool), got "
+                              f"{threads!r}.")
         self.config = cfg = config
         sc = SCENARIOS[cfg.scenario]
         self.scenario = sc
@@ -95,8 +102,7 @@ class EnvCore:
         max_rows = int(cfg.cycles * (self.m + 1) * 2 + 8)
         self.loop = ClosedLoopBatch(self.controller, self.sim_config, n_sub=cfg.n_sub,
                                     n_envs=self.B, singular_tol=cfg.singular_tol,
-                                    V_bound=cfg.divergence_V, max_transitions=max_rows,
-                                    threads=threads)
+                                    V_bound=cfg.divergence_V, max_transitions=max_rows)
         self.mode = {"residual": TorqueMode.RESIDUAL, "torque": TorqueMode.TORQUE,
                      "expert": TorqueMode.EXPERT}[cfg.mode]
         self.scale = np.array(cfg.action_scale, dtype=float)
@@ -149,6 +155,10 @@ class EnvCore:
         self.status = np.zeros(self.B, np.int64)
         self.done = np.zeros(self.B, np.int64)
         self.clipped = np.zeros(self.B, np.int64)
+        loop = self.loop
+        self._row0 = (loop.FB[0], loop.IB[0], loop.pc.cf[0], loop.pc.ci[0], loop.ST[0:1],
+                      loop.STATS[0], self.actions[0], self.env_p, self.env_i, self.steps[0:1],
+                      self.int_error[0], self.params_obs[0], self.obs[0], self.terms[0])
 
     # -- reset -------------------------------------------------------------------------
     def _nominal_params(self) -> dict:
@@ -263,18 +273,23 @@ class EnvCore:
             np.logical_not(active, out=self.skip, casting="unsafe")
         outs = (self.skip, self.status, self.done, self.clipped)
         if self.B == 1 and active is None:
-            K.env_step_one(*args, *outs)
-        elif self.threads == 1:
-            K.env_step_serial(*args, *outs)
-        elif self.threads is None:
-            K.env_step_batch(*args, *outs)
+            # the single env: one compiled call on the row's 1-D views (no batch kernel)
+            with compile_notice(K.env_step_row, "the environment's step (controller + "
+                                "plant)"):
+                s, d, k = K.env_step_row(*self._row0)
+            self.status[0], self.done[0], self.clipped[0] = s, d, k
         else:
-            prev = numba.get_num_threads()
-            numba.set_num_threads(self.threads)
-            try:
-                K.env_step_batch(*args, *outs)
-            finally:
-                numba.set_num_threads(prev)
+            batch = K.env_step_serial if self.threads == 1 else K.env_step_batch
+            with compile_notice(batch, "the vector environment's step"):
+                if self.threads in (None, 1):
+                    batch(*args, *outs)
+                else:
+                    prev = numba.get_num_threads()
+                    numba.set_num_threads(self.threads)
+                    try:
+                        batch(*args, *outs)
+                    finally:
+                        numba.set_num_threads(prev)
         loop.status[:] = self.status
         loop.done[:] = self.done
         self.clipped_total += self.clipped
@@ -292,27 +307,53 @@ class EnvCore:
         self.needs_reset |= terminated | truncated
         return obs, reward, terminated, truncated
 
-    def row_info(self, b: int) -> dict:
-        """The info of row ``b``'s last step (Python scalars, (n,) arrays)."""
-        t = self.terms[b].tolist()
-        acc = self.loop.acc[b].tolist()
-        s = int(self.status[b])
-        u_exp = self.loop.u_expert_mean[b].copy()
-        u_ext = self.actions[b].clip(-1.0, 1.0) * self.scale
-        return {
-            "reward_lyapunov": t[0], "reward_effort": t[1], "reward_impacts": t[2],
-            "reward_penetration": t[3], "reward_force": t[4], "reward_failure": t[5],
-            "V": acc[3], "int_V": acc[0], "int_V_controller": acc[1], "impacts": int(acc[4]),
-            "max_penetration": acc[5], "u_expert": u_exp,
-            "u_residual": u_ext - u_exp if self.mode == TorqueMode.TORQUE else u_ext,
-            "action_clipped": int(self.clipped[b]), "clipped_total": int(self.clipped_total[b]),
-            "t": float(self.loop.scalars[b, 3]), "steps": int(self.steps[b]),
-            "phase": _PHASE_NAMES[int(self.loop.ST["phase"][b])],
-            "failure": None if s == 0 else self._failure_name(s),
-            "failure_message": None if s == 0 else self._failure_message(b, s),
-            "transition": self._finished_transition(b),
-            "params": dict(self.params[b]),
+    def info(self, b: int | None = None, live=None) -> dict:
+        """The info of the last step: of row ``b`` (an int: Python scalars and (n,) arrays,
+        the single env's), or of every row (``b=None``: arrays with a leading row axis, the
+        vector env's; ``live`` masks the rows whose info is valid, default all). The keys
+        and their meaning are the same in both forms; the single env's is the vector env's
+        row ``b``."""
+        one = b is not None
+        rows = [b] if one else (np.flatnonzero(live) if live is not None else range(self.B))
+        sel = b if one else slice(None)
+        loop = self.loop
+        terms, acc = self.terms[sel], loop.acc[sel]
+        u_expert = loop.u_expert_mean[sel].copy()
+        u_external = self.actions[sel].clip(-1.0, 1.0) * self.scale
+        numbers = {
+            "reward_lyapunov": terms[..., 0], "reward_effort": terms[..., 1],
+            "reward_impacts": terms[..., 2], "reward_penetration": terms[..., 3],
+            "reward_force": terms[..., 4], "reward_failure": terms[..., 5],
+            "V": acc[..., 3], "int_V": acc[..., 0], "int_V_controller": acc[..., 1],
+            "impacts": acc[..., 4].astype(np.int64), "max_penetration": acc[..., 5],
+            "action_clipped": self.clipped[sel], "clipped_total": self.clipped_total[sel],
+            "t": loop.scalars[sel, 3], "steps": self.steps[sel],
         }
+        info = {k: (v.item() if one else v.copy()) for k, v in numbers.items()}
+        info["u_expert"] = u_expert
+        info["u_residual"] = (u_external - u_expert if self.mode == TorqueMode.TORQUE
+                              else u_external)
+        phases = loop.ST["phase"]
+        status = self.status
+        per_row = {"phase": {}, "failure": {}, "failure_message": {}, "transition": {},
+                   "params": {}}
+        for r in rows:
+            r = int(r)
+            s = int(status[r])
+            per_row["phase"][r] = _PHASE_NAMES[int(phases[r])]
+            per_row["failure"][r] = None if s == 0 else self._failure_name(s)
+            per_row["failure_message"][r] = None if s == 0 else self._failure_message(r, s)
+            per_row["transition"][r] = self._finished_transition(r)
+            per_row["params"][r] = dict(self.params[r])
+        for key, vals in per_row.items():
+            if one:
+                info[key] = vals[b]
+            else:
+                col = np.full(self.B + 1, None, dtype=object)[:-1]  # never a 2-D object array
+                for r, v in vals.items():
+                    col[r] = v
+                info[key] = col
+        return info
 
     def _failure_name(self, s: int):
         if s == STATUS_BAD_OBSERVATION:

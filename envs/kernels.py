@@ -1,10 +1,11 @@
 """The compiled environment step: action -> control period -> observation and reward terms.
 
 One call per environment step (or per batch of steps): it clips and scales the action,
-runs the closed loop's control period (:func:`controllers.stepper._period`, the same code
-as every closed-loop run), and writes the observation of :func:`envs.core.observation_layout`
-and the reward terms. Python then only checks the action and builds ``info``. The single
-and the vector environments call the same per-row function, so they agree bitwise.
+runs the closed loop for one control period (:func:`controllers.loop.closed_loop_steps`,
+the compiled body of every closed-loop run), and writes the observation of
+:func:`envs.core.observation_layout` and the reward terms. Python then only checks the
+action and builds ``info``. The single environment calls :func:`env_step_row` directly;
+the vector environment's kernels call it once per row, so the two agree bitwise.
 """
 
 from __future__ import annotations
@@ -12,11 +13,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from controllers.loop import closed_loop_steps, empty_trace
 from controllers.packing import unpack_controller
 from controllers.phases import Phase
-from controllers.stepper import _period
 from sim.integrator import STEP_OK
 from sim.layout import unpack
+from sim.jit import expanded, inlined, kernel
 
 N_PHASES = len(Phase)
 
@@ -31,14 +33,15 @@ N_ENV_I = 6
 N_TERMS = 6
 
 
-@njit(cache=True)
-def _env_step_row(fb, ib, cf, ci, st_arr, stats, action, env_p, env_i, steps, int_error,
-                  params_obs, obs, terms):
+@kernel
+def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
+                 int_error, params_obs, obs, terms):
     """One environment step of one row. Returns (status, substeps done, clipped count)."""
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    (ctrl_model, rp, R, c, cp, cw, cmw, cM, cL, cG, u_expert, u_apply, u_external,
-     u_expert_mean, impulse_sum, acc, v_scratch, env_scalars) = unpack_controller(cf, ci)
-    n = params.n
+    plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
+    (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
+     u_expert, u_apply, u_external, u_expert_mean, impulse_sum, acc, v_scratch,
+     env_scalars) = unpack_controller(cf, ci)
+    n = plant.n
     m = walls.offset.shape[0]
     # the action: clipped to [-1, 1], scaled, held over the period
     clipped = 0
@@ -53,18 +56,17 @@ def _env_step_row(fb, ib, cf, ci, st_arr, stats, action, env_p, env_i, steps, in
             clipped += 1
         effort += a * a
         u_external[i] = env_p[N_ENV_P + i] * a
-    status, done = _period(params, walls, theta, dtheta, scal, ws, rep, ctrl_model, rp, R, c,
-                           cp, st_arr, stats, cw, cmw, cM, cL, cG, u_expert, u_apply,
-                           u_external, u_expert_mean, impulse_sum, acc, v_scratch,
-                           env_scalars, env_i[I_MODE], env_i[I_N_SUB])
+    status, done, _rows = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats,
+                                            env_i[I_MODE], env_i[I_N_SUB], 0,
+                                            empty_trace(cf, ci, n, m))
     steps[0] += 1
     T = env_p[P_T]
     if env_i[I_OBS_INTEGRAL] != 0:
         decay = env_p[P_DECAY]
         for i in range(n):
-            int_error[i] = decay * int_error[i] + T * (cw.q[i] - cw.qd[i])
-    write_observation(theta, dtheta, cw, impulse_sum, st_arr[0].phase, scal[3], acc[3],
-                      int_error, params_obs, env_p, env_i, n, m, obs)
+            int_error[i] = decay * int_error[i] + T * (ctrl_work.q[i] - ctrl_work.qd[i])
+    write_observation(theta, dtheta, ctrl_work, impulse_sum, switching_arr[0].phase,
+                      scalars[3], acc[3], int_error, params_obs, env_p, env_i, n, m, obs)
     # reward terms: lyapunov, effort, impacts, penetration, force, failure
     terms[0] = -env_p[P_TIME_WEIGHT] * np.log1p(acc[0] / env_p[P_V_REF_T])
     terms[1] = -env_p[P_W_EFFORT] * (effort / n)
@@ -79,9 +81,9 @@ def _env_step_row(fb, ib, cf, ci, st_arr, stats, action, env_p, env_i, steps, in
     return status, done, clipped
 
 
-@njit(cache=True, inline="always")
-def write_observation(theta, dtheta, cw, impulse_sum, phase, t, V, int_error, params_obs,
-                      env_p, env_i, n, m, obs):
+@inlined
+def write_observation(theta, dtheta, ctrl_work, impulse_sum, phase, t, V, int_error,
+                      params_obs, env_p, env_i, n, m, obs):
     """The observation of :func:`envs.core.observation_layout`, in its order."""
     k = 0
     for i in range(n):
@@ -94,21 +96,21 @@ def write_observation(theta, dtheta, cw, impulse_sum, phase, t, V, int_error, pa
         obs[k] = dtheta[i]
         k += 1
     for i in range(n):
-        obs[k] = cw.q[i]
+        obs[k] = ctrl_work.q[i]
         k += 1
     for i in range(n):
-        obs[k] = cw.dq[i]
+        obs[k] = ctrl_work.dq[i]
         k += 1
     expert = env_i[I_EXPERT_OBS] != 0
     if expert:
         for i in range(n):
-            obs[k] = cw.qd[i]
+            obs[k] = ctrl_work.qd[i]
             k += 1
         for i in range(n):
-            obs[k] = cw.dqd[i]
+            obs[k] = ctrl_work.dqd[i]
             k += 1
     for i in range(m):
-        obs[k] = cw.q[i]
+        obs[k] = ctrl_work.q[i]
         k += 1
     for i in range(m):
         obs[k] = impulse_sum[i] * env_p[P_FORCE_OBS]
@@ -139,29 +141,19 @@ def write_observation(theta, dtheta, cw, impulse_sum, phase, t, V, int_error, pa
             k += 1
 
 
-@njit(cache=True)
-def observe_row(fb, ib, cf, ci, st_arr, env_p, env_i, int_error, params_obs, obs):
+@kernel
+def observe_row(fb, ib, cf, ci, switching_arr, env_p, env_i, int_error, params_obs, obs):
     """The observation of a row without stepping (after a reset)."""
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    (ctrl_model, rp, R, c, cp, cw, cmw, cM, cL, cG, u_expert, u_apply, u_external,
-     u_expert_mean, impulse_sum, acc, v_scratch, env_scalars) = unpack_controller(cf, ci)
-    write_observation(theta, dtheta, cw, impulse_sum, st_arr[0].phase, scal[3], acc[3],
-                      int_error, params_obs, env_p, env_i, params.n, walls.offset.shape[0],
-                      obs)
+    plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
+    (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
+     u_expert, u_apply, u_external, u_expert_mean, impulse_sum, acc, v_scratch,
+     env_scalars) = unpack_controller(cf, ci)
+    write_observation(theta, dtheta, ctrl_work, impulse_sum, switching_arr[0].phase,
+                      scalars[3], acc[3], int_error, params_obs, env_p, env_i, plant.n,
+                      walls.offset.shape[0], obs)
 
 
-@njit(cache=True)
-def env_step_one(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                 PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
-    """Row 0 only (the single environment): the code of one row of :func:`env_step_batch`."""
-    s, d, k = _env_step_row(FB[0], IB[0], CF[0], CI[0], ST[0:1], STATS[0], ACTION[0], env_p,
-                            env_i, STEPS[0:1], INT_ERROR[0], PARAMS_OBS[0], OBS[0], TERMS[0])
-    status[0] = s
-    done[0] = d
-    clipped[0] = k
-
-
-@njit(cache=True)
+@kernel
 def env_step_serial(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
                     PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
     """Every row whose ``skip`` flag is 0, one after the other in the calling thread (no
@@ -171,7 +163,7 @@ def env_step_serial(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_
                     PARAMS_OBS, OBS, TERMS, skip, status, done, clipped)
 
 
-@njit(cache=True, inline="always")
+@expanded
 def _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
                 PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
     """Row ``b`` of a batch (nothing if its ``skip`` flag is set)."""
@@ -179,7 +171,7 @@ def _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_E
         status[b] = 0
         clipped[b] = 0
         return
-    s, d, k = _env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b], ACTION[b],
+    s, d, k = env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b], ACTION[b],
                             env_p, env_i, STEPS[b:b + 1], INT_ERROR[b], PARAMS_OBS[b],
                             OBS[b], TERMS[b])
     status[b] = s

@@ -25,8 +25,7 @@ from gymnasium.vector.utils import batch_space
 
 from envs.arm_env import render_row
 from envs.config import EnvConfig, make_config
-from controllers.stepper import TorqueMode
-from envs.core import _PHASE_NAMES, EnvCore
+from envs.core import EnvCore
 
 
 def _seeds(seed, num_envs: int) -> list:
@@ -168,46 +167,19 @@ class ComplementarityVectorEnv(gym.vector.VectorEnv):
         return obs, rew, term, trunc, info
 
     def _batched_info(self, pending) -> dict:
-        """Gymnasium's vector info: arrays with a leading row axis and ``_key`` masks
-        (rows reset in this call by NEXT_STEP autoreset are masked out)."""
-        core, loop = self.core, self.core.loop
+        """Gymnasium's vector info: :meth:`EnvCore.info` of every row, with ``_key`` masks
+        (rows reset in this call by NEXT_STEP autoreset are masked out; ``failure`` and
+        ``failure_message`` are masked to the failed rows, ``transition`` to the rows where
+        one ended)."""
         live = np.ones(self.num_envs, bool) if pending is None else ~pending
-        terms, acc = core.terms, loop.acc
-        status = core.status
-        u_exp = loop.u_expert_mean.copy()
-        u_ext = core.actions.clip(-1.0, 1.0) * core.scale
-        info = {
-            "reward_lyapunov": terms[:, 0].copy(), "reward_effort": terms[:, 1].copy(),
-            "reward_impacts": terms[:, 2].copy(), "reward_penetration": terms[:, 3].copy(),
-            "reward_force": terms[:, 4].copy(), "reward_failure": terms[:, 5].copy(),
-            "V": acc[:, 3].copy(), "int_V": acc[:, 0].copy(),
-            "int_V_controller": acc[:, 1].copy(), "impacts": acc[:, 4].astype(np.int64),
-            "max_penetration": acc[:, 5].copy(), "u_expert": u_exp,
-            "u_residual": u_ext - u_exp if core.mode == TorqueMode.TORQUE else u_ext,
-            "action_clipped": core.clipped.copy(), "t": loop.t.copy(),
-            "steps": core.steps.copy(),
-            "phase": np.array([_PHASE_NAMES[int(p)] for p in loop.ST["phase"]], dtype=object),
-        }
+        info = self.core.info(live=live)
         out = {}
         for key, val in info.items():
             out[key] = val
             out["_" + key] = live
-        failed = (status != 0) & live
-        failure = np.full(self.num_envs, None, dtype=object)
-        message = np.full(self.num_envs, None, dtype=object)
-        for b in np.flatnonzero(failed):
-            failure[b] = core._failure_name(int(status[b]))
-            message[b] = core._failure_message(int(b), int(status[b]))
-        out["failure"], out["_failure"] = failure, failed
-        out["failure_message"], out["_failure_message"] = message, failed.copy()
-        transition = np.full(self.num_envs, None, dtype=object)
-        for b in np.flatnonzero(live):
-            transition[b] = core._finished_transition(int(b))
-        out["transition"] = transition
-        out["_transition"] = np.array([t is not None for t in transition])
-        out["params"] = np.array([dict(p) for p in core.params] + [None],
-                                 dtype=object)[:-1]
-        out["_params"] = live
+        failed = (self.core.status != 0) & live
+        out["_failure"], out["_failure_message"] = failed, failed.copy()
+        out["_transition"] = np.array([t is not None for t in info["transition"]])
         return out
 
     # -- render / close ----------------------------------------------------------------------

@@ -65,6 +65,7 @@ TRACE_FIELDS = ("phase", "V", "theta", "q", "qd", "qs", "gap", "lam", "lam_d", "
 #: Sources whose change invalidates cached results (with this file and the versions of
 #: numpy/numba/python).
 SALT_SOURCES = ("sim/*.py", "experiments/impact_law.py", "controllers/closed_loop.py",
+                "controllers/loop.py",
                 "controllers/config.py",
                 "controllers/coordinates.py", "controllers/law.py", "controllers/phases.py",
                 "controllers/reference.py", "controllers/scenarios.py",

@@ -45,8 +45,8 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
 
+from sim.jit import inlined, kernel
 from sim.lcp import CERT_TOL, SMALL_MAX, lcp_certified, lcp_lemke, lcp_small
 from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
 from sim.model import (
@@ -125,7 +125,7 @@ def report_backup_size(n: int, m: int) -> int:
     return 6 * m + n
 
 
-@njit(cache=True, inline="always")
+@inlined
 def save_report(rep, backup):
     """Copy the fields of ``rep`` that a step overwrites before it can fail (all but
     ``contact``, which a failed step leaves alone) into ``backup``. Allocation-free."""
@@ -187,7 +187,7 @@ CONTACT_GAP_RATE = 0.5
 RESTITUTION_THRESHOLD = 2.0
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
     """Kinematics, ``M``, its Cholesky factor ``L`` and ``f = u - C v - G`` at
     ``(theta, dtheta)``. Returns ``False`` if ``M`` is not positive definite."""
@@ -203,7 +203,7 @@ def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
     return True
 
 
-@njit(cache=True, inline="always")
+@kernel
 def _theta_free_velocity(p, h, moreau_theta, dtheta, ws, piv, v_free):
     """The θ-method's free velocity, after :func:`_smooth_arrays` (which left ``f_k =
     u - F(theta_k, v_k)`` and ``M(theta_k)`` in ``ws``).
@@ -240,7 +240,7 @@ def _theta_free_velocity(p, h, moreau_theta, dtheta, ws, piv, v_free):
     return True
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _lu_solve_column(LU, piv, H, i, X, a, n):
     """``X[:, a] = W^{-1} H[:, i]`` from :func:`sim.linalg.lu_factor`'s ``LU``, ``piv``."""
     for r in range(n):
@@ -255,7 +255,7 @@ def _lu_solve_column(LU, piv, H, i, X, a, n):
         X[r, a] = s / LU[r, r]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
     """Advance ``(theta, dtheta)`` by one Moreau–Jean step of length ``h`` under torque ``u``.
 

@@ -13,14 +13,14 @@ The layout is an internal detail: users see named views (``Simulator.theta``, ``
 
 from __future__ import annotations
 
-import numba
 import numpy as np
-from numba import njit, types
+from numba import types
 from numba.extending import intrinsic
 
 from sim.integrator import SCHEME_SIZE, StepReport, StepWork, WallParams
 from sim.lcp import SMALL_SCRATCH
 from sim.model import ModelParams, ModelWork
+from sim.jit import expanded
 
 # field name -> shape as a function of (n, m, mm) with mm = max(m, 1)
 FLOAT_FIELDS = (
@@ -113,6 +113,37 @@ def view(fb: np.ndarray, ib: np.ndarray, shapes, name: str) -> np.ndarray:
 
 
 @intrinsic
+def pointer_view(typingctx, ptr, shape):
+    """A C-contiguous array over ``ptr`` (a ``CPointer``) with ``shape`` (a tuple of ints),
+    with no reference count: ``numba.carray`` without the NRT, so that kernels compiled
+    with ``_nrt=False`` can unpack their buffers (see :mod:`sim.jit`). The view is valid
+    while the memory behind ``ptr`` is alive."""
+    if not isinstance(ptr, types.CPointer) or not isinstance(shape, types.BaseTuple):
+        return None
+    ndim = len(shape)
+    arrty = types.Array(ptr.dtype, ndim, "C")
+    sig = arrty(ptr, shape)
+
+    def codegen(context, builder, signature, args):
+        from numba.np.arrayobj import populate_array
+
+        data, shp = args
+        dims = [context.cast(builder, builder.extract_value(shp, i), signature.args[1][i],
+                             types.intp) for i in range(ndim)]
+        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(
+            context.get_data_type(ptr.dtype)))
+        strides = [itemsize] * ndim
+        for i in range(ndim - 2, -1, -1):
+            strides[i] = builder.mul(strides[i + 1], dims[i + 1])
+        out = context.make_array(arrty)(context, builder)
+        populate_array(out, data=data, shape=dims, strides=strides, itemsize=itemsize,
+                       meminfo=None)
+        return out._getvalue()
+
+    return sig, codegen
+
+
+@intrinsic
 def _address(typingctx, arr, offset):
     """Pointer to ``arr[offset]`` (``arr`` 1-D contiguous)."""
     sig = types.CPointer(arr.dtype)(arr, offset)
@@ -128,17 +159,17 @@ def _address(typingctx, arr, offset):
 # (meminfo NULL), so passing them around in the hot loop costs no atomic inc/decrements,
 # which otherwise dominate the step. They are only valid while ``fb``/``ib`` are alive,
 # i.e. during the compiled call that unpacked them.
-@njit(cache=True, inline="always")
+@expanded
 def _f1(fb, ib, j, k):
-    return numba.carray(_address(fb, ib[3 + j]), (k,))
+    return pointer_view(_address(fb, ib[3 + j]), (k,))
 
 
-@njit(cache=True, inline="always")
+@expanded
 def _i1(ib, j, k):
-    return numba.carray(_address(ib, ib[3 + N_FLOAT_FIELDS + j]), (k,))
+    return pointer_view(_address(ib, ib[3 + N_FLOAT_FIELDS + j]), (k,))
 
 
-@njit(cache=True)
+@expanded
 def unpack(fb, ib):
     """Named views of a packed system: ``(params, walls, theta, dtheta, scalars, ws, rep)``.
 

@@ -43,9 +43,9 @@ import difflib
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from sim.errors import LCPError, NonFiniteError, ShapeError
+from sim.jit import inlined, kernel
 
 __all__ = [
     "CERT_TOL",
@@ -138,7 +138,7 @@ _EPS = float(np.finfo(np.float64).eps)
 # Compiled helpers (private)
 # ----------------------------------------------------------------------------------------
 
-@njit(cache=True, inline="always")
+@inlined
 def _norms(A, b, m):
     """``(||A||_inf, ||b||_inf)`` of the leading block (max absolute row sum)."""
     a_norm = 0.0
@@ -152,7 +152,7 @@ def _norms(A, b, m):
     return a_norm, b_norm
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _eval_w(A, b, m, z, w):
     """``w[:m] = A z + b`` (skipping the zero entries of ``z``)."""
     for i in range(m):
@@ -164,7 +164,7 @@ def _eval_w(A, b, m, z, w):
                 w[i] += A[i, j] * zj
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _clip_and_eval(A, b, m, z, w):
     """Clip ``z`` to ``>= 0`` and set ``w = A z + b``."""
     for i in range(m):
@@ -173,13 +173,13 @@ def _clip_and_eval(A, b, m, z, w):
     _eval_w(A, b, m, z, w)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _growth_limit(m):
     """:func:`max_growth` for the compiled code."""
     return W_ACCURACY / (max(m, 1) * _EPS)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _residual_growth(A, b, m, z):
     """``(residual, growth)`` of ``z`` for the LCP ``(A, b)``: see
     :func:`complementarity_residual` and :data:`W_ACCURACY`. ``(inf, inf)`` if ``z`` or
@@ -220,7 +220,7 @@ def _residual_growth(A, b, m, z):
     return r, growth
 
 
-@njit(cache=True, inline="always")
+@inlined
 def lcp_certified(A, b, m, z, tol):
     """True iff ``z`` is a certified answer of the LCP ``(A, b)`` of size ``m``: residual
     (:func:`complementarity_residual`) ``<= tol`` and growth ``||A|| ||z|| / ||b||`` at most
@@ -230,7 +230,7 @@ def lcp_certified(A, b, m, z, tol):
     return r <= tol and growth <= _growth_limit(m)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _set_violation(a_norm, b_norm, m, flag, foff, z, w):
     """Relative violation of the complementary basic solution of the index set ``J``.
 
@@ -263,7 +263,7 @@ def _set_violation(a_norm, b_norm, m, flag, foff, z, w):
     return v / s
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _solve_active(A, b, m, flag, foff, work, moff, roff, z):
     """Complementary basic solution of the index set ``J = {i : flag[foff+i] != 0}``.
 
@@ -331,7 +331,7 @@ def _solve_active(A, b, m, flag, foff, work, moff, roff, z):
     return True
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _murty_core(A, b, m, z, w, work, moff, roff, flag, foff, max_iter):
     """Murty's least-index principal pivoting method (Murty 1974; Murty 1988, Sec. 4.2).
 
@@ -380,7 +380,7 @@ def _murty_core(A, b, m, z, w, work, moff, roff, flag, foff, max_iter):
         it += 1
 
 
-@njit(cache=True)
+@kernel
 def _enumerate_best(A, b, m, z, w, work, moff, roff, foff):
     """Least infeasible complementary index set over all ``2**m`` of them (``m <= 4``).
 
@@ -421,7 +421,7 @@ def _enumerate_best(A, b, m, z, w, work, moff, roff, foff):
 # Public compiled kernels
 # ----------------------------------------------------------------------------------------
 
-@njit(cache=True)
+@kernel
 def _lcp_small_general(A, b, m, z, w, scratch):
     """Non-closed-form part of :func:`lcp_small`: ``m = 3, 4`` and the ``m = 2`` fallback.
 
@@ -439,7 +439,7 @@ def _lcp_small_general(A, b, m, z, w, scratch):
 
 # inline="always": numba inlines the closed forms (m = 1, 2) into the caller; an ordinary
 # call of a compiled function taking six arrays costs about 70 ns (reference counting).
-@njit(cache=True, inline="always")
+@inlined
 def lcp_small(A, b, m, z, w, scratch):
     """Exact LCP solver for ``1 <= m <= SMALL_MAX`` [MB08, eq. (2)-(3)]; no allocation.
 
@@ -536,7 +536,7 @@ def lcp_small(A, b, m, z, w, scratch):
     return _lcp_small_general(A, b, m, z, w, scratch)
 
 
-@njit(cache=True)
+@kernel
 def lcp_murty(A, b, m, z, w, scratch, iwork, max_iter):
     """Murty's least-index principal pivoting method, any ``m`` [MB08, eq. (2)-(3)].
 
@@ -561,7 +561,7 @@ def lcp_murty(A, b, m, z, w, scratch, iwork, max_iter):
     return _murty_core(A, b, m, z, w, scratch, 0, m * m, iwork, 0, max_iter)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _lemke_pivot(T, nrow, ncol, r, c):
     """Gauss–Jordan pivot of the tableau on the element ``T[r, c]``."""
     inv = 1.0 / T[r, c]
@@ -577,7 +577,7 @@ def _lemke_pivot(T, nrow, ncol, r, c):
                 T[i, c] = 0.0
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _lemke_lex_less(T, m, i, di, r, dr):
     """Lexicographic order of the rows ``B^{-1}_i / d_i`` and ``B^{-1}_r / d_r``."""
     for j in range(m):
@@ -590,7 +590,7 @@ def _lemke_lex_less(T, m, i, di, r, dr):
     return False
 
 
-@njit(cache=True)
+@kernel
 def _lemke_polish(A, b, m, z, w, T, basis, a_norm, b_norm):
     """Re-solve the final complementary basis directly and keep the better solution.
 
@@ -665,7 +665,7 @@ def _lemke_polish(A, b, m, z, w, T, basis, a_norm, b_norm):
         _clip_and_eval(A, b, m, z, w)
 
 
-@njit(cache=True)
+@kernel
 def lcp_lemke(A, b, m, z, w, tableau, basis, max_iter):
     """Lemke's complementary pivoting method, any ``m`` [MB08, eq. (2)-(3)].
 
@@ -780,14 +780,14 @@ def lcp_lemke(A, b, m, z, w, tableau, basis, max_iter):
     return status, it
 
 
-@njit(cache=True)
+@kernel
 def lcp_residual(A, b, m, z):
     """Relative complementarity residual of ``z`` (see :func:`complementarity_residual`);
     ``inf`` if ``z`` or ``w`` is not finite; ``0`` for ``m = 0``. No allocation."""
     return _residual_growth(A, b, m, z)[0]
 
 
-@njit(cache=True)
+@kernel
 def lcp_growth(A, b, m, z):
     """Growth ``||A||_inf ||z||_inf / ||b||_inf`` of ``z`` (``inf`` for ``b = 0`` and
     ``A z != 0``-sized ``z``, or non-finite data); see :data:`W_ACCURACY`."""

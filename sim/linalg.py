@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from sim.jit import inlined
 
 
-@njit(cache=True, inline="always")
+@inlined
 def cholesky(A, L, n):
     """Lower Cholesky factor ``L`` of the SPD leading ``n x n`` block of ``A``.
 
@@ -30,7 +30,7 @@ def cholesky(A, L, n):
     return True
 
 
-@njit(cache=True, inline="always")
+@inlined
 def cholesky_solve(L, b, x, n):
     """Solve ``L L^T x = b`` in place of ``x`` (``x`` may alias ``b``)."""
     for i in range(n):
@@ -45,7 +45,7 @@ def cholesky_solve(L, b, x, n):
         x[i] = s / L[i, i]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def lu_factor(A, LU, piv, n):
     """LU factorisation with partial pivoting of the leading ``n x n`` block of ``A``.
 
@@ -84,7 +84,7 @@ def lu_factor(A, LU, piv, n):
     return smallest
 
 
-@njit(cache=True, inline="always")
+@inlined
 def lu_solve(LU, piv, b, x, n):
     """Solve ``A x = b`` from :func:`lu_factor`'s output (``x`` must not alias ``b``)."""
     for i in range(n):

@@ -26,10 +26,10 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
 
 from sim.config import ArmConfig, PointMassConfig
 from sim.errors import ConfigError, as_finite_vector
+from sim.jit import inlined
 
 KIND_ARM = 0
 KIND_POINT_MASS = 1
@@ -65,7 +65,7 @@ def make_work(n: int) -> ModelWork:
 # ----------------------------------------------------------------------------------------
 # compiled kernels
 # ----------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@inlined
 def kinematics(p, theta, wk):
     """Joint origins ``wk.o``, centres of mass ``wk.c`` and absolute angles ``wk.phi``."""
     if p.kind == KIND_POINT_MASS:
@@ -93,14 +93,14 @@ def kinematics(p, theta, wk):
     wk.o[n, 1] = oy
 
 
-@njit(cache=True, inline="always")
+@inlined
 def end_effector(p, wk, out):
     """End-effector position ``p(theta)`` [m] (after :func:`kinematics`)."""
     out[0] = wk.o[p.n, 0]
     out[1] = wk.o[p.n, 1]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def jacobian(p, wk, J):
     """End-effector Jacobian ``J = dp/dtheta``, shape (2, n) (after :func:`kinematics`)."""
     n = p.n
@@ -117,7 +117,7 @@ def jacobian(p, wk, J):
         J[1, k] = px - wk.o[k, 0]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def jacobian_dot(p, wk, dtheta, Jd):
     """Time derivative of the Jacobian along ``dtheta``, shape (2, n)."""
     n = p.n
@@ -141,7 +141,7 @@ def jacobian_dot(p, wk, dtheta, Jd):
         dph -= dtheta[i]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def mass_matrix(p, wk, M):
     """Inertia matrix ``M(theta)`` (n, n), symmetric positive definite [MB08, eq. (1)]."""
     n = p.n
@@ -164,7 +164,7 @@ def mass_matrix(p, wk, M):
             M[k, j] = s
 
 
-@njit(cache=True, inline="always")
+@inlined
 def mass_matrix_derivative(p, wk):
     """``wk.dM[l, j, k] = dM_jk / dtheta_l`` (see the module docstring)."""
     n = p.n
@@ -196,7 +196,7 @@ def mass_matrix_derivative(p, wk):
                 dM[l, k, j] = s
 
 
-@njit(cache=True, inline="always")
+@inlined
 def coriolis_matrix(p, wk, dtheta, C):
     """Christoffel-consistent ``C(theta, dtheta)`` (n, n); needs :func:`mass_matrix_derivative`.
 
@@ -213,7 +213,7 @@ def coriolis_matrix(p, wk, dtheta, C):
             C[j, k] = s
 
 
-@njit(cache=True, inline="always")
+@inlined
 def coriolis_times(p, wk, dtheta, x, out):
     """``out = C(theta, dtheta) x`` without forming C (needs :func:`mass_matrix_derivative`)."""
     n = p.n
@@ -227,7 +227,7 @@ def coriolis_times(p, wk, dtheta, x, out):
         out[j] = s
 
 
-@njit(cache=True, inline="always")
+@inlined
 def coriolis_vector(p, wk, dtheta, out):
     """``out = C(theta, dtheta) dtheta`` in O(n^2), by Newton–Euler (after :func:`kinematics`).
 
@@ -264,7 +264,7 @@ def coriolis_vector(p, wk, dtheta, out):
         by -= p.l[i] * w2 * sa
 
 
-@njit(cache=True, inline="always")
+@inlined
 def gravity_vector(p, wk, G):
     """Gravity torques ``G(theta) = dP/dtheta`` (n,), gravity along -y."""
     n = p.n
@@ -279,7 +279,7 @@ def gravity_vector(p, wk, G):
         G[j] = p.g * s
 
 
-@njit(cache=True, inline="always")
+@inlined
 def smooth_force_jacobians(p, wk, dtheta, acc_com, acc_joint, dF_dtheta, dF_dv):
     """Analytic Jacobians of the smooth forces ``F(theta, v) = C(theta, v) v + G(theta)``
     (the left-hand side of [MB08, eq. (1)] without M ddtheta; ``u`` is held):
@@ -376,7 +376,7 @@ def smooth_force_jacobians(p, wk, dtheta, acc_com, acc_joint, dF_dtheta, dF_dv):
             sy -= 2.0 * p.l[i] * w * sa
 
 
-@njit(cache=True, inline="always")
+@inlined
 def potential_energy(p, wk):
     """Gravitational potential ``P(theta) = g sum_i m_i c_i,y`` [J]."""
     if p.kind == KIND_POINT_MASS:

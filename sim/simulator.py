@@ -50,6 +50,7 @@ from sim.integrator import (
 from sim.lcp import CERT_TOL, lcp_growth, lcp_residual, max_growth
 from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
 from sim.model import Model, gravity_vector, kinematics
+from sim.jit import expanded, inlined, kernel
 
 #: Tolerance on the initial gaps accepted by ``reset`` [m].
 PENETRATION_TOL = 1e-12
@@ -98,7 +99,7 @@ class Trajectory:
 # ----------------------------------------------------------------------------------------
 # compiled entry points (packed buffers; see sim.layout)
 # ----------------------------------------------------------------------------------------
-@njit(cache=True, _nrt=False)
+@expanded
 def _step_one(params, walls, theta, dtheta, scal, ws, rep, u, backup):
     save_report(rep, backup)
     status = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
@@ -107,14 +108,13 @@ def _step_one(params, walls, theta, dtheta, scal, ws, rep, u, backup):
     return status
 
 
-@njit(cache=True)
+@kernel
 def _step_packed(fb, ib, u, backup):
-    # unpack() returns arrays, so it must not be compiled in an _nrt=False context
     params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
     return _step_one(params, walls, theta, dtheta, scal, ws, rep, u, backup)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u):
     n = params.n
     if gc:
@@ -126,7 +126,7 @@ def _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u):
             u[k] += ws.G[k]
 
 
-@njit(cache=True, _nrt=False)
+@expanded
 def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps, every,
                  rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u, backup):
     """PD law + Moreau–Jean, ``n_steps`` steps, all compiled. Returns (status, steps done).
@@ -134,9 +134,9 @@ def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n
     ``backup`` receives the report before every step (:func:`save_report`), so that the
     caller can restore it after a failed step.
 
-    Hot loops are compiled with ``_nrt=False``: without numba's runtime they cannot
-    allocate (an allocation would not compile) and carry no reference counting, which
-    otherwise costs more than the physics of a step.
+    Like every hot loop it is compiled with ``_nrt=False`` (see :mod:`sim.jit`): it
+    cannot allocate and carries no reference counting, which otherwise costs more than
+    the physics of a step. It is expanded into each entry point that runs it.
     """
     h = scal[1]
     mt = scal[2]
@@ -168,7 +168,7 @@ def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n
     return STEP_OK, n_steps
 
 
-@njit(cache=True)
+@kernel
 def _run_pd_packed(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth, rec_P,
                    rec_gap, rec_imp, u, backup):
     params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
@@ -176,7 +176,7 @@ def _run_pd_packed(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_d
                         every, rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u, backup)
 
 
-@njit(cache=True, _nrt=False)
+@expanded
 def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup):
     """``n_sub`` steps under a constant torque ``u``. Returns (status, steps done)."""
     for k in range(n_sub):

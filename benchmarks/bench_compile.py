@@ -1,0 +1,204 @@
+"""Compile budget: cold and warm seconds to the first result of each entry point.
+
+Every entry point runs in a fresh subprocess. *Cold*: ``NUMBA_CACHE_DIR`` is a new, empty
+directory, so the process compiles every kernel it needs (what a new user, a CI run or a
+fresh Dask worker pays); its CPU seconds are given too, which depend less on what else
+runs on the machine. *Warm*: the same command again with that directory, now filled
+(every later start). The time runs from before the first import to the first result.
+In the same run, with a warm cache, the script also measures the closed loop's steps/s
+(``run_scenario("floor")``) and the single env's steps/s (``TwoLinkFloor-v0``).
+
+    python benchmarks/bench_compile.py                 # table
+    python benchmarks/bench_compile.py --json          # one JSON object
+    python benchmarks/bench_compile.py --only env_first_step,run_scenario_floor
+    python benchmarks/bench_compile.py --repo /tmp/old # another checkout, same machine
+
+``--repo`` runs the subprocesses against another checkout of the project (for example an
+older commit in a scratch ``git worktree``), so that two versions are compared side by side
+on the same machine and load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+_T0 = "import time as _time; _t0 = _time.perf_counter(); _c0 = _time.process_time()\n"
+_DONE = "import json as _json; print('RESULT', _json.dumps({'seconds': " \
+        "_time.perf_counter() - _t0, 'cpu_seconds': _time.process_time() - _c0}))\n"
+
+#: entry point -> code that produces its first result (timed from its first line)
+ENTRY_POINTS = {
+    "simulator_run": """
+        from sim import ArmConfig, PDLaw, SimConfig, Simulator, Wall
+        sim = Simulator(ArmConfig.two_link(), [Wall.floor(e=0.7)], SimConfig(h=1e-4))
+        sim.reset(theta=[0.9, -1.6])
+        sim.run(PDLaw(kp=50, kd=10, theta_ref=(0.3, -1.0)), n_steps=1000)
+    """,
+    "simulator_step": """
+        from sim import ArmConfig, SimConfig, Simulator, Wall
+        sim = Simulator(ArmConfig.two_link(), [Wall.floor(e=0.7)], SimConfig(h=1e-4))
+        sim.reset(theta=[0.9, -1.6])
+        sim.step([0.0, 0.0])
+    """,
+    "batch_simulator": """
+        from sim import ArmConfig, BatchSimulator, SimConfig, Wall
+        sim = BatchSimulator(ArmConfig.two_link(), [Wall.floor(e=0.7)], SimConfig(h=1e-4),
+                             n_systems=4)
+        sim.reset(theta=[0.9, -1.6])
+        sim.step([[0.0, 0.0]] * 4, n_substeps=10)
+    """,
+    "run_scenario_floor": """
+        from controllers.scenarios import run_scenario
+        run_scenario("floor", cycles=1)
+    """,
+    "env_make_reset": """
+        import gymnasium as gym
+        import envs
+        env = gym.make("Complementarity/TwoLinkFloor-v0")
+        env.reset(seed=0)
+    """,
+    "env_first_step": """
+        import gymnasium as gym
+        import envs
+        env = gym.make("Complementarity/TwoLinkFloor-v0")
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+    """,
+    "vector_env_first_step": """
+        import gymnasium as gym
+        import envs
+        env = gym.make_vec("Complementarity/TwoLinkFloor-v0", num_envs=4,
+                           vectorization_mode="vector_entry_point", threads=1)
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+    """,
+}
+
+#: warm steady-state rates, measured after the entry points (cache filled)
+RATES = """
+    import json, time
+    import numpy as np
+    from controllers.scenarios import run_scenario
+    best = 0.0
+    run_scenario("floor", cycles=1, log_every=0)
+    for _ in range({repeats}):
+        res = run_scenario("floor", cycles=2, log_every=0)
+        best = max(best, res.steps / res.wall_time)
+    import gymnasium as gym
+    import envs
+    env = gym.make("Complementarity/TwoLinkFloor-v0")
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, ({steps}, *env.action_space.shape)).astype(np.float32)
+    env.reset(seed=0)
+    for a in acts[:200]:
+        *_, te, tr, _ = env.step(a)
+        if te or tr:
+            env.reset()
+    env_best = 0.0
+    for _ in range({repeats}):
+        env.reset(seed=0)
+        t = time.perf_counter()
+        for a in acts:
+            *_, te, tr, _ = env.step(a)
+            if te or tr:
+                env.reset()
+        env_best = max(env_best, len(acts) / (time.perf_counter() - t))
+    print("RESULT", json.dumps({{"closed_loop_steps_per_s": best,
+                                 "env_steps_per_s": env_best}}))
+"""
+
+
+def _run(code: str, cache_dir: str, repo: str, timeout: float) -> dict:
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, PYTHONPATH=repo,
+               PYTHONDONTWRITEBYTECODE="1")
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", code], cwd=repo, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+    wall = time.perf_counter() - t
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"the subprocess failed (exit {proc.returncode}):\n"
+                           f"{proc.stderr[-3000:]}")
+    out = json.loads(lines[-1][len("RESULT "):])
+    out["process_s"] = wall
+    return out
+
+
+def bench_entry(name: str, repo: str, timeout: float) -> dict:
+    code = _T0 + textwrap.dedent(ENTRY_POINTS[name]) + _DONE
+    with tempfile.TemporaryDirectory(prefix="numba-cold-") as cache:
+        cold = _run(code, cache, repo, timeout)
+        warm = _run(code, cache, repo, timeout)
+        size = sum(os.path.getsize(os.path.join(d, f))
+                   for d, _, fs in os.walk(cache) for f in fs)
+    return {"entry": name, "cold_s": round(cold["seconds"], 2),
+            "cold_cpu_s": round(cold["cpu_seconds"], 2), "warm_s": round(warm["seconds"], 3),
+            "cache_mb": round(size / 2**20, 2)}
+
+
+def bench_rates(repo: str, steps: int, repeats: int, timeout: float) -> dict:
+    code = textwrap.dedent(RATES.format(steps=steps, repeats=repeats))
+    with tempfile.TemporaryDirectory(prefix="numba-rates-") as cache:
+        _run(_T0 + textwrap.dedent(ENTRY_POINTS["env_first_step"]) + _DONE, cache, repo,
+             timeout)
+        out = _run(code, cache, repo, timeout)
+    return {"closed_loop_steps_per_s": round(out["closed_loop_steps_per_s"], 1),
+            "env_steps_per_s": round(out["env_steps_per_s"], 1)}
+
+
+def _load() -> float | None:
+    try:
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--only", default="", help="comma-separated entry points (default: all; "
+                    f"choose from {', '.join(ENTRY_POINTS)})")
+    ap.add_argument("--repo", default=ROOT, help="checkout of the project to measure")
+    ap.add_argument("--no-rates", action="store_true", help="skip the warm steps/s")
+    ap.add_argument("--steps", type=int, default=3000, help="env steps per timed repeat")
+    ap.add_argument("--repeats", type=int, default=3, help="timed repeats of the rates")
+    ap.add_argument("--timeout", type=float, default=1800.0, help="per subprocess [s]")
+    args = ap.parse_args(argv)
+    names = [s.strip() for s in args.only.split(",") if s.strip()] or list(ENTRY_POINTS)
+    unknown = [s for s in names if s not in ENTRY_POINTS]
+    if unknown:
+        ap.error(f"unknown entry point(s) {unknown}; expected some of {list(ENTRY_POINTS)}")
+    repo = os.path.abspath(args.repo)
+    report = {"repo": repo, "load_before": _load(), "entries": []}
+    for name in names:
+        row = bench_entry(name, repo, args.timeout)
+        report["entries"].append(row)
+        if not args.json:
+            print(f"{name:<24} cold {row['cold_s']:>8.2f} s ({row['cold_cpu_s']:>7.2f} s CPU)"
+                  f"   warm {row['warm_s']:>7.3f} s   cache {row['cache_mb']:>6.2f} MB",
+                  flush=True)
+    if not args.no_rates:
+        report["rates"] = bench_rates(repo, args.steps, args.repeats, args.timeout)
+        if not args.json:
+            r = report["rates"]
+            print(f"closed loop floor: {r['closed_loop_steps_per_s'] / 1e6:.3f} M steps/s;"
+                  f" env TwoLinkFloor-v0: {r['env_steps_per_s']:.0f} steps/s")
+    report["load_after"] = _load()
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"load average: {report['load_before']} before, {report['load_after']} after")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,267 @@
+"""The compiled closed loop: controller + plant, one simulator step at a time.
+
+Every driver of the closed loop runs the same compiled body, :func:`closed_loop_steps`:
+:func:`controllers.closed_loop.run_closed_loop` (``run_scenario``, the §8 reproduction,
+the evaluation CLI) and the environments' step (:mod:`envs.kernels`, single and vector).
+It is typed once by numba and inlined by LLVM into each driver (``forceinline``, see
+:mod:`sim.jit`), so a driver adds LLVM work but no numba typing of the loop.
+
+At every step the [MB08] controller computes ``u_expert`` from its own model of the arm; the
+plant (the simulator's, possibly different, true model) receives
+
+* ``TorqueMode.EXPERT``:   ``u = u_expert``;
+* ``TorqueMode.RESIDUAL``: ``u = u_expert + u_external`` (a residual policy);
+* ``TorqueMode.TORQUE``:   ``u = u_external`` (the expert runs in the shadow, so that its
+  phase, q_d and V stay defined).
+
+``u_external`` is held over the call (zero-order hold). The call accumulates what an
+environment's observation and reward need (``acc``, :data:`controllers.packing.ACC_FIELDS`)
+and, when ``every > 0``, records a decimated :data:`Trace`.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+from enum import IntEnum
+
+import numpy as np
+
+from controllers.coordinates import paper_coordinates
+from controllers.law import (
+    account_flow,
+    account_jump,
+    apply_events,
+    control_law,
+    desired,
+    detect_events,
+    set_depth,
+)
+from controllers.packing import unpack_controller
+from controllers.phases import Phase
+from sim.integrator import STEP_OK, mj_step
+from sim.layout import _address, pointer_view, unpack
+from sim.linalg import lu_solve
+from sim.model import kinematics
+from sim.jit import expanded, inlined
+
+#: Decimated trace of a run (arrays with one row per sample).
+Trace = namedtuple("Trace", ["t", "phase", "V", "theta", "q", "qd", "qs", "gap", "lam",
+                             "lam_d", "lam_design", "u", "impact"])
+
+#: The expert controller produced a non-finite torque.
+STATUS_BAD_TORQUE = 100
+#: The paper coordinates are (nearly) singular: |det Jq| below the tolerance.
+STATUS_SINGULAR = 101
+#: V (plant's mass matrix) exceeded the divergence bound at the end of a call.
+STATUS_DIVERGED = 102
+
+
+class TorqueMode(IntEnum):
+    """How the external torque combines with the expert's (see the module docstring)."""
+
+    EXPERT = 0
+    RESIDUAL = 1
+    TORQUE = 2
+
+
+def new_trace(rows: int, n: int, m: int) -> Trace:
+    """A trace of ``rows`` samples (``rows = 0``: none is recorded, the arrays keep the
+    dtypes and dimensions that the compiled loop is typed for)."""
+    z = np.zeros
+    return Trace(z(rows), z(rows, np.int64), z(rows), z((rows, n)), z((rows, n)),
+                 z((rows, n)), z((rows, n)), z((rows, m)), z((rows, m)), z((rows, m)),
+                 z((rows, m)), z((rows, n)), z((rows, m), np.int64))
+
+
+@expanded
+def empty_trace(cf, ci, n, m):
+    """A :data:`Trace` of no rows, typed like :func:`new_trace`'s, as zero-length views of
+    the controller's buffers (nothing is allocated): for the drivers that record none."""
+    f0 = _address(cf, 0)
+    i0 = _address(ci, 0)
+    return Trace(pointer_view(f0, (0,)), pointer_view(i0, (0,)), pointer_view(f0, (0,)),
+                 pointer_view(f0, (0, n)), pointer_view(f0, (0, n)), pointer_view(f0, (0, n)),
+                 pointer_view(f0, (0, n)), pointer_view(f0, (0, m)), pointer_view(f0, (0, m)),
+                 pointer_view(f0, (0, m)), pointer_view(f0, (0, m)), pointer_view(f0, (0, n)),
+                 pointer_view(i0, (0, m)))
+
+
+@expanded
+def control_substep(ctrl_model, ref, R, c, ctrl_params, h, t, theta, dtheta, switching,
+                    stats, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G, report, u):
+    """The controller's half of a closed-loop step at time ``t``: the measured forces of
+    the previous step, the law (torque ``u``, from the controller's model ``ctrl_model``),
+    the jump of V and the depth of q_d* ([MB08, (13), (14)]). Returns ``(V, V1)``."""
+    m = ref.t_exit.shape[0]
+    for i in range(m):
+        ctrl_work.lam[i] = report.P[i] / h
+        ctrl_work.lam_ok[i] = 1 if (report.contact[i] != 0 and report.impact[i] == 0) else 0
+    V, V1 = control_law(ctrl_model, ref, R, c, ctrl_params, t, theta, dtheta, switching,
+                        ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G, u)
+    account_jump(switching, stats, V)
+    account_flow(switching, stats, V)
+    if switching.phase == Phase.APPROACH and not np.isfinite(switching.depth):
+        set_depth(switching, stats, ctrl_params, V, V1)
+    return V, V1
+
+
+@expanded
+def advance_substep(plant, walls, scalars, theta, dtheta, u, step_work, report, ref, R, c,
+                    ctrl_params, switching, stats, ctrl_work, V, V1):
+    """The plant's half: one Moreau–Jean step of the true model ``plant`` under ``u``, then
+    the events of that step and the phase machine. Returns the step's ``STEP_*`` status."""
+    h = scalars[1]
+    status = mj_step(plant, walls, h, scalars[2], theta, dtheta, u, step_work, report)
+    if status != STEP_OK:
+        return status
+    t_new = scalars[3] + h
+    scalars[3] = t_new
+    events, ready = detect_events(ref, R, c, plant.n, t_new, switching, ctrl_params,
+                                  ctrl_work, report)
+    apply_events(ref, R, c, plant.n, t_new, switching, stats, ctrl_params, ctrl_work, report,
+                 events, ready, V, V1)
+    switching.V_prev = V
+    return STEP_OK
+
+
+@inlined
+def plant_lyapunov(ctrl_work, M, v, n, g1g2):
+    """V (13) = ½ sᵀ M_q s + γ1 γ2 q̃ᵀ q̃ with the mass matrix ``M`` of the plant [MB08,
+    (13)]: with M_q = Jq^{-T} M Jq^{-1}, ½ sᵀ M_q s = ½ vᵀ M v for v = Jq^{-1} s. Uses the
+    law's s, q̃ and LU factors of Jq (``ctrl_work``); ``v`` (n,) is scratch."""
+    lu_solve(ctrl_work.LU, ctrl_work.piv, ctrl_work.s, v, n)
+    V1 = 0.0
+    q_tilde_sq = 0.0
+    for i in range(n):
+        for j in range(n):
+            V1 += 0.5 * v[i] * M[i, j] * v[j]
+        q_tilde_sq += ctrl_work.qt[i] * ctrl_work.qt[i]
+    return V1 + g1g2 * q_tilde_sq
+
+
+@expanded
+def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, trace):
+    """``n_sub`` steps of controller + plant. Returns ``(status, steps done, trace rows)``.
+
+    ``fb, ib``: the plant's packed buffers (:mod:`sim.layout`: the true model, the state,
+    the step's work and report); ``cf, ci``: the controller's (:mod:`controllers.packing`:
+    its model, the task, the gains, its work arrays, the torques, the accumulators ``acc``
+    and ``env_scalars``: the singular scale [m²], the singular tolerance (0: no check) and
+    the divergence bound on V [J]). ``switching_arr``: the switching state (one record),
+    ``stats``: the transition table. ``mode``: a :class:`TorqueMode`; the external torque
+    is the controller buffer's ``u_external``. ``every > 0`` records every ``every``-th
+    step into ``trace`` (as many rows as it has); the impacts of the steps in between are
+    kept on the last recorded row.
+    """
+    plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
+    (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
+     u_expert, u_apply, u_external, u_expert_mean, impulse_sum, acc, v_scratch,
+     env_scalars) = unpack_controller(cf, ci)
+    h = scalars[1]
+    n = plant.n
+    m = walls.offset.shape[0]
+    switching = switching_arr[0]
+    g1g2 = ctrl_params.gamma1 * ctrl_params.gamma2
+    singular_scale = env_scalars[0]
+    singular_tol = env_scalars[1]
+    V_bound = env_scalars[2]
+    for j in range(7):
+        acc[j] = 0.0
+    acc[7] = np.inf
+    for i in range(n):
+        u_expert_mean[i] = 0.0
+    for i in range(m):
+        impulse_sum[i] = 0.0
+    rows = trace.t.shape[0]
+    r = 0
+    V_plant = 0.0
+    for k in range(n_sub):
+        t = scalars[3]
+        phase_start = switching.phase
+        V, V1 = control_substep(ctrl_model, ref, R, c, ctrl_params, h, t, theta, dtheta,
+                                switching, stats, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L,
+                                ctrl_G, report, u_expert)
+        for i in range(n):
+            if not np.isfinite(u_expert[i]):
+                return STATUS_BAD_TORQUE, k, r
+        det_Jq = 1.0
+        for i in range(n):
+            det_Jq *= ctrl_work.LU[i, i]
+        ratio = abs(det_Jq) / singular_scale
+        if ratio < acc[7]:
+            acc[7] = ratio
+        if ratio < singular_tol:
+            return STATUS_SINGULAR, k, r
+        for i in range(n):
+            if mode == TorqueMode.RESIDUAL:
+                u_apply[i] = u_expert[i] + u_external[i]
+            elif mode == TorqueMode.TORQUE:
+                u_apply[i] = u_external[i]
+            else:
+                u_apply[i] = u_expert[i]
+            u_expert_mean[i] += u_expert[i]
+        record = every > 0 and k % every == 0 and r < rows
+        if record:
+            trace.t[r] = t
+            trace.phase[r] = switching.phase
+            trace.V[r] = V
+            for i in range(n):
+                trace.theta[r, i] = theta[i]
+                trace.q[r, i] = ctrl_work.q[i]
+                trace.qd[r, i] = ctrl_work.qd[i]
+                trace.qs[r, i] = ctrl_work.q_d_star[i]
+                trace.u[r, i] = u_apply[i]
+        status = advance_substep(plant, walls, scalars, theta, dtheta, u_apply, step_work,
+                                 report, ref, R, c, ctrl_params, switching, stats, ctrl_work,
+                                 V, V1)
+        if status != STEP_OK:
+            return status, k, r
+        # V (13) with the plant's mass matrix, at the state the law saw: step_work.M holds
+        # M(theta_k) of the true model (mj_step computed it), ctrl_work.s and .LU the law's
+        V_plant = plant_lyapunov(ctrl_work, step_work.M, v_scratch, n, g1g2)
+        acc[0] += V_plant * h
+        acc[1] += V * h
+        if V_plant > acc[2]:
+            acc[2] = V_plant
+        force_phase = phase_start == Phase.CONSTRAINED or phase_start == Phase.TAKEOFF
+        for i in range(m):
+            impulse_sum[i] += report.P[i]
+            if report.impact[i] != 0:
+                acc[4] += 1.0
+            elif force_phase and report.P[i] > 0.0:
+                excess = report.P[i] / h - ctrl_work.lam_design[i]
+                if excess > 0.0:
+                    acc[6] += excess * h
+            penetration = -report.gap[i]
+            if penetration > acc[5]:
+                acc[5] = penetration
+        if record:
+            for i in range(m):
+                trace.gap[r, i] = report.gap[i]
+                trace.lam[r, i] = report.P[i] / h
+                trace.lam_d[r, i] = ctrl_work.lam_d[i]
+                trace.lam_design[r, i] = ctrl_work.lam_design[i]
+                trace.impact[r, i] = report.impact[i]
+            r += 1
+        elif every > 0 and r > 0:
+            for i in range(m):  # keep impacts visible in a decimated trace
+                if report.impact[i] != 0:
+                    trace.impact[r - 1, i] = 1
+    acc[3] = V_plant
+    if n_sub > 0:
+        for i in range(n):
+            u_expert_mean[i] /= n_sub
+    # the controller's view of the end state (q, dq, q_d, dq_d), for an observation; the
+    # next call recomputes all of it
+    kinematics(ctrl_model, theta, ctrl_model_work)
+    paper_coordinates(ctrl_model, ctrl_model_work, theta, dtheta, R, c, ctrl_work.q,
+                      ctrl_work.dq, ctrl_work.Jq, ctrl_work.dJq, ctrl_work.Jd)
+    desired(ref, R, c, n, scalars[3], switching, ctrl_params, ctrl_work)
+    if not V_plant <= V_bound:
+        return STATUS_DIVERGED, n_sub, r
+    return STEP_OK, n_sub, r
+
+
+__all__ = ["Trace", "TorqueMode", "new_trace", "empty_trace", "closed_loop_steps",
+           "control_substep", "advance_substep", "plant_lyapunov", "STATUS_BAD_TORQUE",
+           "STATUS_SINGULAR", "STATUS_DIVERGED"]

@@ -1,0 +1,84 @@
+"""How the project's compiled code is compiled: three kinds of numba function.
+
+A cold numba compile is paid by every new user, CI run and fresh worker, so the kind of
+each function is chosen for compile time as much as for run time (measured by
+``benchmarks/bench_compile.py``):
+
+* :func:`kernel`: an ordinary compiled function with its own machine code. Entry points
+  called from Python, and big, rarely taken paths (Lemke, Murty, the θ-method, the
+  planning of a take-off) called from the hot loop.
+* :func:`inlined`: typed and optimised once by numba, then inlined by LLVM at every call
+  site (``forceinline``, LLVM's ``alwaysinline``). The hot leaves and the control law: the
+  call costs nothing at run time, and, unlike numba-IR inlining, the function is not
+  re-typed in each caller.
+* :func:`expanded`: numba-IR inlining (``inline="always"``): the body is re-typed in its
+  caller. Only for code that must be typed in the caller, such as the unpacking of the
+  packed buffers into views, and for thin orchestration with a single call site.
+
+Every kind is compiled without numba's reference-counting runtime (``_nrt=False``): the
+hot loop allocates nothing, and its array views (:func:`sim.layout.pointer_view`) carry no
+reference count. This is explicit on every function because numba otherwise inherits the
+flag from whichever caller compiles a function first; a reference-counted hot loop was
+measured 5-10x slower. Only ``parallel=True`` kernels (numba's thread pool) keep the
+runtime.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+
+from numba import njit
+
+__all__ = ["kernel", "inlined", "expanded", "compile_notice"]
+
+
+def kernel(fn):
+    """A compiled function with its own machine code (cached on disk)."""
+    return njit(cache=True, _nrt=False)(fn)
+
+
+def inlined(fn):
+    """A compiled function that LLVM inlines at every call site (typed once)."""
+    return njit(cache=True, _nrt=False, forceinline=True)(fn)
+
+
+def expanded(fn):
+    """A function whose numba IR is inlined into (and typed in) each caller."""
+    return njit(cache=True, _nrt=False, inline="always")(fn)
+
+
+class compile_notice:
+    """Say on stderr that numba is compiling, when the first call of ``dispatcher`` in this
+    process takes longer than ``after`` seconds (a cold cache: a new install, CI, a fresh
+    worker), so that a wait of seconds to minutes does not look like a hang. Calls after
+    the first, and a first call that loads the cache, say nothing.
+
+    ``with compile_notice(_run_packed, "the closed loop (controller + plant)"): ...``
+    """
+
+    def __init__(self, dispatcher, what: str, after: float = 2.0):
+        self.dispatcher = dispatcher
+        self.what = what
+        self.after = after
+        self._timer = None
+
+    def _say(self):
+        import sys
+
+        sys.stderr.write(
+            f"complementarity-gym: numba is compiling {self.what} for this machine (first "
+            f"use; cached on disk, so later starts take about a second)...\n")
+        sys.stderr.flush()
+
+    def __enter__(self):
+        if not self.dispatcher.overloads and os.environ.get("CGYM_QUIET_COMPILE") != "1":
+            self._timer = threading.Timer(self.after, self._say)
+            self._timer.daemon = True
+            self._timer.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self._timer is not None:
+            self._timer.cancel()
+        return False

@@ -1,0 +1,93 @@
+"""The compile policy of :mod:`sim.jit`: every hot kernel is compiled without numba's
+reference-counting runtime (explicitly, so that it is never inherited from a caller), the
+runtime-free array views alias the packed buffers, and a cold first call says so."""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import time
+
+import numpy as np
+import pytest
+from numba.core.registry import CPUDispatcher
+
+import controllers
+import envs
+import sim
+from sim.jit import compile_notice, kernel
+from sim.layout import _address, pointer_view
+
+
+def _dispatchers():
+    out = []
+    for pkg in (sim, controllers, envs):
+        for info in pkgutil.iter_modules(pkg.__path__):
+            mod = importlib.import_module(f"{pkg.__name__}.{info.name}")
+            for name, obj in vars(mod).items():
+                if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == mod.__name__:
+                    out.append((f"{mod.__name__}.{name}", obj))
+    return out
+
+
+def test_every_kernel_declares_no_refcount_runtime_except_thread_pool_kernels():
+    """numba inherits ``_nrt`` from whichever caller compiles a function first; a kernel
+    that does not set it can end up reference-counted (measured 5-10x slower)."""
+    found = _dispatchers()
+    assert len(found) > 60, "the scan found too few kernels: the test would be vacuous"
+    bad = [name for name, d in found
+           if not d.targetoptions.get("parallel") and d.targetoptions.get("_nrt") is not False]
+    assert bad == [], f"kernels without an explicit _nrt=False (use sim.jit): {bad}"
+    parallel = [name for name, d in found if d.targetoptions.get("parallel")]
+    assert parallel, "the thread-pool kernels were not found"
+
+
+def test_closed_loop_body_is_expanded_not_compiled_on_its_own():
+    """One compiled closed-loop body: it is numba-inlined into its drivers (run_closed_loop
+    and the env step), so it has no machine code of its own to compile."""
+    from controllers import loop
+
+    assert loop.closed_loop_steps.targetoptions.get("inline") == "always"
+    for name in ("control_law", "desired", "apply_events", "detect_events"):
+        d = getattr(importlib.import_module("controllers.law"), name)
+        assert d.targetoptions.get("forceinline") is True, name
+
+
+@kernel
+def _views(buf):
+    a = pointer_view(_address(buf, 2), (3,))
+    m = pointer_view(_address(buf, 1), (2, 3))
+    a[0] = -1.0
+    return a[2] + m[1, 2]
+
+
+def test_pointer_view_aliases_the_buffer_with_c_strides():
+    buf = np.arange(10.0)
+    got = _views(buf)
+    assert buf[2] == -1.0                   # a write through the view lands in the buffer
+    assert got == buf[4] + buf[1 + 3 + 2]   # m[1, 2] is buf[1 + 1 * 3 + 2]
+
+
+class _FakeDispatcher:
+    def __init__(self, compiled):
+        self.overloads = {"sig": None} if compiled else {}
+
+
+def test_compile_notice_speaks_only_on_a_slow_first_call(capsys, monkeypatch):
+    monkeypatch.delenv("CGYM_QUIET_COMPILE", raising=False)
+    with compile_notice(_FakeDispatcher(False), "the test kernel", after=0.05):
+        time.sleep(0.3)
+    assert "numba is compiling the test kernel" in capsys.readouterr().err
+    with compile_notice(_FakeDispatcher(False), "the test kernel", after=5.0):
+        pass                                 # fast: nothing said
+    with compile_notice(_FakeDispatcher(True), "the test kernel", after=0.05):
+        time.sleep(0.3)                      # already compiled in this process
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("quiet", ["1"])
+def test_compile_notice_can_be_silenced(capsys, monkeypatch, quiet):
+    monkeypatch.setenv("CGYM_QUIET_COMPILE", quiet)
+    with compile_notice(_FakeDispatcher(False), "the test kernel", after=0.01):
+        time.sleep(0.1)
+    assert capsys.readouterr().err == ""
