@@ -12,10 +12,11 @@ In the same run, with a warm cache, the script also measures the closed loop's s
     python benchmarks/bench_compile.py --json          # one JSON object
     python benchmarks/bench_compile.py --only env_first_step,run_scenario_floor
     python benchmarks/bench_compile.py --repo /tmp/old # another checkout, same machine
+    python benchmarks/bench_compile.py --only env_first_step --compare /tmp/old
 
 ``--repo`` runs the subprocesses against another checkout of the project (for example an
-older commit in a scratch ``git worktree``), so that two versions are compared side by side
-on the same machine and load.
+older commit in a scratch ``git worktree``); ``--compare`` measures the warm steps/s of a
+second checkout interleaved with the first, so that both see the same load.
 """
 
 from __future__ import annotations
@@ -145,14 +146,24 @@ def bench_entry(name: str, repo: str, timeout: float) -> dict:
             "cache_mb": round(size / 2**20, 2)}
 
 
-def bench_rates(repo: str, steps: int, repeats: int, timeout: float) -> dict:
+def bench_rates(repos: list[str], steps: int, repeats: int, rounds: int,
+                timeout: float) -> list[dict]:
+    """Warm steps/s of each checkout in ``repos``; with several, the measurements are
+    interleaved (``rounds`` rounds, best kept) so that they share the machine's load."""
     code = textwrap.dedent(RATES.format(steps=steps, repeats=repeats))
-    with tempfile.TemporaryDirectory(prefix="numba-rates-") as cache:
-        _run(_T0 + textwrap.dedent(ENTRY_POINTS["env_first_step"]) + _DONE, cache, repo,
-             timeout)
-        out = _run(code, cache, repo, timeout)
-    return {"closed_loop_steps_per_s": round(out["closed_loop_steps_per_s"], 1),
-            "env_steps_per_s": round(out["env_steps_per_s"], 1)}
+    best = [{"repo": r, "closed_loop_steps_per_s": 0.0, "env_steps_per_s": 0.0}
+            for r in repos]
+    with tempfile.TemporaryDirectory(prefix="numba-rates-") as tmp:
+        caches = [os.path.join(tmp, str(i)) for i in range(len(repos))]
+        for repo, cache in zip(repos, caches):  # fill each cache once
+            _run(_T0 + textwrap.dedent(ENTRY_POINTS["env_first_step"]) + _DONE, cache, repo,
+                 timeout)
+        for _ in range(rounds):
+            for row, repo, cache in zip(best, repos, caches):
+                out = _run(code, cache, repo, timeout)
+                for key in ("closed_loop_steps_per_s", "env_steps_per_s"):
+                    row[key] = round(max(row[key], out[key]), 1)
+    return best
 
 
 def _load() -> float | None:
@@ -166,14 +177,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--only", default="", help="comma-separated entry points (default: all; "
-                    f"choose from {', '.join(ENTRY_POINTS)})")
+                    f"choose from {', '.join(ENTRY_POINTS)}; 'none': the rates only)")
     ap.add_argument("--repo", default=ROOT, help="checkout of the project to measure")
+    ap.add_argument("--compare", default="", help="another checkout (e.g. the previous "
+                    "commit in a scratch git worktree) whose warm steps/s are measured "
+                    "interleaved with --repo's")
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of the rates")
     ap.add_argument("--no-rates", action="store_true", help="skip the warm steps/s")
     ap.add_argument("--steps", type=int, default=3000, help="env steps per timed repeat")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats of the rates")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per subprocess [s]")
     args = ap.parse_args(argv)
     names = [s.strip() for s in args.only.split(",") if s.strip()] or list(ENTRY_POINTS)
+    if names == ["none"]:
+        names = []
     unknown = [s for s in names if s not in ENTRY_POINTS]
     if unknown:
         ap.error(f"unknown entry point(s) {unknown}; expected some of {list(ENTRY_POINTS)}")
@@ -187,11 +204,14 @@ def main(argv=None) -> int:
                   f"   warm {row['warm_s']:>7.3f} s   cache {row['cache_mb']:>6.2f} MB",
                   flush=True)
     if not args.no_rates:
-        report["rates"] = bench_rates(repo, args.steps, args.repeats, args.timeout)
+        repos = [repo] + ([os.path.abspath(args.compare)] if args.compare else [])
+        report["rates"] = bench_rates(repos, args.steps, args.repeats, args.rounds,
+                                      args.timeout)
         if not args.json:
-            r = report["rates"]
-            print(f"closed loop floor: {r['closed_loop_steps_per_s'] / 1e6:.3f} M steps/s;"
-                  f" env TwoLinkFloor-v0: {r['env_steps_per_s']:.0f} steps/s")
+            for r in report["rates"]:
+                print(f"{r['repo']}: closed loop floor "
+                      f"{r['closed_loop_steps_per_s'] / 1e6:.3f} M steps/s; env "
+                      f"TwoLinkFloor-v0 {r['env_steps_per_s']:.0f} steps/s")
     report["load_after"] = _load()
     if args.json:
         print(json.dumps(report))

@@ -148,23 +148,23 @@ def check_walls(arm: ArmConfig, walls, config=None) -> None:
 
 
 @inlined
-def paper_coordinates(p, mw, theta, dtheta, R, c, q, dq, Jq, dJq, Jd):
+def paper_coordinates(model, model_work, theta, dtheta, R, c, q, dq, Jq, dJq, Jd):
     """q = Q(theta), dq, Jq = dq/dtheta (n, n) and its time derivative dJq (n, n).
 
     Needs :func:`sim.model.kinematics` of ``theta`` in ``mw``. ``Jd`` is (2, n) scratch.
     """
-    n = p.n
-    px = mw.o[n, 0]
-    py = mw.o[n, 1]
+    n = model.n
+    px = model_work.o[n, 0]
+    py = model_work.o[n, 1]
     q[0] = R[0, 0] * px + R[0, 1] * py - c[0]
     q[1] = R[1, 0] * px + R[1, 1] * py - c[1]
     # end-effector Jacobian into the first two rows of Jq, via the (2, n) kernels
     for k in range(n):
-        jx = -(py - mw.o[k, 1])
-        jy = px - mw.o[k, 0]
+        jx = -(py - model_work.o[k, 1])
+        jy = px - model_work.o[k, 0]
         Jq[0, k] = R[0, 0] * jx + R[0, 1] * jy
         Jq[1, k] = R[1, 0] * jx + R[1, 1] * jy
-    jacobian_dot(p, mw, dtheta, Jd)
+    jacobian_dot(model, model_work, dtheta, Jd)
     for k in range(n):
         dJq[0, k] = R[0, 0] * Jd[0, k] + R[0, 1] * Jd[1, k]
         dJq[1, k] = R[1, 0] * Jd[0, k] + R[1, 1] * Jd[1, k]

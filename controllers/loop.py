@@ -39,7 +39,7 @@ from controllers.law import (
 from controllers.packing import unpack_controller
 from controllers.phases import Phase
 from sim.integrator import STEP_OK, mj_step
-from sim.layout import _address, pointer_view, unpack
+from sim.layout import buf_view, unpack
 from sim.linalg import lu_solve
 from sim.model import kinematics
 from sim.jit import expanded, inlined
@@ -77,13 +77,11 @@ def new_trace(rows: int, n: int, m: int) -> Trace:
 def empty_trace(cf, ci, n, m):
     """A :data:`Trace` of no rows, typed like :func:`new_trace`'s, as zero-length views of
     the controller's buffers (nothing is allocated): for the drivers that record none."""
-    f0 = _address(cf, 0)
-    i0 = _address(ci, 0)
-    return Trace(pointer_view(f0, (0,)), pointer_view(i0, (0,)), pointer_view(f0, (0,)),
-                 pointer_view(f0, (0, n)), pointer_view(f0, (0, n)), pointer_view(f0, (0, n)),
-                 pointer_view(f0, (0, n)), pointer_view(f0, (0, m)), pointer_view(f0, (0, m)),
-                 pointer_view(f0, (0, m)), pointer_view(f0, (0, m)), pointer_view(f0, (0, n)),
-                 pointer_view(i0, (0, m)))
+    return Trace(buf_view(cf, 0, (0,)), buf_view(ci, 0, (0,)), buf_view(cf, 0, (0,)),
+                 buf_view(cf, 0, (0, n)), buf_view(cf, 0, (0, n)), buf_view(cf, 0, (0, n)),
+                 buf_view(cf, 0, (0, n)), buf_view(cf, 0, (0, m)), buf_view(cf, 0, (0, m)),
+                 buf_view(cf, 0, (0, m)), buf_view(cf, 0, (0, m)), buf_view(cf, 0, (0, n)),
+                 buf_view(ci, 0, (0, m)))
 
 
 @expanded
@@ -229,7 +227,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
             if report.impact[i] != 0:
                 acc[4] += 1.0
             elif force_phase and report.P[i] > 0.0:
-                excess = report.P[i] / h - ctrl_work.lam_design[i]
+                excess = report.P[i] / h - ctrl_work.lambda_target[i]
                 if excess > 0.0:
                     acc[6] += excess * h
             penetration = -report.gap[i]
@@ -240,7 +238,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
                 trace.gap[r, i] = report.gap[i]
                 trace.lam[r, i] = report.P[i] / h
                 trace.lam_d[r, i] = ctrl_work.lam_d[i]
-                trace.lam_design[r, i] = ctrl_work.lam_design[i]
+                trace.lam_design[r, i] = ctrl_work.lambda_target[i]
                 trace.impact[r, i] = report.impact[i]
             r += 1
         elif every > 0 and r > 0:

@@ -22,7 +22,7 @@ import numpy as np
 
 from controllers.law import CtrlParams, CtrlWork
 from controllers.reference import RefParams
-from sim.layout import _address, pointer_view
+from sim.layout import buf_view
 from sim.model import ModelParams, ModelWork
 from sim.jit import expanded
 
@@ -97,7 +97,7 @@ CTRL_FLOAT_FIELDS = (
     ("coef", lambda n, m, mm, ne: (n, 4)),
     ("lam", lambda n, m, mm, ne: (mm,)),
     ("lam_d", lambda n, m, mm, ne: (mm,)),
-    ("lam_design", lambda n, m, mm, ne: (mm,)),
+    ("lambda_target", lambda n, m, mm, ne: (mm,)),
     ("b", lambda n, m, mm, ne: (mm,)),
     ("A0", lambda n, m, mm, ne: (mm, mm)),
     ("MinvH", lambda n, m, mm, ne: (n, mm)),
@@ -222,16 +222,6 @@ def reset_work(pc: PackedController, row: int | None = None):
 # (slices would cost about 5 µs a call). They are valid while ``cf``/``ci`` are alive, i.e.
 # during the compiled call that unpacked them.
 @expanded
-def _vec(buf, o, k):
-    return pointer_view(_address(buf, o), (k,))
-
-
-@expanded
-def _mat(buf, o, r, k):
-    return pointer_view(_address(buf, o), (r, k))
-
-
-@expanded
 def unpack_controller(cf, ci):
     """Named views of a packed controller, in the order of :data:`CTRL_FLOAT_FIELDS`:
     ``(model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external, u_expert_mean,
@@ -242,150 +232,150 @@ def unpack_controller(cf, ci):
     mm = m if m > 1 else 1
     ne = n - 2 if n > 2 else 0
     o = 0
-    l = _vec(cf, o, n)
+    l = buf_view(cf, o, (n,))
     o += n
-    mass = _vec(cf, o, n)
+    mass = buf_view(cf, o, (n,))
     o += n
-    com = _vec(cf, o, n)
+    com = buf_view(cf, o, (n,))
     o += n
-    inertia = _vec(cf, o, n)
+    inertia = buf_view(cf, o, (n,))
     o += n
     g = cf[o]
     o += 1
     model = ModelParams(kind, n, l, mass, com, inertia, g)
-    center = _vec(cf, o, 2)
+    center = buf_view(cf, o, (2,))
     o += 2
     radius, omega, a0, period = cf[o], cf[o + 1], cf[o + 2], cf[o + 3]
     o += 4
-    extra = _vec(cf, o, ne)
+    extra = buf_view(cf, o, (ne,))
     o += ne
-    t_exit = _vec(cf, o, m)
+    t_exit = buf_view(cf, o, (m,))
     o += m
-    t_entry = _vec(cf, o, m)
+    t_entry = buf_view(cf, o, (m,))
     o += m
     rp = RefParams(center, radius, omega, a0, extra, period, t_exit, t_entry)
-    R = _mat(cf, o, 2, 2)
+    R = buf_view(cf, o, (2, 2))
     o += 4
-    c = _vec(cf, o, 2)
+    c = buf_view(cf, o, (2,))
     o += 2
-    k = _vec(cf, o, 19)
+    k = buf_view(cf, o, (19,))
     o += 19
     cp = CtrlParams(k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], int(k[9]), k[10],
                     k[11], k[12], k[13], k[14], k[15], k[16], k[17], int(k[18]))
-    q = _vec(cf, o, n)
+    q = buf_view(cf, o, (n,))
     o += n
-    dq = _vec(cf, o, n)
+    dq = buf_view(cf, o, (n,))
     o += n
-    Jq = _mat(cf, o, n, n)
+    Jq = buf_view(cf, o, (n, n))
     o += n * n
-    dJq = _mat(cf, o, n, n)
+    dJq = buf_view(cf, o, (n, n))
     o += n * n
-    Jd = _mat(cf, o, 2, n)
+    Jd = buf_view(cf, o, (2, n))
     o += 2 * n
-    LU = _mat(cf, o, n, n)
+    LU = buf_view(cf, o, (n, n))
     o += n * n
-    qd = _vec(cf, o, n)
+    qd = buf_view(cf, o, (n,))
     o += n
-    dqd = _vec(cf, o, n)
+    dqd = buf_view(cf, o, (n,))
     o += n
-    ddqd = _vec(cf, o, n)
+    ddqd = buf_view(cf, o, (n,))
     o += n
-    q_d_star = _vec(cf, o, n)
+    q_d_star = buf_view(cf, o, (n,))
     o += n
-    dq_d_star = _vec(cf, o, n)
+    dq_d_star = buf_view(cf, o, (n,))
     o += n
-    ddq_d_star = _vec(cf, o, n)
+    ddq_d_star = buf_view(cf, o, (n,))
     o += n
-    qnc = _vec(cf, o, n)
+    qnc = buf_view(cf, o, (n,))
     o += n
-    dqnc = _vec(cf, o, n)
+    dqnc = buf_view(cf, o, (n,))
     o += n
-    ddqnc = _vec(cf, o, n)
+    ddqnc = buf_view(cf, o, (n,))
     o += n
-    qt = _vec(cf, o, n)
+    qt = buf_view(cf, o, (n,))
     o += n
-    s = _vec(cf, o, n)
+    s = buf_view(cf, o, (n,))
     o += n
-    s_bar = _vec(cf, o, n)
+    s_bar = buf_view(cf, o, (n,))
     o += n
-    dqr = _vec(cf, o, n)
+    dqr = buf_view(cf, o, (n,))
     o += n
-    ddqr = _vec(cf, o, n)
+    ddqr = buf_view(cf, o, (n,))
     o += n
-    vr = _vec(cf, o, n)
+    vr = buf_view(cf, o, (n,))
     o += n
-    ar = _vec(cf, o, n)
+    ar = buf_view(cf, o, (n,))
     o += n
-    tmp = _vec(cf, o, n)
+    tmp = buf_view(cf, o, (n,))
     o += n
-    tmp2 = _vec(cf, o, n)
+    tmp2 = buf_view(cf, o, (n,))
     o += n
-    Cvr = _vec(cf, o, n)
+    Cvr = buf_view(cf, o, (n,))
     o += n
-    Cv = _vec(cf, o, n)
+    Cv = buf_view(cf, o, (n,))
     o += n
-    unc = _vec(cf, o, n)
+    unc = buf_view(cf, o, (n,))
     o += n
-    q_frozen = _vec(cf, o, n)
+    q_frozen = buf_view(cf, o, (n,))
     o += n
-    q_blend0 = _vec(cf, o, n)
+    q_blend0 = buf_view(cf, o, (n,))
     o += n
-    coef = _mat(cf, o, n, 4)
+    coef = buf_view(cf, o, (n, 4))
     o += 4 * n
-    lam = _vec(cf, o, mm)
+    lam = buf_view(cf, o, (mm,))
     o += mm
-    lam_d = _vec(cf, o, mm)
+    lam_d = buf_view(cf, o, (mm,))
     o += mm
-    lam_design = _vec(cf, o, mm)
+    lambda_target = buf_view(cf, o, (mm,))
     o += mm
-    b = _vec(cf, o, mm)
+    b = buf_view(cf, o, (mm,))
     o += mm
-    A0 = _mat(cf, o, mm, mm)
+    A0 = buf_view(cf, o, (mm, mm))
     o += mm * mm
-    MinvH = _mat(cf, o, n, mm)
+    MinvH = buf_view(cf, o, (n, mm))
     o += n * mm
-    a_takeoff = _vec(cf, o, mm)
+    a_takeoff = buf_view(cf, o, (mm,))
     o += mm
     oi = CTRL_HEADER
-    piv = _vec(ci, oi, n)
+    piv = buf_view(ci, oi, (n,))
     oi += n
-    lam_ok = _vec(ci, oi, mm)
+    lam_ok = buf_view(ci, oi, (mm,))
     oi += mm
-    wall_row = _vec(ci, oi, mm)
+    wall_row = buf_view(ci, oi, (mm,))
     cw = CtrlWork(q, dq, Jq, dJq, Jd, LU, piv, qd, dqd, ddqd, q_d_star, dq_d_star,
                   ddq_d_star, qnc, dqnc, ddqnc, qt, s, s_bar, dqr, ddqr, vr, ar, tmp, tmp2,
-                  Cvr, Cv, unc, q_frozen, q_blend0, coef, lam, lam_d, lam_design, b, A0,
+                  Cvr, Cv, unc, q_frozen, q_blend0, coef, lam, lam_d, lambda_target, b, A0,
                   MinvH, a_takeoff, lam_ok, wall_row)
-    jo = _mat(cf, o, n + 1, 2)
+    jo = buf_view(cf, o, (n + 1, 2))
     o += 2 * (n + 1)
-    jc = _mat(cf, o, n, 2)
+    jc = buf_view(cf, o, (n, 2))
     o += 2 * n
-    phi_abs = _vec(cf, o, n)
+    phi_abs = buf_view(cf, o, (n,))
     o += n
-    dM = pointer_view(_address(cf, o), (n, n, n))
+    dM = buf_view(cf, o, (n, n, n))
     o += n * n * n
     mw = ModelWork(jo, jc, phi_abs, dM)
-    M = _mat(cf, o, n, n)
+    M = buf_view(cf, o, (n, n))
     o += n * n
-    L = _mat(cf, o, n, n)
+    L = buf_view(cf, o, (n, n))
     o += n * n
-    G = _vec(cf, o, n)
+    G = buf_view(cf, o, (n,))
     o += n
-    u_expert = _vec(cf, o, n)
+    u_expert = buf_view(cf, o, (n,))
     o += n
-    u_apply = _vec(cf, o, n)
+    u_apply = buf_view(cf, o, (n,))
     o += n
-    u_external = _vec(cf, o, n)
+    u_external = buf_view(cf, o, (n,))
     o += n
-    u_expert_mean = _vec(cf, o, n)
+    u_expert_mean = buf_view(cf, o, (n,))
     o += n
-    impulse_sum = _vec(cf, o, mm)
+    impulse_sum = buf_view(cf, o, (mm,))
     o += mm
-    acc = _vec(cf, o, 8)
+    acc = buf_view(cf, o, (8,))
     o += 8
-    v_scratch = _vec(cf, o, n)
+    v_scratch = buf_view(cf, o, (n,))
     o += n
-    env_scalars = _vec(cf, o, 3)
+    env_scalars = buf_view(cf, o, (3,))
     return (model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external,
             u_expert_mean, impulse_sum, acc, v_scratch, env_scalars)
 

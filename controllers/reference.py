@@ -67,15 +67,15 @@ def make_ref_params(ref: CircleReference, walls, n: int) -> RefParams:
 
 
 @inlined
-def reference_q(rp, R, c, n, t, q, dq, ddq):
+def reference_q(ref, R, c, n, t, q, dq, ddq):
     """q^nc(t), dq^nc(t), ddq^nc(t) (n,) in paper coordinates."""
-    a = rp.a0 + rp.omega * t
+    a = ref.a0 + ref.omega * t
     ca = np.cos(a)
     sa = np.sin(a)
-    r = rp.radius
-    w = rp.omega
-    x = rp.center[0] + r * ca
-    y = rp.center[1] + r * sa
+    r = ref.radius
+    w = ref.omega
+    x = ref.center[0] + r * ca
+    y = ref.center[1] + r * sa
     vx = -r * w * sa
     vy = r * w * ca
     ax = -r * w * w * ca
@@ -87,7 +87,7 @@ def reference_q(rp, R, c, n, t, q, dq, ddq):
     ddq[0] = R[0, 0] * ax + R[0, 1] * ay
     ddq[1] = R[1, 0] * ax + R[1, 1] * ay
     for k in range(2, n):
-        q[k] = rp.extra[k - 2]
+        q[k] = ref.extra[k - 2]
         dq[k] = 0.0
         ddq[k] = 0.0
 

@@ -137,7 +137,7 @@ class ClosedLoopBatch:
         self.contact = self._plant_view("contact")
         self.scalars = self._plant_view("scalars")
         for name in ("q", "dq", "qd", "dqd", "u_expert_mean", "impulse_sum", "acc",
-                     "lam_design"):
+                     "lambda_target"):
             setattr(self, name, self._ctrl_view(name))
 
     def _plant_view(self, name):

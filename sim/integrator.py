@@ -298,7 +298,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
     # gaps, gap Jacobians H[:, i] = J^T n_i, index set
     end_effector(p, mw, pee)
     jacobian(p, mw, J)
-    n_act = 0
+    n_act = np.int64(0)  # not the literal 0: numba would compile the LCP for it too
     for i in range(m):
         nx = normal[i, 0]
         ny = normal[i, 1]
@@ -377,7 +377,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
                 status = 1
         if status != 0:
             status, _it = lcp_lemke(A, b, n_act, z, w, tableau, basis,
-                                    LEMKE_MAX_ITER)
+                                    np.int64(LEMKE_MAX_ITER))
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
                 status = 1
         if status != 0:

@@ -15,12 +15,12 @@ each function is chosen for compile time as much as for run time (measured by
   caller. Only for code that must be typed in the caller, such as the unpacking of the
   packed buffers into views, and for thin orchestration with a single call site.
 
-Every kind is compiled without numba's reference-counting runtime (``_nrt=False``): the
-hot loop allocates nothing, and its array views (:func:`sim.layout.pointer_view`) carry no
-reference count. This is explicit on every function because numba otherwise inherits the
-flag from whichever caller compiles a function first; a reference-counted hot loop was
-measured 5-10x slower. Only ``parallel=True`` kernels (numba's thread pool) keep the
-runtime.
+Every kind sets its flags explicitly, since numba otherwise inherits them from whichever
+caller compiles a function first. Every kind is compiled without numba's reference-counting
+runtime (``_nrt=False``): the
+hot loop allocates nothing, and its array views (:func:`sim.layout.buf_view`) carry no
+reference count (a reference-counted hot loop was measured 5-10x slower). Only
+``parallel=True`` kernels (numba's thread pool) keep the runtime.
 """
 
 from __future__ import annotations
@@ -34,8 +34,10 @@ __all__ = ["kernel", "inlined", "expanded", "compile_notice"]
 
 
 def kernel(fn):
-    """A compiled function with its own machine code (cached on disk)."""
-    return njit(cache=True, _nrt=False)(fn)
+    """A compiled function with its own machine code (cached on disk). ``forceinline`` is
+    off explicitly: numba would otherwise inherit it from an :func:`inlined` caller and
+    inline, for instance, Lemke's method into every step."""
+    return njit(cache=True, _nrt=False, forceinline=False)(fn)
 
 
 def inlined(fn):

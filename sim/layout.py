@@ -112,33 +112,56 @@ def view(fb: np.ndarray, ib: np.ndarray, shapes, name: str) -> np.ndarray:
     return buf[off:off + _size(shape)].reshape(shape)
 
 
+def _view_of(context, builder, dtype, ndim, data, shape_value, shape_type):
+    """LLVM value of a C-contiguous ``Array(dtype, ndim)`` over ``data``, meminfo NULL."""
+    from numba.np.arrayobj import populate_array
+
+    arrty = types.Array(dtype, ndim, "C")
+    dims = [context.cast(builder, builder.extract_value(shape_value, i), shape_type[i],
+                         types.intp) for i in range(ndim)]
+    itemsize = context.get_constant(types.intp, context.get_abi_sizeof(
+        context.get_data_type(dtype)))
+    strides = [itemsize] * ndim
+    for i in range(ndim - 2, -1, -1):
+        strides[i] = builder.mul(strides[i + 1], dims[i + 1])
+    out = context.make_array(arrty)(context, builder)
+    populate_array(out, data=data, shape=dims, strides=strides, itemsize=itemsize,
+                   meminfo=None)
+    return out._getvalue()
+
+
+# The views carry no reference count (meminfo NULL): numba.carray without the runtime, so
+# that kernels compiled with _nrt=False (sim.jit) can unpack their buffers, and passing
+# views around in the hot loop costs no reference counting. A view is valid while the
+# memory behind it is alive, i.e. during the compiled call that unpacked it.
 @intrinsic
 def pointer_view(typingctx, ptr, shape):
     """A C-contiguous array over ``ptr`` (a ``CPointer``) with ``shape`` (a tuple of ints),
-    with no reference count: ``numba.carray`` without the NRT, so that kernels compiled
-    with ``_nrt=False`` can unpack their buffers (see :mod:`sim.jit`). The view is valid
-    while the memory behind ``ptr`` is alive."""
+    with no reference count."""
     if not isinstance(ptr, types.CPointer) or not isinstance(shape, types.BaseTuple):
         return None
-    ndim = len(shape)
-    arrty = types.Array(ptr.dtype, ndim, "C")
-    sig = arrty(ptr, shape)
+    sig = types.Array(ptr.dtype, len(shape), "C")(ptr, shape)
 
     def codegen(context, builder, signature, args):
-        from numba.np.arrayobj import populate_array
+        return _view_of(context, builder, ptr.dtype, len(shape), args[0], args[1],
+                        signature.args[1])
 
-        data, shp = args
-        dims = [context.cast(builder, builder.extract_value(shp, i), signature.args[1][i],
-                             types.intp) for i in range(ndim)]
-        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(
-            context.get_data_type(ptr.dtype)))
-        strides = [itemsize] * ndim
-        for i in range(ndim - 2, -1, -1):
-            strides[i] = builder.mul(strides[i + 1], dims[i + 1])
-        out = context.make_array(arrty)(context, builder)
-        populate_array(out, data=data, shape=dims, strides=strides, itemsize=itemsize,
-                       meminfo=None)
-        return out._getvalue()
+    return sig, codegen
+
+
+@intrinsic
+def buf_view(typingctx, buf, offset, shape):
+    """A C-contiguous view with ``shape`` of ``buf`` (1-D, contiguous) from element
+    ``offset``, with no reference count."""
+    if not isinstance(buf, types.Array) or not isinstance(shape, types.BaseTuple):
+        return None
+    sig = types.Array(buf.dtype, len(shape), "C")(buf, offset, shape)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        data = builder.gep(ary.data, [args[1]])
+        return _view_of(context, builder, buf.dtype, len(shape), data, args[2],
+                        signature.args[2])
 
     return sig, codegen
 
@@ -155,55 +178,61 @@ def _address(typingctx, arr, offset):
     return sig, codegen
 
 
-# The views are made with ``numba.carray`` on raw pointers: they carry no reference count
-# (meminfo NULL), so passing them around in the hot loop costs no atomic inc/decrements,
-# which otherwise dominate the step. They are only valid while ``fb``/``ib`` are alive,
-# i.e. during the compiled call that unpacked them.
-@expanded
-def _f1(fb, ib, j, k):
-    return pointer_view(_address(fb, ib[3 + j]), (k,))
-
-
-@expanded
-def _i1(ib, j, k):
-    return pointer_view(_address(ib, ib[3 + N_FLOAT_FIELDS + j]), (k,))
-
-
 @expanded
 def unpack(fb, ib):
     """Named views of a packed system: ``(params, walls, theta, dtheta, scalars, ws, rep)``.
 
     ``scalars = [g, h, moreau_theta, t]``. Views only; nothing is allocated on the heap.
+    Field ``j`` of :data:`FLOAT_FIELDS` starts at ``fb[ib[F + j]]``, field ``j`` of
+    :data:`INT_FIELDS` at ``ib[ib[I + j]]``.
     """
+    F = 3
+    I = 3 + N_FLOAT_FIELDS
     n = ib[0]
     m = ib[1]
     kind = ib[2]
     mm = m if m > 1 else 1
-    scal = _f1(fb, ib, 4, 4)
-    params = ModelParams(kind, n, _f1(fb, ib, 0, n), _f1(fb, ib, 1, n), _f1(fb, ib, 2, n),
-                         _f1(fb, ib, 3, n), scal[0])
-    walls = WallParams(_f1(fb, ib, 5, 2 * m).reshape((m, 2)), _f1(fb, ib, 6, m),
-                       _f1(fb, ib, 7, m))
-    theta = _f1(fb, ib, 8, n)
-    dtheta = _f1(fb, ib, 9, n)
-    mw = ModelWork(_f1(fb, ib, 10, 2 * (n + 1)).reshape((n + 1, 2)),
-                   _f1(fb, ib, 11, 2 * n).reshape((n, 2)), _f1(fb, ib, 12, n),
-                   _f1(fb, ib, 13, n * n * n).reshape((n, n, n)))
+    scal = buf_view(fb, ib[F + 4], (4,))
+    params = ModelParams(kind, n, buf_view(fb, ib[F + 0], (n,)), buf_view(fb, ib[F + 1], (n,)),
+                         buf_view(fb, ib[F + 2], (n,)), buf_view(fb, ib[F + 3], (n,)), scal[0])
+    walls = WallParams(buf_view(fb, ib[F + 5], (m, 2)), buf_view(fb, ib[F + 6], (m,)),
+                       buf_view(fb, ib[F + 7], (m,)))
+    theta = buf_view(fb, ib[F + 8], (n,))
+    dtheta = buf_view(fb, ib[F + 9], (n,))
+    mw = ModelWork(buf_view(fb, ib[F + 10], (n + 1, 2)), buf_view(fb, ib[F + 11], (n, 2)),
+                   buf_view(fb, ib[F + 12], (n,)), buf_view(fb, ib[F + 13], (n, n, n)))
     ws = StepWork(
-        mw, _f1(fb, ib, 14, n * n).reshape((n, n)), _f1(fb, ib, 15, n * n).reshape((n, n)),
-        _f1(fb, ib, 16, n), _f1(fb, ib, 17, n), _f1(fb, ib, 18, n), _f1(fb, ib, 19, n),
-        _f1(fb, ib, 20, 2 * n).reshape((2, n)), _f1(fb, ib, 21, 2),
-        _f1(fb, ib, 22, n * mm).reshape((n, mm)), _f1(fb, ib, 23, n * mm).reshape((n, mm)),
-        _f1(fb, ib, 24, mm * mm).reshape((mm, mm)), _f1(fb, ib, 25, mm), _f1(fb, ib, 26, mm),
-        _f1(fb, ib, 27, mm), _i1(ib, 0, mm), _f1(fb, ib, 28, ib[3 + 29] - ib[3 + 28]),
-        _f1(fb, ib, 29, mm * (2 * mm + 2)).reshape((mm, 2 * mm + 2)), _i1(ib, 1, mm),
-        _f1(fb, ib, 35, SCHEME_SIZE), _f1(fb, ib, 36, n * n).reshape((n, n)),
-        _f1(fb, ib, 37, n * n).reshape((n, n)), _f1(fb, ib, 38, n * n).reshape((n, n)),
-        _f1(fb, ib, 39, 2 * n).reshape((n, 2)), _f1(fb, ib, 40, 2 * n).reshape((n, 2)),
-        _i1(ib, 5, n),
+        mw,
+        buf_view(fb, ib[F + 14], (n, n)),           # M
+        buf_view(fb, ib[F + 15], (n, n)),           # L
+        buf_view(fb, ib[F + 16], (n,)),             # f
+        buf_view(fb, ib[F + 17], (n,)),             # Cv
+        buf_view(fb, ib[F + 18], (n,)),             # G
+        buf_view(fb, ib[F + 19], (n,)),             # tmp
+        buf_view(fb, ib[F + 20], (2, n)),           # J
+        buf_view(fb, ib[F + 21], (2,)),             # pee
+        buf_view(fb, ib[F + 22], (n, mm)),          # H
+        buf_view(fb, ib[F + 23], (n, mm)),          # MinvH
+        buf_view(fb, ib[F + 24], (mm, mm)),         # A
+        buf_view(fb, ib[F + 25], (mm,)),            # b
+        buf_view(fb, ib[F + 26], (mm,)),            # z
+        buf_view(fb, ib[F + 27], (mm,)),            # w
+        buf_view(ib, ib[I + 0], (mm,)),             # idx
+        buf_view(fb, ib[F + 28], (ib[F + 29] - ib[F + 28],)),   # scratch
+        buf_view(fb, ib[F + 29], (mm, 2 * mm + 2)),  # tableau
+        buf_view(ib, ib[I + 1], (mm,)),             # basis
+        buf_view(fb, ib[F + 35], (SCHEME_SIZE,)),   # scheme
+        buf_view(fb, ib[F + 36], (n, n)),           # W
+        buf_view(fb, ib[F + 37], (n, n)),           # dF_dtheta
+        buf_view(fb, ib[F + 38], (n, n)),           # dF_dv
+        buf_view(fb, ib[F + 39], (n, 2)),           # acc_com
+        buf_view(fb, ib[F + 40], (n, 2)),           # acc_joint
+        buf_view(ib, ib[I + 5], (n,)),              # piv
     )
-    rep = StepReport(_f1(fb, ib, 30, m), _i1(ib, 2, m), _i1(ib, 3, m), _f1(fb, ib, 31, m),
-                     _f1(fb, ib, 32, m), _f1(fb, ib, 33, n), _i1(ib, 4, m), _f1(fb, ib, 34, m))
+    rep = StepReport(buf_view(fb, ib[F + 30], (m,)), buf_view(ib, ib[I + 2], (m,)),
+                     buf_view(ib, ib[I + 3], (m,)), buf_view(fb, ib[F + 31], (m,)),
+                     buf_view(fb, ib[F + 32], (m,)), buf_view(fb, ib[F + 33], (n,)),
+                     buf_view(ib, ib[I + 4], (m,)), buf_view(fb, ib[F + 34], (m,)))
     return params, walls, theta, dtheta, scal, ws, rep
 
 

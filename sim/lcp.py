@@ -431,10 +431,11 @@ def _lcp_small_general(A, b, m, z, w, scratch):
     looks for a certified index set.
     """
     if m >= 3:
-        status, _ = _murty_core(A, b, m, z, w, scratch, 0, 16, scratch, 20, 1 << m)
+        status, _ = _murty_core(A, b, m, z, w, scratch, np.int64(0), np.int64(16), scratch,
+                                np.int64(20), 1 << m)
         if status == STATUS_OK and lcp_certified(A, b, m, z, CERT_TOL):
             return STATUS_OK
-    return _enumerate_best(A, b, m, z, w, scratch, 0, 16, 20)
+    return _enumerate_best(A, b, m, z, w, scratch, np.int64(0), np.int64(16), np.int64(20))
 
 
 # inline="always": numba inlines the closed forms (m = 1, 2) into the caller; an ordinary
@@ -558,7 +559,8 @@ def lcp_murty(A, b, m, z, w, scratch, iwork, max_iter):
     (status, iterations) : ``STATUS_OK``, ``STATUS_NO_SOLUTION`` (singular principal
         submatrix: not a P-matrix) or ``STATUS_MAX_ITER``; number of flips.
     """
-    return _murty_core(A, b, m, z, w, scratch, 0, m * m, iwork, 0, max_iter)
+    return _murty_core(A, b, m, z, w, scratch, np.int64(0), m * m, iwork, np.int64(0),
+                       max_iter)
 
 
 @inlined
@@ -657,8 +659,9 @@ def _lemke_polish(A, b, m, z, w, T, basis, a_norm, b_norm):
         for j in range(m):
             s += A[i, j] * T[j, zc]
         T[i, wc] = s
-    v_new = _set_violation(a_norm, b_norm, m, basis, 0, T[:, zc], T[:, wc])
-    v_old = _set_violation(a_norm, b_norm, m, basis, 0, z, w)
+    zero = np.int64(0)  # not literals: numba would compile a version per literal value
+    v_new = _set_violation(a_norm, b_norm, m, basis, zero, T[:, zc], T[:, wc])
+    v_old = _set_violation(a_norm, b_norm, m, basis, zero, z, w)
     if v_new <= v_old and np.isfinite(v_new):
         for i in range(m):
             z[i] = T[i, zc]
@@ -700,7 +703,7 @@ def lcp_lemke(A, b, m, z, w, tableau, basis, max_iter):
     crhs = 2 * m + 1
     ncol = 2 * m + 2
     bmin = 0.0
-    r = -1
+    r = np.int64(-1)  # not the literal -1 (numba would compile a version for it)
     for i in range(m):
         if b[i] <= bmin and b[i] < 0.0:     # '<=': largest index among ties
             bmin = b[i]
@@ -742,7 +745,7 @@ def lcp_lemke(A, b, m, z, w, tableau, basis, max_iter):
             status = STATUS_NO_SOLUTION
             break
         tie = theta * (1.0 + _LEMKE_TIE_TOL)
-        r = -1
+        r = np.int64(-1)
         for i in range(m):
             d = T[i, enter]
             if d > piv_tol and max(T[i, crhs], 0.0) / d <= tie:

@@ -16,7 +16,7 @@ import controllers
 import envs
 import sim
 from sim.jit import compile_notice, kernel
-from sim.layout import _address, pointer_view
+from sim.layout import _address, buf_view, pointer_view
 
 
 def _dispatchers():
@@ -91,3 +91,18 @@ def test_compile_notice_can_be_silenced(capsys, monkeypatch, quiet):
     with compile_notice(_FakeDispatcher(False), "the test kernel", after=0.01):
         time.sleep(0.1)
     assert capsys.readouterr().err == ""
+
+
+@kernel
+def _buf_views(buf, ibuf):
+    v = buf_view(buf, 3, (2, 2))
+    k = buf_view(ibuf, 1, (2,))
+    v[1, 0] = 7.0
+    return v[0, 1] + k[1]
+
+
+def test_buf_view_is_a_c_contiguous_view_from_an_offset():
+    buf = np.arange(10.0)
+    ibuf = np.array([5, 6, 7])
+    assert _buf_views(buf, ibuf) == buf[4] + 7
+    assert buf[5] == 7.0
