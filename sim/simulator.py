@@ -188,16 +188,31 @@ def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup):
     return STEP_OK, n_sub
 
 
+@kernel
+def _run_pd_row(fb, ib, kp, kd, ref, gc, n_steps, u, backup, rec_1, rec_2, rec_i):
+    """One system of :func:`_run_pd_batch` (no recording). Returns (status, steps done)."""
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    return _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps,
+                        0, rec_1, rec_2, rec_2, rec_2, rec_2, rec_i, u, backup)
+
+
+@kernel
+def _hold_row(fb, ib, u, n_sub, backup):
+    """One system of :func:`_step_batch`. Returns (status, steps done)."""
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    return _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup)
+
+
+# The thread-pool kernels call one compiled function per row: numba's parallel array
+# analysis must not see the unpacking of the buffers into views.
 @njit(cache=True, parallel=True)
 def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U, BACKUP):
     empty1 = np.zeros(1)
     empty2 = np.zeros((1, 1))
     empty_i = np.zeros((1, 1), np.int64)
     for b in prange(FB.shape[0]):
-        params, walls, theta, dtheta, scal, ws, rep = unpack(FB[b], IB[b])
-        st, k = _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, REF[b], gc,
-                             n_steps, 0, empty1, empty2, empty2, empty2, empty2, empty_i, U[b],
-                             BACKUP[b])
+        st, k = _run_pd_row(FB[b], IB[b], kp, kd, REF[b], gc, n_steps, U[b], BACKUP[b],
+                            empty1, empty2, empty_i)
         status[b] = st
         done[b] = k
 
@@ -205,8 +220,7 @@ def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U, BACKUP):
 @njit(cache=True, parallel=True)
 def _step_batch(FB, IB, U, n_sub, status, done, BACKUP):
     for b in prange(FB.shape[0]):
-        params, walls, theta, dtheta, scal, ws, rep = unpack(FB[b], IB[b])
-        st, k = _hold_loop(params, walls, theta, dtheta, scal, ws, rep, U[b], n_sub, BACKUP[b])
+        st, k = _hold_row(FB[b], IB[b], U[b], n_sub, BACKUP[b])
         status[b] = st
         done[b] = k
 
