@@ -36,6 +36,9 @@ PENETRATION_UNIT = 1e-3
 
 _PHASES = tuple(Phase)
 _PHASE_NAMES = tuple(p.name for p in Phase)
+#: The reward's named terms, in the order of the compiled step's ``terms`` (envs.kernels);
+#: ``info["reward_<name>"]`` holds each.
+REWARD_TERMS = ("lyapunov", "effort", "impacts", "penetration", "force", "failure")
 #: Status of a row whose observation was not finite (never expected; see EnvCore.step).
 STATUS_BAD_OBSERVATION = -1
 
@@ -274,9 +277,12 @@ class EnvCore:
         outs = (self.skip, self.status, self.done, self.clipped)
         if self.B == 1 and active is None:
             # the single env: one compiled call on the row's 1-D views (no batch kernel)
-            with compile_notice(K.env_step_row, "the environment's step (controller + "
-                                "plant)"):
+            if K.env_step_row.overloads:
                 s, d, k = K.env_step_row(*self._row0)
+            else:
+                with compile_notice(K.env_step_row, "the environment's step (controller + "
+                                    "plant)"):
+                    s, d, k = K.env_step_row(*self._row0)
             self.status[0], self.done[0], self.clipped[0] = s, d, k
         else:
             batch = K.env_step_serial if self.threads == 1 else K.env_step_batch
@@ -307,53 +313,65 @@ class EnvCore:
         self.needs_reset |= terminated | truncated
         return obs, reward, terminated, truncated
 
+    #: ``info`` keys read from the period's accumulators (:data:`controllers.packing.ACC`):
+    #: (key, index in ``acc``, type)
+    _ACC_INFO = (("V", 3, float), ("int_V", 0, float), ("int_V_controller", 1, float),
+                 ("impacts", 4, int), ("max_penetration", 5, float))
+
     def info(self, b: int | None = None, live=None) -> dict:
         """The info of the last step: of row ``b`` (an int: Python scalars and (n,) arrays,
         the single env's), or of every row (``b=None``: arrays with a leading row axis, the
-        vector env's; ``live`` masks the rows whose info is valid, default all). The keys
-        and their meaning are the same in both forms; the single env's is the vector env's
+        vector env's; ``live`` masks the rows whose info is valid, default all). Both forms
+        come from the same table of keys, so the single env's info is the vector env's
         row ``b``."""
-        one = b is not None
-        rows = [b] if one else (np.flatnonzero(live) if live is not None else range(self.B))
-        sel = b if one else slice(None)
         loop = self.loop
+        one = b is not None
+        sel = b if one else slice(None)
         terms, acc = self.terms[sel], loop.acc[sel]
+        if one:
+            t, a = terms.tolist(), acc.tolist()
+            info = {f"reward_{name}": t[j] for j, name in enumerate(REWARD_TERMS)}
+            for key, j, kind in self._ACC_INFO:
+                info[key] = kind(a[j])
+            info["action_clipped"] = int(self.clipped[b])
+            info["clipped_total"] = int(self.clipped_total[b])
+            info["t"] = float(loop.scalars[b, 3])
+            info["steps"] = int(self.steps[b])
+        else:
+            info = {f"reward_{name}": terms[:, j].copy()
+                    for j, name in enumerate(REWARD_TERMS)}
+            for key, j, kind in self._ACC_INFO:
+                info[key] = acc[:, j].astype(np.int64) if kind is int else acc[:, j].copy()
+            info["action_clipped"] = self.clipped.copy()
+            info["clipped_total"] = self.clipped_total.copy()
+            info["t"] = loop.scalars[:, 3].copy()
+            info["steps"] = self.steps.copy()
         u_expert = loop.u_expert_mean[sel].copy()
         u_external = self.actions[sel].clip(-1.0, 1.0) * self.scale
-        numbers = {
-            "reward_lyapunov": terms[..., 0], "reward_effort": terms[..., 1],
-            "reward_impacts": terms[..., 2], "reward_penetration": terms[..., 3],
-            "reward_force": terms[..., 4], "reward_failure": terms[..., 5],
-            "V": acc[..., 3], "int_V": acc[..., 0], "int_V_controller": acc[..., 1],
-            "impacts": acc[..., 4].astype(np.int64), "max_penetration": acc[..., 5],
-            "action_clipped": self.clipped[sel], "clipped_total": self.clipped_total[sel],
-            "t": loop.scalars[sel, 3], "steps": self.steps[sel],
-        }
-        info = {k: (v.item() if one else v.copy()) for k, v in numbers.items()}
         info["u_expert"] = u_expert
         info["u_residual"] = (u_external - u_expert if self.mode == TorqueMode.TORQUE
                               else u_external)
-        phases = loop.ST["phase"]
-        status = self.status
-        per_row = {"phase": {}, "failure": {}, "failure_message": {}, "transition": {},
-                   "params": {}}
+        if one:
+            info.update(self._row_objects(b))
+            return info
+        rows = np.flatnonzero(live) if live is not None else range(self.B)
+        for key in self._ROW_OBJECTS:
+            info[key] = np.full(self.B + 1, None, dtype=object)[:-1]  # never a 2-D array
         for r in rows:
-            r = int(r)
-            s = int(status[r])
-            per_row["phase"][r] = _PHASE_NAMES[int(phases[r])]
-            per_row["failure"][r] = None if s == 0 else self._failure_name(s)
-            per_row["failure_message"][r] = None if s == 0 else self._failure_message(r, s)
-            per_row["transition"][r] = self._finished_transition(r)
-            per_row["params"][r] = dict(self.params[r])
-        for key, vals in per_row.items():
-            if one:
-                info[key] = vals[b]
-            else:
-                col = np.full(self.B + 1, None, dtype=object)[:-1]  # never a 2-D object array
-                for r, v in vals.items():
-                    col[r] = v
-                info[key] = col
+            for key, value in self._row_objects(int(r)).items():
+                info[key][r] = value
         return info
+
+    _ROW_OBJECTS = ("phase", "failure", "failure_message", "transition", "params")
+
+    def _row_objects(self, r: int) -> dict:
+        """The Python objects of row ``r``'s info (the keys of :attr:`_ROW_OBJECTS`)."""
+        s = int(self.status[r])
+        return {"phase": _PHASE_NAMES[int(self.loop.ST["phase"][r])],
+                "failure": None if s == 0 else self._failure_name(s),
+                "failure_message": None if s == 0 else self._failure_message(r, s),
+                "transition": self._finished_transition(r),
+                "params": dict(self.params[r])}
 
     def _failure_name(self, s: int):
         if s == STATUS_BAD_OBSERVATION:
