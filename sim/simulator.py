@@ -50,7 +50,7 @@ from sim.integrator import (
 from sim.lcp import CERT_TOL, lcp_growth, lcp_residual, max_growth
 from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
 from sim.model import Model, gravity_vector, kinematics
-from sim.jit import expanded, inlined, kernel
+from sim.jit import compile_notice, expanded, inlined, kernel
 
 #: Tolerance on the initial gaps accepted by ``reset`` [m].
 PENETRATION_TOL = 1e-12
@@ -503,7 +503,11 @@ class Simulator:
                 and u.flags.c_contiguous and u.flags.writeable):
             u = _as_torque(u, self.n)
         self._check_reset()
-        status = _step_packed(self._fb, self._ib, u, self._backup)
+        if _step_packed.overloads:
+            status = _step_packed(self._fb, self._ib, u, self._backup)
+        else:
+            with compile_notice(_step_packed, "the Moreau-Jean step"):
+                status = _step_packed(self._fb, self._ib, u, self._backup)
         if status != STEP_OK:
             self._fail(status)
         self._steps += 1
@@ -520,8 +524,9 @@ class Simulator:
         k = (n_steps // every + 1) if every > 0 else 1
         rec = (np.zeros(k), np.zeros((k, self.n)), np.zeros((k, self.n)),
                np.zeros((k, self.m)), np.zeros((k, self.m)), np.zeros((k, self.m), np.int64))
-        status, done = _run_pd_packed(self._fb, self._ib, kp, kd, ref, gc, n_steps, every,
-                                      *rec, self._u, self._backup)
+        with compile_notice(_run_pd_packed, "the simulator's PD loop"):
+            status, done = _run_pd_packed(self._fb, self._ib, kp, kd, ref, gc, n_steps,
+                                          every, *rec, self._u, self._backup)
         self._steps += int(done)
         if status != STEP_OK:
             self._fail(status)
@@ -618,7 +623,7 @@ class BatchSimulator:
         U = _as_compiled(u, (self.B, self.n), "u")
         if not np.all(np.isfinite(U)):
             raise NonFiniteError("u contains NaN or inf; check the controller or policy.")
-        with self._thread_count():
+        with self._thread_count(), compile_notice(_step_batch, "the batched step"):
             _step_batch(self._FB, self._IB, U, n_substeps, self._status, self._done,
                         self._backup)
         self._check()
@@ -635,7 +640,7 @@ class BatchSimulator:
             theta_ref, (self.B, self.n), "theta_ref")
         if not np.all(np.isfinite(REF)):
             raise NonFiniteError("theta_ref contains NaN or inf; give finite joint angles.")
-        with self._thread_count():
+        with self._thread_count(), compile_notice(_run_pd_batch, "the batched PD loop"):
             _run_pd_batch(self._FB, self._IB, kp, kd, REF, gc, n_steps, self._status,
                           self._done, self._U, self._backup)
         self._check()
