@@ -135,24 +135,10 @@ def _view_of(context, builder, dtype, ndim, data, shape_value, shape_type):
 # views around in the hot loop costs no reference counting. A view is valid while the
 # memory behind it is alive, i.e. during the compiled call that unpacked it.
 @intrinsic
-def pointer_view(typingctx, ptr, shape):
-    """A C-contiguous array over ``ptr`` (a ``CPointer``) with ``shape`` (a tuple of ints),
-    with no reference count."""
-    if not isinstance(ptr, types.CPointer) or not isinstance(shape, types.BaseTuple):
-        return None
-    sig = types.Array(ptr.dtype, len(shape), "C")(ptr, shape)
-
-    def codegen(context, builder, signature, args):
-        return _view_of(context, builder, ptr.dtype, len(shape), args[0], args[1],
-                        signature.args[1])
-
-    return sig, codegen
-
-
-@intrinsic
 def buf_view(typingctx, buf, offset, shape):
-    """A C-contiguous view with ``shape`` of ``buf`` (1-D, contiguous) from element
-    ``offset``, with no reference count."""
+    """A C-contiguous view with ``shape`` (a tuple of ints) of ``buf`` (1-D, contiguous)
+    from element ``offset``, with no reference count: ``numba.carray`` without the runtime,
+    usable in ``_nrt=False`` kernels."""
     if not isinstance(buf, types.Array) or not isinstance(shape, types.BaseTuple):
         return None
     sig = types.Array(buf.dtype, len(shape), "C")(buf, offset, shape)
@@ -162,18 +148,6 @@ def buf_view(typingctx, buf, offset, shape):
         data = builder.gep(ary.data, [args[1]])
         return _view_of(context, builder, buf.dtype, len(shape), data, args[2],
                         signature.args[2])
-
-    return sig, codegen
-
-
-@intrinsic
-def _address(typingctx, arr, offset):
-    """Pointer to ``arr[offset]`` (``arr`` 1-D contiguous)."""
-    sig = types.CPointer(arr.dtype)(arr, offset)
-
-    def codegen(context, builder, signature, args):
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        return builder.gep(ary.data, [args[1]])
 
     return sig, codegen
 

@@ -16,7 +16,7 @@ import controllers
 import envs
 import sim
 from sim.jit import compile_notice, kernel
-from sim.layout import _address, buf_view, pointer_view
+from sim.layout import buf_view
 
 
 def _dispatchers():
@@ -51,21 +51,6 @@ def test_closed_loop_body_is_expanded_not_compiled_on_its_own():
     for name in ("control_law", "desired", "apply_events", "detect_events"):
         d = getattr(importlib.import_module("controllers.law"), name)
         assert d.targetoptions.get("forceinline") is True, name
-
-
-@kernel
-def _views(buf):
-    a = pointer_view(_address(buf, 2), (3,))
-    m = pointer_view(_address(buf, 1), (2, 3))
-    a[0] = -1.0
-    return a[2] + m[1, 2]
-
-
-def test_pointer_view_aliases_the_buffer_with_c_strides():
-    buf = np.arange(10.0)
-    got = _views(buf)
-    assert buf[2] == -1.0                   # a write through the view lands in the buffer
-    assert got == buf[4] + buf[1 + 3 + 2]   # m[1, 2] is buf[1 + 1 * 3 + 2]
 
 
 class _FakeDispatcher:
