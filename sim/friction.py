@@ -51,9 +51,10 @@ restitution terms that ask for a rebound, ``b_n <- max(b_n, H_n^T v_free)``, and
 that LCP, whose answer is certified the same way; ``fr_state[STATE_PLASTIC]`` counts these
 steps. Only if that fails too does the step fail (``ImpactLCPError``).
 
-These kernels are ordinary compiled functions (``@njit(cache=True)``, not inlined):
-:func:`sim.integrator.mj_step` calls them only when a wall with ``mu > 0`` is in the index
-set, so the frictionless step runs the code it ran before friction existed.
+These kernels are ordinary compiled functions (:func:`sim.jit.kernel`: their own machine
+code, never inlined, ``_nrt=False``): :func:`sim.integrator.mj_step` calls them only when a
+wall with ``mu > 0`` is in the index set, so the frictionless step runs the code it ran
+before friction existed.
 
 docs/friction.md has the formulation, the tests' closed forms and the references.
 """
@@ -63,11 +64,11 @@ from __future__ import annotations
 from collections import namedtuple
 from enum import IntEnum
 
-import numba
 import numpy as np
-from numba import njit, types
+from numba import types
 from numba.extending import intrinsic
 
+from sim.jit import inlined, kernel
 from sim.lcp import CERT_TOL, lcp_certified, lcp_lemke
 
 
@@ -154,16 +155,25 @@ def friction_offsets(shapes) -> list[int]:
 
 
 @intrinsic
-def _address(typingctx, arr, offset):
-    """Pointer to ``arr[offset]`` (``arr`` 1-D contiguous); as in :mod:`sim.layout`, the
-    views made from it carry no reference count."""
-    sig = types.CPointer(arr.dtype)(arr, offset)
+def _view(typingctx, buf, offset, shape):
+    """:func:`sim.layout.buf_view`: a C-contiguous view with ``shape`` of ``buf`` from
+    element ``offset``, with no reference count (usable in ``_nrt=False`` kernels). Not
+    imported from there, since sim.layout imports this module: the view is built by its
+    helper, imported when a kernel compiles."""
+    if not isinstance(buf, types.Array) or not isinstance(shape, types.BaseTuple):
+        return None
+    sig = types.Array(buf.dtype, len(shape), "C")(buf, offset, shape)
 
     def codegen(context, builder, signature, args):
+        from sim.layout import _view_of
+
         ary = context.make_array(signature.args[0])(context, builder, args[0])
-        return builder.gep(ary.data, [args[1]])
+        data = builder.gep(ary.data, [args[1]])
+        return _view_of(context, builder, buf.dtype, len(shape), data, args[2],
+                        signature.args[2])
 
     return sig, codegen
+
 
 #: Lemke's pivot limit in the frictional step (a few times K in practice).
 FRICTION_LEMKE_MAX_ITER = 1000
@@ -192,7 +202,7 @@ def friction_lcp_size(p: int, p_f: int) -> int:
     return p + 3 * p_f
 
 
-@njit(cache=True)
+@kernel
 def _guess_answer(mu, idx, A, b, z, G, x, perm, cols, mode, contact_of, scale, state):
     """The LCP answer ``z`` of the contact modes in ``mode`` (sizes in ``state``).
 
@@ -318,7 +328,7 @@ def _guess_answer(mu, idx, A, b, z, G, x, perm, cols, mode, contact_of, scale, s
         z[p + 2 * nf + c] = abs(vt) / scale[c]
 
 
-@njit(cache=True)
+@kernel
 def _correct_modes(mu, idx, A, b, z, mode, contact_of, state):
     """Change the modes in ``mode`` that the guessed answer ``z`` violates (as an
     active-set method does): a wall in contact with ``P_n < 0`` opens; an open wall with
@@ -358,7 +368,7 @@ def _correct_modes(mu, idx, A, b, z, mode, contact_of, state):
     return changed
 
 
-@njit(cache=True)
+@inlined
 def _single_contact(md, A, b, z, mu0, s_c):
     """The answer ``z`` of mode ``md`` when the index set is one frictional wall (the
     LCP of size 4), in closed form from the Delassus terms ``a_nn, a_nt, a_tn, a_tt``:
@@ -397,7 +407,7 @@ def _single_contact(md, A, b, z, mu0, s_c):
     return True
 
 
-@njit(cache=True, _nrt=True)  # makes views: NRT even when called from _nrt=False loops
+@kernel
 def friction_impulses(fb, ib, offsets, theta_method):
     """The impulses of a step whose index set holds a wall with ``mu > 0``.
 
@@ -421,41 +431,41 @@ def friction_impulses(fb, ib, offsets, theta_method):
     mm = m if m > 1 else 1
     kf = 4 * mm
     rf = 2 * mm
-    normal = numba.carray(_address(fb, offsets[V_NORMAL]), (m, 2))
-    mu = numba.carray(_address(fb, offsets[V_MU]), (m,))
-    J = numba.carray(_address(fb, offsets[V_J]), (2, n))
-    H = numba.carray(_address(fb, offsets[V_H]), (n, mm))
-    MinvH = numba.carray(_address(fb, offsets[V_MINVH]), (n, mm))
-    A_n = numba.carray(_address(fb, offsets[V_A]), (mm, mm))
-    b_n = numba.carray(_address(fb, offsets[V_B]), (mm,))
-    z_n = numba.carray(_address(fb, offsets[V_Z]), (mm,))
-    L = numba.carray(_address(fb, offsets[V_L]), (n, n))
-    W = numba.carray(_address(fb, offsets[V_W]), (n, n))
-    f = numba.carray(_address(fb, offsets[V_F]), (n,))
-    v_free = numba.carray(_address(fb, offsets[V_V_FREE]), (n,))
-    v_new = numba.carray(_address(fb, offsets[V_TMP]), (n,))
-    Ht = numba.carray(_address(fb, offsets[V_HT]), (n, mm))
-    MinvHt = numba.carray(_address(fb, offsets[V_MINVHT]), (n, mm))
-    A = numba.carray(_address(fb, offsets[V_FA]), (kf, kf))
-    b = numba.carray(_address(fb, offsets[V_FB]), (kf,))
-    z = numba.carray(_address(fb, offsets[V_FZ]), (kf,))
-    w = numba.carray(_address(fb, offsets[V_FW]), (kf,))
-    tableau = numba.carray(_address(fb, offsets[V_TABLEAU]), (kf, 2 * kf + 2))
-    G = numba.carray(_address(fb, offsets[V_G]), (rf, rf + 1))
-    x = numba.carray(_address(fb, offsets[V_X]), (rf,))
-    scale = numba.carray(_address(fb, offsets[V_SCALE]), (mm,))
-    vt_new = numba.carray(_address(fb, offsets[V_VT]), (mm,))
-    pending_P_t = numba.carray(_address(fb, offsets[V_PENDING_P_T]), (mm,))
-    active = numba.carray(_address(ib, offsets[V_ACTIVE]), (m,))
-    idx = numba.carray(_address(ib, offsets[V_IDX]), (mm,))
-    piv = numba.carray(_address(ib, offsets[V_PIV]), (n,))
-    slip_prev = numba.carray(_address(ib, offsets[V_SLIP]), (m,))
-    basis = numba.carray(_address(ib, offsets[V_BASIS]), (kf,))
-    perm = numba.carray(_address(ib, offsets[V_PERM]), (rf,))
-    cols = numba.carray(_address(ib, offsets[V_COLS]), (rf,))
-    contact_of = numba.carray(_address(ib, offsets[V_CONTACT_OF]), (mm,))
-    mode = numba.carray(_address(ib, offsets[V_MODE]), (mm,))
-    state = numba.carray(_address(ib, offsets[V_STATE]), (STATE_SIZE,))
+    normal = _view(fb, offsets[V_NORMAL], (m, 2))
+    mu = _view(fb, offsets[V_MU], (m,))
+    J = _view(fb, offsets[V_J], (2, n))
+    H = _view(fb, offsets[V_H], (n, mm))
+    MinvH = _view(fb, offsets[V_MINVH], (n, mm))
+    A_n = _view(fb, offsets[V_A], (mm, mm))
+    b_n = _view(fb, offsets[V_B], (mm,))
+    z_n = _view(fb, offsets[V_Z], (mm,))
+    L = _view(fb, offsets[V_L], (n, n))
+    W = _view(fb, offsets[V_W], (n, n))
+    f = _view(fb, offsets[V_F], (n,))
+    v_free = _view(fb, offsets[V_V_FREE], (n,))
+    v_new = _view(fb, offsets[V_TMP], (n,))
+    Ht = _view(fb, offsets[V_HT], (n, mm))
+    MinvHt = _view(fb, offsets[V_MINVHT], (n, mm))
+    A = _view(fb, offsets[V_FA], (kf, kf))
+    b = _view(fb, offsets[V_FB], (kf,))
+    z = _view(fb, offsets[V_FZ], (kf,))
+    w = _view(fb, offsets[V_FW], (kf,))
+    tableau = _view(fb, offsets[V_TABLEAU], (kf, 2 * kf + 2))
+    G = _view(fb, offsets[V_G], (rf, rf + 1))
+    x = _view(fb, offsets[V_X], (rf,))
+    scale = _view(fb, offsets[V_SCALE], (mm,))
+    vt_new = _view(fb, offsets[V_VT], (mm,))
+    pending_P_t = _view(fb, offsets[V_PENDING_P_T], (mm,))
+    active = _view(ib, offsets[V_ACTIVE], (m,))
+    idx = _view(ib, offsets[V_IDX], (mm,))
+    piv = _view(ib, offsets[V_PIV], (n,))
+    slip_prev = _view(ib, offsets[V_SLIP], (m,))
+    basis = _view(ib, offsets[V_BASIS], (kf,))
+    perm = _view(ib, offsets[V_PERM], (rf,))
+    cols = _view(ib, offsets[V_COLS], (rf,))
+    contact_of = _view(ib, offsets[V_CONTACT_OF], (mm,))
+    mode = _view(ib, offsets[V_MODE], (mm,))
+    state = _view(ib, offsets[V_STATE], (STATE_SIZE,))
     n = v_free.shape[0]
     m = active.shape[0]
     p = 0
@@ -621,7 +631,8 @@ def friction_impulses(fb, ib, offsets, theta_method):
             state[STATE_PLASTIC] += 1
         if attempt >= n_guess:
             state[STATE_LEMKE] += 1
-            status, _it = lcp_lemke(A, b, K, z, w, tableau, basis, FRICTION_LEMKE_MAX_ITER)
+            status, _it = lcp_lemke(A, b, K, z, w, tableau, basis,
+                                    np.int64(FRICTION_LEMKE_MAX_ITER))   # mj_step's signature
             ready = status == 0
         elif single:
             md = guess if attempt == 0 else attempt - 1      # then NONE, STICK, SLIP_+-
@@ -670,7 +681,7 @@ def friction_impulses(fb, ib, offsets, theta_method):
     return FRICTION_OK
 
 
-@njit(cache=True, _nrt=True)  # makes views: NRT even when called from _nrt=False loops
+@kernel
 def friction_report(fb, ib, offsets):
     """Write the report's ``P_t`` and ``slip`` (m,) after a successful step: from
     ``fr_P_t``, ``fr_mode`` if a wall with ``mu > 0`` was active (the step was
@@ -678,13 +689,13 @@ def friction_report(fb, ib, offsets):
     ``fb``, ``ib``, ``offsets`` as in :func:`friction_impulses`."""
     m = ib[1]
     mm = m if m > 1 else 1
-    mu = numba.carray(_address(fb, offsets[V_MU]), (m,))
-    P_t = numba.carray(_address(fb, offsets[V_P_T]), (m,))
-    pending_P_t = numba.carray(_address(fb, offsets[V_PENDING_P_T]), (mm,))
-    active = numba.carray(_address(ib, offsets[V_ACTIVE]), (m,))
-    slip = numba.carray(_address(ib, offsets[V_SLIP]), (m,))
-    mode = numba.carray(_address(ib, offsets[V_MODE]), (mm,))
-    state = numba.carray(_address(ib, offsets[V_STATE]), (STATE_SIZE,))
+    mu = _view(fb, offsets[V_MU], (m,))
+    P_t = _view(fb, offsets[V_P_T], (m,))
+    pending_P_t = _view(fb, offsets[V_PENDING_P_T], (mm,))
+    active = _view(ib, offsets[V_ACTIVE], (m,))
+    slip = _view(ib, offsets[V_SLIP], (m,))
+    mode = _view(ib, offsets[V_MODE], (mm,))
+    state = _view(ib, offsets[V_STATE], (STATE_SIZE,))
     frictional = False
     for i in range(m):
         P_t[i] = 0.0

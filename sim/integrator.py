@@ -51,10 +51,10 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
 
 from sim.friction import STATE_WRITTEN as FRICTION_STATE_WRITTEN
 from sim.friction import friction_impulses, friction_report
+from sim.jit import inlined, kernel
 from sim.lcp import CERT_TOL, SMALL_MAX, lcp_certified, lcp_lemke, lcp_small
 from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
 from sim.model import (
@@ -139,7 +139,7 @@ def report_backup_size(n: int, m: int) -> int:
     return 6 * m + n
 
 
-@njit(cache=True, inline="always")
+@inlined
 def save_report(rep, backup):
     """Copy the fields of ``rep`` that a step overwrites before it can fail (all but
     ``contact``, which a failed step leaves alone) into ``backup``. Allocation-free."""
@@ -201,7 +201,7 @@ CONTACT_GAP_RATE = 0.5
 RESTITUTION_THRESHOLD = 2.0
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
     """Kinematics, ``M``, its Cholesky factor ``L`` and ``f = u - C v - G`` at
     ``(theta, dtheta)``. Returns ``False`` if ``M`` is not positive definite."""
@@ -217,7 +217,7 @@ def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
     return True
 
 
-@njit(cache=True, inline="always")
+@kernel
 def _theta_free_velocity(p, h, moreau_theta, dtheta, ws, piv, v_free):
     """The θ-method's free velocity, after :func:`_smooth_arrays` (which left ``f_k =
     u - F(theta_k, v_k)`` and ``M(theta_k)`` in ``ws``).
@@ -254,7 +254,7 @@ def _theta_free_velocity(p, h, moreau_theta, dtheta, ws, piv, v_free):
     return True
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _lu_solve_column(LU, piv, H, i, X, a, n):
     """``X[:, a] = W^{-1} H[:, i]`` from :func:`sim.linalg.lu_factor`'s ``LU``, ``piv``."""
     for r in range(n):
@@ -269,7 +269,7 @@ def _lu_solve_column(LU, piv, H, i, X, a, n):
         X[r, a] = s / LU[r, r]
 
 
-@njit(cache=True, inline="always")
+@inlined
 def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
     """Advance ``(theta, dtheta)`` by one Moreau–Jean step of length ``h`` under torque ``u``.
 
@@ -312,7 +312,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
     # gaps, gap Jacobians H[:, i] = J^T n_i, index set
     end_effector(p, mw, pee)
     jacobian(p, mw, J)
-    n_act = 0
+    n_act = np.int64(0)  # not the literal 0: numba would compile the LCP for it too
     for i in range(m):
         nx = normal[i, 0]
         ny = normal[i, 1]
@@ -402,7 +402,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
                 status = 1
         if status != 0 and not friction:
             status, _it = lcp_lemke(A, b, n_act, z, w, tableau, basis,
-                                    LEMKE_MAX_ITER)
+                                    np.int64(LEMKE_MAX_ITER))
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
                 status = 1
         if status != 0:

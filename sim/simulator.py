@@ -51,6 +51,7 @@ from sim.friction import friction_lcp_size, friction_offsets
 from sim.lcp import CERT_TOL, lcp_growth, lcp_residual, max_growth
 from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
 from sim.model import Model, gravity_vector, kinematics
+from sim.jit import compile_notice, expanded, inlined, kernel
 
 #: Tolerance on the initial gaps accepted by ``reset`` [m].
 PENETRATION_TOL = 1e-12
@@ -99,7 +100,7 @@ class Trajectory:
 # ----------------------------------------------------------------------------------------
 # compiled entry points (packed buffers; see sim.layout)
 # ----------------------------------------------------------------------------------------
-@njit(cache=True, _nrt=False)
+@expanded
 def _step_one(params, walls, theta, dtheta, scal, ws, rep, u, backup):
     save_report(rep, backup)
     status = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
@@ -108,14 +109,13 @@ def _step_one(params, walls, theta, dtheta, scal, ws, rep, u, backup):
     return status
 
 
-@njit(cache=True)
+@kernel
 def _step_packed(fb, ib, u, backup):
-    # unpack() returns arrays, so it must not be compiled in an _nrt=False context
     params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
     return _step_one(params, walls, theta, dtheta, scal, ws, rep, u, backup)
 
 
-@njit(cache=True, inline="always")
+@inlined
 def _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u):
     n = params.n
     if gc:
@@ -127,7 +127,7 @@ def _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u):
             u[k] += ws.G[k]
 
 
-@njit(cache=True, _nrt=False)
+@expanded
 def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps, every,
                  rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u, backup):
     """PD law + Moreau–Jean, ``n_steps`` steps, all compiled. Returns (status, steps done).
@@ -135,9 +135,9 @@ def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n
     ``backup`` receives the report before every step (:func:`save_report`), so that the
     caller can restore it after a failed step.
 
-    Hot loops are compiled with ``_nrt=False``: without numba's runtime they cannot
-    allocate (an allocation would not compile) and carry no reference counting, which
-    otherwise costs more than the physics of a step.
+    Like every hot loop it is compiled with ``_nrt=False`` (see :mod:`sim.jit`): it
+    cannot allocate and carries no reference counting, which otherwise costs more than
+    the physics of a step. It is expanded into each entry point that runs it.
     """
     h = scal[1]
     mt = scal[2]
@@ -169,7 +169,7 @@ def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n
     return STEP_OK, n_steps
 
 
-@njit(cache=True)
+@kernel
 def _run_pd_packed(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth, rec_P,
                    rec_gap, rec_imp, u, backup):
     params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
@@ -177,7 +177,7 @@ def _run_pd_packed(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_d
                         every, rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u, backup)
 
 
-@njit(cache=True, _nrt=False)
+@expanded
 def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup):
     """``n_sub`` steps under a constant torque ``u``. Returns (status, steps done)."""
     for k in range(n_sub):
@@ -189,16 +189,31 @@ def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup):
     return STEP_OK, n_sub
 
 
+@kernel
+def _run_pd_row(fb, ib, kp, kd, ref, gc, n_steps, u, backup, rec_1, rec_2, rec_i):
+    """One system of :func:`_run_pd_batch` (no recording). Returns (status, steps done)."""
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    return _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps,
+                        0, rec_1, rec_2, rec_2, rec_2, rec_2, rec_i, u, backup)
+
+
+@kernel
+def _hold_row(fb, ib, u, n_sub, backup):
+    """One system of :func:`_step_batch`. Returns (status, steps done)."""
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    return _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup)
+
+
+# The thread-pool kernels call one compiled function per row: numba's parallel array
+# analysis must not see the unpacking of the buffers into views.
 @njit(cache=True, parallel=True)
 def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U, BACKUP):
     empty1 = np.zeros(1)
     empty2 = np.zeros((1, 1))
     empty_i = np.zeros((1, 1), np.int64)
     for b in prange(FB.shape[0]):
-        params, walls, theta, dtheta, scal, ws, rep = unpack(FB[b], IB[b])
-        st, k = _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, REF[b], gc,
-                             n_steps, 0, empty1, empty2, empty2, empty2, empty2, empty_i, U[b],
-                             BACKUP[b])
+        st, k = _run_pd_row(FB[b], IB[b], kp, kd, REF[b], gc, n_steps, U[b], BACKUP[b],
+                            empty1, empty2, empty_i)
         status[b] = st
         done[b] = k
 
@@ -206,8 +221,7 @@ def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U, BACKUP):
 @njit(cache=True, parallel=True)
 def _step_batch(FB, IB, U, n_sub, status, done, BACKUP):
     for b in prange(FB.shape[0]):
-        params, walls, theta, dtheta, scal, ws, rep = unpack(FB[b], IB[b])
-        st, k = _hold_loop(params, walls, theta, dtheta, scal, ws, rep, U[b], n_sub, BACKUP[b])
+        st, k = _hold_row(FB[b], IB[b], U[b], n_sub, BACKUP[b])
         status[b] = st
         done[b] = k
 
@@ -504,7 +518,11 @@ class Simulator:
                 and u.flags.c_contiguous and u.flags.writeable):
             u = _as_torque(u, self.n)
         self._check_reset()
-        status = _step_packed(self._fb, self._ib, u, self._backup)
+        if _step_packed.overloads:
+            status = _step_packed(self._fb, self._ib, u, self._backup)
+        else:
+            with compile_notice(_step_packed, "the Moreau-Jean step"):
+                status = _step_packed(self._fb, self._ib, u, self._backup)
         if status != STEP_OK:
             self._fail(status)
         self._steps += 1
@@ -521,8 +539,9 @@ class Simulator:
         k = (n_steps // every + 1) if every > 0 else 1
         rec = (np.zeros(k), np.zeros((k, self.n)), np.zeros((k, self.n)),
                np.zeros((k, self.m)), np.zeros((k, self.m)), np.zeros((k, self.m), np.int64))
-        status, done = _run_pd_packed(self._fb, self._ib, kp, kd, ref, gc, n_steps, every,
-                                      *rec, self._u, self._backup)
+        with compile_notice(_run_pd_packed, "the simulator's PD loop"):
+            status, done = _run_pd_packed(self._fb, self._ib, kp, kd, ref, gc, n_steps,
+                                          every, *rec, self._u, self._backup)
         self._steps += int(done)
         if status != STEP_OK:
             self._fail(status)
@@ -620,7 +639,7 @@ class BatchSimulator:
         U = _as_compiled(u, (self.B, self.n), "u")
         if not np.all(np.isfinite(U)):
             raise NonFiniteError("u contains NaN or inf; check the controller or policy.")
-        with self._thread_count():
+        with self._thread_count(), compile_notice(_step_batch, "the batched step"):
             _step_batch(self._FB, self._IB, U, n_substeps, self._status, self._done,
                         self._backup)
         self._check()
@@ -637,7 +656,7 @@ class BatchSimulator:
             theta_ref, (self.B, self.n), "theta_ref")
         if not np.all(np.isfinite(REF)):
             raise NonFiniteError("theta_ref contains NaN or inf; give finite joint angles.")
-        with self._thread_count():
+        with self._thread_count(), compile_notice(_run_pd_batch, "the batched PD loop"):
             _run_pd_batch(self._FB, self._IB, kp, kd, REF, gc, n_steps, self._status,
                           self._done, self._U, self._backup)
         self._check()
