@@ -64,8 +64,14 @@ from __future__ import annotations
 from collections import namedtuple
 from enum import IntEnum
 
+import ctypes
+import functools
+
+import llvmlite.binding as llvm
 import numpy as np
-from numba import types
+from llvmlite import ir
+from numba import cfunc, types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 from sim.jit import inlined, kernel
@@ -156,19 +162,23 @@ def friction_offsets(shapes) -> list[int]:
 
 @intrinsic
 def _view(typingctx, buf, offset, shape):
-    """:func:`sim.layout.buf_view`: a C-contiguous view with ``shape`` of ``buf`` from
-    element ``offset``, with no reference count (usable in ``_nrt=False`` kernels). Not
-    imported from there, since sim.layout imports this module: the view is built by its
-    helper, imported when a kernel compiles."""
-    if not isinstance(buf, types.Array) or not isinstance(shape, types.BaseTuple):
+    """:func:`sim.layout.buf_view`: a C-contiguous view with ``shape`` of ``buf`` (a 1-D
+    array or a pointer) from element ``offset``, with no reference count (usable in
+    ``_nrt=False`` kernels). Not imported from there, since sim.layout imports this module:
+    the view is built by its helper, imported when a kernel compiles."""
+    if not isinstance(buf, (types.Array, types.CPointer)) or not isinstance(
+            shape, types.BaseTuple):
         return None
     sig = types.Array(buf.dtype, len(shape), "C")(buf, offset, shape)
 
     def codegen(context, builder, signature, args):
         from sim.layout import _view_of
 
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        data = builder.gep(ary.data, [args[1]])
+        if isinstance(signature.args[0], types.CPointer):
+            data = builder.gep(args[0], [args[1]])
+        else:
+            ary = context.make_array(signature.args[0])(context, builder, args[0])
+            data = builder.gep(ary.data, [args[1]])
         return _view_of(context, builder, buf.dtype, len(shape), data, args[2],
                         signature.args[2])
 
@@ -194,6 +204,8 @@ SLIP_TOL = 1e-12
 
 FRICTION_OK = 0
 FRICTION_FAILED = 1
+#: friction_call's answer when the frictional kernels are not loaded in this process
+FRICTION_UNAVAILABLE = 2
 
 
 def friction_lcp_size(p: int, p_f: int) -> int:
@@ -717,3 +729,88 @@ def friction_report(fb, ib, offsets):
 def tangent(normal) -> np.ndarray:
     """The tangent ``t = (-n_y, n_x)`` of a wall with unit ``normal`` (the +90° turn)."""
     return np.array([-float(normal[1]), float(normal[0])])
+
+
+# ----------------------------------------------------------------------------------------
+# the entry point: one C function, called through a pointer
+# ----------------------------------------------------------------------------------------
+# numba links every compiled callee into each caller and optimises it again there, so a
+# direct call from mj_step would compile the frictional kernels into every entry point of
+# the simulator, the controllers and the envs, frictional or not (measured: +10 s, +40 %,
+# at the first step of a cold cache). Instead mj_step calls one C function (a numba
+# ``cfunc``) through its address, which the process keeps in a global cell known to LLVM
+# by name: the callers' machine code holds only a load and an indirect call, and stays
+# cacheable (the name is resolved when the cached code is loaded). The cfunc is compiled
+# (or loaded from the cache) when the first simulator with a frictional wall is built, by
+# :func:`load_friction_kernels`; a cell still 0 makes the call answer
+# FRICTION_UNAVAILABLE (mj_step then fails with STEP_FRICTION_UNAVAILABLE) instead of
+# jumping anywhere.
+OP_IMPULSES = 0
+OP_REPORT = 1
+ENTRY_SYMBOL = "complementarity_gym_friction_entry_v1"
+_entry_cell = ctypes.c_int64(0)
+llvm.add_symbol(ENTRY_SYMBOL, ctypes.addressof(_entry_cell))
+_ENTRY_SIGNATURE = types.int64(types.CPointer(types.float64), types.int64,
+                               types.CPointer(types.int64), types.int64,
+                               types.CPointer(types.int64), types.int64, types.int64)
+
+
+def _friction_entry(fb_ptr, n_fb, ib_ptr, n_ib, offsets_ptr, op, theta_method):
+    """The C entry: the packed system as pointers and lengths, ``op`` OP_IMPULSES
+    (:func:`friction_impulses`) or OP_REPORT (:func:`friction_report`)."""
+    fb = _view(fb_ptr, 0, (n_fb,))
+    ib = _view(ib_ptr, 0, (n_ib,))
+    offsets = _view(offsets_ptr, 0, (N_VIEWS,))
+    if op == OP_REPORT:
+        friction_report(fb, ib, offsets)
+        return FRICTION_OK
+    return friction_impulses(fb, ib, offsets, theta_method != 0)
+
+
+@functools.cache
+def load_friction_kernels() -> int:
+    """Compile (or load from numba's cache) the frictional kernels and publish their entry
+    to the compiled step of this process. Called when a simulator with a wall of
+    ``mu > 0`` is built; returns the entry's address."""
+    entry = cfunc(_ENTRY_SIGNATURE, cache=True)(_friction_entry)
+    _loaded.append(entry)                        # keeps the machine code alive
+    _entry_cell.value = entry.address
+    return entry.address
+
+
+_loaded: list = []
+
+
+@intrinsic
+def friction_call(typingctx, op, fb, ib, offsets, theta_method):
+    """``status = friction_call(op, fb, ib, offsets, theta_method)`` from compiled code: the
+    frictional entry through the address in the cell ``ENTRY_SYMBOL``
+    (:func:`load_friction_kernels`), or FRICTION_UNAVAILABLE if it is not loaded."""
+    sig = types.int64(op, fb, ib, offsets, theta_method)
+
+    def codegen(context, builder, signature, args):
+        op_v, fb_v, ib_v, off_v, theta_v = args
+        i64 = ir.IntType(64)
+        fb_a = context.make_array(signature.args[1])(context, builder, fb_v)
+        ib_a = context.make_array(signature.args[2])(context, builder, ib_v)
+        off_a = context.make_array(signature.args[3])(context, builder, off_v)
+        fnty = ir.FunctionType(i64, [fb_a.data.type, i64, ib_a.data.type, i64,
+                                     off_a.data.type, i64, i64])
+        cell = builder.module.globals.get(ENTRY_SYMBOL)
+        if cell is None:
+            cell = ir.GlobalVariable(builder.module, i64, name=ENTRY_SYMBOL)
+            cell.linkage = "external"
+        address = builder.load(cell)
+        result = cgutils.alloca_once_value(builder, ir.Constant(i64, FRICTION_UNAVAILABLE))
+        with builder.if_then(builder.icmp_unsigned("!=", address, ir.Constant(i64, 0)),
+                             likely=True):
+            entry = builder.inttoptr(address, fnty.as_pointer())
+            args_c = [fb_a.data, builder.extract_value(fb_a.shape, 0), ib_a.data,
+                      builder.extract_value(ib_a.shape, 0), off_a.data,
+                      context.cast(builder, op_v, signature.args[0], types.int64),
+                      context.cast(builder, theta_v, signature.args[4], types.int64)]
+            builder.store(builder.call(entry, args_c), result)
+        return builder.load(result)
+
+    return sig, codegen
+

@@ -37,7 +37,8 @@ Acary & Brogliato 2008, ch. 9):
    *Coulomb friction* (issue 17): when a wall with ``Wall.mu > 0`` is in the index set, the
    impulses come instead from the frictional LCP of :mod:`sim.friction` (the same normal
    rows ``b``, plus the tangential impulses and the stick/slip states; docs/friction.md),
-   an ordinary compiled call made only then: the frictionless step is unchanged.
+   called (through a pointer, see sim.friction) only then: the frictionless step is
+   unchanged and does not compile the frictional kernels.
 5. *Positions*: ``theta_{k+1} = theta_k + h [(1 - θ) v_k + θ v_{k+1}]``.
 
 The step writes a report: impulse ``P`` per wall [N s] (``P / h`` estimates the contact
@@ -52,8 +53,8 @@ from collections import namedtuple
 
 import numpy as np
 
+from sim.friction import FRICTION_UNAVAILABLE, OP_IMPULSES, OP_REPORT, friction_call
 from sim.friction import STATE_WRITTEN as FRICTION_STATE_WRITTEN
-from sim.friction import friction_impulses, friction_report
 from sim.jit import inlined, kernel
 from sim.lcp import CERT_TOL, SMALL_MAX, lcp_certified, lcp_lemke, lcp_small
 from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
@@ -114,6 +115,7 @@ STEP_MASS_NOT_PD = 3
 STEP_BAD_TORQUE = 4
 STEP_LCP_NONFINITE = 5
 STEP_W_SINGULAR = 6
+STEP_FRICTION_UNAVAILABLE = 7
 
 STEP_STATUS_TEXT = {
     STEP_OK: "ok",
@@ -126,6 +128,10 @@ STEP_STATUS_TEXT = {
                         "matrix A) became non-finite (NaN or inf): the motion overflows",
     STEP_W_SINGULAR: "the θ-method's iteration matrix W = M + hθ dF/dv + h^2 θ^2 dF/dtheta "
                      "is singular (the smooth forces' Jacobians dominate M at this h)",
+    STEP_FRICTION_UNAVAILABLE: "a wall with friction (mu > 0) is in contact but the frictional "
+                               "kernels are not loaded in this process (sim.friction."
+                               "load_friction_kernels, called when a Simulator with such a "
+                               "wall is built; buffers copied from another process?)",
 }
 
 #: Every answer of the impact LCP is certified (sim.lcp.lcp_certified) before it is used:
@@ -391,11 +397,13 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         status = 1
         if friction:
             # Coulomb friction on a wall of the index set: the frictional LCP (sim.friction,
-            # an ordinary compiled call: the frictionless step does not run it); it reads
-            # this step's arrays through the packed buffers, writes z[:n_act] and adds the
-            # tangential impulses to tmp
-            status = friction_impulses(ws.friction.fb, ws.friction.ib, ws.friction.offsets,
-                                       theta_method)
+            # called through a pointer: neither run nor compiled by the frictionless step);
+            # it reads this step's arrays through the packed buffers, writes z[:n_act] and
+            # adds the tangential impulses to tmp
+            status = friction_call(OP_IMPULSES, ws.friction.fb, ws.friction.ib,
+                                   ws.friction.offsets, theta_method)
+            if status == FRICTION_UNAVAILABLE:
+                return STEP_FRICTION_UNAVAILABLE
         elif n_act <= SMALL_MAX:
             status = lcp_small(A, b, n_act, z, w, scratch)
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
@@ -440,5 +448,5 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         # leaves the index set
     if friction or ws.friction.state[FRICTION_STATE_WRITTEN] != 0:
         # tangential impulses and stick/slip states (zeros after the last frictional step)
-        friction_report(ws.friction.fb, ws.friction.ib, ws.friction.offsets)
+        friction_call(OP_REPORT, ws.friction.fb, ws.friction.ib, ws.friction.offsets, False)
     return STEP_OK

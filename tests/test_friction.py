@@ -593,6 +593,40 @@ CORNER_THETA = (0.795398833012995, -1.5907976631688472)  # tip 1 nm inside the c
 BEYOND_CORNER_THETA = (0.65364551, -1.44042735)  # tip at (0.75, -0.05)
 
 
+_UNLOADED_CHILD = """
+import numpy as np
+import sim.friction as F
+from sim import PointMassConfig, SimConfig, SimulationError, Simulator, Wall
+s = Simulator(PointMassConfig(), [Wall.floor(e=0.0)], SimConfig(h=1e-3))
+s.reset([0.0, 0.0], [1.0, 0.0])
+s.step(np.zeros(2))
+assert F._entry_cell.value == 0                   # frictionless: nothing loaded
+s._view("mu")[:] = 0.5                            # friction behind the simulator's back
+try:
+    s.step(np.zeros(2))
+except SimulationError as exc:
+    assert "frictional kernels are not loaded in this process" in str(exc), exc
+    print("refused")
+"""
+
+
+def test_frictionless_processes_never_load_the_frictional_kernels():
+    """The frictional kernels are loaded only when a simulator with a wall of mu > 0 is
+    built (sim.friction.load_friction_kernels); a frictional contact in buffers that did
+    not go through that (copied from another process) fails with a clear error instead of
+    calling through an unset pointer."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    env = dict(os.environ, PYTHONPATH=str(root))
+    out = subprocess.run([sys.executable, "-c", _UNLOADED_CHILD], cwd=root, env=env,
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0 and out.stdout.strip() == "refused", out.stderr[-2000:]
+
+
 # ----------------------------------------------------------------------------------------
 # 6. the frictionless limit
 # ----------------------------------------------------------------------------------------
