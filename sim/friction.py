@@ -30,12 +30,15 @@ products are unchanged). ``b_n`` is exactly the normal right-hand side of the fr
 step, so every option of the impact law (restitution, ``persistent_plastic``,
 ``contact_gap_rate``, ``restitution_threshold``) acts on the normal rows as without
 friction. ``A`` is not a P-matrix: the LCP may have several solutions (Painlevé-type
-configurations; Stewart 1998) but always has one, and Lemke's method computes one
-(Anitescu & Potra 1997).
+configurations; Stewart 1998); with the plastic law (``e = 0``) it always has one, which
+Lemke's method computes (Anitescu & Potra 1997); with Newton's restitution it may have
+none (the plastic fallback below).
 
 The solver (:func:`friction_impulses`): the *contact mode* of each wall (no contact,
 stick, slip along ±t) of the previous step is a guess of the answer; it fixes a linear
-system of at most ``p + p_f`` unknowns, solved directly. The guess is kept only if it is a
+system of at most ``p + p_f`` unknowns, solved directly (one frictional wall alone: the
+closed form of each of its four modes, the guessed one first; several walls: the guess,
+then up to three corrections of the modes it violates). A guess is kept only if it is a
 certified answer of the whole LCP (:func:`sim.lcp.lcp_certified`, the scale-invariant
 acceptance of the frictionless step); otherwise the lexicographic Lemke method
 (:func:`sim.lcp.lcp_lemke`) solves it and its answer is certified the same way. A contact
@@ -52,20 +55,21 @@ that LCP, whose answer is certified the same way; ``fr_state[STATE_PLASTIC]`` co
 steps. Only if that fails too does the step fail (``ImpactLCPError``).
 
 These kernels are ordinary compiled functions (:func:`sim.jit.kernel`: their own machine
-code, never inlined, ``_nrt=False``): :func:`sim.integrator.mj_step` calls them only when a
-wall with ``mu > 0`` is in the index set, so the frictionless step runs the code it ran
-before friction existed.
+code, never inlined, ``_nrt=False``) behind one C entry point: :func:`sim.integrator.mj_step`
+calls it through a pointer (:func:`friction_call`), and only when a wall with ``mu > 0`` is
+in the index set. So the frictionless step runs the code it ran before friction existed,
+and a process that builds no frictional simulator never compiles the kernels (see "the
+entry point" below).
 
 docs/friction.md has the formulation, the tests' closed forms and the references.
 """
 
 from __future__ import annotations
 
-from collections import namedtuple
-from enum import IntEnum
-
 import ctypes
 import functools
+from collections import namedtuple
+from enum import IntEnum
 
 import llvmlite.binding as llvm
 import numpy as np
