@@ -33,11 +33,18 @@ Acary & Brogliato 2008, ch. 9):
    increment absorbed by the contact), ``v^{k+1} = v^- + M^{-1} H (P - mu)`` is exactly
    Moreau's rule applied to ``v^-`` whenever ``P - mu >= 0`` (every active wall impacts),
    hence (5) holds exactly for ``(v^-, v^{k+1})``. Without smooth forces ``v^- = v_free``.
+
+   *Coulomb friction* (issue 17): when a wall with ``Wall.mu > 0`` is in the index set, the
+   impulses come instead from the frictional LCP of :mod:`sim.friction` (the same normal
+   rows ``b``, plus the tangential impulses and the stick/slip states; docs/friction.md),
+   called (through a pointer, see sim.friction) only then: the frictionless step is
+   unchanged and does not compile the frictional kernels.
 5. *Positions*: ``theta_{k+1} = theta_k + h [(1 - θ) v_k + θ v_{k+1}]``.
 
 The step writes a report: impulse ``P`` per wall [N s] (``P / h`` estimates the contact
 force [N]), the index set, impact flags (new contacts with ``P > 0``), the gaps and their
-rates at the start of the step, and the free velocity.
+rates at the start of the step, the free velocity, and the tangential impulses ``P_t`` and
+stick/slip states ``slip`` (zero on frictionless walls).
 """
 
 from __future__ import annotations
@@ -46,6 +53,8 @@ from collections import namedtuple
 
 import numpy as np
 
+from sim.friction import FRICTION_UNAVAILABLE, OP_IMPULSES, OP_REPORT, friction_call
+from sim.friction import STATE_WRITTEN as FRICTION_STATE_WRITTEN
 from sim.jit import inlined, kernel
 from sim.lcp import CERT_TOL, SMALL_MAX, lcp_certified, lcp_lemke, lcp_small
 from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
@@ -59,19 +68,21 @@ from sim.model import (
     smooth_force_jacobians,
 )
 
-#: Walls packed for the kernels: unit normals (m, 2), offsets (m,), restitution (m,).
-WallParams = namedtuple("WallParams", ["normal", "offset", "e"])
+#: Walls packed for the kernels: unit normals (m, 2), offsets (m,), restitution (m,),
+#: Coulomb friction coefficients (m,) (issue 17; sim.friction).
+WallParams = namedtuple("WallParams", ["normal", "offset", "e", "mu"])
 
 #: The workspace of one step (allocated once per simulator): scratch arrays, and
 #: ``scheme`` (SCHEME_SIZE,), the runtime options of the scheme (:class:`sim.SimConfig`'s
 #: impact law and smooth scheme, at the indices ``SCHEME_*``). ``M`` always holds
 #: ``M(theta_k)``; ``L`` the Cholesky factor of the iteration matrix (``M``, or ``W`` of
-#: the θ-method); ``MinvH`` its inverse applied to the gap Jacobians of the index set.
+#: the θ-method); ``MinvH`` its inverse applied to the gap Jacobians of the index set;
+#: ``friction`` the workspace of the frictional step (:data:`sim.friction.FrictionWork`).
 StepWork = namedtuple(
     "StepWork",
     ["mw", "M", "L", "f", "Cv", "G", "tmp", "J", "pee", "H", "MinvH", "A", "b", "z", "w",
      "idx", "scratch", "tableau", "basis", "scheme", "W", "dF_dtheta", "dF_dv", "acc_com",
-     "acc_joint", "piv"],
+     "acc_joint", "piv", "friction"],
 )
 
 #: Indices into ``StepWork.scheme`` (filled from :class:`sim.SimConfig` by the simulator).
@@ -89,8 +100,12 @@ SMOOTH_THETA = 1.0
 #: [m], [m/s]; v_free: (n,) [rad/s]; contact: (m,) int64, 1 where P > 0 (the contact state
 #: the next step reads: set by an impulse, kept while the wall stays in the index set);
 #: ydot_pre: (m,) normal velocity H^T v_k used in Newton's law.
+#: P_t: (m,) tangential impulses [N s] along the wall's tangent t_i = (-n_y, n_x) (0 on a
+#: frictionless wall); slip: (m,) int64 contact state, a sim.friction.Slip (0 none, 1
+#: stick, 2 slip along +t, 3 slip along -t; always 0 on a frictionless wall).
 StepReport = namedtuple(
-    "StepReport", ["P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre"]
+    "StepReport", ["P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre",
+                   "P_t", "slip"]
 )
 
 STEP_OK = 0
@@ -100,6 +115,7 @@ STEP_MASS_NOT_PD = 3
 STEP_BAD_TORQUE = 4
 STEP_LCP_NONFINITE = 5
 STEP_W_SINGULAR = 6
+STEP_FRICTION_UNAVAILABLE = 7
 
 STEP_STATUS_TEXT = {
     STEP_OK: "ok",
@@ -112,6 +128,10 @@ STEP_STATUS_TEXT = {
                         "matrix A) became non-finite (NaN or inf): the motion overflows",
     STEP_W_SINGULAR: "the θ-method's iteration matrix W = M + hθ dF/dv + h^2 θ^2 dF/dtheta "
                      "is singular (the smooth forces' Jacobians dominate M at this h)",
+    STEP_FRICTION_UNAVAILABLE: "a wall with friction (mu > 0) is in contact but the frictional "
+                               "kernels are not loaded in this process (sim.friction."
+                               "load_friction_kernels, called when a Simulator with such a "
+                               "wall is built; buffers copied from another process?)",
 }
 
 #: Every answer of the impact LCP is certified (sim.lcp.lcp_certified) before it is used:
@@ -322,6 +342,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
             active[i] = 0
     for k in range(n):
         tmp[k] = v_free[k]
+    friction = False
     if n_act > 0:
         # Delassus matrix A = H_a^T M^{-1} H_a (W^{-1} with the θ-method) and
         # b = H_a^T v_free + e ydot^-
@@ -370,12 +391,24 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
                 finite = finite and np.isfinite(A[a, c])
             if not finite:
                 return STEP_LCP_NONFINITE
+        for a in range(n_act):
+            if walls.mu[idx[a]] > 0.0:
+                friction = True
         status = 1
-        if n_act <= SMALL_MAX:
+        if friction:
+            # Coulomb friction on a wall of the index set: the frictional LCP (sim.friction,
+            # called through a pointer: neither run nor compiled by the frictionless step);
+            # it reads this step's arrays through the packed buffers, writes z[:n_act] and
+            # adds the tangential impulses to tmp
+            status = friction_call(OP_IMPULSES, ws.friction.fb, ws.friction.ib,
+                                   ws.friction.offsets, theta_method)
+            if status == FRICTION_UNAVAILABLE:
+                return STEP_FRICTION_UNAVAILABLE
+        elif n_act <= SMALL_MAX:
             status = lcp_small(A, b, n_act, z, w, scratch)
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
                 status = 1
-        if status != 0:
+        if status != 0 and not friction:
             status, _it = lcp_lemke(A, b, n_act, z, w, tableau, basis,
                                     np.int64(LEMKE_MAX_ITER))
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
@@ -413,4 +446,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         # P = 0 on a wall still in the index set: a contact stays a contact (a lightly
         # loaded sliding contact may carry no impulse for a step); it ends when the wall
         # leaves the index set
+    if friction or ws.friction.state[FRICTION_STATE_WRITTEN] != 0:
+        # tangential impulses and stick/slip states (zeros after the last frictional step)
+        friction_call(OP_REPORT, ws.friction.fb, ws.friction.ib, ws.friction.offsets, False)
     return STEP_OK

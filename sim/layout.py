@@ -17,6 +17,9 @@ import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
+from sim.friction import N_VIEWS as FRICTION_N_VIEWS
+from sim.friction import STATE_SIZE as FRICTION_STATE_SIZE
+from sim.friction import FrictionWork
 from sim.integrator import SCHEME_SIZE, StepReport, StepWork, WallParams
 from sim.lcp import SMALL_SCRATCH
 from sim.model import ModelParams, ModelWork
@@ -66,6 +69,21 @@ FLOAT_FIELDS = (
     ("dF_dv", lambda n, m, mm: (n, n)),
     ("acc_com", lambda n, m, mm: (n, 2)),
     ("acc_joint", lambda n, m, mm: (n, 2)),
+    # appended in issue 17, Coulomb friction (sim.friction; K = 4 mm, R = 2 mm)
+    ("mu", lambda n, m, mm: (m,)),                 # friction coefficient per wall
+    ("P_t", lambda n, m, mm: (m,)),                # report: tangential impulses
+    ("fr_Ht", lambda n, m, mm: (n, mm)),
+    ("fr_MinvHt", lambda n, m, mm: (n, mm)),
+    ("fr_A", lambda n, m, mm: (4 * mm, 4 * mm)),
+    ("fr_b", lambda n, m, mm: (4 * mm,)),
+    ("fr_z", lambda n, m, mm: (4 * mm,)),
+    ("fr_w", lambda n, m, mm: (4 * mm,)),
+    ("fr_tableau", lambda n, m, mm: (4 * mm, 8 * mm + 2)),
+    ("fr_G", lambda n, m, mm: (2 * mm, 2 * mm + 1)),
+    ("fr_x", lambda n, m, mm: (2 * mm,)),
+    ("fr_scale", lambda n, m, mm: (mm,)),
+    ("fr_vt", lambda n, m, mm: (mm,)),
+    ("fr_P_t", lambda n, m, mm: (mm,)),
 )
 INT_FIELDS = (
     ("idx", lambda n, m, mm: (mm,)),
@@ -74,6 +92,15 @@ INT_FIELDS = (
     ("impact", lambda n, m, mm: (m,)),
     ("contact", lambda n, m, mm: (m,)),
     ("piv", lambda n, m, mm: (n,)),                # pivots of the LU factors of W
+    # appended in issue 17, Coulomb friction
+    ("slip", lambda n, m, mm: (m,)),               # report: sim.friction.Slip per wall
+    ("fr_basis", lambda n, m, mm: (4 * mm,)),
+    ("fr_perm", lambda n, m, mm: (2 * mm,)),
+    ("fr_cols", lambda n, m, mm: (2 * mm,)),
+    ("fr_contact_of", lambda n, m, mm: (mm,)),
+    ("fr_mode", lambda n, m, mm: (mm,)),
+    ("fr_state", lambda n, m, mm: (FRICTION_STATE_SIZE,)),
+    ("fr_offsets", lambda n, m, mm: (FRICTION_N_VIEWS,)),  # sim.friction.friction_offsets
 )
 N_FLOAT_FIELDS = len(FLOAT_FIELDS)
 HEADER = 3 + N_FLOAT_FIELDS + len(INT_FIELDS)
@@ -170,7 +197,11 @@ def unpack(fb, ib):
     params = ModelParams(kind, n, buf_view(fb, ib[F + 0], (n,)), buf_view(fb, ib[F + 1], (n,)),
                          buf_view(fb, ib[F + 2], (n,)), buf_view(fb, ib[F + 3], (n,)), scal[0])
     walls = WallParams(buf_view(fb, ib[F + 5], (m, 2)), buf_view(fb, ib[F + 6], (m,)),
-                       buf_view(fb, ib[F + 7], (m,)))
+                       buf_view(fb, ib[F + 7], (m,)), buf_view(fb, ib[F + 41], (m,)))   # mu
+    # the frictional kernels take the packed system and make their own views
+    friction = FrictionWork(buf_view(fb, 0, (fb.shape[0],)), buf_view(ib, 0, (ib.shape[0],)),
+                            buf_view(ib, ib[I + 13], (FRICTION_N_VIEWS,)),
+                            buf_view(ib, ib[I + 12], (FRICTION_STATE_SIZE,)))
     theta = buf_view(fb, ib[F + 8], (n,))
     dtheta = buf_view(fb, ib[F + 9], (n,))
     mw = ModelWork(buf_view(fb, ib[F + 10], (n + 1, 2)), buf_view(fb, ib[F + 11], (n, 2)),
@@ -202,12 +233,14 @@ def unpack(fb, ib):
         buf_view(fb, ib[F + 39], (n, 2)),           # acc_com
         buf_view(fb, ib[F + 40], (n, 2)),           # acc_joint
         buf_view(ib, ib[I + 5], (n,)),              # piv
+        friction,
     )
     rep = StepReport(buf_view(fb, ib[F + 30], (m,)), buf_view(ib, ib[I + 2], (m,)),
                      buf_view(ib, ib[I + 3], (m,)), buf_view(fb, ib[F + 31], (m,)),
                      buf_view(fb, ib[F + 32], (m,)), buf_view(fb, ib[F + 33], (n,)),
-                     buf_view(ib, ib[I + 4], (m,)), buf_view(fb, ib[F + 34], (m,)))
+                     buf_view(ib, ib[I + 4], (m,)), buf_view(fb, ib[F + 34], (m,)),
+                     buf_view(fb, ib[F + 42], (m,)), buf_view(ib, ib[I + 6], (m,)))  # P_t, slip
     return params, walls, theta, dtheta, scal, ws, rep
 
 
-assert len(FLOAT_FIELDS) == 41 and len(INT_FIELDS) == 6, "update the indices in unpack"
+assert len(FLOAT_FIELDS) == 55 and len(INT_FIELDS) == 14, "update the indices in unpack"
