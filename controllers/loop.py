@@ -154,7 +154,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, u_apply, u_external, u_expert_mean, impulse_sum, acc, v_scratch,
-     env_scalars) = unpack_controller(cf, ci)
+     env_scalars, impulse_t_sum) = unpack_controller(cf, ci)
     h = scalars[1]
     n = plant.n
     m = walls.offset.shape[0]
@@ -170,6 +170,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
         u_expert_mean[i] = 0.0
     for i in range(m):
         impulse_sum[i] = 0.0
+        impulse_t_sum[i] = 0.0
     rows = trace.t.shape[0]
     r = 0
     V_plant = 0.0
@@ -224,6 +225,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
         force_phase = phase_start == Phase.CONSTRAINED or phase_start == Phase.TAKEOFF
         for i in range(m):
             impulse_sum[i] += report.P[i]
+            impulse_t_sum[i] += report.P_t[i]
             if report.impact[i] != 0:
                 acc[4] += 1.0
             elif force_phase and report.P[i] > 0.0:

@@ -120,6 +120,9 @@ CTRL_FLOAT_FIELDS = (
     ("acc", lambda n, m, mm, ne: (N_ACC,)),
     ("v_scratch", lambda n, m, mm, ne: (n,)),
     ("env_scalars", lambda n, m, mm, ne: (N_ENV_SCALARS,)),
+    # appended in issue 17: the period's sum of the tangential impulses per wall [N s]
+    # (StepReport.P_t, along each wall's tangent; 0 on frictionless walls)
+    ("impulse_t_sum", lambda n, m, mm, ne: (mm,)),
 )
 CTRL_INT_FIELDS = (
     ("piv", lambda n, m, mm, ne: (n,)),
@@ -225,7 +228,7 @@ def reset_work(pc: PackedController, row: int | None = None):
 def unpack_controller(cf, ci):
     """Named views of a packed controller, in the order of :data:`CTRL_FLOAT_FIELDS`:
     ``(model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external, u_expert_mean,
-    impulse_sum, acc, v_scratch, env_scalars)``. Views only (no copy, no allocation)."""
+    impulse_sum, acc, v_scratch, env_scalars, impulse_t_sum)``. Views only (no copy, no allocation)."""
     n = ci[0]
     m = ci[1]
     kind = ci[2]
@@ -376,8 +379,10 @@ def unpack_controller(cf, ci):
     v_scratch = buf_view(cf, o, (n,))
     o += n
     env_scalars = buf_view(cf, o, (3,))
+    o += 3
+    impulse_t_sum = buf_view(cf, o, (mm,))
     return (model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external,
-            u_expert_mean, impulse_sum, acc, v_scratch, env_scalars)
+            u_expert_mean, impulse_sum, acc, v_scratch, env_scalars, impulse_t_sum)
 
 
 assert N_CTRL_PARAMS == 19, "update the slice of ctrl_params in unpack_controller"

@@ -65,7 +65,7 @@ def _prime_row(fb, ib, cf, ci, st_arr):
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, acc, v_scratch,
-     _env_scalars) = unpack_controller(cf, ci)
+     _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
     control_law(ctrl_model, ref, R, c, ctrl_params, scalars[3], theta, dtheta, st_arr[0],
                 ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G, u_expert)
     kinematics(plant, theta, step_work.mw)
@@ -136,8 +136,9 @@ class ClosedLoopBatch:
         self.P = self._plant_view("P")
         self.contact = self._plant_view("contact")
         self.scalars = self._plant_view("scalars")
-        for name in ("q", "dq", "qd", "dqd", "u_expert_mean", "impulse_sum", "acc",
-                     "lambda_target"):
+        self.slip = self._plant_view("slip")
+        for name in ("q", "dq", "qd", "dqd", "u_expert_mean", "impulse_sum", "impulse_t_sum",
+                     "acc", "lambda_target"):
             setattr(self, name, self._ctrl_view(name))
 
     def _plant_view(self, name):
@@ -186,6 +187,7 @@ class ClosedLoopBatch:
         self.done[row] = 0
         self.acc[row] = 0.0
         self.impulse_sum[row] = 0.0
+        self.impulse_t_sum[row] = 0.0
         with compile_notice(_prime_row, "the controller's law (reset)"):
             _prime_row(self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
                        self.ST[row:row + 1])

@@ -11,7 +11,8 @@ from envs.core import EnvCore
 
 
 class ComplementarityArmEnv(gym.Env):
-    """A planar arm tracks a circle that crosses frictionless walls, with impacts.
+    """A planar arm tracks a circle that crosses walls, with impacts (and, optionally,
+    Coulomb friction that the controller does not know).
 
     ## Description
     The environment wraps the closed loop of Morărescu & Brogliato [MB08]: a planar n-link
@@ -67,7 +68,13 @@ class ComplementarityArmEnv(gym.Env):
     | cycle_phase | 2 | sin, cos of 2π t / T (T = 10 s, the circle's period) |
     | log_V (E) | 1 | log10(V + 1e-8), V of (13) in J |
     | int_error | n | with `observe_integral`: leaky ∫(q − q_d) dt, time constant integral_tau |
-    | params | 2 + n | only with `observe_params`: payload fraction, true e, mass factors |
+    | params | 2 + n (+ m) | only with `observe_params`: payload fraction, true e, mass factors (then μ per wall under a friction mismatch) |
+
+    The observed force is the normal one. Every step's `info` also holds the contact
+    forces of the period per wall [N]: `force` (mean normal force), `force_t` (mean
+    tangential force along the wall's tangent t = (−n_y, n_x), 0 on a frictionless wall)
+    and `slip` (the stick/slip state at the end of the period, a `sim.Slip`: 0 none,
+    1 stick, 2 slip along +t, 3 along −t).
 
     ## Rewards
     The sum of named terms, each in `info` (`reward_<name>`); a test checks the sum.
@@ -96,7 +103,8 @@ class ComplementarityArmEnv(gym.Env):
 
     ## Starting State
     At reset (from `self.np_random`): with `randomize`, the true model's parameters are
-    drawn first; then the end effector is placed at X^nc(0) plus an offset drawn uniformly
+    drawn first (under `mismatch="friction"`, each wall's μ uniformly in [0, 0.5]; without
+    `randomize`, μ = 0.25 on every wall; the controller stays friction-blind, as [MB08]); then the end effector is placed at X^nc(0) plus an offset drawn uniformly
     in a disc of radius `init_offset` (reflected into the admissible side with a 1 mm
     margin), at rest, in the elbow-down posture. `init="scenario"` starts from the
     scenario's own initial state instead (for `floor`, the authors' θ(0) = (0.9, −1.6)).
@@ -137,7 +145,7 @@ class ComplementarityArmEnv(gym.Env):
     | observe_params | False | observe the true model's parameters |
     | observe_integral | False | observe a leaky integral of q − q_d (memory for a hidden payload) |
     | integral_tau | 1.0 | time constant of that integral [s] |
-    | mismatch | None | "payload", "masses", "restitution", "all", None or a MismatchConfig |
+    | mismatch | None | "payload", "masses", "restitution", "all", "friction", None or a MismatchConfig |
     | oracle | False | the controller is given the true model |
     | randomize | False | draw the mismatch parameters at every reset |
     | init | "random" | "random" or "scenario" |
@@ -250,15 +258,20 @@ class ComplementarityArmEnv(gym.Env):
 
 def render_row(core: EnvCore, renderer, row: int) -> np.ndarray:
     """A frame of row ``row``: the arm, the target point X^nc(t), the desired point q_d
-    and the contact forces of the last period."""
+    and the contact forces of the last period (inside the friction cones of the row's true
+    walls when they have friction)."""
     loop, ctl = core.loop, core.controller
     t = float(loop.t[row])
     qd = loop.qd[row]
     desired_xy = np.linalg.solve(ctl.R, qd[:2] + ctl.c)
     forces = loop.impulse_sum[row, :core.m] / core.T
-    if not np.all(np.isfinite(forces)):
+    tangential = loop.impulse_t_sum[row, :core.m] / core.T
+    if not (np.all(np.isfinite(forces)) and np.all(np.isfinite(tangential))):
         forces = np.zeros(core.m)
+        tangential = np.zeros(core.m)
+    mu = np.array(core.params[row].get("mu", (0.0,) * core.m), dtype=float)
     return renderer.render(loop.theta[row].copy(), target_point=ctl.reference.point(t),
                            desired_point=desired_xy, forces=forces,
+                           tangential_forces=tangential, mu=mu,
                            phase_name=loop.phase(row).name, t=t)
 

@@ -77,6 +77,11 @@ class MismatchConfig:
     payload_range: with ``randomize``, the payload fraction is drawn uniformly here.
     mass_range: with ``randomize``, each mass factor is drawn in [1 - r, 1 + r].
     restitution_range: with ``randomize``, e is drawn uniformly here.
+    mu: the true Coulomb friction coefficient of every wall (``None``: frictionless, the
+        nominal model; the controller is friction-blind in every case, as [MB08] is).
+        With ``randomize``, each wall's μ is drawn independently and uniformly in
+        ``mu_range``. The frictional contact is :mod:`sim.friction` (docs/friction.md).
+    mu_range: with ``randomize``, the range of each wall's μ.
     """
 
     payload: float = 0.0
@@ -85,6 +90,8 @@ class MismatchConfig:
     payload_range: tuple[float, float] = (0.0, 0.6)
     mass_range: float = 0.2
     restitution_range: tuple[float, float] = (0.5, 0.9)
+    mu: float | None = None
+    mu_range: tuple[float, float] = (0.0, 0.5)
 
     def __post_init__(self):
         _check_number("payload", self.payload, lo=0.0)
@@ -97,8 +104,11 @@ class MismatchConfig:
         object.__setattr__(self, "mass_scale", ms)
         if self.restitution is not None:
             _check_number("restitution", self.restitution, lo=0.0, hi=1.0)
+        if self.mu is not None:
+            object.__setattr__(self, "mu", _check_number("mu", self.mu, lo=0.0))
         for name, rng, lo, hi in (("payload_range", self.payload_range, 0.0, None),
-                                  ("restitution_range", self.restitution_range, 0.0, 1.0)):
+                                  ("restitution_range", self.restitution_range, 0.0, 1.0),
+                                  ("mu_range", self.mu_range, 0.0, None)):
             if len(tuple(rng)) != 2:
                 raise ConfigError(f"{name} must be a pair (low, high), got {rng!r}.")
             a = _check_number(f"{name}[0]", rng[0], lo=lo, hi=hi)
@@ -112,12 +122,19 @@ class MismatchConfig:
     def has_payload(self) -> bool:
         return self.payload > 0.0
 
+    @property
+    def has_friction(self) -> bool:
+        """Whether the true walls have Coulomb friction (``mu`` is given)."""
+        return self.mu is not None
+
     def plant(self, arm: ArmConfig, walls, *, payload=None, mass_scale=None,
-              restitution=None) -> tuple[ArmConfig, tuple[Wall, ...]]:
-        """The true arm and walls for these (or the given, randomised) values."""
+              restitution=None, mu=None) -> tuple[ArmConfig, tuple[Wall, ...]]:
+        """The true arm and walls for these (or the given, randomised) values; ``mu`` is
+        one coefficient for every wall or a sequence of one per wall."""
         payload = self.payload if payload is None else payload
         mass_scale = self.mass_scale if mass_scale is None else mass_scale
         restitution = self.restitution if restitution is None else restitution
+        mu = self.mu if mu is None else mu
         if mass_scale:
             if len(mass_scale) != arm.n:
                 raise ConfigError(f"mass_scale needs one factor per link (n = {arm.n}), got "
@@ -128,6 +145,13 @@ class MismatchConfig:
             arm = arm.with_tip_mass(payload * arm.masses[-1])
         if restitution is not None:
             walls = tuple(replace(w, e=float(restitution)) for w in walls)
+        if mu is not None:
+            walls = tuple(walls)
+            mus = (mu,) * len(walls) if isinstance(mu, (int, float)) else tuple(mu)
+            if len(mus) != len(walls):
+                raise ConfigError(f"mu needs one coefficient per wall ({len(walls)}), got "
+                                  f"{len(mus)}: {mus}.")
+            walls = tuple(replace(w, mu=float(k)) for w, k in zip(walls, mus))
         return arm, tuple(walls)
 
 
@@ -137,6 +161,9 @@ MISMATCH_PRESETS = {
     "masses": MismatchConfig(mass_scale=(1.2, 0.8, 1.2)),
     "restitution": MismatchConfig(restitution=0.9),
     "all": MismatchConfig(payload=0.5, mass_scale=(1.2, 0.8, 1.2), restitution=0.9),
+    # issue 17: Coulomb friction at every wall, hidden from the friction-blind controller
+    # (mu = 0.25 fixed; with randomize, each wall's mu is drawn in [0, 0.5])
+    "friction": MismatchConfig(mu=0.25),
 }
 
 

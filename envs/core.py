@@ -69,7 +69,13 @@ def observation_layout(config: EnvConfig) -> list[tuple[str, int, str]]:
         rows.append(("int_error", n, "leaky integral of q - q_d (time constant "
                      "integral_tau) [m s, rad s]"))
     if config.observe_params:
-        rows.append(("params", 2 + n, "true payload fraction, restitution e, mass factors"))
+        mm = config.mismatch_config
+        if mm is not None and mm.has_friction:
+            rows.append(("params", 2 + n + m, "true payload fraction, restitution e, mass "
+                         "factors, then the Coulomb coefficient μ of each wall"))
+        else:
+            rows.append(("params", 2 + n, "true payload fraction, restitution e, mass "
+                         "factors"))
     return rows
 
 
@@ -121,7 +127,8 @@ class EnvCore:
         self.clipped_total = np.zeros(self.B, np.int64)
         self.next_row = np.zeros(self.B, np.int64)
         self.int_error = np.zeros((self.B, self.n))
-        self.params_obs = np.zeros((self.B, 2 + self.n))
+        self._friction = self.mismatch is not None and self.mismatch.has_friction
+        self.params_obs = np.zeros((self.B, 2 + self.n + (self.m if self._friction else 0)))
         self.params = [self._nominal_params() for _ in range(self.B)]
         self.threads = threads
         # the lyapunov term is charged per reward_time seconds: returns do not depend on the
@@ -166,7 +173,8 @@ class EnvCore:
     # -- reset -------------------------------------------------------------------------
     def _nominal_params(self) -> dict:
         return {"payload": 0.0, "payload_mass": 0.0, "mass_scale": (1.0,) * self.n,
-                "restitution": self._nominal_e, "oracle": self.config.oracle}
+                "restitution": self._nominal_e, "mu": (0.0,) * self.m,
+                "oracle": self.config.oracle}
 
     def _draw_params(self, rng) -> dict:
         """The true model's parameters: the preset's, or drawn from ``rng`` (randomize)."""
@@ -180,13 +188,17 @@ class EnvCore:
                      if mm.mass_scale else ())
             e = float(rng.uniform(*mm.restitution_range)) if mm.restitution is not None \
                 else None
+            # drawn after the others, so the other presets' draws are unchanged
+            mu = (tuple(float(x) for x in rng.uniform(*mm.mu_range, self.m))
+                  if mm.has_friction else None)
         else:
-            payload, scale, e = mm.payload, mm.mass_scale[:n], mm.restitution
+            payload, scale, e, mu = mm.payload, mm.mass_scale[:n], mm.restitution, mm.mu
         arm, walls = mm.plant(self.scenario.arm, self.scenario.walls, payload=payload,
-                              mass_scale=scale, restitution=e)
+                              mass_scale=scale, restitution=e, mu=mu)
         return {"payload": payload, "payload_mass": payload * self.scenario.arm.masses[-1],
                 "mass_scale": scale if scale else (1.0,) * n,
-                "restitution": tuple(w.e for w in walls), "oracle": self.config.oracle,
+                "restitution": tuple(w.e for w in walls), "mu": tuple(w.mu for w in walls),
+                "oracle": self.config.oracle,
                 "_arm": arm, "_walls": walls}
 
     def _initial_theta(self, rng) -> np.ndarray:
@@ -229,7 +241,9 @@ class EnvCore:
         self.params[b] = params
         self.params_obs[b, 0] = params["payload"]
         self.params_obs[b, 1] = params["restitution"][0]
-        self.params_obs[b, 2:] = params["mass_scale"]
+        self.params_obs[b, 2:2 + self.n] = params["mass_scale"]
+        if self._friction:
+            self.params_obs[b, 2 + self.n:] = params["mu"]
         self.steps[b] = 0
         self.needs_reset[b] = False
         self.clipped_total[b] = 0
@@ -351,6 +365,13 @@ class EnvCore:
         info["u_expert"] = u_expert
         info["u_residual"] = (u_external - u_expert if self.mode == TorqueMode.TORQUE
                               else u_external)
+        # contact forces of the period [N]: the mean normal force and the mean tangential
+        # force along each wall's tangent t = (-n_y, n_x) (0 on a frictionless wall), and
+        # the stick/slip state (sim.Slip) at the end of the period
+        inv_T = 1.0 / self.T
+        info["force"] = loop.impulse_sum[sel] * inv_T
+        info["force_t"] = loop.impulse_t_sum[sel] * inv_T
+        info["slip"] = loop.slip[sel].copy()
         if one:
             info.update(self._row_objects(b))
             return info

@@ -40,7 +40,7 @@ def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, ste
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, u_apply, u_external, u_expert_mean, impulse_sum, acc, v_scratch,
-     env_scalars) = unpack_controller(cf, ci)
+     env_scalars, impulse_t_sum) = unpack_controller(cf, ci)
     n = plant.n
     m = walls.offset.shape[0]
     # the action: clipped to [-1, 1], scaled, held over the period
@@ -147,7 +147,7 @@ def observe_row(fb, ib, cf, ci, switching_arr, env_p, env_i, int_error, params_o
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, u_apply, u_external, u_expert_mean, impulse_sum, acc, v_scratch,
-     env_scalars) = unpack_controller(cf, ci)
+     env_scalars, impulse_t_sum) = unpack_controller(cf, ci)
     write_observation(theta, dtheta, ctrl_work, impulse_sum, switching_arr[0].phase,
                       scalars[3], acc[3], int_error, params_obs, env_p, env_i, plant.n,
                       walls.offset.shape[0], obs)

@@ -66,6 +66,7 @@ DESIRED_WIDTH_PX = 2
 FORCE_WIDTH_PX = 3
 FORCE_HEAD_LENGTH_PX = 10
 FORCE_HEAD_HALF_WIDTH_PX = 5
+CONE_WIDTH_PX = 1
 TEXT_MARGIN_PX = 4
 FONT_SIZE_PX = 12
 
@@ -396,24 +397,26 @@ class ArmRenderer:
                              f"per link, got shape {arr.shape}.")
         return arr
 
-    def _check_forces(self, forces) -> np.ndarray | None:
+    def _check_forces(self, forces, name: str = "forces",
+                      what: str = "contact force [N]") -> np.ndarray | None:
         if forces is None:
             return None
         m = len(self.walls)
         try:
             arr = np.asarray(forces, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"forces must be an array of {m} contact forces [N], one per "
+            raise ValueError(f"{name} must be an array of {m} values, one {what} per "
                              f"wall, got {forces!r}.") from exc
         if arr.shape != (m,):
-            raise ShapeError(f"forces must have shape ({m},), one contact force [N] per wall, "
+            raise ShapeError(f"{name} must have shape ({m},), one {what} per wall, "
                              f"got shape {arr.shape}.")
         if not np.all(np.isfinite(arr)):
-            raise ValueError(f"forces must be finite, got {arr.tolist()}.")
+            raise ValueError(f"{name} must be finite, got {arr.tolist()}.")
         return arr
 
     def render(self, theta, *, target_point=None, desired_point=None, forces=None,
-               phase_name: str | Enum | None = None, t: float | None = None) -> np.ndarray:
+               tangential_forces=None, mu=None, phase_name: str | Enum | None = None,
+               t: float | None = None) -> np.ndarray:
         """One frame, an (height, width, 3) uint8 RGB array.
 
         theta: (n,) joint angles [rad]. If any entry is not finite, the arm and the force
@@ -424,6 +427,12 @@ class ArmRenderer:
         forces: (m,) contact force of each wall [N] (>= 0; non-positive entries draw no
             arrow); an arrow from the end effector along the wall's normal, ``force_scale``
             metres per newton, at most ``force_max`` metres.
+        tangential_forces: (m,) tangential force of each wall [N] along its tangent
+            t = (-n_y, n_x) (None: 0). The arrow then draws the resultant λ_n n + λ_t t.
+        mu: (m,) Coulomb coefficient of each wall (None: the walls' own ``mu``). Where
+            μ > 0 and the wall carries a force, the two edges of its friction cone
+            {|λ_t| <= μ λ_n} are drawn from the end effector, so the arrow is seen inside
+            the cone (sticking) or on an edge (sliding).
         phase_name: the controller phase (a string, or an enum member: its name), written
             in the top-left corner.
         t: time [s], written in the top-left corner.
@@ -434,6 +443,11 @@ class ArmRenderer:
         target = _point_or_none(target_point, "target_point")
         desired = _point_or_none(desired_point, "desired_point")
         forces = self._check_forces(forces)
+        tangential = self._check_forces(tangential_forces, "tangential_forces",
+                                        "tangential force [N]")
+        mu = self._check_forces(mu, "mu", "Coulomb coefficient")
+        if mu is not None and np.any(mu < 0.0):
+            raise ValueError(f"mu must be >= 0 on every wall, got {mu.tolist()}.")
         if t is not None:
             try:
                 t = float(t)
@@ -447,7 +461,7 @@ class ArmRenderer:
         if finite:
             joints = self._model.joint_positions(theta)
             if forces is not None:
-                self._draw_forces(draw, joints[-1], forces, scale)
+                self._draw_forces(draw, joints[-1], forces, scale, tangential, mu)
             self._draw_arm(draw, joints, scale)
         if target is not None and np.all(np.isfinite(target)):
             (u, v), = self._px(target, scale)
@@ -480,15 +494,30 @@ class ArmRenderer:
         draw.ellipse((u - rad, v - rad, u + rad, v + rad), fill=ARM_COLOR)
 
     def _draw_forces(self, draw: ImageDraw.ImageDraw, tip: np.ndarray, forces: np.ndarray,
-                     scale: int) -> None:
-        """An arrow from the end effector ``tip`` (2,) [m] along each loaded wall's normal."""
+                     scale: int, tangential: np.ndarray | None = None,
+                     mu: np.ndarray | None = None) -> None:
+        """An arrow from the end effector ``tip`` (2,) [m] for each loaded wall: the contact
+        force λ_n n + λ_t t (along the normal n without friction), inside the friction
+        cone's two edges when the wall's μ > 0."""
         (u0, v0), = self._px(tip, scale)
-        for wall, force in zip(self.walls, forces):
+        for i, (wall, force) in enumerate(zip(self.walls, forces)):
             if not force > 0.0:
                 continue
-            length_px = min(force * self.force_scale, self.force_max) / self.metres_per_pixel
+            n_xy = np.array(wall.normal)
+            t_xy = np.array([-n_xy[1], n_xy[0]])
+            mu_i = wall.mu if mu is None else float(mu[i])
+            lam_t = 0.0 if tangential is None else float(tangential[i])
+            if mu_i > 0.0:
+                edge_px = scale * self.force_max / self.metres_per_pixel
+                for sign in (1.0, -1.0):
+                    e = (n_xy + sign * mu_i * t_xy) / math.hypot(1.0, mu_i)
+                    draw.line([(u0, v0), (u0 + edge_px * e[0], v0 - edge_px * e[1])],
+                              fill=FORCE_COLOR, width=CONE_WIDTH_PX * scale)
+            f_xy = force * n_xy + lam_t * t_xy
+            magnitude = math.hypot(f_xy[0], f_xy[1])
+            length_px = min(magnitude * self.force_scale, self.force_max) / self.metres_per_pixel
             length_px *= scale
-            d = np.array([wall.normal[0], -wall.normal[1]])  # pixel axes, v down
+            d = np.array([f_xy[0], -f_xy[1]]) / magnitude  # pixel axes, v down
             side = np.array([-d[1], d[0]])
             head = FORCE_HEAD_LENGTH_PX * scale
             end = np.array([u0, v0]) + max(length_px, head) * d
