@@ -1,0 +1,221 @@
+"""What hidden Coulomb friction does to the friction-blind [MB08] controller (issue 17).
+
+The plant's walls get a friction coefficient μ (``MismatchConfig(mu=...)``, the env's
+``friction`` preset with a fixed value), the controller keeps its frictionless model, as in
+the paper. For each id and each μ of a grid, expert episodes on held-out seeds measure:
+
+* ∫V dt, V (13) of [MB08] with the plant's mass matrix (the envs' yardstick);
+* the RMS tracking error of the end effector in free motion (phase FREE) and along the
+  wall (phase CONSTRAINED), against the reference X^nc(t) projected onto the admissible set;
+* the RMS error of the period-mean normal force against the controller's design force
+  λ_d in the constrained phase (rows with contact), and the period-mean tangential force;
+* the fraction of constrained steps that end sliding, the impacts and the failures.
+
+``python -m experiments.friction`` writes ``results/friction-mu.json`` (every episode),
+``results/friction-mu.md`` (medians per id and μ) and ``results/friction-mu.png`` (∫V dt
+and the tracking error along the wall against μ, median and interquartile band). Episodes
+are independent jobs run through :func:`experiments.sweep.parallel_backend`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+IDS = ("Complementarity/TwoLinkFloor-v0", "Complementarity/TwoLinkCorner-v0",
+       "Complementarity/ThreeLinkCorner-v0")
+MU_GRID = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
+#: held-out evaluation seeds (the agents' training uses seeds 0.. and fit seeds 0-3)
+SEEDS = (1000, 1001, 1002, 1003, 1004)
+
+
+def friction_episode(env_id: str, mu: float, seed: int) -> dict:
+    """One expert episode with Coulomb coefficient ``mu`` on every wall of the plant."""
+    import gymnasium as gym
+
+    import envs
+    from controllers.phases import Phase
+    from envs.config import MismatchConfig
+    from sim import Model
+
+    kw = {"mode": "expert", "mismatch": MismatchConfig(mu=float(mu))}
+    env = gym.make(env_id, disable_env_checker=True,
+                   max_episode_steps=envs.episode_steps(env_id, **kw), **kw)
+    core = env.unwrapped.core
+    ctl = core.controller
+    fk = Model(core.scenario.arm).fk
+    env.reset(seed=seed)
+    zero = np.zeros(env.action_space.shape, np.float32)
+    int_V, impacts, failure, steps = 0.0, 0, None, 0
+    err = {"FREE": [], "CONSTRAINED": []}
+    force_err, force_t, slid, constrained = [], [], 0, 0
+    done = False
+    while not done:
+        _obs, _r, term, trunc, info = env.step(zero)
+        done = term or trunc
+        steps += 1
+        int_V += info["int_V"]
+        impacts += info["impacts"]
+        if term:
+            failure = info["failure"]
+        phase = info["phase"]
+        if phase in err:
+            p = fk(core.loop.theta[0])
+            target = np.array(ctl.reference.point(info["t"]))
+            for w in ctl.walls:
+                g = w.gap_of_point(target)
+                if g < 0:
+                    target = target - g * np.array(w.normal)
+            err[phase].append(float(np.sum((p - target) ** 2)))
+        if phase == Phase.CONSTRAINED.name:
+            constrained += 1
+            loaded = info["force"] > 0.0
+            lam_d = core.loop.lambda_target[0, :core.m]
+            for i in np.flatnonzero(loaded):
+                force_err.append(float(info["force"][i] - lam_d[i]) ** 2)
+                force_t.append(abs(float(info["force_t"][i])))
+            if np.any(np.isin(info["slip"], (2, 3))):
+                slid += 1
+    env.close()
+
+    def rms(xs):
+        return math.sqrt(sum(xs) / len(xs)) if xs else float("nan")
+
+    return {"env_id": env_id, "mu": float(mu), "seed": int(seed), "v_cost": int_V,
+            "rms_error_free_mm": 1e3 * rms(err["FREE"]),
+            "rms_error_wall_mm": 1e3 * rms(err["CONSTRAINED"]),
+            "rms_force_error_N": rms(force_err),
+            "mean_tangential_force_N": float(np.mean(force_t)) if force_t else 0.0,
+            "slip_fraction": slid / constrained if constrained else 0.0,
+            "impacts": int(impacts), "failed": failure is not None, "failure": failure,
+            "steps": steps}
+
+
+def run(ids=IDS, mus=MU_GRID, seeds=SEEDS, *, n_jobs: int = 2, backend: str = "loky"):
+    """Every (id, μ, seed) episode, in parallel; returns the list of episode dicts."""
+    from joblib import Parallel, delayed
+
+    from experiments.sweep import parallel_backend
+
+    jobs = [(i, m, s) for i in ids for m in mus for s in seeds]
+    with parallel_backend(backend, n_jobs=n_jobs):
+        return Parallel()(delayed(friction_episode)(i, m, s) for i, m, s in jobs)
+
+
+def summary(episodes: list[dict]) -> dict:
+    """Per id and μ: the medians (and quartiles of ∫V dt and of the wall error)."""
+    out: dict[str, dict[str, dict]] = {}
+    for ep in episodes:
+        out.setdefault(ep["env_id"], {}).setdefault(f"{ep['mu']:.2f}", []).append(ep)
+    table = {}
+    for env_id, by_mu in out.items():
+        table[env_id] = {}
+        for mu, eps in sorted(by_mu.items(), key=lambda kv: float(kv[0])):
+            row = {"episodes": len(eps), "failures": sum(e["failed"] for e in eps)}
+            for key in ("v_cost", "rms_error_free_mm", "rms_error_wall_mm",
+                        "rms_force_error_N", "mean_tangential_force_N", "slip_fraction",
+                        "impacts"):
+                vals = np.array([e[key] for e in eps], float)
+                vals = vals[np.isfinite(vals)]
+                q = np.percentile(vals, [25, 50, 75]) if vals.size else [np.nan] * 3
+                row[key] = {"q25": float(q[0]), "median": float(q[1]), "q75": float(q[2])}
+            table[env_id][mu] = row
+    return table
+
+
+def markdown(table: dict, meta: dict) -> str:
+    lines = ["# Hidden Coulomb friction under the friction-blind [MB08] expert", "",
+             f"`{meta['command']}`: {meta['episodes']} expert episodes (seeds "
+             f"{meta['seeds']}), μ on every wall of the plant, the controller frictionless. "
+             f"Medians over seeds.", ""]
+    for env_id, rows in table.items():
+        lines += [f"## {env_id}", "",
+                  "| μ | ∫V dt [J s] | RMS error free [mm] | RMS error along the wall [mm] "
+                  "| RMS force error [N] | mean abs. λ_t [N] | sliding steps | impacts "
+                  "| failures |", "|---|---|---|---|---|---|---|---|---|"]
+        for mu, r in rows.items():
+            lines.append(
+                f"| {mu} | {r['v_cost']['median']:.4g} | "
+                f"{r['rms_error_free_mm']['median']:.3f} | "
+                f"{r['rms_error_wall_mm']['median']:.3f} | "
+                f"{r['rms_force_error_N']['median']:.3f} | "
+                f"{r['mean_tangential_force_N']['median']:.3f} | "
+                f"{100 * r['slip_fraction']['median']:.0f} % | "
+                f"{r['impacts']['median']:.0f} | {r['failures']}/{r['episodes']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def figure(table: dict, path: Path) -> Path:
+    """∫V dt and the RMS tracking error along the wall against μ, one column per id."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(table), figsize=(4.2 * len(table), 6.4), squeeze=False)
+    for j, (env_id, rows) in enumerate(table.items()):
+        mus = [float(m) for m in rows]
+        for i, (key, label) in enumerate((("v_cost", "∫V dt [J s]"),
+                                          ("rms_error_wall_mm",
+                                           "RMS error along the wall [mm]"))):
+            ax = axes[i, j]
+            med = [rows[m][key]["median"] for m in rows]
+            lo = [rows[m][key]["q25"] for m in rows]
+            hi = [rows[m][key]["q75"] for m in rows]
+            ax.fill_between(mus, lo, hi, alpha=0.3, color="C0", label="interquartile")
+            ax.plot(mus, med, "o-", color="C0", label="median (expert)")
+            if key == "v_cost":
+                ax.set_yscale("log")
+                ax.set_title(env_id.split("/")[-1])
+            ax.set_xlabel("Coulomb μ of the walls (hidden)")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        axes[0, j].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.friction",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--ids", nargs="+", default=list(IDS), help="env ids")
+    ap.add_argument("--mus", type=float, nargs="+", default=list(MU_GRID),
+                    help="friction coefficients of the grid")
+    ap.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS),
+                    help="held-out episode seeds")
+    ap.add_argument("--out", default="results/friction-mu", help="output prefix")
+    ap.add_argument("--n-jobs", type=int, default=2, help="parallel episodes")
+    ap.add_argument("--backend", default="loky", help="joblib backend")
+    args = ap.parse_args(argv)
+    for mu in args.mus:
+        if not (math.isfinite(mu) and mu >= 0.0):
+            ap.error(f"--mus must be finite and >= 0, got {mu}")
+    t0 = time.time()
+    episodes = run(args.ids, args.mus, args.seeds, n_jobs=args.n_jobs, backend=args.backend)
+    table = summary(episodes)
+    meta = {"command": "python -m experiments.friction " + " ".join(argv or sys.argv[1:]),
+            "episodes": len(episodes), "seeds": list(args.seeds), "wall_s": time.time() - t0}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"meta": meta, "summary": table, "episodes": episodes},
+                              indent=1))
+    tmp.replace(out.with_suffix(".json"))
+    out.with_suffix(".md").write_text(markdown(table, meta))
+    figure(table, out.with_suffix(".png"))
+    print(markdown(table, meta))
+    print(f"wrote {out}.json, .md, .png in {meta['wall_s']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
