@@ -20,6 +20,7 @@ are independent jobs run through :func:`experiments.sweep.parallel_backend`.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -35,8 +36,25 @@ MU_GRID = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
 SEEDS = (1000, 1001, 1002, 1003, 1004)
 
 
-def friction_episode(env_id: str, mu: float, seed: int) -> dict:
-    """One expert episode with Coulomb coefficient ``mu`` on every wall of the plant."""
+POLICIES = ("expert", "constant_residual", "residual")
+
+
+@functools.lru_cache(maxsize=4)
+def _agent(run_dir: str):
+    import torch
+
+    from agents.evaluate import AgentPolicy
+
+    torch.set_num_threads(1)
+    return AgentPolicy(run_dir)
+
+
+def friction_episode(env_id: str, mu: float, seed: int, policy: str = "expert",
+                     arg=None) -> dict:
+    """One episode with Coulomb coefficient ``mu`` on every wall of the plant, under
+    ``policy``: ``"expert"`` (the [MB08] controller alone), ``"constant_residual"`` (the
+    constant residual action ``arg``) or ``"residual"`` (the trained agent in the run
+    folder ``arg``, with its own observation options)."""
     import gymnasium as gym
 
     import envs
@@ -44,20 +62,32 @@ def friction_episode(env_id: str, mu: float, seed: int) -> dict:
     from envs.config import MismatchConfig
     from sim import Model
 
-    kw = {"mode": "expert", "mismatch": MismatchConfig(mu=float(mu))}
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}.")
+    act = None
+    kw = {"mode": "expert"}
+    if policy == "constant_residual":
+        kw = {"mode": "residual"}
+        const = np.asarray(arg, np.float32)
+        act = lambda obs: const  # noqa: E731
+    elif policy == "residual":
+        agent = _agent(str(arg))
+        kw = dict(agent.env_kwargs())
+        act = agent
+    kw.update(mismatch=MismatchConfig(mu=float(mu)), randomize=False)
     env = gym.make(env_id, disable_env_checker=True,
                    max_episode_steps=envs.episode_steps(env_id, **kw), **kw)
     core = env.unwrapped.core
     ctl = core.controller
     fk = Model(core.scenario.arm).fk
-    env.reset(seed=seed)
+    obs, _ = env.reset(seed=seed)
     zero = np.zeros(env.action_space.shape, np.float32)
     int_V, impacts, failure, steps = 0.0, 0, None, 0
     err = {"FREE": [], "CONSTRAINED": []}
     force_err, force_t, slid, constrained = [], [], 0, 0
     done = False
     while not done:
-        _obs, _r, term, trunc, info = env.step(zero)
+        obs, _r, term, trunc, info = env.step(zero if act is None else act(obs))
         done = term or trunc
         steps += 1
         int_V += info["int_V"]
@@ -87,7 +117,8 @@ def friction_episode(env_id: str, mu: float, seed: int) -> dict:
     def rms(xs):
         return math.sqrt(sum(xs) / len(xs)) if xs else float("nan")
 
-    return {"env_id": env_id, "mu": float(mu), "seed": int(seed), "v_cost": int_V,
+    return {"env_id": env_id, "policy": policy, "mu": float(mu), "seed": int(seed),
+            "v_cost": int_V,
             "rms_error_free_mm": 1e3 * rms(err["FREE"]),
             "rms_error_wall_mm": 1e3 * rms(err["CONSTRAINED"]),
             "rms_force_error_N": rms(force_err),
@@ -97,49 +128,79 @@ def friction_episode(env_id: str, mu: float, seed: int) -> dict:
             "steps": steps}
 
 
-def run(ids=IDS, mus=MU_GRID, seeds=SEEDS, *, n_jobs: int = 2, backend: str = "loky"):
-    """Every (id, μ, seed) episode, in parallel; returns the list of episode dicts."""
+def policies_of(evaluations) -> dict:
+    """``{env_id: {policy: arg}}`` from ``agents.evaluate`` JSON files (one per id, run
+    with ``--mismatch friction --randomize``): the residual agent's run folder and the
+    constant residual fitted there on the training seeds. The expert is always in."""
+    out: dict[str, dict] = {}
+    for path in evaluations or ():
+        data = json.loads(Path(path).read_text())
+        meta = data.get("meta", {})
+        env_id = meta.get("env")
+        if env_id is None or meta.get("env_kwargs", {}).get("mismatch") != "friction":
+            raise ValueError(f"{path} is not an agents.evaluate result under "
+                             f"--mismatch friction (its meta: env={env_id!r}, env_kwargs="
+                             f"{meta.get('env_kwargs')!r}).")
+        pol = out.setdefault(env_id, {})
+        if "constant_residual_action" in meta:
+            pol["constant_residual"] = tuple(meta["constant_residual_action"])
+        if "residual_run" in meta:
+            pol["residual"] = meta["residual_run"]
+    return out
+
+
+def run(ids=IDS, mus=MU_GRID, seeds=SEEDS, *, policies=None, n_jobs: int = 2,
+        backend: str = "loky"):
+    """Every (id, policy, μ, seed) episode, in parallel; returns the episode dicts.
+    ``policies``: :func:`policies_of`'s map (the expert alone if absent)."""
     from joblib import Parallel, delayed
 
     from experiments.sweep import parallel_backend
 
-    jobs = [(i, m, s) for i in ids for m in mus for s in seeds]
-    with parallel_backend(backend, n_jobs=n_jobs):
-        return Parallel()(delayed(friction_episode)(i, m, s) for i, m, s in jobs)
+    policies = policies or {}
+    jobs = [(i, m, s, name, arg) for i in ids
+            for name, arg in [("expert", None), *policies.get(i, {}).items()]
+            for m in mus for s in seeds]
+    with parallel_backend(backend, n_jobs=n_jobs) as kw:
+        return Parallel(**kw)(delayed(friction_episode)(i, m, s, name, arg)
+                              for i, m, s, name, arg in jobs)
+
+
+METRICS = ("v_cost", "rms_error_free_mm", "rms_error_wall_mm", "rms_force_error_N",
+           "mean_tangential_force_N", "slip_fraction", "impacts")
 
 
 def summary(episodes: list[dict]) -> dict:
-    """Per id and μ: the medians (and quartiles of ∫V dt and of the wall error)."""
-    out: dict[str, dict[str, dict]] = {}
+    """``{env_id: {policy: {mu: row}}}``: quartiles of each metric over seeds, failures."""
+    groups: dict = {}
     for ep in episodes:
-        out.setdefault(ep["env_id"], {}).setdefault(f"{ep['mu']:.2f}", []).append(ep)
-    table = {}
-    for env_id, by_mu in out.items():
-        table[env_id] = {}
-        for mu, eps in sorted(by_mu.items(), key=lambda kv: float(kv[0])):
-            row = {"episodes": len(eps), "failures": sum(e["failed"] for e in eps)}
-            for key in ("v_cost", "rms_error_free_mm", "rms_error_wall_mm",
-                        "rms_force_error_N", "mean_tangential_force_N", "slip_fraction",
-                        "impacts"):
-                vals = np.array([e[key] for e in eps], float)
-                vals = vals[np.isfinite(vals)]
-                q = np.percentile(vals, [25, 50, 75]) if vals.size else [np.nan] * 3
-                row[key] = {"q25": float(q[0]), "median": float(q[1]), "q75": float(q[2])}
-            table[env_id][mu] = row
+        key = (ep["env_id"], ep.get("policy", "expert"), f"{ep['mu']:.2f}")
+        groups.setdefault(key, []).append(ep)
+    table: dict = {}
+    for (env_id, policy, mu), eps in sorted(groups.items(),
+                                            key=lambda kv: (kv[0][0], kv[0][1],
+                                                            float(kv[0][2]))):
+        row = {"episodes": len(eps), "failures": sum(e["failed"] for e in eps)}
+        for key in METRICS:
+            vals = np.array([e[key] for e in eps], float)
+            vals = vals[np.isfinite(vals)]
+            q = np.percentile(vals, [25, 50, 75]) if vals.size else [np.nan] * 3
+            row[key] = {"q25": float(q[0]), "median": float(q[1]), "q75": float(q[2])}
+        table.setdefault(env_id, {}).setdefault(policy, {})[mu] = row
     return table
 
 
 def markdown(table: dict, meta: dict) -> str:
     lines = ["# Hidden Coulomb friction under the friction-blind [MB08] expert", "",
-             f"`{meta['command']}`: {meta['episodes']} expert episodes (seeds "
-             f"{meta['seeds']}), μ on every wall of the plant, the controller frictionless. "
-             f"Medians over seeds.", ""]
-    for env_id, rows in table.items():
-        lines += [f"## {env_id}", "",
+             f"`{meta['command']}`: {meta['episodes']} episodes (seeds {meta['seeds']}), "
+             f"μ on every wall of the plant, the controller frictionless. Medians over "
+             f"seeds.", ""]
+    for env_id, by_policy in table.items():
+        lines += [f"## {env_id}", "", "### The expert", "",
                   "| μ | ∫V dt [J s] | RMS error free [mm] | RMS error along the wall [mm] "
                   "| RMS force error [N] | mean abs. λ_t [N] | sliding steps | impacts "
                   "| failures |", "|---|---|---|---|---|---|---|---|---|"]
-        for mu, r in rows.items():
+        for mu, r in by_policy["expert"].items():
             lines.append(
                 f"| {mu} | {r['v_cost']['median']:.4g} | "
                 f"{r['rms_error_free_mm']['median']:.3f} | "
@@ -149,35 +210,52 @@ def markdown(table: dict, meta: dict) -> str:
                 f"{100 * r['slip_fraction']['median']:.0f} % | "
                 f"{r['impacts']['median']:.0f} | {r['failures']}/{r['episodes']} |")
         lines.append("")
+        others = [p for p in by_policy if p != "expert"]
+        if others:
+            names = ["expert", *others]
+            lines += ["### Policies: ∫V dt [J s] / RMS error along the wall [mm]", "",
+                      "| μ | " + " | ".join(names) + " |",
+                      "|---|" + "---|" * len(names)]
+            for mu in by_policy["expert"]:
+                cells = []
+                for p in names:
+                    r = by_policy[p].get(mu)
+                    cells.append("—" if r is None else
+                                 f"{r['v_cost']['median']:.4g} / "
+                                 f"{r['rms_error_wall_mm']['median']:.2f}"
+                                 + (f" ({r['failures']} failed)" if r["failures"] else ""))
+                lines.append(f"| {mu} | " + " | ".join(cells) + " |")
+            lines.append("")
     return "\n".join(lines)
 
 
 def figure(table: dict, path: Path) -> Path:
-    """∫V dt and the RMS tracking error along the wall against μ, one column per id."""
+    """∫V dt and the RMS tracking error along the wall against μ, one column per id, one
+    curve (median and interquartile band over seeds) per policy."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, len(table), figsize=(4.2 * len(table), 6.4), squeeze=False)
-    for j, (env_id, rows) in enumerate(table.items()):
-        mus = [float(m) for m in rows]
-        for i, (key, label) in enumerate((("v_cost", "∫V dt [J s]"),
-                                          ("rms_error_wall_mm",
-                                           "RMS error along the wall [mm]"))):
+    for j, (env_id, by_policy) in enumerate(table.items()):
+        for c, (policy, rows) in enumerate(by_policy.items()):
+            mus = [float(m) for m in rows]
+            for i, key in enumerate(("v_cost", "rms_error_wall_mm")):
+                ax = axes[i, j]
+                med = [rows[m][key]["median"] for m in rows]
+                lo = [rows[m][key]["q25"] for m in rows]
+                hi = [rows[m][key]["q75"] for m in rows]
+                ax.fill_between(mus, lo, hi, alpha=0.25, color=f"C{c}")
+                ax.plot(mus, med, "o-", ms=3, color=f"C{c}", label=policy)
+        for i, label in enumerate(("∫V dt [J s]", "RMS error along the wall [mm]")):
             ax = axes[i, j]
-            med = [rows[m][key]["median"] for m in rows]
-            lo = [rows[m][key]["q25"] for m in rows]
-            hi = [rows[m][key]["q75"] for m in rows]
-            ax.fill_between(mus, lo, hi, alpha=0.3, color="C0", label="interquartile")
-            ax.plot(mus, med, "o-", color="C0", label="median (expert)")
-            if key == "v_cost":
-                ax.set_yscale("log")
-                ax.set_title(env_id.split("/")[-1])
             ax.set_xlabel("Coulomb μ of the walls (hidden)")
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
-        axes[0, j].legend(fontsize=8)
+        axes[0, j].set_yscale("log")
+        axes[0, j].set_title(env_id.split("/")[-1])
+        axes[0, j].legend(fontsize=8, title="median, interquartile band", title_fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -192,6 +270,9 @@ def main(argv=None) -> int:
                     help="friction coefficients of the grid")
     ap.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS),
                     help="held-out episode seeds")
+    ap.add_argument("--evaluations", nargs="*", default=[], metavar="JSON",
+                    help="agents.evaluate results under --mismatch friction: their residual "
+                         "agent and constant residual are run on the grid too")
     ap.add_argument("--out", default="results/friction-mu", help="output prefix")
     ap.add_argument("--n-jobs", type=int, default=2, help="parallel episodes")
     ap.add_argument("--backend", default="loky", help="joblib backend")
@@ -199,11 +280,20 @@ def main(argv=None) -> int:
     for mu in args.mus:
         if not (math.isfinite(mu) and mu >= 0.0):
             ap.error(f"--mus must be finite and >= 0, got {mu}")
+    try:
+        policies = policies_of(args.evaluations)
+    except (OSError, ValueError) as exc:
+        ap.error(str(exc))
     t0 = time.time()
-    episodes = run(args.ids, args.mus, args.seeds, n_jobs=args.n_jobs, backend=args.backend)
+    episodes = run(args.ids, args.mus, args.seeds, policies=policies, n_jobs=args.n_jobs,
+                   backend=args.backend)
     table = summary(episodes)
-    meta = {"command": "python -m experiments.friction " + " ".join(argv or sys.argv[1:]),
-            "episodes": len(episodes), "seeds": list(args.seeds), "wall_s": time.time() - t0}
+    meta = {"command": "python -m experiments.friction " + " ".join(
+                sys.argv[1:] if argv is None else argv),
+            "episodes": len(episodes), "seeds": list(args.seeds),
+            "policies": {k: {p: (list(a) if isinstance(a, tuple) else a)
+                             for p, a in v.items()} for k, v in policies.items()},
+            "wall_s": time.time() - t0}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".json.tmp")

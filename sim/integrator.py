@@ -56,7 +56,16 @@ import numpy as np
 from sim.friction import FRICTION_UNAVAILABLE, OP_IMPULSES, OP_REPORT, friction_call
 from sim.friction import STATE_WRITTEN as FRICTION_STATE_WRITTEN
 from sim.jit import inlined, kernel
-from sim.lcp import CERT_TOL, SMALL_MAX, lcp_certified, lcp_lemke, lcp_small
+from sim.lcp import (
+    CERT_TOL,
+    SMALL_MAX,
+    STATUS_GENERAL,
+    STATUS_UNAVAILABLE,
+    lcp_certified,
+    lcp_closed_form,
+    lemke_call,
+    small_general_call,
+)
 from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
 from sim.model import (
     coriolis_vector,
@@ -116,6 +125,7 @@ STEP_BAD_TORQUE = 4
 STEP_LCP_NONFINITE = 5
 STEP_W_SINGULAR = 6
 STEP_FRICTION_UNAVAILABLE = 7
+STEP_LCP_FALLBACK_UNAVAILABLE = 8
 
 STEP_STATUS_TEXT = {
     STEP_OK: "ok",
@@ -132,6 +142,11 @@ STEP_STATUS_TEXT = {
                                "kernels are not loaded in this process (sim.friction."
                                "load_friction_kernels, called when a Simulator with such a "
                                "wall is built; buffers copied from another process?)",
+    STEP_LCP_FALLBACK_UNAVAILABLE: "the impact LCP needs a fallback solver (Murty, "
+                                   "enumeration or Lemke) that is not loaded in this "
+                                   "process (sim.lcp.load_lcp_entries, called when a "
+                                   "Simulator is built; buffers copied from another "
+                                   "process?)",
 }
 
 #: Every answer of the impact LCP is certified (sim.lcp.lcp_certified) before it is used:
@@ -405,12 +420,20 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
             if status == FRICTION_UNAVAILABLE:
                 return STEP_FRICTION_UNAVAILABLE
         elif n_act <= SMALL_MAX:
-            status = lcp_small(A, b, n_act, z, w, scratch)
+            # the closed forms (inlined); Murty and the enumeration through a pointer
+            # (sim.lcp.SMALL_GENERAL_ENTRY: compiled once, not into every caller)
+            status = lcp_closed_form(A, b, n_act, z, w)
+            if status == STATUS_GENERAL:
+                status = small_general_call(n_act, A, b, z, w, scratch)
+                if status == STATUS_UNAVAILABLE:
+                    return STEP_LCP_FALLBACK_UNAVAILABLE
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
                 status = 1
         if status != 0 and not friction:
-            status, _it = lcp_lemke(A, b, n_act, z, w, tableau, basis,
-                                    np.int64(LEMKE_MAX_ITER))
+            # Lemke's method, through a pointer too (sim.lcp.LEMKE_ENTRY)
+            status = lemke_call(n_act, A, b, z, w, tableau, basis, np.int64(LEMKE_MAX_ITER))
+            if status == STATUS_UNAVAILABLE:
+                return STEP_LCP_FALLBACK_UNAVAILABLE
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
                 status = 1
         if status != 0:

@@ -44,6 +44,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from numba import types
+
+from sim.entries import PointerEntry, flat_signature, pointer_view
 from sim.errors import LCPError, NonFiniteError, ShapeError
 from sim.jit import inlined, kernel
 
@@ -84,12 +87,21 @@ STATUS_NO_SOLUTION = 1
 submatrix, or no index set feasible): ``A`` is probably not a P-matrix."""
 STATUS_MAX_ITER = 2
 """Kernel status: the iteration limit ``max_iter`` was reached."""
+STATUS_GENERAL = 3
+"""Status of :func:`lcp_closed_form`: the closed forms do not apply (``m = 3, 4``, or the
+``m = 2`` fallback); :func:`lcp_small`'s general part must solve it."""
+STATUS_UNAVAILABLE = 4
+"""Status of a call through a :class:`sim.entries.PointerEntry` that is not loaded in this
+process (:func:`load_lcp_entries`)."""
 
 STATUS_MESSAGES = {
     STATUS_OK: "ok",
     STATUS_NO_SOLUTION: "no complementary solution found (ray termination, singular "
                         "principal submatrix or no feasible index set)",
     STATUS_MAX_ITER: "iteration limit max_iter reached",
+    STATUS_GENERAL: "the closed forms do not apply (internal: the general part solves it)",
+    STATUS_UNAVAILABLE: "the compiled fallback solvers are not loaded in this process "
+                        "(sim.lcp.load_lcp_entries)",
 }
 
 SMALL_MAX = 4
@@ -438,8 +450,6 @@ def _lcp_small_general(A, b, m, z, w, scratch):
     return _enumerate_best(A, b, m, z, w, scratch, np.int64(0), np.int64(16), np.int64(20))
 
 
-# inline="always": numba inlines the closed forms (m = 1, 2) into the caller; an ordinary
-# call of a compiled function taking six arrays costs about 70 ns (reference counting).
 @inlined
 def lcp_small(A, b, m, z, w, scratch):
     """Exact LCP solver for ``1 <= m <= SMALL_MAX`` [MB08, eq. (2)-(3)]; no allocation.
@@ -466,6 +476,20 @@ def lcp_small(A, b, m, z, w, scratch):
     enumerated and the least infeasible one is taken when its relative violation is at most
     1e-10. Degenerate ``b`` (zeros, ``b >= 0``) is handled: ``b >= 0`` gives ``z = 0``.
     """
+    status = lcp_closed_form(A, b, m, z, w)
+    if status != STATUS_GENERAL:
+        return status
+    return _lcp_small_general(A, b, m, z, w, scratch)
+
+
+# LLVM inlines the closed forms (m = 1, 2) into the caller; an ordinary call of a compiled
+# function taking six arrays costs about 70 ns.
+@inlined
+def lcp_closed_form(A, b, m, z, w):
+    """The closed-form part of :func:`lcp_small` (same arguments, no scratch): returns its
+    status for ``m = 0, 1`` and for ``m = 2`` when an index set passes the exact sign
+    tests, ``STATUS_NO_SOLUTION`` for ``m > SMALL_MAX``, and ``STATUS_GENERAL`` otherwise
+    (then nothing is written: the general part, :func:`_lcp_small_general`, solves it)."""
     if m < 1 or m > SMALL_MAX:
         return STATUS_OK if m == 0 else STATUS_NO_SOLUTION
     if m == 1:
@@ -534,7 +558,7 @@ def lcp_small(A, b, m, z, w, scratch):
                 w[0] = a00 * z0 + a01 * z1 + b0
                 w[1] = a10 * z0 + a11 * z1 + b1
                 return STATUS_OK
-    return _lcp_small_general(A, b, m, z, w, scratch)
+    return STATUS_GENERAL
 
 
 @kernel
@@ -1167,3 +1191,49 @@ def enumerate_lcp(A, b, *, accept: float = 1e-8) -> np.ndarray:
         )
     best_z = np.maximum(best_z, 0.0)
     return best_z if batched else best_z[0]
+
+
+# ----------------------------------------------------------------------------------------
+# The fallbacks of the simulator's step, called through a pointer (sim.entries)
+# ----------------------------------------------------------------------------------------
+# The step solves its LCP with the inlined closed forms (m = 1, 2: every step of the
+# scenarios); Murty, the enumeration and Lemke's method run only when those do not apply
+# or fail certification. Called through pointers, they are compiled once, not linked into
+# every entry point that steps the simulator (docs/compile.md).
+
+def _small_general_entry(m, A_ptr, A_rows, A_cols, b_ptr, n_b, z_ptr, n_z, w_ptr, n_w,
+                         s_ptr, n_s):
+    return _lcp_small_general(pointer_view(A_ptr, (A_rows, A_cols)),
+                              pointer_view(b_ptr, (n_b,)), m, pointer_view(z_ptr, (n_z,)),
+                              pointer_view(w_ptr, (n_w,)), pointer_view(s_ptr, (n_s,)))
+
+
+def _lemke_entry(m, A_ptr, A_rows, A_cols, b_ptr, n_b, z_ptr, n_z, w_ptr, n_w, T_ptr,
+                 T_rows, T_cols, basis_ptr, n_basis, max_iter):
+    status, _iterations = lcp_lemke(pointer_view(A_ptr, (A_rows, A_cols)),
+                                    pointer_view(b_ptr, (n_b,)), m,
+                                    pointer_view(z_ptr, (n_z,)), pointer_view(w_ptr, (n_w,)),
+                                    pointer_view(T_ptr, (T_rows, T_cols)),
+                                    pointer_view(basis_ptr, (n_basis,)), max_iter)
+    return status
+
+
+_F1, _F2, _I1 = (types.float64, 1), (types.float64, 2), (types.int64, 1)
+#: ``status = small_general_call(m, A, b, z, w, scratch)``: :func:`_lcp_small_general`.
+SMALL_GENERAL_ENTRY = PointerEntry(
+    "complementarity_gym_lcp_small_general_v1",
+    flat_signature("i8", _F2, _F1, _F1, _F1, _F1), _small_general_entry, STATUS_UNAVAILABLE)
+#: ``status = lemke_call(m, A, b, z, w, tableau, basis, max_iter)``: :func:`lcp_lemke`.
+LEMKE_ENTRY = PointerEntry(
+    "complementarity_gym_lcp_lemke_v1",
+    flat_signature("i8", _F2, _F1, _F1, _F1, _F2, _I1, "i8"), _lemke_entry,
+    STATUS_UNAVAILABLE)
+small_general_call = SMALL_GENERAL_ENTRY.caller
+lemke_call = LEMKE_ENTRY.caller
+
+
+def load_lcp_entries() -> None:
+    """Compile (or load from the cache) the step's LCP fallbacks and publish them to the
+    compiled code of this process (the simulator calls this when it builds a system)."""
+    SMALL_GENERAL_ENTRY.load()
+    LEMKE_ENTRY.load()

@@ -48,7 +48,7 @@ from sim.integrator import (
     save_report,
 )
 from sim.friction import friction_lcp_size, friction_offsets, load_friction_kernels
-from sim.lcp import CERT_TOL, lcp_growth, lcp_residual, max_growth
+from sim.lcp import CERT_TOL, lcp_growth, lcp_residual, load_lcp_entries, max_growth
 from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
 from sim.model import Model, gravity_vector, kinematics
 from sim.jit import compile_notice, expanded, inlined, kernel
@@ -256,6 +256,7 @@ def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
     view(fb, ib, shapes, "normal")[:] = normals
     view(fb, ib, shapes, "offset")[:] = offsets
     view(fb, ib, shapes, "e")[:] = e
+    load_lcp_entries()                       # the step's LCP fallbacks (sim.entries)
     view(fb, ib, shapes, "mu")[:] = [w.mu for w in walls]
     if any(w.mu > 0.0 for w in walls):
         load_friction_kernels()              # compiled (or loaded) at the first such system

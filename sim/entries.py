@@ -1,0 +1,166 @@
+"""Compiled functions that the hot loop calls through a pointer, so that no caller compiles
+them.
+
+numba links the machine code of every compiled callee into each caller and optimises it
+again there. A big function that a step rarely runs (Lemke's method, Murty's pivoting and
+the enumeration behind the closed-form LCP of sizes 1 and 2) therefore costs compile time
+in every entry point that steps the simulator: ``Simulator.step``, the closed loop of
+``run_scenario``, the environment's step, the vector env's kernels (measured: about 20 s
+of CPU, a quarter of a cold first env step; docs/compile.md).
+
+A :class:`PointerEntry` is such a function compiled once as a C function (numba
+``cfunc``, cached on disk), whose address the process keeps in a global cell that LLVM
+knows by name. Compiled callers call it with :meth:`PointerEntry.caller`'s intrinsic:
+their machine code holds a load of the cell and an indirect call, and stays cacheable
+(the name is resolved when cached code is loaded). :meth:`PointerEntry.load` compiles (or
+loads from the cache) the C function and publishes its address; the simulator loads its
+entries when it builds its first system (:func:`sim.simulator._fill`). A cell still 0
+makes the call return the entry's ``unavailable`` status instead of jumping anywhere.
+
+Arguments cross the C boundary flattened: an integer as an ``int64``, a float as a
+``float64``, a C-contiguous array as its data pointer followed by its dimensions
+(``int64`` each). The C function rebuilds array views with :func:`pointer_view`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import llvmlite.binding as llvm
+from llvmlite import ir
+from numba import cfunc, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+__all__ = ["PointerEntry", "pointer_view", "flat_signature"]
+
+
+def flat_signature(*args) -> types.Signature:
+    """The C signature (returning int64) of an entry whose compiled callers pass ``args``:
+    ``"i8"`` (an integer), ``"f8"`` (a float), or ``(dtype, ndim)`` for a C-contiguous
+    array, e.g. ``(types.float64, 2)`` (flattened to the pointer and ``ndim`` int64)."""
+    flat = []
+    for a in args:
+        if a == "i8":
+            flat.append(types.int64)
+        elif a == "f8":
+            flat.append(types.float64)
+        else:
+            dtype, ndim = a
+            flat.append(types.CPointer(dtype))
+            flat += [types.int64] * int(ndim)
+    return types.int64(*flat)
+
+
+@intrinsic
+def pointer_view(typingctx, ptr, shape):
+    """A C-contiguous array view with ``shape`` (a tuple of ints) over the data pointer
+    ``ptr``, with no reference count (usable in ``_nrt=False`` code); valid while the
+    memory behind the pointer lives (the call that passed it)."""
+    if not isinstance(ptr, types.CPointer) or not isinstance(shape, types.BaseTuple):
+        return None
+    sig = types.Array(ptr.dtype, len(shape), "C")(ptr, shape)
+
+    def codegen(context, builder, signature, args):
+        from sim.layout import _view_of  # sim.layout imports the kernels that use this
+
+        return _view_of(context, builder, ptr.dtype, len(shape), args[0], args[1],
+                        signature.args[1])
+
+    return sig, codegen
+
+
+class PointerEntry:
+    """A compiled C function called by address from compiled code (module docstring).
+
+    ``symbol``: the process-global name of the cell that holds the address (versioned:
+    change it when the signature changes); ``signature``: :func:`flat_signature` of the
+    arguments; ``function``: the Python function to compile as the C function (it
+    receives the flattened arguments); ``unavailable``: the status a call returns while
+    the entry is not loaded.
+    """
+
+    def __init__(self, symbol: str, signature: types.Signature, function,
+                 unavailable: int):
+        self.symbol = symbol
+        self.signature = signature
+        self.function = function
+        self.unavailable = int(unavailable)
+        self._cell = ctypes.c_int64(0)
+        llvm.add_symbol(symbol, ctypes.addressof(self._cell))
+        self._compiled = None
+        self.caller = self._make_caller()
+
+    @property
+    def loaded(self) -> bool:
+        return self._cell.value != 0
+
+    def load(self) -> int:
+        """Compile (or load from numba's cache) the C function and publish its address to
+        the compiled code of this process; returns the address. Idempotent."""
+        if self._compiled is None:
+            compiled = cfunc(self.signature, cache=True)(self.function)
+            self._compiled = compiled            # keeps the machine code alive
+            self._cell.value = compiled.address
+        return self._cell.value
+
+    def _make_caller(self):
+        symbol, unavailable = self.symbol, self.unavailable
+        expected = self.signature.args
+
+        @intrinsic
+        def call(typingctx, *args):
+            flat = []
+            for a in args:
+                if isinstance(a, types.Array):
+                    if a.layout != "C":
+                        return None
+                    flat.append(types.CPointer(a.dtype))
+                    flat += [types.int64] * a.ndim
+                elif isinstance(a, types.Integer):
+                    flat.append(types.int64)
+                elif isinstance(a, types.Float):
+                    flat.append(types.float64)
+                else:
+                    return None
+            if tuple(flat) != tuple(expected):
+                raise TypeError(f"{symbol}: the arguments {args} flatten to {flat}, but the "
+                                f"entry's C signature takes {list(expected)}.")
+            # the arguments reach the lowering as one star-argument tuple
+            sig = types.int64(types.StarArgTuple.from_types(args))
+
+            def codegen(context, builder, signature, llargs):
+                i64 = ir.IntType(64)
+                values = []
+                packed = llargs[0]
+                for k, ty in enumerate(signature.args[0].types):
+                    v = builder.extract_value(packed, k)
+                    if isinstance(ty, types.Array):
+                        ary = context.make_array(ty)(context, builder, v)
+                        values.append(ary.data)
+                        for d in range(ty.ndim):
+                            values.append(context.cast(builder,
+                                                       builder.extract_value(ary.shape, d),
+                                                       types.intp, types.int64))
+                    elif isinstance(ty, types.Integer):
+                        values.append(context.cast(builder, v, ty, types.int64))
+                    else:
+                        values.append(context.cast(builder, v, ty, types.float64))
+                fnty = ir.FunctionType(i64, [x.type for x in values])
+                cell = builder.module.globals.get(symbol)
+                if cell is None:
+                    cell = ir.GlobalVariable(builder.module, i64, name=symbol)
+                    cell.linkage = "external"
+                address = builder.load(cell)
+                result = cgutils.alloca_once_value(builder, ir.Constant(i64, unavailable))
+                with builder.if_then(builder.icmp_unsigned("!=", address,
+                                                           ir.Constant(i64, 0)),
+                                     likely=True):
+                    entry = builder.inttoptr(address, fnty.as_pointer())
+                    builder.store(builder.call(entry, values), result)
+                return builder.load(result)
+
+            return sig, codegen
+
+        call.__name__ = f"call_{symbol}"
+        return call
