@@ -5,7 +5,10 @@
 compares, on the same held-out seeds:
 
 * ``expert``: the [MB08] controller alone, with its nominal model;
-* ``oracle``: the controller given the true model (what a residual can at best restore);
+* ``oracle``: the controller given the true model (what a residual can at best restore).
+  Under a friction mismatch the [MB08] model has no friction to be given, so the oracle
+  is the expert on the plant without the friction (the other mismatch parameters kept):
+  what exact friction compensation would restore;
 * ``constant_residual``: the best constant residual torque, a bias fitted on the
   training seeds (Nelder–Mead on the mean ∫V dt): the cheap baseline;
 * ``residual``: a trained residual agent (``--residual RUN``);
@@ -204,6 +207,21 @@ def _summarise(episodes: list[dict]) -> dict:
     return out
 
 
+def _without_friction(env_kwargs: dict) -> dict:
+    """The mismatch option of the oracle under a friction mismatch: the same mismatch with
+    μ = 0 on every wall, drawn from [0, 0] with ``randomize`` (the draws, hence the
+    episodes' initial states, are those of the expert's episodes; μ = 0 is the
+    frictionless step, bitwise); ``{}`` for a mismatch without friction."""
+    import dataclasses
+
+    from envs.config import mismatch_preset
+
+    mm = mismatch_preset(env_kwargs.get("mismatch"))
+    if mm is None or not mm.has_friction:
+        return {}
+    return {"mismatch": dataclasses.replace(mm, mu=0.0, mu_range=(0.0, 0.0))}
+
+
 def evaluate(env_id: str, env_kwargs: dict, seeds, *, residual=None, torque=None,
              fit_seeds=(0, 1, 2, 3), constant=True, backend="loky", n_jobs=2,
              scheduler=None) -> dict:
@@ -214,7 +232,8 @@ def evaluate(env_id: str, env_kwargs: dict, seeds, *, residual=None, torque=None
 
     base = dict(env_kwargs)
     jobs = {"expert": ("none", None, dict(base, mode="expert")),
-            "oracle": ("none", None, dict(base, mode="expert", oracle=True))}
+            "oracle": ("none", None, dict(base, mode="expert", oracle=True,
+                                          **_without_friction(base)))}
     meta = {"env": env_id, "env_kwargs": {k: v for k, v in base.items()},
             "seeds": list(seeds), "fit_seeds": list(fit_seeds)}
     if constant:

@@ -181,3 +181,25 @@ def test_friction_is_a_valid_mismatch_keyword():
     assert EnvConfig(mismatch="friction", randomize=True).mismatch_config.has_friction
     with pytest.raises(ConfigError, match="Did you mean 'friction'"):
         EnvConfig(mismatch="frction")
+
+
+def test_evaluation_oracle_under_friction_is_the_frictionless_plant_from_the_same_state():
+    """agents.evaluate's oracle under a friction mismatch: μ = 0 drawn from [0, 0], so the
+    episode starts where the expert's does and is the frictionless expert bitwise."""
+    from agents.evaluate import _without_friction
+
+    kw = {"mismatch": "friction", "randomize": True}
+    oracle_kw = dict(kw, **_without_friction(kw))
+    fric = gym.make(FLOOR, mode="expert", **kw)
+    orc = gym.make(FLOOR, mode="expert", **oracle_kw)
+    plain = gym.make(FLOOR, mode="expert")
+    o1, i1 = fric.reset(seed=5)
+    o2, i2 = orc.reset(seed=5)
+    assert np.array_equal(o1, o2) and i2["params"]["mu"] == (0.0,) and i1["params"]["mu"][0] > 0
+    th = orc.unwrapped.core.loop.theta[0].copy()
+    plain.reset(seed=5, options={"theta": th})
+    for _ in range(300):
+        a = orc.step(np.zeros(2, np.float32))
+        b = plain.step(np.zeros(2, np.float32))
+        assert np.array_equal(a[0], b[0]) and a[1] == b[1]
+    assert _without_friction({"mismatch": "payload"}) == {}
