@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.closed_loop import TrackingController, check_plant
-from controllers.law import control_law
+from controllers.coordinates import paper_coordinates
+from controllers.law import desired
 from controllers.loop import (
     STATUS_BAD_TORQUE,
     STATUS_DIVERGED,
@@ -34,6 +35,7 @@ from sim.config import ArmConfig, SimConfig
 from sim.errors import ConfigError
 from sim.integrator import STEP_OK, STEP_STATUS_TEXT
 from sim.layout import unpack
+from sim.linalg import lu_factor
 from sim.model import kinematics, make_params, mass_matrix
 from sim.simulator import Simulator
 from sim.jit import compile_notice, kernel
@@ -61,13 +63,26 @@ STATUS_TEXT.update({
 @kernel
 def _prime_row(fb, ib, cf, ci, st_arr):
     """The controller's view of a freshly reset state without stepping: q, dq, q_d, dq_d
-    and V (plant's mass matrix) into ``acc[3]``, as the first period would see them."""
+    and V (plant's mass matrix) into ``acc[3]``, as the first period would see them.
+
+    Only what V (13) needs, computed as the law computes it (the paper coordinates and
+    the LU factors of Jq, q_d, q̃ = q - q_d, s = q̇ - q̇_d + γ2 q̃ [MB08, (12), (13)]), not
+    the law itself: a second inlined copy of the whole law cost 19 s of CPU in an
+    environment's cold start. The first period recomputes everything from the state."""
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, acc, v_scratch,
      _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
-    control_law(ctrl_model, ref, R, c, ctrl_params, scalars[3], theta, dtheta, st_arr[0],
-                ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G, u_expert)
+    n = ctrl_model.n
+    g2 = ctrl_params.gamma2
+    kinematics(ctrl_model, theta, ctrl_model_work)
+    paper_coordinates(ctrl_model, ctrl_model_work, theta, dtheta, R, c, ctrl_work.q,
+                      ctrl_work.dq, ctrl_work.Jq, ctrl_work.dJq, ctrl_work.Jd)
+    lu_factor(ctrl_work.Jq, ctrl_work.LU, ctrl_work.piv, n)
+    desired(ref, R, c, n, scalars[3], st_arr[0], ctrl_params, ctrl_work)
+    for i in range(n):
+        ctrl_work.qt[i] = ctrl_work.q[i] - ctrl_work.qd[i]
+        ctrl_work.s[i] = ctrl_work.dq[i] - ctrl_work.dqd[i] + g2 * ctrl_work.qt[i]
     kinematics(plant, theta, step_work.mw)
     mass_matrix(plant, step_work.mw, step_work.M)
     acc[3] = plant_lyapunov(ctrl_work, step_work.M, v_scratch, plant.n,
