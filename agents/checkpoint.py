@@ -68,9 +68,10 @@ def sha256(path: Path) -> str:
 
 
 def save(run_dir: Path, model, vecnorm, config: TrainConfig, *, tag: str,
-         replay_buffer: bool, keep: int | None = None) -> Path:
+         replay_buffer: bool, keep: int | None = None, extra: dict | None = None) -> Path:
     """Write a checkpoint ``step_<N>`` (or ``tag`` if given as a name) atomically and
-    point ``latest.json`` at it; keep the ``keep`` newest interval checkpoints."""
+    point ``latest.json`` at it; keep the ``keep`` newest interval checkpoints.
+    ``extra``: further JSON entries of ``meta.json`` (e.g. the training's wall time)."""
     ck_root = Path(run_dir) / "checkpoints"
     ck_root.mkdir(parents=True, exist_ok=True)
     name = f"step_{model.num_timesteps:09d}" if tag == "step" else tag
@@ -88,7 +89,7 @@ def save(run_dir: Path, model, vecnorm, config: TrainConfig, *, tag: str,
     meta = {"format": FORMAT, "config": config.as_dict(), "package_version": package_version(),
             "git_revision": git_revision(), "num_timesteps": int(model.num_timesteps),
             "algo": config.algo, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "files": files}
+            "files": files, **(extra or {})}
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
     if final.exists():
         shutil.rmtree(final)

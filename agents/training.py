@@ -53,6 +53,57 @@ def build_model(cfg: TrainConfig, env):
     return model
 
 
+def run_status(cfg: TrainConfig) -> str:
+    """``"finished"`` (a ``summary.json``: never retrained), ``"partial"`` (a checkpoint and
+    no summary: resume it), or ``"new"`` (nothing to lose: start it)."""
+    from agents import checkpoint as ck
+
+    run_dir = run_dir_of(cfg)
+    if (run_dir / "summary.json").exists():
+        return "finished"
+    if (run_dir / "checkpoints" / ck.LATEST).exists():
+        return "partial"
+    return "new"
+
+
+def _keep_progress_csv(run_dir: Path) -> None:
+    """SB3's CSV logger truncates ``logs/progress.csv``: on a resume, move the earlier
+    session's file aside as ``logs/progress.<k>.csv`` (k = 0, 1, ...) so that no learning
+    curve is lost (:func:`learning_curve` joins them)."""
+    logs = run_dir / "logs"
+    cur = logs / "progress.csv"
+    if cur.exists() and cur.stat().st_size > 0:
+        k = len(list(logs.glob("progress.*.csv")))
+        cur.rename(logs / f"progress.{k}.csv")
+
+
+def learning_curve(run_dir: str | Path, key: str = "rollout/ep_rew_mean"
+                   ) -> tuple[list[float], list[float]]:
+    """``(env steps, key)`` of a run over all its sessions: the rows of an interrupted
+    session past the checkpoint its successor resumed from are dropped (they were redone)."""
+    import csv
+
+    logs = Path(run_dir) / "logs"
+    parts = sorted(logs.glob("progress.*.csv"), key=lambda p: int(p.suffixes[0][1:]))
+    if (logs / "progress.csv").exists():
+        parts.append(logs / "progress.csv")
+    sessions = []
+    for path in parts:
+        with open(path) as f:
+            rows = [(float(r["time/total_timesteps"]), float(r[key]))
+                    for r in csv.DictReader(f) if r.get(key) and r.get("time/total_timesteps")]
+        sessions.append(rows)
+    xs: list[float] = []
+    ys: list[float] = []
+    for i, rows in enumerate(sessions):
+        nxt = next((s[0][0] for s in sessions[i + 1:] if s), None)
+        for x, y in rows:
+            if nxt is None or x < nxt:
+                xs.append(x)
+                ys.append(y)
+    return xs, ys
+
+
 def _vecnorm_of(env):
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -84,15 +135,29 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
         path = ck.latest(run_dir)
         model, meta = ck.load(path, env, cfg, replay_buffer=True)
         done = int(meta["num_timesteps"])
+        # wall time of the sessions that produced this checkpoint (work lost after the last
+        # checkpoint of an interrupted session is not counted); 0 for older checkpoints
+        wall_before = float(meta.get("wall_s_total", 0.0))
+        sessions = int(meta.get("sessions", 1)) + 1
+        _keep_progress_csv(run_dir)
     else:
         model = build_model(cfg, env)
         done = 0
+        wall_before, sessions = 0.0, 1
     remaining = cfg.timesteps - done
     (run_dir / "config.json").write_text(json.dumps(
         {"config": cfg.as_dict(), "package_version": ck.package_version(),
          "git_revision": ck.git_revision()}, indent=1))
     model.set_logger(configure(str(run_dir / "logs"), ["csv", "tensorboard"]))
     vecnorm = _vecnorm_of(env)
+    # wall time of the rollouts (env steps + policy inference + checkpoints) and of what
+    # runs between them (the updates: gradient steps), from the callback's rollout hooks
+    phase = {"rollout_s": 0.0, "update_s": 0.0, "mark": None, "in_rollout": False}
+
+    def extra():
+        return {"wall_s_total": round(wall_before + time.perf_counter() - t0, 1),
+                "sessions": sessions}
+
     if not quiet:
         print(f"run {cfg.run_name}: {'resuming at step ' + str(done) if resume else 'new'}, "
               f"{remaining} steps to go; files in {run_dir.resolve()} (checkpoints/, "
@@ -104,6 +169,21 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
             super().__init__()
             self.next_at = (done // cfg.checkpoint_every + 1) * cfg.checkpoint_every
 
+        def _split(self, rollout_starts: bool):
+            now = time.perf_counter()
+            if phase["mark"] is not None:
+                phase["rollout_s" if phase["in_rollout"] else "update_s"] += now - phase["mark"]
+            phase["mark"], phase["in_rollout"] = now, rollout_starts
+
+        def _on_rollout_start(self) -> None:
+            self._split(True)
+
+        def _on_rollout_end(self) -> None:
+            self._split(False)
+
+        def _on_training_end(self) -> None:
+            self._split(False)
+
         def _on_step(self) -> bool:
             if cfg.max_minutes is not None and \
                     time.perf_counter() - t0 > 60.0 * cfg.max_minutes:
@@ -112,7 +192,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
                 return False
             if self.model.num_timesteps >= self.next_at:
                 ck.save(run_dir, self.model, vecnorm, cfg, tag="step",
-                        replay_buffer=cfg.save_replay_buffer, keep=cfg.keep_checkpoints)
+                        replay_buffer=cfg.save_replay_buffer, keep=cfg.keep_checkpoints,
+                        extra=extra())
                 self.next_at += cfg.checkpoint_every
             return True
 
@@ -126,7 +207,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
     except KeyboardInterrupt:
         status = "interrupted"
         ck.save(run_dir, model, vecnorm, cfg, tag="interrupted",
-                replay_buffer=cfg.save_replay_buffer)
+                replay_buffer=cfg.save_replay_buffer, extra=extra())
         if not quiet:
             print(f"\ninterrupted at step {model.num_timesteps}: checkpoint saved in "
                   f"{run_dir / 'checkpoints' / 'interrupted'}; continue with --resume.",
@@ -135,11 +216,15 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
     finally:
         env.close()
     final = ck.save(run_dir, model, vecnorm, cfg, tag="final",
-                    replay_buffer=cfg.save_replay_buffer)
+                    replay_buffer=cfg.save_replay_buffer, extra=extra())
     wall = time.perf_counter() - t0
     summary = {"run": cfg.run_name, "run_dir": str(run_dir), "status": status,
                "num_timesteps": int(model.num_timesteps), "wall_s": round(wall, 1),
-               "checkpoint": str(final)}
+               "checkpoint": str(final), "wall_s_total": round(wall_before + wall, 1),
+               "sessions": sessions, "steps_this_session": int(model.num_timesteps) - done,
+               # this session's split: rollouts = env steps + policy inference
+               "rollout_s": round(phase["rollout_s"], 1),
+               "update_s": round(phase["update_s"], 1)}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     if not quiet:
         print(f"done: {model.num_timesteps} steps in {wall:.0f} s; final checkpoint {final}",
@@ -147,8 +232,44 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
     return summary
 
 
-def _train_job(cfg_dict: dict, resume: bool) -> dict:
-    return train(TrainConfig.from_dict(cfg_dict), resume=resume, quiet=True)
+def _train_job(cfg_dict: dict, resume: bool | str) -> dict:
+    cfg = TrainConfig.from_dict(cfg_dict)
+    if resume == "auto":
+        status = run_status(cfg)
+        if status == "finished":
+            summary = json.loads((run_dir_of(cfg) / "summary.json").read_text())
+            return dict(summary, skipped=True)
+        resume = status == "partial"
+    return train(cfg, resume=resume, quiet=True)
+
+
+def train_many(configs, *, resume: bool | str = False, backend: str = "loky",
+               n_jobs: int = 2, scheduler: str | None = None, on_result=None) -> list[dict]:
+    """Train every config as an independent job through :mod:`experiments.sweep`'s
+    backends; returns their summaries in order of completion.
+
+    ``resume``: False (new runs), True (continue each from its checkpoint), or ``"auto"``:
+    skip finished runs (their stored summary is returned, with ``skipped: True``), resume
+    interrupted ones, start the others. ``on_result(summary)`` is called as each run ends.
+    """
+    import joblib
+
+    from experiments.sweep import parallel_backend
+
+    configs = list(configs)
+    names = [c.run_name for c in configs]
+    if len(set(zip(names, (c.out_dir for c in configs)))) != len(configs):
+        raise TrainConfigError(f"two runs share a run folder: {names}. Give each its own "
+                               f"seed or run name.")
+    out = []
+    with parallel_backend(backend, min(n_jobs, max(len(configs), 1)), scheduler) as kw:
+        par = joblib.Parallel(return_as="generator_unordered", **kw)
+        for r in par(joblib.delayed(_train_job)(replace(c, progress_bar=False).as_dict(),
+                                                resume) for c in configs):
+            out.append(r)
+            if on_result is not None:
+                on_result(r)
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -234,14 +355,8 @@ def main(argv=None) -> int:
         if len(configs) == 1:
             train(configs[0], resume=args.resume)
             return 0
-        import joblib
-
-        from experiments.sweep import parallel_backend
-
-        with parallel_backend(args.backend, args.n_jobs, args.scheduler) as kw:
-            results = joblib.Parallel(**kw)(
-                joblib.delayed(_train_job)(replace(c, progress_bar=False).as_dict(),
-                                           args.resume) for c in configs)
+        results = train_many(configs, resume=args.resume, backend=args.backend,
+                             n_jobs=args.n_jobs, scheduler=args.scheduler)
         for r in results:
             print(f"{r['run']}: {r['num_timesteps']} steps in {r['wall_s']} s -> {r['run_dir']}")
         return 0

@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-RESULTS = sorted((ROOT / "results").glob("*.json"))
+# campaign reports (results/campaign-*.json) have their own checks: tests/test_campaign.py
+RESULTS = sorted(p for p in (ROOT / "results").glob("*.json")
+                 if not p.name.startswith("campaign-"))
 
 
 @pytest.mark.parametrize("path", RESULTS, ids=[p.stem for p in RESULTS])

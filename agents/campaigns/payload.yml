@@ -1,0 +1,32 @@
+# The campaign of issue 14: residual agents under a hidden payload, with enough seeds for
+# intervals.  python -m agents.campaign --config agents/campaigns/payload.yml
+name: payload
+description: >-
+  Residual PPO on top of the [MB08] expert (5 seeds) and pure RL (3 seeds) on each id, with
+  a payload in [0, 60 %] of the last link's mass drawn per episode and hidden from the
+  agent; evaluated on 20 held-out episodes and 10 payload-0 episodes per trained agent.
+ids: [Complementarity/TwoLinkFloor-v0, Complementarity/TwoLinkCorner-v0,
+      Complementarity/ThreeLinkCorner-v0]
+# env options of training and evaluation (mode comes from the group)
+env: {mismatch: payload, randomize: true}
+# TrainConfig fields (agents/config.py); hyperparams override agents/residual.py's DEFAULTS
+train:
+  algo: ppo
+  timesteps: 1800000     # <= 10 min on one core at 3.2 k steps/s (smoke run, 2026 session)
+  max_minutes: 12        # a guard only: a run stopped by it says status time_limit
+  n_envs: 8
+  torch_threads: 1
+  checkpoint_every: 50000
+  memory: true           # observe the leaky integral of the tracking error
+groups:
+  residual: {mode: residual, seeds: [0, 1, 2, 3, 4], label: residual PPO}
+  torque: {mode: torque, seeds: [0, 1, 2], label: pure RL (PPO torque)}
+eval:
+  seeds: {start: 1000, count: 20}              # held out: training envs use seeds 0-11
+  payload_zero_seeds: {start: 2000, count: 10}
+  fit_seeds: [0, 1, 2, 3]                      # constant residual: fitted on training seeds
+  fit_max_evals: 80
+  n_jobs: 2
+report: {reps: 2000, confidence: 0.95, seed: 0}
+out: campaigns/payload   # runs and evaluation cache (not committed)
+results: results         # campaign-<id>.json/.md/png

@@ -1,0 +1,275 @@
+"""The training campaign (``python -m agents.campaign``): its statistics on synthetic data
+with known answers, its configuration errors, its resume decisions, and the shape of the
+committed campaign reports, whose statistics must recompute from their per-episode numbers
+to the printed digits."""
+
+from __future__ import annotations
+
+import copy
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rliable")
+pytest.importorskip("yaml")
+
+from agents.campaign import CampaignError, campaign_from_dict, load_campaign  # noqa: E402
+from experiments import campaign_report as cr  # noqa: E402
+from experiments import rl_stats  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+COMMITTED = sorted((ROOT / "results").glob("campaign-*.json"))
+EPISODE_FIELDS = ("seed", "payload", "v_cost", "return", "impacts_per_cycle", "failed",
+                  "failure")
+
+
+# -- statistics: known answers ---------------------------------------------------------------
+def test_iqm_is_the_mean_of_the_middle_half_over_runs_and_episodes():
+    assert rl_stats.iqm([[1, 2, 3, 4], [5, 6, 7, 100]]) == pytest.approx(4.5)
+    assert rl_stats.iqm(np.arange(1.0, 9.0)) == pytest.approx(4.5)
+
+
+def test_one_run_has_no_interval_and_identical_runs_a_zero_width_one():
+    assert rl_stats.iqm_interval([[1.0, 2.0, 3.0, 4.0]]) == (2.5, 2.5, 2.5)
+    v, lo, hi = rl_stats.iqm_interval(np.tile([1.0, 2.0, 3.0, 4.0], (5, 1)), reps=200)
+    assert v == pytest.approx(2.5) and lo == pytest.approx(2.5) and hi == pytest.approx(2.5)
+
+
+def test_bootstrap_interval_brackets_the_point_and_spans_the_run_spread():
+    x = np.vstack([np.zeros(10), np.ones(10), 2 * np.ones(10), 3 * np.ones(10)])
+    v, lo, hi = rl_stats.iqm_interval(x, reps=500, seed=1)
+    assert v == pytest.approx(1.5)
+    assert 0.0 <= lo < 1.5 < hi <= 3.0
+    # reproducible with the seed, and another seed gives another (close) interval
+    assert rl_stats.iqm_interval(x, reps=500, seed=1) == (v, lo, hi)
+
+
+def test_probability_of_improvement_known_answers():
+    better = np.array([[1.0, 1.0], [2.0, 2.0]])
+    worse = np.array([[3.0, 3.0]])
+    assert rl_stats.probability_of_improvement(better, worse, reps=200) == (1.0, 1.0, 1.0)
+    assert rl_stats.probability_of_improvement(worse, better, reps=200)[0] == 0.0
+    assert rl_stats.probability_of_improvement(worse, worse)[0] == 0.5
+    # per episode: x wins on the first, loses on the second -> 1/2; a tie counts 1/2
+    assert rl_stats.probability_of_improvement([[1.0, 5.0]], [[2.0, 4.0]])[0] == 0.5
+    assert rl_stats.probability_of_improvement([[1.0], [3.0]], [[2.0]])[0] == 0.5
+    assert rl_stats.probability_of_improvement([[1.0], [2.0]], [[2.0]])[0] == 0.75
+
+
+def test_gap_closed_is_zero_at_the_expert_and_one_at_the_oracle():
+    expert, oracle = [[10.0, 10.0, 10.0, 10.0]], [[0.0, 0.0, 0.0, 0.0]]
+    assert rl_stats.gap_closed(expert, expert, oracle) == 0.0
+    assert rl_stats.gap_closed(oracle, expert, oracle) == 1.0
+    assert rl_stats.gap_closed_interval(np.ones((3, 4)), expert, oracle, reps=200) == \
+        pytest.approx((0.9, 0.9, 0.9))
+    with pytest.raises(rl_stats.StatsError, match="no gap to close"):
+        rl_stats.gap_closed(expert, oracle, expert)
+
+
+def test_geometric_mean_ratio_and_ratio_of_iqms():
+    assert rl_stats.geometric_mean_ratio([[2.0, 8.0]], [[1.0, 2.0]]) == pytest.approx(8 ** 0.5)
+    assert rl_stats.geometric_mean_ratio([[2.0, 2.0], [8.0, 8.0]], [[1.0, 2.0]]) == \
+        pytest.approx((2 * 1 * 8 * 4) ** 0.25)
+    assert rl_stats.ratio_of_iqms_interval([[3.0, 3.0]], [[1.5, 1.5]])[0] == 2.0
+    with pytest.raises(rl_stats.StatsError, match="one row"):
+        rl_stats.geometric_mean_ratio([[1.0, 1.0]], [[1.0, 1.0], [1.0, 1.0]])
+
+
+def test_performance_profile_counts_the_costs_below_tau():
+    prof = rl_stats.performance_profile({"a": [[1.0, 2.0], [3.0, 4.0]]}, [0.5, 2.0, 10.0])
+    np.testing.assert_array_equal(prof["a"], [0.0, 0.5, 1.0])
+
+
+def test_bad_scores_are_refused_with_a_clear_message():
+    with pytest.raises(rl_stats.StatsError, match="non-finite"):
+        rl_stats.iqm([[1.0, np.nan]])
+    with pytest.raises(rl_stats.StatsError, match=r"\(runs, episodes\) matrix"):
+        rl_stats.iqm(np.zeros((2, 2, 2)))
+    with pytest.raises(rl_stats.StatsError, match="same episodes"):
+        rl_stats.probability_of_improvement([[1.0, 2.0]], [[1.0]])
+
+
+# -- configuration ----------------------------------------------------------------------------
+def _minimal(**over):
+    d = {"name": "t", "ids": ["TwoLinkFloor"], "env": {"mismatch": "payload", "randomize": True},
+         "train": {"timesteps": 1000},
+         "groups": {"residual": {"mode": "residual", "seeds": [0, 1]}},
+         "eval": {"seeds": {"start": 1000, "count": 4}, "payload_zero_seeds": [2000]}}
+    d.update(over)
+    return d
+
+
+def test_the_shipped_campaign_is_the_one_of_issue_14():
+    c = load_campaign(ROOT / "agents" / "campaigns" / "payload.yml")
+    assert len(c.ids) == 3
+    assert c.group("residual").mode == "residual" and len(c.group("residual").seeds) == 5
+    assert c.group("torque").mode == "torque" and len(c.group("torque").seeds) == 3
+    assert len(c.runs()) == 3 * (5 + 3)
+    assert len(c.evaluation.seeds) == 20
+    cfg = c.runs()[0][2]
+    assert cfg.mismatch == "payload" and cfg.randomize and cfg.torch_threads == 1
+    load_campaign(ROOT / "agents" / "campaigns" / "smoke.yml")
+
+
+@pytest.mark.parametrize("over, match", [
+    ({"grups": {}}, r"unknown key 'grups'.*Did you mean 'groups'"),
+    ({"train": {"timestep": 5}}, r"unknown key 'timestep'.*Did you mean 'timesteps'"),
+    ({"groups": {"r": {"mode": "residal", "seeds": [0]}}}, r"mode must be one of"),
+    ({"groups": {"r": {"mode": "residual", "seeds": [0, 0]}}}, "repeats a seed"),
+    ({"groups": {"r": {"mode": "residual", "seeds": "0"}}}, "non-empty list of integers"),
+    ({"eval": {"seeds": [3, 1000]}}, r"must be held out, but \[3\]"),
+    ({"ids": ["TwoLinkFlor"]}, "Did you mean 'TwoLinkFloor'"),
+    ({"env": {"mismatch": "payload", "randomise": True}}, "Did you mean 'randomize'"),
+])
+def test_bad_campaign_files_are_refused_with_a_clear_message(over, match):
+    with pytest.raises(CampaignError, match=match):
+        campaign_from_dict(_minimal(**over))
+
+
+def test_cli_error_exit_code_and_message(tmp_path):
+    bad = tmp_path / "bad.yml"
+    bad.write_text("name: x\nids: [TwoLinkFloor]\ngroups: {r: {mode: residual, seeds: [0]}}\n"
+                   "evaluation: {}\n")
+    proc = subprocess.run([sys.executable, "-m", "agents.campaign", "--config", str(bad)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "unknown key 'evaluation'" in proc.stderr and "Did you mean 'eval'" in proc.stderr
+
+
+# -- resuming ---------------------------------------------------------------------------------
+def test_finished_runs_are_skipped_partial_ones_resumed(tmp_path):
+    from agents.training import _train_job, run_dir_of, run_status
+
+    c = campaign_from_dict(_minimal(out=str(tmp_path)))
+    (_, _, a), (_, _, b) = c.runs()
+    assert run_status(a) == run_status(b) == "new"
+    run_dir_of(a).mkdir(parents=True)
+    (run_dir_of(a) / "summary.json").write_text(json.dumps({"run": a.run_name,
+                                                             "num_timesteps": 7}))
+    (run_dir_of(b) / "checkpoints").mkdir(parents=True)
+    (run_dir_of(b) / "checkpoints" / "latest.json").write_text('{"checkpoint": "step_1"}')
+    assert (run_status(a), run_status(b)) == ("finished", "partial")
+    out = _train_job(a.as_dict(), "auto")  # returns the stored summary, trains nothing
+    assert out == {"run": a.run_name, "num_timesteps": 7, "skipped": True}
+
+
+def test_learning_curve_joins_sessions_and_drops_redone_steps(tmp_path):
+    from agents.training import learning_curve
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    head = "time/total_timesteps,rollout/ep_rew_mean\n"
+    (logs / "progress.0.csv").write_text(head + "100,-5\n200,-4\n300,-3.5\n")
+    (logs / "progress.csv").write_text(head + "300,-3\n400,-2\n")  # resumed from step 200
+    assert learning_curve(tmp_path) == ([100.0, 200.0, 300.0, 400.0], [-5.0, -4.0, -3.0, -2.0])
+
+
+# -- reports ----------------------------------------------------------------------------------
+def _synthetic_report(seed=0) -> dict:
+    rng = np.random.default_rng(seed)
+    eval_seeds, zero_seeds = list(range(1000, 1008)), [2000, 2001, 2002]
+    payload = rng.uniform(0, 0.6, len(eval_seeds))
+
+    def eps(cost, seeds=eval_seeds, p=payload):
+        return [{"seed": s, "payload": float(pp), "v_cost": float(v), "return": -float(v),
+                 "impacts_per_cycle": 15.0, "failed": False, "failure": None}
+                for s, pp, v in zip(seeds, p, cost)]
+
+    expert = 0.05 + 2 * payload
+    oracle = 0.003 + 0 * payload
+    runs = []
+    for group, mode, seeds, f in (("residual", "residual", [0, 1, 2], 0.05),
+                                  ("torque", "torque", [0, 1], 3.0)):
+        for s in seeds:
+            cost = oracle + f * expert * rng.uniform(0.5, 1.5, len(eval_seeds))
+            runs.append({"run": f"X-{group}-s{s}", "group": group, "mode": mode, "seed": s,
+                         "status": "finished", "num_timesteps": 1000, "wall_s_total": 10.0,
+                         "sessions": 1, "rollout_s": 6.0, "update_s": 4.0,
+                         "episodes": eps(cost),
+                         "payload_zero_episodes": eps(rng.uniform(0.01, 0.02, 3), zero_seeds,
+                                                      [0.0] * 3),
+                         "learning_curve": {"steps": [0, 500, 1000],
+                                            "ep_rew_mean": [-9.0, -5.0, -3.0]}})
+    report = {
+        "schema": cr.SCHEMA, "campaign": "synthetic", "env_id": "Complementarity/X-v0",
+        "groups": [{"name": "residual", "mode": "residual", "label": "residual",
+                    "seeds": [0, 1, 2]},
+                   {"name": "torque", "mode": "torque", "label": "pure RL", "seeds": [0, 1]}],
+        "eval_seeds": eval_seeds, "payload_zero_seeds": zero_seeds, "fit_seeds": [0, 1],
+        "report": {"reps": 300, "confidence": 0.95, "seed": 0},
+        "baselines": {"expert": {"episodes": eps(expert)}, "oracle": {"episodes": eps(oracle)},
+                      "constant_residual": {"episodes": eps(0.8 * expert), "action": [0.1]}},
+        "payload_zero": {"expert": eps([0.012, 0.011, 0.013], zero_seeds, [0.0] * 3)},
+        "runs": runs, "meta": {"rliable_version": "1.2.0", "command": "synthetic"}}
+    report["statistics"] = cr.statistics(report)
+    return report
+
+
+def check_report(report: dict, md: str) -> None:
+    """The shape of a campaign report, and its statistics recomputed from the episodes."""
+    for key in ("campaign", "env_id", "groups", "eval_seeds", "payload_zero_seeds", "baselines",
+                "payload_zero", "runs", "statistics", "meta", "report"):
+        assert key in report, key
+    seeds = report["eval_seeds"]
+    assert set(seeds).isdisjoint(report["fit_seeds"])
+    assert len(seeds) >= 5
+    for name in cr.BASELINES:
+        assert [e["seed"] for e in report["baselines"][name]["episodes"]] == seeds
+    for g in report["groups"]:  # a complete campaign: every seed of every group
+        got = sorted(r["seed"] for r in report["runs"] if r["group"] == g["name"])
+        assert got == sorted(g["seeds"]), (g["name"], got)
+    for r in report["runs"]:
+        assert r["num_timesteps"] > 0 and r["wall_s_total"] > 0
+        assert [e["seed"] for e in r["episodes"]] == seeds
+        assert [e["seed"] for e in r["payload_zero_episodes"]] == report["payload_zero_seeds"]
+        for e in r["episodes"] + r["payload_zero_episodes"]:
+            for f in EPISODE_FIELDS:
+                assert f in e, f
+            assert e["v_cost"] >= 0 and 0.0 <= e["payload"] <= 0.6
+        for e in r["payload_zero_episodes"]:
+            assert e["payload"] == 0.0
+    # the statistics recompute from the per-episode numbers ...
+    fresh = cr.statistics(report)
+    stored = copy.deepcopy(report)
+    for name, row in fresh["policies"].items():
+        for k, v in row.items():
+            if isinstance(v, dict) and v.get("value") is not None:
+                for part in ("value", "low", "high"):
+                    assert report["statistics"]["policies"][name][k][part] == \
+                        pytest.approx(v[part], rel=1e-9, abs=1e-12), (name, k, part)
+    # ... to the digits printed in the table
+    stored["statistics"] = fresh
+    for row in cr.table_rows(stored):
+        line = "| " + " | ".join(row) + " |"
+        assert line in md, f"table row not reproduced: {line}"
+
+
+def test_a_synthetic_report_recomputes_and_a_tampered_one_does_not(tmp_path):
+    report = _synthetic_report()
+    md = cr.markdown(report)
+    check_report(report, md)
+    s = report["statistics"]["policies"]
+    assert s["residual"]["gap_closed"]["value"] > 0.8 > s["torque"]["gap_closed"]["value"]
+    assert s["residual"]["poi_vs_torque"]["value"] == 1.0
+    assert "gap closed (IQM)" in md and re.search(r"\d+(\.\d+)? % \[", md)
+    for fig in (cr.payload_figure, cr.learning_figure, cr.profile_figure):
+        p = fig(report, tmp_path / f"{fig.__name__}.png")
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = copy.deepcopy(report)
+    bad["runs"][0]["episodes"][3]["v_cost"] *= 50.0  # a number that no longer matches
+    with pytest.raises(AssertionError):
+        check_report(bad, md)
+
+
+@pytest.mark.parametrize("path", COMMITTED, ids=[p.stem for p in COMMITTED])
+def test_committed_campaign_reports(path):
+    report = json.loads(path.read_text())
+    md = path.with_suffix(".md").read_text()
+    check_report(report, md)
+    for suffix in ("payload", "learning", "profile"):
+        assert path.with_name(f"{path.stem}-{suffix}.png").exists(), suffix
