@@ -227,8 +227,9 @@ def load_campaign(path: str | os.PathLike) -> Campaign:
                           ) from exc
     path = Path(path)
     if not path.exists():
+        shipped = sorted(str(p) for p in Path(__file__).parent.glob("campaigns/*.yml"))
         raise CampaignError(f"campaign file {path} does not exist; the shipped ones are "
-                            f"{sorted(str(p) for p in Path(__file__).parent.glob('campaigns/*.yml'))}.")
+                            f"{shipped}.")
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:

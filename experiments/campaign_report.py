@@ -61,7 +61,7 @@ def collect(campaign, env_id: str, runs, evaluation: dict, *, command: str = "")
     try:
         from importlib import metadata
         rliable_version = metadata.version("rliable")
-    except Exception:  # noqa: BLE001 - only a label
+    except Exception:
         rliable_version = "unknown"
     return {
         "schema": SCHEMA, "campaign": campaign.name, "env_id": env_id,
@@ -216,6 +216,9 @@ def markdown(report: dict) -> str:
         lines.append("| " + " | ".join(row) + " |")
     notes = [f"{n}: {r['gap_closed']['note']}" for n, r in s["policies"].items()
              if r.get("gap_closed", {}).get("note")]
+    if any(r["failed_episodes"] for r in s["policies"].values()):
+        notes.append("a failed episode ends at the failure: its ∫V dt covers only the time "
+                     "before it (see the failed-episodes column).")
     if notes:
         lines += [""] + [f"Note: {n}" for n in notes]
     lines += ["", "## Runs", "",

@@ -109,12 +109,12 @@ def probability_of_improvement(cost_x, cost_y, *, reps: int = 2000, confidence: 
                                seed: int = 0) -> tuple[float, float, float]:
     """``(P, low, high)``: the probability that X has a lower cost than Y on an episode
     (ties count one half), averaged over episodes, and its bootstrap interval."""
-    library, metrics = _rliable()
+    library, _ = _rliable()
     x, y = as_matrix(cost_x, "cost_x"), as_matrix(cost_y, "cost_y")
     _same_episodes(x, y, "probability_of_improvement")
 
     def poi(a, b):
-        return float(metrics.probability_of_improvement(-a, -b))  # higher score = better
+        return _poi(a, b)
 
     point = poi(x, y)
     if x.shape[0] == 1 and y.shape[0] == 1:
@@ -125,6 +125,16 @@ def probability_of_improvement(cost_x, cost_y, *, reps: int = 2000, confidence: 
             confidence_interval_size=confidence, random_state=rs)
     lo, hi = (float(v) for v in np.asarray(cis["xy"]).reshape(2))
     return point, lo, hi
+
+
+def _poi(cost_x: np.ndarray, cost_y: np.ndarray) -> float:
+    """rliable's ``metrics.probability_of_improvement`` on the scores −cost (the Mann–Whitney
+    U statistic over all run pairs, per episode, / (n_x n_y), averaged over episodes),
+    vectorised: rliable loops over episodes with scipy, 100× slower inside a bootstrap.
+    ``tests/test_campaign.py`` checks that the two agree."""
+    less = (cost_x[:, None, :] < cost_y[None, :, :]).mean(axis=(0, 1))
+    ties = (cost_x[:, None, :] == cost_y[None, :, :]).mean(axis=(0, 1))
+    return float(np.mean(less + 0.5 * ties))
 
 
 def gap_closed(cost, expert, oracle) -> float:

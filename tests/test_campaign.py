@@ -18,9 +18,9 @@ import pytest
 pytest.importorskip("rliable")
 pytest.importorskip("yaml")
 
-from agents.campaign import CampaignError, campaign_from_dict, load_campaign  # noqa: E402
-from experiments import campaign_report as cr  # noqa: E402
-from experiments import rl_stats  # noqa: E402
+from agents.campaign import CampaignError, campaign_from_dict, load_campaign
+from experiments import campaign_report as cr
+from experiments import rl_stats
 
 ROOT = Path(__file__).resolve().parent.parent
 COMMITTED = sorted((ROOT / "results").glob("campaign-*.json"))
@@ -273,3 +273,28 @@ def test_committed_campaign_reports(path):
     check_report(report, md)
     for suffix in ("payload", "learning", "profile"):
         assert path.with_name(f"{path.stem}-{suffix}.png").exists(), suffix
+
+
+def test_evaluation_cache_hits_sets_stale_entries_aside_and_never_deletes(tmp_path):
+    from agents.campaign import _EvalCache
+
+    cache = _EvalCache(tmp_path, log=lambda m: None)
+    cache.put("expert", {"seeds": [1, 2]}, {"episodes": [1]})
+    assert cache.get("expert", {"seeds": [1, 2]})["episodes"] == [1]
+    assert cache.get("expert", {"seeds": [1, 3]}) is None  # another setting: set aside
+    assert not (tmp_path / "expert.json").exists()
+    assert json.loads((tmp_path / "expert.json.stale-0").read_text())["episodes"] == [1]
+    reader = _EvalCache(tmp_path, log=lambda m: None, compute=False)
+    with pytest.raises(CampaignError, match="run the eval stage first"):
+        reader.require("expert", {"seeds": [1, 2]})
+
+
+def test_vectorised_probability_of_improvement_equals_rliables():
+    from rliable import metrics
+
+    rng = np.random.default_rng(3)
+    for shape_x, shape_y in (((5, 20), (1, 20)), ((5, 20), (3, 20)), ((2, 7), (4, 7))):
+        x = rng.integers(0, 4, shape_x).astype(float)  # with ties
+        y = rng.integers(0, 4, shape_y).astype(float)
+        assert rl_stats._poi(x, y) == pytest.approx(
+            float(metrics.probability_of_improvement(-x, -y)), abs=1e-12)
