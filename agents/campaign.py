@@ -296,8 +296,23 @@ def train_stage(c: Campaign, runs, *, backend="loky", n_jobs=1, scheduler=None,
     """Train (or resume, or skip) the runs; returns their summaries."""
     from agents.training import run_status, train_many
 
+    from agents import checkpoint as ck
+    from agents.training import run_dir_of
+
     configs = [cfg for _, _, cfg in runs]
     todo = {cfg.run_name: run_status(cfg) for cfg in configs}
+    for cfg in configs:  # a run on disk must be the run this campaign file describes
+        if todo[cfg.run_name] == "new":
+            continue
+        try:
+            meta = ck.verify(ck.latest(run_dir_of(cfg)), expected=cfg)
+        except ck.CheckpointError as exc:
+            raise CampaignError(f"{run_dir_of(cfg)} does not match the campaign file: {exc} "
+                                f"Nothing was changed; restore the file's settings, or give "
+                                f"another --out for the new settings.") from exc
+        if todo[cfg.run_name] == "finished" and meta["num_timesteps"] < cfg.timesteps:
+            log(f"  note: {cfg.run_name} finished at {meta['num_timesteps']} steps, the file "
+                f"asks for {cfg.timesteps}: kept as is (a finished run is never retrained)")
     log(f"train: {len(configs)} runs: "
         + ", ".join(f"{sum(v == s for v in todo.values())} {s}"
                     for s in ("finished", "partial", "new")))

@@ -12,7 +12,9 @@ env: {mismatch: payload, randomize: true}
 # TrainConfig fields (agents/config.py); hyperparams override agents/residual.py's DEFAULTS
 train:
   algo: ppo
-  timesteps: 1800000     # <= 10 min on one core at 3.2 k steps/s (smoke run, 2026 session)
+  # about 10 min on one core at the 2.3-2.4 k steps/s measured with other jobs on the
+  # machine (docs/campaign-first-run.md: 1.8 M steps did not fit in 12 min there)
+  timesteps: 1400000
   max_minutes: 12        # a guard only: a run stopped by it says status time_limit
   n_envs: 8
   torch_threads: 1
