@@ -298,3 +298,28 @@ def test_vectorised_probability_of_improvement_equals_rliables():
         y = rng.integers(0, 4, shape_y).astype(float)
         assert rl_stats._poi(x, y) == pytest.approx(
             float(metrics.probability_of_improvement(-x, -y)), abs=1e-12)
+
+
+def test_resumed_run_counts_its_sessions_wall_time_and_keeps_its_learning_curve(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from agents.config import TrainConfig
+    from agents.training import learning_curve, train_many
+
+    def cfg(timesteps):
+        return TrainConfig(timesteps=timesteps, n_envs=2, out_dir=str(tmp_path),
+                           progress_bar=False, checkpoint_every=64, run_name="r",
+                           env_kwargs=(("cycles", 1),),
+                           hyperparams=(("n_steps", 32), ("batch_size", 32), ("n_epochs", 2)))
+
+    first, = train_many([cfg(128)], resume="auto", n_jobs=1)
+    assert first["sessions"] == 1 and first["wall_s_total"] == first["wall_s"]
+    assert 0 < first["rollout_s"] + first["update_s"] <= first["wall_s"] + 0.2
+    (tmp_path / "r" / "summary.json").unlink()  # as if killed after its last checkpoint
+    second, = train_many([cfg(256)], resume="auto", n_jobs=1)
+    assert second["sessions"] == 2 and second["num_timesteps"] >= 256
+    assert second["wall_s_total"] >= second["wall_s"]
+    assert (tmp_path / "r" / "logs" / "progress.0.csv").exists()
+    steps, _ = learning_curve(tmp_path / "r", key="time/fps")
+    assert steps == sorted(steps) and steps[0] <= 128 < steps[-1]
+    again, = train_many([cfg(256)], resume="auto", n_jobs=1)
+    assert again.get("skipped") and again["num_timesteps"] == second["num_timesteps"]
