@@ -17,7 +17,7 @@ loads from the cache) the C function and publishes its address; the simulator lo
 entries when it builds its first system (:func:`sim.simulator._fill`). A cell still 0
 makes the call return the entry's ``unavailable`` status instead of jumping anywhere.
 
-Arguments cross the C boundary flattened: an integer as an ``int64``, a float as a
+Arguments cross the C boundary flattened: an integer (or a boolean) as an ``int64``, a float as a
 ``float64``, a C-contiguous array as its data pointer followed by its dimensions
 (``int64`` each). The C function rebuilds array views with :func:`pointer_view`.
 """
@@ -117,7 +117,7 @@ class PointerEntry:
                         return None
                     flat.append(types.CPointer(a.dtype))
                     flat += [types.int64] * a.ndim
-                elif isinstance(a, types.Integer):
+                elif isinstance(a, (types.Integer, types.Boolean)):
                     flat.append(types.int64)
                 elif isinstance(a, types.Float):
                     flat.append(types.float64)
@@ -142,7 +142,7 @@ class PointerEntry:
                             values.append(context.cast(builder,
                                                        builder.extract_value(ary.shape, d),
                                                        types.intp, types.int64))
-                    elif isinstance(ty, types.Integer):
+                    elif isinstance(ty, (types.Integer, types.Boolean)):
                         values.append(context.cast(builder, v, ty, types.int64))
                     else:
                         values.append(context.cast(builder, v, ty, types.float64))

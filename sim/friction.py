@@ -66,17 +66,15 @@ docs/friction.md has the formulation, the tests' closed forms and the references
 
 from __future__ import annotations
 
-import ctypes
 import functools
 from collections import namedtuple
 from enum import IntEnum
 
-import llvmlite.binding as llvm
 import numpy as np
-from llvmlite import ir
-from numba import cfunc, types
-from numba.core import cgutils
+from numba import types
 from numba.extending import intrinsic
+
+from sim.entries import PointerEntry, flat_signature
 
 from sim.jit import inlined, kernel
 from sim.lcp import CERT_TOL, lcp_certified, lcp_lemke
@@ -736,7 +734,7 @@ def tangent(normal) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------
-# the entry point: one C function, called through a pointer
+# the entry point: one C function, called through a pointer (sim.entries.PointerEntry)
 # ----------------------------------------------------------------------------------------
 # numba links every compiled callee into each caller and optimises it again there, so a
 # direct call from mj_step would compile the frictional kernels into every entry point of
@@ -751,24 +749,27 @@ def tangent(normal) -> np.ndarray:
 # jumping anywhere.
 OP_IMPULSES = 0
 OP_REPORT = 1
-ENTRY_SYMBOL = "complementarity_gym_friction_entry_v1"
-_entry_cell = ctypes.c_int64(0)
-llvm.add_symbol(ENTRY_SYMBOL, ctypes.addressof(_entry_cell))
-_ENTRY_SIGNATURE = types.int64(types.CPointer(types.float64), types.int64,
-                               types.CPointer(types.int64), types.int64,
-                               types.CPointer(types.int64), types.int64, types.int64)
 
 
-def _friction_entry(fb_ptr, n_fb, ib_ptr, n_ib, offsets_ptr, op, theta_method):
-    """The C entry: the packed system as pointers and lengths, ``op`` OP_IMPULSES
-    (:func:`friction_impulses`) or OP_REPORT (:func:`friction_report`)."""
+def _friction_entry(op, fb_ptr, n_fb, ib_ptr, n_ib, offsets_ptr, n_offsets, theta_method):
+    """The C entry: ``op`` OP_IMPULSES (:func:`friction_impulses`) or OP_REPORT
+    (:func:`friction_report`), the packed system as pointers and lengths."""
     fb = _view(fb_ptr, 0, (n_fb,))
     ib = _view(ib_ptr, 0, (n_ib,))
-    offsets = _view(offsets_ptr, 0, (N_VIEWS,))
+    offsets = _view(offsets_ptr, 0, (n_offsets,))
     if op == OP_REPORT:
         friction_report(fb, ib, offsets)
         return FRICTION_OK
     return friction_impulses(fb, ib, offsets, theta_method != 0)
+
+
+#: The frictional kernels as one :class:`sim.entries.PointerEntry`:
+#: ``status = friction_call(op, fb, ib, offsets, theta_method)``.
+FRICTION_ENTRY = PointerEntry(
+    "complementarity_gym_friction_entry_v2",
+    flat_signature("i8", (types.float64, 1), (types.int64, 1), (types.int64, 1), "i8"),
+    _friction_entry, FRICTION_UNAVAILABLE)
+friction_call = FRICTION_ENTRY.caller
 
 
 @functools.cache
@@ -776,45 +777,5 @@ def load_friction_kernels() -> int:
     """Compile (or load from numba's cache) the frictional kernels and publish their entry
     to the compiled step of this process. Called when a simulator with a wall of
     ``mu > 0`` is built; returns the entry's address."""
-    entry = cfunc(_ENTRY_SIGNATURE, cache=True)(_friction_entry)
-    _loaded.append(entry)                        # keeps the machine code alive
-    _entry_cell.value = entry.address
-    return entry.address
-
-
-_loaded: list = []
-
-
-@intrinsic
-def friction_call(typingctx, op, fb, ib, offsets, theta_method):
-    """``status = friction_call(op, fb, ib, offsets, theta_method)`` from compiled code: the
-    frictional entry through the address in the cell ``ENTRY_SYMBOL``
-    (:func:`load_friction_kernels`), or FRICTION_UNAVAILABLE if it is not loaded."""
-    sig = types.int64(op, fb, ib, offsets, theta_method)
-
-    def codegen(context, builder, signature, args):
-        op_v, fb_v, ib_v, off_v, theta_v = args
-        i64 = ir.IntType(64)
-        fb_a = context.make_array(signature.args[1])(context, builder, fb_v)
-        ib_a = context.make_array(signature.args[2])(context, builder, ib_v)
-        off_a = context.make_array(signature.args[3])(context, builder, off_v)
-        fnty = ir.FunctionType(i64, [fb_a.data.type, i64, ib_a.data.type, i64,
-                                     off_a.data.type, i64, i64])
-        cell = builder.module.globals.get(ENTRY_SYMBOL)
-        if cell is None:
-            cell = ir.GlobalVariable(builder.module, i64, name=ENTRY_SYMBOL)
-            cell.linkage = "external"
-        address = builder.load(cell)
-        result = cgutils.alloca_once_value(builder, ir.Constant(i64, FRICTION_UNAVAILABLE))
-        with builder.if_then(builder.icmp_unsigned("!=", address, ir.Constant(i64, 0)),
-                             likely=True):
-            entry = builder.inttoptr(address, fnty.as_pointer())
-            args_c = [fb_a.data, builder.extract_value(fb_a.shape, 0), ib_a.data,
-                      builder.extract_value(ib_a.shape, 0), off_a.data,
-                      context.cast(builder, op_v, signature.args[0], types.int64),
-                      context.cast(builder, theta_v, signature.args[4], types.int64)]
-            builder.store(builder.call(entry, args_c), result)
-        return builder.load(result)
-
-    return sig, codegen
+    return FRICTION_ENTRY.load()
 

@@ -600,7 +600,7 @@ from sim import PointMassConfig, SimConfig, SimulationError, Simulator, Wall
 s = Simulator(PointMassConfig(), [Wall.floor(e=0.0)], SimConfig(h=1e-3))
 s.reset([0.0, 0.0], [1.0, 0.0])
 s.step(np.zeros(2))
-assert F._entry_cell.value == 0                   # frictionless: nothing loaded
+assert not F.FRICTION_ENTRY.loaded                # frictionless: nothing loaded
 s._view("mu")[:] = 0.5                            # friction behind the simulator's back
 try:
     s.step(np.zeros(2))
