@@ -181,6 +181,7 @@ class ClosedLoopResult:
     trace: Trace
     final_state: object
     wall_names: tuple[str, ...] = field(default=())
+    packed: object = None
 
     def task_xy(self, which: str = "q") -> np.ndarray:
         """End-effector path (K, 2) [m] of the trace: ``"q"`` real, ``"qd"`` desired q_d,
@@ -311,11 +312,16 @@ def check_settle_time(config: ControllerConfig, h: float) -> None:
 def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta0,
                     dtheta0=None, *, duration: float, log_every: int | None = None,
                     max_trace: int = 200_000, plant_arm: ArmConfig | None = None,
-                    plant_walls=None) -> ClosedLoopResult:
+                    plant_walls=None, expert: str = "mb08",
+                    expert_config=None) -> ClosedLoopResult:
     """Simulate ``duration`` seconds of plant + controller in one compiled loop.
 
     ``plant_arm``, ``plant_walls``: the true model, when it differs from the controller's
-    (``controller.arm``, ``controller.walls``); see :func:`check_plant`."""
+    (``controller.arm``, ``controller.walls``); see :func:`check_plant`. ``expert``: the
+    law applied (:data:`controllers.baselines.EXPERTS`; the [MB08] controller runs in its
+    shadow, so the phases, q_d and V of the result are the [MB08] controller's), with
+    ``expert_config`` (``None``: its default). The packed controller is ``result.packed``
+    (e.g. ``result.packed.view("pi_hat")``, the adaptive law's final estimate)."""
     if not (math.isfinite(duration) and duration > 0):
         raise ConfigError(f"duration must be a finite number > 0 [s], got {duration}.")
     ctl = controller
@@ -333,7 +339,8 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     n_periods = duration / ctl.reference.period
     stats = new_stats(int(n_periods * (m + 1)) + 8)
     st = new_state()
-    pc = pack_controller(ctl, make_params(ctl.arm))
+    pc = pack_controller(ctl, make_params(ctl.arm), expert=expert,
+                         expert_config=expert_config)
     t0 = time.perf_counter()
     with compile_notice(_run_packed, "the closed loop (controller + plant)"):
         status, done, _rows = _run_packed(sim._fb, sim._ib, pc.cf, pc.ci, st, stats, n_steps,
@@ -362,7 +369,7 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     trace = Trace(*(a[:n_tr] for a in tr))
     names = tuple(w.name or f"wall{i}" for i, w in enumerate(ctl.walls))
     return ClosedLoopResult(ctl, sim_config, sim.t, int(done), wall, stats[:rows].copy(),
-                            trace, st.copy(), names)
+                            trace, st.copy(), names, pc)
 
 
 __all__ = ["TrackingController", "ClosedLoopResult", "run_closed_loop", "check_plant",

@@ -14,6 +14,10 @@ plant (the simulator's, possibly different, true model) receives
 * ``TorqueMode.TORQUE``:   ``u = u_external`` (the expert runs in the shadow, so that its
   phase, q_d and V stay defined).
 
+The expert is the [MB08] law, or a baseline of :mod:`controllers.baselines` (``ci[3]``):
+then the [MB08] controller still runs first, in the shadow (its phase, q_d and V (13)
+define the score of every expert), and the baseline's compiled law replaces ``u_expert``.
+
 ``u_external`` is held over the call (zero-order hold). The call accumulates what an
 environment's observation and reward need (``acc``, :data:`controllers.packing.ACC_FIELDS`)
 and, when ``every > 0``, records a decimated :data:`Trace`.
@@ -26,6 +30,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from controllers.baselines import LAW_MB08, baseline_torque
 from controllers.coordinates import paper_coordinates
 from controllers.law import (
     account_flow,
@@ -173,12 +178,16 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     rows = trace.t.shape[0]
     r = 0
     V_plant = 0.0
+    law = ci[3]
     for k in range(n_sub):
         t = scalars[3]
         phase_start = switching.phase
         V, V1 = control_substep(ctrl_model, ref, R, c, ctrl_params, h, t, theta, dtheta,
                                 switching, stats, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L,
                                 ctrl_G, report, u_expert)
+        if law != LAW_MB08:  # a baseline's torque, the [MB08] controller in its shadow
+            baseline_torque(cf, ci, switching_arr, theta, dtheta, report.contact, h, t,
+                            u_expert)
         for i in range(n):
             if not np.isfinite(u_expert[i]):
                 return STATUS_BAD_TORQUE, k, r

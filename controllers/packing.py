@@ -9,7 +9,10 @@ period. As in :mod:`sim.layout`, they therefore live as views into one float64 b
 inside compiled code, in the order of :data:`CTRL_FLOAT_FIELDS` / :data:`CTRL_INT_FIELDS`.
 A batch of controllers is a pair of 2-D buffers, one row per system.
 
-``ci[:3]`` holds ``n, m, kind`` (kind of the controller's model, see :mod:`sim.model`).
+``ci[:5]`` holds ``n, m, kind`` (kind of the controller's model, see :mod:`sim.model`),
+the expert law (:data:`controllers.baselines.EXPERTS`, 0: [MB08]) and the offset in ``cf``
+of the baselines' section (:data:`controllers.baselines.BASE_FLOAT_FIELDS`, after the
+[MB08] controller's fields).
 The controller's model is separate from the plant's (in the simulator's buffers): model
 mismatch is a difference between the two.
 """
@@ -126,7 +129,7 @@ CTRL_INT_FIELDS = (
     ("lam_ok", lambda n, m, mm, ne: (mm,)),
     ("wall_row", lambda n, m, mm, ne: (mm,)),
 )
-CTRL_HEADER = 3
+CTRL_HEADER = 5
 
 
 def _size(shape) -> int:
@@ -134,14 +137,21 @@ def _size(shape) -> int:
 
 
 def ctrl_layout(n: int, m: int):
-    """``(nf, ni, shapes)``: buffer sizes of one controller and ``name -> (buf, off, shape)``."""
+    """``(nf, ni, shapes)``: buffer sizes of one controller and ``name -> (buf, off, shape)``
+    (the [MB08] controller's fields, then the baselines' section, whose offset is
+    ``shapes["base_offset"]``)."""
+    from controllers.baselines import base_layout
+
     mm, ne = max(m, 1), max(n - 2, 0)
     shapes, off = {}, 0
     for name, shp in CTRL_FLOAT_FIELDS:
         s = shp(n, m, mm, ne)
         shapes[name] = ("f", off, s)
         off += _size(s)
-    nf, off = off, CTRL_HEADER
+    base_size, base_shapes = base_layout(n, m, off)
+    shapes.update(base_shapes)
+    shapes["base_offset"] = off
+    nf, off = off + base_size, CTRL_HEADER
     for name, shp in CTRL_INT_FIELDS:
         s = shp(n, m, mm, ne)
         shapes[name] = ("i", off, s)
@@ -166,18 +176,25 @@ class PackedController:
 
 
 def pack_controller(controller, model_params: ModelParams, batch: int | None = None,
-                    env_scalars=(1.0, 0.0, np.inf)) -> PackedController:
+                    env_scalars=(1.0, 0.0, np.inf), expert: str = "mb08",
+                    expert_config=None) -> PackedController:
     """Buffers for ``controller`` (a :class:`controllers.closed_loop.TrackingController`)
     computing from the model ``model_params`` (its nominal model, or the plant's for an
-    oracle). ``batch``: number of rows of a batch (``None``: 1-D buffers)."""
+    oracle). ``batch``: number of rows of a batch (``None``: 1-D buffers). ``expert``: the
+    law whose torque is the expert's (:data:`controllers.baselines.EXPERTS`; the [MB08]
+    controller runs in any case, in the shadow of a baseline), with ``expert_config``
+    (``None``: its default)."""
+    from controllers.baselines import set_expert
     n, m = controller.n, controller.m
     nf, ni, shapes = ctrl_layout(n, m)
+    base_offset = shapes.pop("base_offset")
     rows = 1 if batch is None else int(batch)
     cf = np.zeros((rows, nf))
     ci = np.zeros((rows, ni), np.int64)
     pc = PackedController(cf, ci, shapes)
     for r in range(rows):
         ci[r, 0], ci[r, 1], ci[r, 2] = n, m, model_params.kind
+        ci[r, 3], ci[r, 4] = 0, base_offset
         set_model(pc, model_params, r)
         rp = controller.rp
         pc.view("center", r)[:] = rp.center
@@ -192,6 +209,7 @@ def pack_controller(controller, model_params: ModelParams, batch: int | None = N
     reset_work(pc)
     if batch is None:
         pc.cf, pc.ci = cf[0], ci[0]
+    set_expert(pc, expert, expert_config)
     return pc
 
 
@@ -202,12 +220,18 @@ def set_model(pc: PackedController, model_params: ModelParams, row: int | None =
     pc.view("com", row)[:] = model_params.com
     pc.view("inertia", row)[:] = model_params.I
     pc.view("g", row)[0] = model_params.g
+    from controllers.baselines import set_base_model
+
+    set_base_model(pc, model_params, row)
 
 
 def reset_work(pc: PackedController, row: int | None = None):
     """Zero the work arrays as :func:`controllers.law.make_ctrl_work` makes them."""
+    from controllers.baselines import reset_base
+
     rows = range(pc.cf.shape[0]) if (pc.cf.ndim == 2 and row is None) else [row]
     first_work = [name for name, _ in CTRL_FLOAT_FIELDS].index("q")
+    reset_base(pc, row)
     for r in rows:
         for name, _ in CTRL_FLOAT_FIELDS[first_work:]:
             if name != "env_scalars":

@@ -96,11 +96,13 @@ class ClosedLoopBatch:
         (the sine of the elbow angle, for two links).
     V_bound: a period fails when V exceeds this [J].
     max_transitions: rows of the per-loop transition table.
+    expert: the expert law (:data:`controllers.baselines.EXPERTS`, default ``"mb08"``);
+    expert_config: its config (``None``: the default of that expert).
     """
 
     def __init__(self, controller: TrackingController, sim_config: SimConfig, *, n_sub: int,
                  n_envs: int = 1, singular_tol: float = 0.02, V_bound: float = 1e3,
-                 max_transitions: int = 64):
+                 max_transitions: int = 64, expert: str = "mb08", expert_config=None):
         if not isinstance(controller, TrackingController):
             raise ConfigError(f"controller must be a TrackingController, got "
                               f"{type(controller).__name__}.")
@@ -118,8 +120,10 @@ class ClosedLoopBatch:
         self.n, self.m = controller.n, controller.m
         env_scalars = (singular_scale(controller.arm), float(singular_tol), float(V_bound))
         self._nominal = make_params(controller.arm)
+        self.expert = expert
         self.pc: PackedController = pack_controller(controller, self._nominal, batch=self.B,
-                                                    env_scalars=env_scalars)
+                                                    env_scalars=env_scalars, expert=expert,
+                                                    expert_config=expert_config)
         self.plants = [Simulator(controller.arm, controller.walls, sim_config)
                        for _ in range(self.B)]
         self.FB = np.tile(self.plants[0]._fb, (self.B, 1))

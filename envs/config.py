@@ -11,6 +11,7 @@ import difflib
 import math
 from dataclasses import dataclass, fields, replace
 
+from controllers.baselines import EXPERTS
 from controllers.scenarios import SCENARIOS
 from sim.config import ArmConfig, Wall
 from sim.errors import ConfigError
@@ -157,11 +158,15 @@ class EnvConfig:
     """Every option of the environments (the keywords of ``gym.make``).
 
     See :class:`envs.ComplementarityArmEnv` for the meaning of each field; its
-    "Arguments" table lists them with these defaults.
+    "Arguments" table lists them with these defaults. ``expert`` is the law whose torque
+    the modes combine with the action (:data:`controllers.baselines.EXPERTS`); the [MB08]
+    controller runs in its shadow in any case, so the phase, q_d and V (13) observed and
+    rewarded are the [MB08] controller's for every expert.
     """
 
     scenario: str = "floor"
     mode: str = "residual"
+    expert: str = "mb08"
     control_period: float = 0.01
     h: float | None = None
     cycles: int = 2
@@ -191,6 +196,7 @@ class EnvConfig:
     def __post_init__(self):
         _check_choice("scenario", self.scenario, list(SCENARIOS))
         _check_choice("mode", self.mode, MODES)
+        _check_choice("expert", self.expert, EXPERTS)
         _check_number("control_period", self.control_period, lo=0.0, lo_open=True)
         h = self.sim_h
         _check_number("h", h, lo=0.0, lo_open=True)

@@ -105,7 +105,8 @@ class EnvCore:
         max_rows = int(cfg.cycles * (self.m + 1) * 2 + 8)
         self.loop = ClosedLoopBatch(self.controller, self.sim_config, n_sub=cfg.n_sub,
                                     n_envs=self.B, singular_tol=cfg.singular_tol,
-                                    V_bound=cfg.divergence_V, max_transitions=max_rows)
+                                    V_bound=cfg.divergence_V, max_transitions=max_rows,
+                                    expert=cfg.expert)
         self.mode = {"residual": TorqueMode.RESIDUAL, "torque": TorqueMode.TORQUE,
                      "expert": TorqueMode.EXPERT}[cfg.mode]
         self.scale = np.array(cfg.action_scale, dtype=float)
