@@ -22,15 +22,16 @@ Experts (:data:`EXPERTS`):
   "Impedance control: an approach to manipulation", ASME J. Dyn. Syst. Meas. Control 107;
   the stiffness-and-damping form without inertia shaping):
   ``u = Jq^T (K (q_ref - q) + D (dq_ref - dq) - lambda_d sum_{i on wall} e_i) + G(theta)``
-  with ``q_ref`` the circle projected onto the admissible set. No approach, impact or
-  take-off design.
+  with ``q_ref`` the circle projected onto the admissible set, the push commanded while
+  the projected circle lies on the wall. No approach, impact or take-off design.
 * ``"hybrid"``: Raibert & Craig 1981 ("Hybrid position/force control of manipulators",
   ASME J. Dyn. Syst. Meas. Control 103) with computed torque: the selection matrix is
   diagonal in the paper coordinates (the wall normals are coordinate axes of q); on a
-  wall on which contact is detected (and the projected reference lies on it) the normal
-  direction is force controlled (feed-forward lambda_d plus an integral of the force
+  wall on which contact is detected (while the circle is outside it) the normal
+  direction is force controlled until the circle re-enters (feed-forward lambda_d plus an integral of the force
   error), every other direction position controlled,
-  ``ddq_cmd = ddq_ref + k_d (dq_ref - dq) + k_p (q_ref - q)``, and
+  ``ddq_cmd = ddq_ref + k_d (dq_ref - dq) + k_p (q_ref - q)`` on the circle q^nc itself,
+  and
   ``u = M a + C dtheta + G - sum_i H_i lambda_cmd,i`` with
   ``a = Jq^{-1} (ddq_cmd - dJq dtheta)`` on the nominal model. No transition design.
 
@@ -48,7 +49,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from controllers.law import _force_control
+from controllers.law import _force_control, control_law
 from controllers.packing import unpack_controller
 from controllers.phases import Phase
 from controllers.reference import reference_q
@@ -56,7 +57,7 @@ from controllers.regressor import ParameterBounds, joint_regressor, link_paramet
     project_parameters_into
 from sim.errors import ConfigError
 from sim.jit import expanded, inlined, kernel
-from sim.layout import buf_view
+from sim.layout import buf_view, unpack
 from sim.linalg import cholesky, lu_solve
 from sim.model import KIND_ARM, ModelParams, ModelWork, coriolis_vector, gravity_vector, \
     kinematics, mass_matrix
@@ -257,6 +258,7 @@ BASE_FLOAT_FIELDS = (
     ("saved_force", lambda n, m, mm: (3, mm)),     # the shadow's lam_d, lambda_target, a_takeoff
     ("saved_unc", lambda n, m, mm: (n,)),          # the shadow's U_nc
     ("force_int", lambda n, m, mm: (mm,)),         # ∫ (lambda_d - lambda) dt (hybrid, state)
+    ("force_mode", lambda n, m, mm: (mm,)),        # 1: the wall's normal is force controlled
     ("q_ref", lambda n, m, mm: (n,)),              # the projected reference and scratch
     ("dq_ref", lambda n, m, mm: (n,)),
     ("ddq_ref", lambda n, m, mm: (n,)),
@@ -370,6 +372,8 @@ def unpack_baseline(cf, ci):
     o += n
     force_int = buf_view(cf, o, (mm,))
     o += mm
+    force_mode = buf_view(cf, o, (mm,))
+    o += mm
     q_ref = buf_view(cf, o, (n,))
     o += n
     dq_ref = buf_view(cf, o, (n,))
@@ -381,7 +385,7 @@ def unpack_baseline(cf, ci):
     b_tmp = buf_view(cf, o, (n,))
     return BaseWork(law_params_, pi_hat, pi_hat0, adapt_gain, m_min, m_max, I_min, Y,
                     est_mass, est_com, est_inertia, est_o, est_c, est_phi, est_dM, est_M,
-                    est_L, est_G, saved_force, saved_unc, force_int, q_ref, dq_ref, ddq_ref,
+                    est_L, est_G, saved_force, saved_unc, force_int, force_mode, q_ref, dq_ref, ddq_ref,
                     v_adapt, b_tmp)
 
 
@@ -406,7 +410,7 @@ def baseline_torque(cf, ci, switching_arr, theta, dtheta, contact, h, t, u):
         _projected_reference(ref, R, c, ctrl_model.n, t, bw)
         _impedance_law(ctrl_model.n, ref.t_exit.shape[0], ctrl_work, ctrl_G, bw, contact, u)
     elif law == LAW_HYBRID:
-        _projected_reference(ref, R, c, ctrl_model.n, t, bw)
+        reference_q(ref, R, c, ctrl_model.n, t, bw.q_ref, bw.dq_ref, bw.ddq_ref)
         _hybrid_law(ctrl_model, ctrl_model_work, ref.t_exit.shape[0], ctrl_work, ctrl_M,
                     ctrl_G, bw, contact, dtheta, h, u)
 
@@ -499,21 +503,24 @@ def _projected_reference(ref, R, c, n, t, bw):
 
 
 @inlined
-def _on_wall(i, m, contact, bw):
-    """Wall i is treated as a contact: it was touched in the previous step and the
-    projected reference lies on it."""
-    return i < m and contact[i] != 0 and bw.q_ref[i] <= 0.0
+def _on_wall(i, m, bw):
+    """Wall i is force controlled (hybrid law, see :func:`_hybrid_law`)."""
+    return i < m and bw.force_mode[i] != 0.0
 
 
 @inlined
 def _impedance_law(n, m, ctrl_work, ctrl_G, bw, contact, u):
-    """u = Jq^T (K (q_ref - q) + D (dq_ref - dq) - lambda_d e_walls) + G (Hogan 1985)."""
+    """u = Jq^T (K (q_ref - q) + D (dq_ref - dq) - lambda_d e_walls) + G (Hogan 1985).
+
+    The push -lambda_d along a wall's normal is commanded whenever the projected reference
+    lies on that wall (the task says "on the wall"), in contact or not: with the
+    stiffness alone the end effector would only approach the wall asymptotically."""
     K = bw.law_params[0]
     D = bw.law_params[1]
     push = bw.law_params[2]
     for i in range(n):
         f = K * (bw.q_ref[i] - ctrl_work.q[i]) + D * (bw.dq_ref[i] - ctrl_work.dq[i])
-        if _on_wall(i, m, contact, bw):
+        if i < m and bw.q_ref[i] <= 0.0:
             f -= push
         bw.b_tmp[i] = f
     for j in range(n):
@@ -526,14 +533,26 @@ def _impedance_law(n, m, ctrl_work, ctrl_G, bw, contact, u):
 @inlined
 def _hybrid_law(ctrl_model, ctrl_model_work, m, ctrl_work, ctrl_M, ctrl_G, bw, contact,
                 dtheta, h, u):
-    """Raibert–Craig hybrid control with computed torque on the nominal model."""
+    """Raibert–Craig hybrid control with computed torque on the nominal model. The
+    position-controlled directions track the circle q^nc itself (bw.q_ref, not projected:
+    the end effector meets the wall at the circle's speed, where the projected circle
+    would only be approached asymptotically); a wall's normal is force controlled from
+    the first detected contact until the circle re-enters the admissible side."""
     n = ctrl_model.n
     kp = bw.law_params[0]
     kd = bw.law_params[1]
     ki = bw.law_params[2]
     push = bw.law_params[3]
+    # the selection: a wall's normal switches to force control when a contact with it is
+    # detected while the circle is outside it, and back to position control when the
+    # circle re-enters (a latch: a rebound does not switch back)
+    for i in range(m):
+        if bw.q_ref[i] > 0.0:
+            bw.force_mode[i] = 0.0
+        elif contact[i] != 0:
+            bw.force_mode[i] = 1.0
     for i in range(n):
-        if _on_wall(i, m, contact, bw):
+        if _on_wall(i, m, bw):
             acc = 0.0  # force controlled: no commanded motion along the normal
         else:
             acc = (bw.ddq_ref[i] + kd * (bw.dq_ref[i] - ctrl_work.dq[i])
@@ -550,7 +569,7 @@ def _hybrid_law(ctrl_model, ctrl_model_work, m, ctrl_work, ctrl_M, ctrl_G, bw, c
             s += ctrl_M[j, k] * bw.v_adapt[k]
         u[j] = s
     for i in range(m):
-        if _on_wall(i, m, contact, bw):
+        if _on_wall(i, m, bw):
             if ctrl_work.lam_ok[i] != 0:
                 bw.force_int[i] += h * (push - ctrl_work.lam[i])
             lam_cmd = push + ki * bw.force_int[i]
@@ -560,6 +579,39 @@ def _hybrid_law(ctrl_model, ctrl_model_work, m, ctrl_work, ctrl_M, ctrl_G, bw, c
             bw.force_int[i] = 0.0
 
 
+@kernel
+def _torque_at(fb, ib, cf, ci, switching_arr, u):
+    """The expert's torque at the simulator's state without stepping: the shadow [MB08]
+    law, then the baseline's (the previous step's contacts as the report holds them)."""
+    plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
+    (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
+     _u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, _acc, _v_scratch,
+     _env_scalars) = unpack_controller(cf, ci)
+    control_law(ctrl_model, ref, R, c, ctrl_params, scalars[3], theta, dtheta,
+                switching_arr[0], ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G, u)
+    if ci[3] != LAW_MB08:
+        baseline_torque(cf, ci, switching_arr, theta, dtheta, report.contact, scalars[1],
+                        scalars[3], u)
+
+
+def expert_torque(controller, theta, dtheta=None, *, expert: str = "mb08",
+                  expert_config=None, sim_config=None) -> np.ndarray:
+    """The torque (n,) [N m] of ``expert`` at rest-or-moving state (theta, dtheta), t = 0,
+    a fresh controller memory, no contact: the law as the closed loop's first substep
+    computes it (for unit tests against closed forms)."""
+    from controllers.stepper import ClosedLoopBatch
+    from sim.config import SimConfig
+
+    loop = ClosedLoopBatch(controller, sim_config or SimConfig(h=1e-4), n_sub=1,
+                           singular_tol=0.0, expert=check_expert(expert),
+                           expert_config=expert_config)
+    loop.reset(0, np.asarray(theta, float), None if dtheta is None else
+               np.asarray(dtheta, float))
+    u = np.zeros(controller.n)
+    _torque_at(loop.FB[0], loop.IB[0], loop.pc.cf[0], loop.pc.ci[0], loop.ST[0:1], u)
+    return u
+
+
 __all__ = ["EXPERTS", "AdaptiveConfig", "ImpedanceConfig", "HybridConfig", "check_expert",
-           "default_config", "set_expert", "baseline_torque", "LAW_MB08", "LAW_ADAPTIVE",
+           "default_config", "set_expert", "baseline_torque", "expert_torque", "LAW_MB08", "LAW_ADAPTIVE",
            "LAW_IMPEDANCE", "LAW_HYBRID"]

@@ -25,13 +25,15 @@ _STAMP = "sources.sha256"
 
 
 def _digest(dirs) -> str:
-    """Hash of the sources that compiled code can depend on: the modules that use numba
-    (a module without it, such as a CLI or plotting module, cannot change machine code)."""
+    """Hash of the sources that compiled code can depend on: the modules that use numba,
+    directly or through the decorators of :mod:`sim.jit` (a module without it, such as a
+    CLI or plotting module, cannot change machine code)."""
     h = hashlib.sha256()
     for d in dirs:
         for f in sorted(Path(d).glob("*.py")):
             data = f.read_bytes()
-            if b"from numba" not in data and b"import numba" not in data:
+            if (b"from numba" not in data and b"import numba" not in data
+                    and b"sim.jit" not in data):
                 continue
             h.update(f.name.encode())
             h.update(data)

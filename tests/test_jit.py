@@ -91,3 +91,18 @@ def test_buf_view_is_a_c_contiguous_view_from_an_offset():
     ibuf = np.array([5, 6, 7])
     assert _buf_views(buf, ibuf) == buf[4] + 7
     assert buf[5] == 7.0
+
+
+def test_stale_cache_digest_covers_modules_that_compile_through_sim_jit(tmp_path):
+    """A module whose kernels are made with sim.jit's decorators (no ``import numba`` of
+    its own) can change machine code: editing it must change the digest that purges the
+    package's numba cache (issue 15 met a stale closed loop through this)."""
+    from sim._cache import _digest
+
+    (tmp_path / "law.py").write_text("from sim.jit import kernel\nX = 1\n")
+    (tmp_path / "cli.py").write_text("import argparse\n")
+    before = _digest([tmp_path])
+    (tmp_path / "cli.py").write_text("import argparse  # edited\n")
+    assert _digest([tmp_path]) == before
+    (tmp_path / "law.py").write_text("from sim.jit import kernel\nX = 2\n")
+    assert _digest([tmp_path]) != before
