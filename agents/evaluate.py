@@ -9,7 +9,10 @@ compares, on the same held-out seeds:
 * ``constant_residual``: the best constant residual torque, a bias fitted on the
   training seeds (Nelder–Mead on the mean ∫V dt): the cheap baseline;
 * ``residual``: a trained residual agent (``--residual RUN``);
-* ``torque``: a pure-RL agent (``--torque RUN``), trained with the same budget.
+* ``torque``: a pure-RL agent (``--torque RUN``), trained with the same budget;
+* ``mb08_adaptive``, ``impedance``, ``hybrid``: the controller baselines of
+  :mod:`controllers.baselines` as the expert, alone (``--experts NAME ...``); the [MB08]
+  controller runs in their shadow, so they are scored on the same ∫V dt.
 
 Per policy it reports the mean and spread over seeds of ∫V dt (``v_cost``), the return
 and its reward terms, the RMS end-effector tracking error, impacts per cycle and λ[I_k],
@@ -30,7 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-POLICIES = ("expert", "oracle", "constant_residual", "residual", "torque")
+POLICIES = ("expert", "oracle", "constant_residual", "residual", "torque", "mb08_adaptive",
+            "impedance", "hybrid")
+#: The baselines that ``--experts`` can add (:data:`controllers.baselines.EXPERTS` but the
+#: [MB08] law, which is ``expert``).
+BASELINE_POLICIES = ("mb08_adaptive", "impedance", "hybrid")
 
 
 # -- one episode ---------------------------------------------------------------------------
@@ -206,8 +213,19 @@ def _summarise(episodes: list[dict]) -> dict:
 
 def evaluate(env_id: str, env_kwargs: dict, seeds, *, residual=None, torque=None,
              fit_seeds=(0, 1, 2, 3), constant=True, backend="loky", n_jobs=2,
-             scheduler=None) -> dict:
-    """Every policy on ``seeds``; returns ``{policy: summary, ..., "meta": {...}}``."""
+             scheduler=None, experts=()) -> dict:
+    """Every policy on ``seeds``; returns ``{policy: summary, ..., "meta": {...}}``.
+    ``experts``: baselines of :data:`BASELINE_POLICIES` evaluated as the expert alone."""
+    from sim.errors import ConfigError
+
+    for name in experts:
+        if name not in BASELINE_POLICIES:
+            import difflib
+
+            close = difflib.get_close_matches(str(name), BASELINE_POLICIES, n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(f"unknown expert baseline {name!r}; choose from "
+                              f"{list(BASELINE_POLICIES)}.{hint}")
     import joblib
 
     from experiments.sweep import parallel_backend
@@ -215,6 +233,8 @@ def evaluate(env_id: str, env_kwargs: dict, seeds, *, residual=None, torque=None
     base = dict(env_kwargs)
     jobs = {"expert": ("none", None, dict(base, mode="expert")),
             "oracle": ("none", None, dict(base, mode="expert", oracle=True))}
+    for name in experts:
+        jobs[name] = ("none", None, dict(base, mode="expert", expert=name))
     meta = {"env": env_id, "env_kwargs": {k: v for k, v in base.items()},
             "seeds": list(seeds), "fit_seeds": list(fit_seeds)}
     if constant:
@@ -370,6 +390,9 @@ def main(argv=None) -> int:
                     help="held-out evaluation seeds")
     ap.add_argument("--fit-seeds", type=int, nargs="+", default=[0, 1, 2, 3],
                     help="training seeds on which the constant residual is fitted")
+    ap.add_argument("--experts", nargs="*", default=[], metavar="NAME",
+                    help=f"controller baselines to evaluate as the expert alone "
+                         f"({', '.join(BASELINE_POLICIES)})")
     ap.add_argument("--constant", action=argparse.BooleanOptionalAction, default=True,
                     help="fit and evaluate the best constant residual")
     ap.add_argument("--out", default="results/evaluation",
@@ -394,7 +417,8 @@ def main(argv=None) -> int:
         t = time.perf_counter()
         result = evaluate(env_id, kw, args.seeds, residual=args.residual, torque=args.torque,
                           fit_seeds=args.fit_seeds, constant=args.constant,
-                          backend=args.backend, n_jobs=args.n_jobs, scheduler=args.scheduler)
+                          backend=args.backend, n_jobs=args.n_jobs, scheduler=args.scheduler,
+                          experts=tuple(args.experts))
     except (TrainConfigError, CheckpointError, ConfigError, SweepError, ImportError) as exc:
         print(f"{ap.prog}: error: {exc}", file=sys.stderr)
         return 2

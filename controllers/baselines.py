@@ -28,12 +28,16 @@ Experts (:data:`EXPERTS`):
   ASME J. Dyn. Syst. Meas. Control 103) with computed torque: the selection matrix is
   diagonal in the paper coordinates (the wall normals are coordinate axes of q); on a
   wall on which contact is detected (while the circle is outside it) the normal
-  direction is force controlled until the circle re-enters (feed-forward lambda_d plus an integral of the force
-  error), every other direction position controlled,
+  direction is force controlled until the circle re-enters (feed-forward lambda_d plus
+  an integral of the force error), every other direction position controlled,
   ``ddq_cmd = ddq_ref + k_d (dq_ref - dq) + k_p (q_ref - q)`` on the circle q^nc itself,
-  and
-  ``u = M a + C dtheta + G - sum_i H_i lambda_cmd,i`` with
+  and ``u = M a + C dtheta + G - sum_i H_i lambda_cmd,i`` with
   ``a = Jq^{-1} (ddq_cmd - dJq dtheta)`` on the nominal model. No transition design.
+
+The baselines are compiled only when used: the closed loop's drivers that run them
+(``controllers.closed_loop._run_packed_baseline``, ``envs.kernels.env_step_row_baseline``
+and its batch kernels) are separate from the [MB08]-only ones, which pass the inlined
+no-op :func:`controllers.loop.no_baseline` instead of :func:`baseline_torque`.
 
 The baselines' arrays live in a section of the controller's float buffer after the
 [MB08] controller's (:data:`BASE_FLOAT_FIELDS`); ``ci[3]`` holds the law
@@ -385,7 +389,8 @@ def unpack_baseline(cf, ci):
     b_tmp = buf_view(cf, o, (n,))
     return BaseWork(law_params_, pi_hat, pi_hat0, adapt_gain, m_min, m_max, I_min, Y,
                     est_mass, est_com, est_inertia, est_o, est_c, est_phi, est_dM, est_M,
-                    est_L, est_G, saved_force, saved_unc, force_int, force_mode, q_ref, dq_ref, ddq_ref,
+                    est_L, est_G, saved_force, saved_unc, force_int, force_mode, q_ref,
+                    dq_ref, ddq_ref,
                     v_adapt, b_tmp)
 
 
@@ -613,5 +618,6 @@ def expert_torque(controller, theta, dtheta=None, *, expert: str = "mb08",
 
 
 __all__ = ["EXPERTS", "AdaptiveConfig", "ImpedanceConfig", "HybridConfig", "check_expert",
-           "default_config", "set_expert", "baseline_torque", "expert_torque", "LAW_MB08", "LAW_ADAPTIVE",
+           "default_config", "set_expert", "baseline_torque", "expert_torque", "LAW_MB08",
+           "LAW_ADAPTIVE",
            "LAW_IMPEDANCE", "LAW_HYBRID"]

@@ -26,7 +26,9 @@ from controllers.loop import (
     closed_loop_steps,
     control_substep,
     new_trace,
+    no_baseline,
 )
+from controllers.baselines import baseline_torque, check_expert
 from controllers.packing import pack_controller
 from controllers.phases import Phase, mask_to_walls, new_state, new_stats
 from controllers.reference import make_ref_params
@@ -42,7 +44,21 @@ def _run_packed(fb, ib, cf, ci, switching_arr, stats, n_steps, every, trace):
     """``n_steps`` steps of the closed loop on packed buffers, the expert's torque applied
     (:func:`controllers.loop.closed_loop_steps`). Returns (status, steps done, rows)."""
     return closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, TorqueMode.EXPERT,
-                             n_steps, every, trace)
+                             n_steps, every, trace, no_baseline)
+
+
+@kernel
+def _run_packed_baseline(fb, ib, cf, ci, switching_arr, stats, n_steps, every, trace):
+    """:func:`_run_packed` with a baseline of :mod:`controllers.baselines` as the expert
+    (compiled on its first use only)."""
+    return closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, TorqueMode.EXPERT,
+                             n_steps, every, trace, baseline_torque)
+
+
+def run_packed(expert: str):
+    """The compiled driver of ``expert``: :func:`_run_packed` for ``"mb08"``, else
+    :func:`_run_packed_baseline`."""
+    return _run_packed if expert == "mb08" else _run_packed_baseline
 
 
 def _ctrl_params(cfg: ControllerConfig) -> CtrlParams:
@@ -339,12 +355,13 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     n_periods = duration / ctl.reference.period
     stats = new_stats(int(n_periods * (m + 1)) + 8)
     st = new_state()
-    pc = pack_controller(ctl, make_params(ctl.arm), expert=expert,
+    pc = pack_controller(ctl, make_params(ctl.arm), expert=check_expert(expert),
                          expert_config=expert_config)
     t0 = time.perf_counter()
-    with compile_notice(_run_packed, "the closed loop (controller + plant)"):
-        status, done, _rows = _run_packed(sim._fb, sim._ib, pc.cf, pc.ci, st, stats, n_steps,
-                                          int(log_every), tr)
+    driver = run_packed(expert)
+    with compile_notice(driver, "the closed loop (controller + plant)"):
+        status, done, _rows = driver(sim._fb, sim._ib, pc.cf, pc.ci, st, stats, n_steps,
+                                     int(log_every), tr)
     wall = time.perf_counter() - t0
     if status != STEP_OK:
         t_fail = sim.t

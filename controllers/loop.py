@@ -17,6 +17,10 @@ plant (the simulator's, possibly different, true model) receives
 The expert is the [MB08] law, or a baseline of :mod:`controllers.baselines` (``ci[3]``):
 then the [MB08] controller still runs first, in the shadow (its phase, q_d and V (13)
 define the score of every expert), and the baseline's compiled law replaces ``u_expert``.
+The baseline law is an argument of :func:`closed_loop_steps` (``expert_law``): the
+[MB08]-only drivers pass :func:`no_baseline`, which LLVM inlines away, so that the default
+path neither compiles nor calls the baselines (their drivers are separate kernels,
+compiled on first use; see docs/compile.md).
 
 ``u_external`` is held over the call (zero-order hold). The call accumulates what an
 environment's observation and reward need (``acc``, :data:`controllers.packing.ACC_FIELDS`)
@@ -30,7 +34,6 @@ from enum import IntEnum
 
 import numpy as np
 
-from controllers.baselines import LAW_MB08, baseline_torque
 from controllers.coordinates import paper_coordinates
 from controllers.law import (
     account_flow,
@@ -142,8 +145,15 @@ def plant_lyapunov(ctrl_work, M, v, n, g1g2):
     return V1 + g1g2 * q_tilde_sq
 
 
+@inlined
+def no_baseline(cf, ci, switching_arr, theta, dtheta, contact, h, t, u):
+    """The ``expert_law`` of the [MB08]-only drivers: nothing (the [MB08] torque stays)."""
+    return
+
+
 @expanded
-def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, trace):
+def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, trace,
+                      expert_law):
     """``n_sub`` steps of controller + plant. Returns ``(status, steps done, trace rows)``.
 
     ``fb, ib``: the plant's packed buffers (:mod:`sim.layout`: the true model, the state,
@@ -154,7 +164,10 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     ``stats``: the transition table. ``mode``: a :class:`TorqueMode`; the external torque
     is the controller buffer's ``u_external``. ``every > 0`` records every ``every``-th
     step into ``trace`` (as many rows as it has); the impacts of the steps in between are
-    kept on the last recorded row.
+    kept on the last recorded row. ``expert_law``: :func:`no_baseline`, or
+    :func:`controllers.baselines.baseline_torque` (a compiled function, resolved when the
+    driver is compiled), called after the [MB08] law at every substep when ``ci[3]`` is
+    not the [MB08] law.
     """
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
@@ -185,9 +198,8 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
         V, V1 = control_substep(ctrl_model, ref, R, c, ctrl_params, h, t, theta, dtheta,
                                 switching, stats, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L,
                                 ctrl_G, report, u_expert)
-        if law != LAW_MB08:  # a baseline's torque, the [MB08] controller in its shadow
-            baseline_torque(cf, ci, switching_arr, theta, dtheta, report.contact, h, t,
-                            u_expert)
+        if law != 0:  # a baseline's torque, the [MB08] controller in its shadow
+            expert_law(cf, ci, switching_arr, theta, dtheta, report.contact, h, t, u_expert)
         for i in range(n):
             if not np.isfinite(u_expert[i]):
                 return STATUS_BAD_TORQUE, k, r
@@ -270,5 +282,5 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
 
 
 __all__ = ["Trace", "TorqueMode", "new_trace", "empty_trace", "closed_loop_steps",
-           "control_substep", "advance_substep", "plant_lyapunov", "STATUS_BAD_TORQUE",
-           "STATUS_SINGULAR", "STATUS_DIVERGED"]
+           "control_substep", "advance_substep", "plant_lyapunov", "no_baseline",
+           "STATUS_BAD_TORQUE", "STATUS_SINGULAR", "STATUS_DIVERGED"]

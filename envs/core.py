@@ -107,6 +107,7 @@ class EnvCore:
                                     n_envs=self.B, singular_tol=cfg.singular_tol,
                                     V_bound=cfg.divergence_V, max_transitions=max_rows,
                                     expert=cfg.expert)
+        self._kernels = K.step_kernels(cfg.expert)
         self.mode = {"residual": TorqueMode.RESIDUAL, "torque": TorqueMode.TORQUE,
                      "expert": TorqueMode.EXPERT}[cfg.mode]
         self.scale = np.array(cfg.action_scale, dtype=float)
@@ -278,15 +279,16 @@ class EnvCore:
         outs = (self.skip, self.status, self.done, self.clipped)
         if self.B == 1 and active is None:
             # the single env: one compiled call on the row's 1-D views (no batch kernel)
-            if K.env_step_row.overloads:
-                s, d, k = K.env_step_row(*self._row0)
+            row_step = self._kernels[0]
+            if row_step.overloads:
+                s, d, k = row_step(*self._row0)
             else:
-                with compile_notice(K.env_step_row, "the environment's step (controller + "
+                with compile_notice(row_step, "the environment's step (controller + "
                                     "plant)"):
-                    s, d, k = K.env_step_row(*self._row0)
+                    s, d, k = row_step(*self._row0)
             self.status[0], self.done[0], self.clipped[0] = s, d, k
         else:
-            batch = K.env_step_serial if self.threads == 1 else K.env_step_batch
+            batch = self._kernels[1] if self.threads == 1 else self._kernels[2]
             with compile_notice(batch, "the vector environment's step"):
                 if self.threads in (None, 1):
                     batch(*args, *outs)

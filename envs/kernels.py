@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from controllers.loop import closed_loop_steps, empty_trace
+from controllers.baselines import baseline_torque
+from controllers.loop import closed_loop_steps, empty_trace, no_baseline
 from controllers.packing import unpack_controller
 from controllers.phases import Phase
 from sim.integrator import STEP_OK
@@ -37,6 +38,23 @@ N_TERMS = 6
 def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
                  int_error, params_obs, obs, terms):
     """One environment step of one row. Returns (status, substeps done, clipped count)."""
+    return _env_step(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
+                     int_error, params_obs, obs, terms, no_baseline)
+
+
+@kernel
+def env_step_row_baseline(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
+                          int_error, params_obs, obs, terms):
+    """:func:`env_step_row` with a baseline of :mod:`controllers.baselines` as the expert
+    (compiled on its first use only)."""
+    return _env_step(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
+                     int_error, params_obs, obs, terms, baseline_torque)
+
+
+@expanded
+def _env_step(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
+              int_error, params_obs, obs, terms, expert_law):
+    """The body of :func:`env_step_row` with the expert law ``expert_law``."""
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, u_apply, u_external, u_expert_mean, impulse_sum, acc, v_scratch,
@@ -58,7 +76,7 @@ def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, ste
         u_external[i] = env_p[N_ENV_P + i] * a
     status, done, _rows = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats,
                                             env_i[I_MODE], env_i[I_N_SUB], 0,
-                                            empty_trace(cf, ci, n, m))
+                                            empty_trace(cf, ci, n, m), expert_law)
     steps[0] += 1
     T = env_p[P_T]
     if env_i[I_OBS_INTEGRAL] != 0:
@@ -160,20 +178,31 @@ def env_step_serial(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_
     thread pool: the right choice on a loaded machine, or beside a learner)."""
     for b in range(FB.shape[0]):
         _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped)
+                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped, env_step_row)
+
+
+@kernel
+def env_step_serial_baseline(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS,
+                             INT_ERROR, PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
+    """:func:`env_step_serial` with a baseline expert."""
+    for b in range(FB.shape[0]):
+        _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
+                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped,
+                    env_step_row_baseline)
 
 
 @expanded
 def _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
-    """Row ``b`` of a batch (nothing if its ``skip`` flag is set)."""
+                PARAMS_OBS, OBS, TERMS, skip, status, done, clipped, row_step):
+    """Row ``b`` of a batch (nothing if its ``skip`` flag is set), stepped by
+    ``row_step`` (:func:`env_step_row` or :func:`env_step_row_baseline`)."""
     if skip[b] != 0:
         status[b] = 0
         clipped[b] = 0
         return
-    s, d, k = env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b], ACTION[b],
-                            env_p, env_i, STEPS[b:b + 1], INT_ERROR[b], PARAMS_OBS[b],
-                            OBS[b], TERMS[b])
+    s, d, k = row_step(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b], ACTION[b],
+                       env_p, env_i, STEPS[b:b + 1], INT_ERROR[b], PARAMS_OBS[b],
+                       OBS[b], TERMS[b])
     status[b] = s
     done[b] = d
     clipped[b] = k
@@ -185,4 +214,21 @@ def env_step_batch(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_E
     """Every row whose ``skip`` flag is 0, in parallel (numba prange)."""
     for b in prange(FB.shape[0]):
         _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped)
+                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped, env_step_row)
+
+
+@njit(cache=True, parallel=True)
+def env_step_batch_baseline(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS,
+                            INT_ERROR, PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
+    """:func:`env_step_batch` with a baseline expert."""
+    for b in prange(FB.shape[0]):
+        _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
+                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped,
+                    env_step_row_baseline)
+
+
+def step_kernels(expert: str):
+    """``(row, serial, batch)`` kernels of ``expert`` (the [MB08]-only ones for "mb08")."""
+    if expert == "mb08":
+        return env_step_row, env_step_serial, env_step_batch
+    return env_step_row_baseline, env_step_serial_baseline, env_step_batch_baseline

@@ -33,7 +33,6 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -213,7 +212,8 @@ def tune(env_id: str = "TwoLinkFloor", seeds=TRAIN_SEEDS) -> dict:
 # -- the table ------------------------------------------------------------------------------
 def baseline_table(env_id: str = "TwoLinkFloor", seeds=EVAL_SEEDS) -> dict:
     """The table of every controller (:data:`CONTROLLERS`) in both conditions."""
-    out = {"meta": {"env": short_id(env_id), "seeds": list(seeds), "train_seeds": list(TRAIN_SEEDS)}}
+    out = {"meta": {"env": short_id(env_id), "seeds": list(seeds),
+                    "train_seeds": list(TRAIN_SEEDS)}}
     for cond, opts in CONDITIONS:
         rows = {}
         for name, expert, oracle in CONTROLLERS:

@@ -16,8 +16,8 @@ from controllers.baselines import (
     expert_torque,
     set_expert,
 )
-from controllers.closed_loop import TrackingController, _run_packed, run_closed_loop
-from controllers.config import CircleReference
+from controllers.closed_loop import (TrackingController, _run_packed_baseline,
+                                     run_closed_loop)
 from controllers.loop import new_trace
 from controllers.phases import Phase
 from controllers.regressor import link_parameters
@@ -96,9 +96,9 @@ def _free_run(payload, config, periods, theta0=None):
     trace = new_trace(0, 2, 1)
     V, pis = [], []
     for _ in range(periods):
-        status, _, _ = _run_packed(loop.FB[0], loop.IB[0], loop.pc.cf[0], loop.pc.ci[0],
-                                   loop.ST[0:1], loop.STATS[0], np.int64(10), np.int64(0),
-                                   trace)
+        status, _, _ = _run_packed_baseline(loop.FB[0], loop.IB[0], loop.pc.cf[0],
+                                            loop.pc.ci[0], loop.ST[0:1], loop.STATS[0],
+                                            np.int64(10), np.int64(0), trace)
         assert status == 0
         assert loop.phase(0) == Phase.FREE
         V.append(loop.acc[0, 3])
@@ -220,3 +220,18 @@ def test_every_expert_runs_in_the_env_and_is_scored_by_the_shadow(expert):
     assert np.isfinite(info["int_V"]) and info["int_V"] >= 0.0
     # a different law, applied: the torques differ from the [MB08] expert's
     assert not np.allclose(info["u_expert"], info_ref["u_expert"])
+
+
+def test_baselines_are_policies_of_agents_evaluate():
+    from agents.evaluate import evaluate, markdown
+
+    with pytest.raises(ConfigError, match="unknown expert baseline 'hybird'.*Did you mean "
+                                          "'hybrid'"):
+        evaluate("Complementarity/TwoLinkFloor-v0", {}, [1000], constant=False,
+                 experts=("hybird",))
+    res = evaluate("Complementarity/TwoLinkFloor-v0", {"cycles": 1}, [1000], constant=False,
+                   backend="threading", n_jobs=1, experts=("mb08_adaptive", "hybrid"))
+    for name in ("expert", "oracle", "mb08_adaptive", "hybrid"):
+        assert np.isfinite(res[name]["v_cost"]) and res[name]["failure_rate"] == 0.0
+    assert res["hybrid"]["v_cost"] != res["expert"]["v_cost"]
+    assert "| hybrid |" in markdown(res)
