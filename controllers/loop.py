@@ -166,8 +166,8 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     step into ``trace`` (as many rows as it has); the impacts of the steps in between are
     kept on the last recorded row. ``expert_law``: :func:`no_baseline`, or
     :func:`controllers.baselines.baseline_torque` (a compiled function, resolved when the
-    driver is compiled), called after the [MB08] law at every substep when ``ci[3]`` is
-    not the [MB08] law.
+    driver is compiled), called after the [MB08] law at every substep (it reads the law
+    from ``ci[3]`` and leaves the [MB08] torque for the [MB08] law).
     """
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
@@ -191,15 +191,15 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     rows = trace.t.shape[0]
     r = 0
     V_plant = 0.0
-    law = ci[3]
     for k in range(n_sub):
         t = scalars[3]
         phase_start = switching.phase
         V, V1 = control_substep(ctrl_model, ref, R, c, ctrl_params, h, t, theta, dtheta,
                                 switching, stats, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L,
                                 ctrl_G, report, u_expert)
-        if law != 0:  # a baseline's torque, the [MB08] controller in its shadow
-            expert_law(cf, ci, switching_arr, theta, dtheta, report.contact, h, t, u_expert)
+        # a baseline's torque, the [MB08] controller in its shadow (no_baseline: nothing;
+        # no branch here, so that the [MB08]-only loop is the loop it was)
+        expert_law(cf, ci, switching_arr, theta, dtheta, report.contact, h, t, u_expert)
         for i in range(n):
             if not np.isfinite(u_expert[i]):
                 return STATUS_BAD_TORQUE, k, r
