@@ -178,11 +178,12 @@ class ImpedanceConfig:
     stiffness: K [N/m] (and N m/rad on the extra coordinates of n > 2 links); damping: D
     [N s/m]; force: lambda_d pushed along each wall's normal while on it [N] (default:
     [MB08]'s beta, 5 N). Defaults: the result of the gain search of
-    :func:`experiments.baselines.tune` (docs/adaptive.md, "Gains of the baselines").
+    :func:`experiments.baselines.tune` on the training seeds of TwoLinkFloor
+    (``results/baselines-TwoLinkFloor-tune.json``; docs/adaptive.md).
     """
 
-    stiffness: float = 400.0
-    damping: float = 40.0
+    stiffness: float = 3200.0
+    damping: float = 2.0 * 1.4 * math.sqrt(3200.0 * 4.0)  # damping ratio 1.4 on ~4 kg
     force: float = 5.0
 
     def __post_init__(self):
@@ -199,11 +200,12 @@ class HybridConfig:
     kp (q_ref - q)``; ki_force [1/s]: integral gain of the force loop, ``lambda_cmd =
     lambda_d + ki_force ∫ (lambda_d - lambda) dt`` (0: feed-forward only); force: lambda_d
     [N] (default [MB08]'s beta). Defaults: the gain search of
-    :func:`experiments.baselines.tune`.
+    :func:`experiments.baselines.tune` on the training seeds of TwoLinkFloor
+    (``results/baselines-TwoLinkFloor-tune.json``); ki_force is not searched.
     """
 
-    kp: float = 100.0
-    kd: float = 20.0
+    kp: float = 800.0
+    kd: float = 2.0 * math.sqrt(800.0)  # damping ratio 1
     ki_force: float = 20.0
     force: float = 5.0
 

@@ -47,12 +47,16 @@ CONTROLLERS = (("mb08", "mb08", False), ("oracle", "mb08", True),
                ("hybrid", "hybrid", False))
 #: Conditions: (name, env options).
 CONDITIONS = (("nominal", {}), ("payload", {"mismatch": "payload", "randomize": True}))
-#: The gain grids of the two practitioner's baselines: the same budget (16 points x the 4
-#: training seeds x the 2 conditions) for each.
+#: The gain grids of the two practitioner's baselines: the same budget (20 points x the 4
+#: training seeds x the 2 conditions) for each. (A first 4 x 4 grid, stiffness 100-800 N/m
+#: and k_p 25-200 1/s^2, damping ratios 0.5-1.4, had its best point at its stiffest, most
+#: damped corner for both laws; this grid extends it by one octave of stiffness each way
+#: and one step of damping.)
 GRIDS = {
-    "impedance": {"stiffness": (100.0, 200.0, 400.0, 800.0),
-                  "damping_ratio": (0.5, 0.7, 1.0, 1.4)},
-    "hybrid": {"kp": (25.0, 50.0, 100.0, 200.0), "damping_ratio": (0.5, 0.7, 1.0, 1.4)},
+    "impedance": {"stiffness": (200.0, 400.0, 800.0, 1600.0, 3200.0),
+                  "damping_ratio": (0.7, 1.0, 1.4, 2.0)},
+    "hybrid": {"kp": (50.0, 100.0, 200.0, 400.0, 800.0),
+               "damping_ratio": (0.7, 1.0, 1.4, 2.0)},
 }
 
 
@@ -110,11 +114,13 @@ def run_episode(env_id: str, expert: str, oracle: bool, options: dict, seed: int
     sq = {False: [0.0, 0], True: [0.0, 0]}
     f_err, f_n = 0.0, 0
     lams, failure, t = [], None, 0.0
+    max_torque = np.zeros(core.n)
     done = False
     while not done:
         _, _, term, trunc, info = env.step(zero)
         done = term or trunc
         t = info["t"]
+        max_torque = np.maximum(max_torque, np.abs(info["u_expert"]))
         v_cost += info["int_V"]
         impacts += info["impacts"]
         force = core.loop.impulse_sum[0, :core.m] / core.T
@@ -146,7 +152,7 @@ def run_episode(env_id: str, expert: str, oracle: bool, options: dict, seed: int
             "lambda_I": float(np.mean(lam)) if lam else None,
             "max_force": max_force, "force_error": f_err / f_n if f_n else None,
             "failed": failure is not None, "failure": failure,
-            "payload": info["params"]["payload"]}
+            "payload": info["params"]["payload"], "max_torque": max_torque.tolist()}
 
 
 KEYS = ("v_cost", "rms_free", "rms_wall", "impacts_per_transition", "lambda_I", "max_force",
@@ -186,26 +192,47 @@ def _grid_configs(expert: str):
     return out
 
 
+def torque_budget(env_id: str) -> np.ndarray:
+    """The torque bound of the gain search [N m per joint]: the envs' torque-mode action
+    scale (:data:`envs.config.ACTION_SCALES`, about 1.5x the [MB08] expert's largest
+    torque; the bound a pure-RL agent has)."""
+    import envs
+    from controllers.scenarios import SCENARIOS
+    from envs.config import ACTION_SCALES
+
+    scenario = envs.ENV_IDS[full_id(env_id)]
+    n = SCENARIOS[scenario].arm.n
+    return np.array(ACTION_SCALES[scenario]["torque"][:n], float)
+
+
 def tune(env_id: str = "TwoLinkFloor", seeds=TRAIN_SEEDS) -> dict:
-    """The gain search of ``impedance`` and ``hybrid``: every point of :data:`GRIDS`, each
-    scored by the geometric mean of ∫V dt over the training ``seeds`` and both conditions
-    (a failed episode counts as the divergence bound times the episode length). Returns
-    ``{expert: {"best": config dict, "points": [...]}}``."""
+    """The gain search of ``impedance`` and ``hybrid``: every point of :data:`GRIDS`, run
+    on the training ``seeds`` in both conditions. Without actuator limits or noise the
+    stiffest gains always track best, so a point is admissible only if its period-mean
+    torque stays within :func:`torque_budget` on every training episode; the best
+    admissible point has the smallest geometric mean of ∫V dt (a failed episode counts as
+    the divergence bound times the episode length). Returns ``{expert: {"best": config
+    dict, "points": [...]}}``."""
     from dataclasses import asdict
 
+    budget = torque_budget(env_id)
     out = {}
     for expert in GRIDS:
         points = []
         for cfg in _grid_configs(expert):
-            costs = []
+            costs, ratio = [], 0.0
             for _, opts in CONDITIONS:
                 for s in seeds:
                     e = run_episode(env_id, expert, False, opts, s, cfg)
                     costs.append(e["v_cost"] if not e["failed"] else 100.0 * 20.0)
-            points.append({"config": asdict(cfg),
+                    ratio = max(ratio, float(np.max(np.array(e["max_torque"]) / budget)))
+            points.append({"config": asdict(cfg), "torque_over_budget": ratio,
+                           "admissible": ratio <= 1.0,
                            "geomean_v_cost": float(np.exp(np.mean(np.log(costs))))})
-        best = min(points, key=lambda p: p["geomean_v_cost"])
-        out[expert] = {"best": best["config"], "points": points}
+        admissible = [p for p in points if p["admissible"]] or points
+        best = min(admissible, key=lambda p: p["geomean_v_cost"])
+        out[expert] = {"best": best["config"], "torque_budget": budget.tolist(),
+                       "points": points}
     return out
 
 
@@ -277,11 +304,18 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="output prefix (default "
                     "results/baselines-<env>)")
     ap.add_argument("--tune", action="store_true", help="run the gain search (training "
-                    "seeds) and print it, instead of the table")
+                    "seeds), write results/baselines-<env>-tune.json, instead of the table")
     args = ap.parse_args(argv)
     t = time.perf_counter()
     if args.tune:
         res = tune(args.env)
+        res["meta"] = {"env": short_id(args.env), "train_seeds": list(TRAIN_SEEDS),
+                       "command": "python -m experiments.baselines --tune --env "
+                                  + short_id(args.env),
+                       "wall_s": round(time.perf_counter() - t, 1)}
+        out = Path(args.out or f"results/baselines-{short_id(args.env)}-tune")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.with_suffix(".json").write_text(json.dumps(res, indent=1, default=float))
         print(json.dumps(res, indent=1))
         return 0
     table = baseline_table(args.env)
