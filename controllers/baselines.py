@@ -107,9 +107,9 @@ class AdaptiveConfig:
     ----------
     gain: Gamma, the adaptation gain, diagonal: one number for every entry of ``pi``, or
         per link ``(mass, first moment, inertia about the joint)`` gains (a 3-tuple, the
-        same for every link) [units of pi^2 / (J s)]. Default 20 (see docs/adaptive.md for
-        the measurement behind it: the payload's first moment within 5 % in 2 cycles of
-        the free circle).
+        same for every link) [units of pi^2 / (J s)]. Default 10, chosen on the training
+        seeds of TwoLinkFloor (docs/adaptive.md, "Gamma"); the payload-convergence test
+        on the free circle uses (3, 3, 100) (ibid.).
     adapt_phases: the phases of the shadow [MB08] controller in which pi_hat adapts.
         Default ``("free", "approach", "constrained")``. The argument:
 
@@ -300,6 +300,11 @@ def set_expert(pc, expert: str, config=None, row: int | None = None) -> None:
                           f"{type(config).__name__}.")
     rows = range(pc.cf.shape[0]) if (pc.cf.ndim == 2 and row is None) else [row]
     n = int(pc.view("l", rows[0]).shape[0])
+    kind = int((pc.ci if pc.ci.ndim == 1 else pc.ci[0])[2])
+    if expert == "mb08_adaptive" and kind != KIND_ARM:
+        raise ConfigError("expert 'mb08_adaptive' needs a planar n-link arm (its regressor "
+                          "is the arm's), got a point-mass model. Use an ArmConfig, or "
+                          "another expert.")
     for r in rows:
         ci = pc.ci if pc.ci.ndim == 1 else pc.ci[r]
         ci[3] = EXPERTS.index(expert)
