@@ -178,7 +178,7 @@ class ImpedanceConfig:
     stiffness: K [N/m] (and N m/rad on the extra coordinates of n > 2 links); damping: D
     [N s/m]; force: lambda_d pushed along each wall's normal while on it [N] (default:
     [MB08]'s beta, 5 N). Defaults: the result of the gain search of
-    :func:`experiments.baselines.tune` on the training seeds of TwoLinkFloor
+    ``tune`` in experiments/baselines.py on the training seeds of TwoLinkFloor
     (``results/baselines-TwoLinkFloor-tune.json``; docs/adaptive.md).
     """
 
@@ -200,7 +200,7 @@ class HybridConfig:
     kp (q_ref - q)``; ki_force [1/s]: integral gain of the force loop, ``lambda_cmd =
     lambda_d + ki_force ∫ (lambda_d - lambda) dt`` (0: feed-forward only); force: lambda_d
     [N] (default [MB08]'s beta). Defaults: the gain search of
-    :func:`experiments.baselines.tune` on the training seeds of TwoLinkFloor
+    ``tune`` in experiments/baselines.py on the training seeds of TwoLinkFloor
     (``results/baselines-TwoLinkFloor-tune.json``); ki_force is not searched.
     """
 
