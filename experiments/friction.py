@@ -32,6 +32,7 @@ import numpy as np
 IDS = ("Complementarity/TwoLinkFloor-v0", "Complementarity/TwoLinkCorner-v0",
        "Complementarity/ThreeLinkCorner-v0")
 MU_GRID = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5)
+ROOT = Path(__file__).resolve().parent.parent
 #: held-out evaluation seeds (the agents' training uses seeds 0.. and fit seeds 0-3)
 SEEDS = (1000, 1001, 1002, 1003, 1004)
 
@@ -145,7 +146,13 @@ def policies_of(evaluations) -> dict:
         if "constant_residual_action" in meta:
             pol["constant_residual"] = tuple(meta["constant_residual_action"])
         if "residual_run" in meta:
-            pol["residual"] = meta["residual_run"]
+            # the committed copy under results/agents/ first (trained elsewhere)
+            committed = ROOT / "results" / "agents" / Path(meta["residual_run"]).name
+            run = committed if committed.exists() else Path(meta["residual_run"])
+            if not run.exists():
+                raise ValueError(f"{path}: its residual agent {meta['residual_run']} is "
+                                 f"neither there nor in {committed.parent}.")
+            pol["residual"] = str(run)
     return out
 
 
@@ -155,6 +162,8 @@ def run(ids=IDS, mus=MU_GRID, seeds=SEEDS, *, policies=None, n_jobs: int = 2,
     ``policies``: :func:`policies_of`'s map (the expert alone if absent)."""
     from joblib import Parallel, delayed
 
+    # by reference to this module, also under ``python -m`` (where it is __main__)
+    from experiments.friction import friction_episode
     from experiments.sweep import parallel_backend
 
     policies = policies or {}

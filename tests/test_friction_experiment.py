@@ -47,12 +47,19 @@ def test_summary_quartiles_and_markdown_rows():
 
 
 def test_policies_of_reads_friction_evaluations_and_refuses_others(tmp_path):
+    run = tmp_path / "runs" / "x"
+    run.mkdir(parents=True)
     good = tmp_path / "good.json"
     good.write_text(json.dumps({"meta": {"env": FLOOR, "env_kwargs": {
         "mismatch": "friction", "randomize": True}, "constant_residual_action": [0.1, -0.2],
-        "residual_run": "runs/x"}}))
+        "residual_run": str(run)}}))
     assert F.policies_of([good]) == {FLOOR: {"constant_residual": (0.1, -0.2),
-                                             "residual": "runs/x"}}
+                                             "residual": str(run)}}
+    gone = tmp_path / "gone.json"
+    gone.write_text(json.dumps({"meta": {"env": FLOOR, "env_kwargs": {
+        "mismatch": "friction"}, "residual_run": str(tmp_path / "nowhere")}}))
+    with pytest.raises(ValueError, match="neither there nor in"):
+        F.policies_of([gone])
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"meta": {"env": FLOOR, "env_kwargs": {"mismatch": "payload"}}}))
     with pytest.raises(ValueError, match="not an agents.evaluate result under"):
