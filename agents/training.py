@@ -284,7 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--algo", default=d.algo, help=f"algorithm: {', '.join(ALGOS)}")
     ap.add_argument("--mode", default=d.mode, help=f"action mode: {', '.join(MODES)}")
     ap.add_argument("--mismatch", default=None,
-                    help="mismatch preset of the plant: payload, masses, restitution, all, friction")
+                    help="mismatch preset of the plant: payload, masses, restitution, all, "
+                         "friction")
     ap.add_argument("--randomize", action=argparse.BooleanOptionalAction, default=False,
                     help="draw the mismatch parameters anew at every episode (hidden)")
     ap.add_argument("--timesteps", type=int, default=d.timesteps, help="total env steps")

@@ -252,7 +252,8 @@ def reset_work(pc: PackedController, row: int | None = None):
 def unpack_controller(cf, ci):
     """Named views of a packed controller, in the order of :data:`CTRL_FLOAT_FIELDS`:
     ``(model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external, u_expert_mean,
-    impulse_sum, acc, v_scratch, env_scalars, impulse_t_sum)``. Views only (no copy, no allocation)."""
+    impulse_sum, acc, v_scratch, env_scalars, impulse_t_sum)``. Views only (no copy, no
+    allocation)."""
     n = ci[0]
     m = ci[1]
     kind = ci[2]

@@ -68,7 +68,7 @@ class ComplementarityArmEnv(gym.Env):
     | cycle_phase | 2 | sin, cos of 2π t / T (T = 10 s, the circle's period) |
     | log_V (E) | 1 | log10(V + 1e-8), V of (13) in J |
     | int_error | n | with `observe_integral`: leaky ∫(q − q_d) dt, time constant integral_tau |
-    | params | 2 + n (+ m) | only with `observe_params`: payload fraction, true e, mass factors (then μ per wall under a friction mismatch) |
+    | params | 2 + n (+ m) | with `observe_params`: payload, true e, mass factors (+ μ per wall) |
 
     The observed force is the normal one. Every step's `info` also holds the contact
     forces of the period per wall [N]: `force` (mean normal force), `force_t` (mean
@@ -104,9 +104,10 @@ class ComplementarityArmEnv(gym.Env):
     ## Starting State
     At reset (from `self.np_random`): with `randomize`, the true model's parameters are
     drawn first (under `mismatch="friction"`, each wall's μ uniformly in [0, 0.5]; without
-    `randomize`, μ = 0.25 on every wall; the controller stays friction-blind, as [MB08]); then the end effector is placed at X^nc(0) plus an offset drawn uniformly
-    in a disc of radius `init_offset` (reflected into the admissible side with a 1 mm
-    margin), at rest, in the elbow-down posture. `init="scenario"` starts from the
+    `randomize`, μ = 0.25 on every wall; the controller stays friction-blind, as [MB08]);
+    then the end effector is placed at X^nc(0) plus an offset drawn uniformly in a disc
+    of radius `init_offset` (reflected into the admissible side with a 1 mm margin), at
+    rest, in the elbow-down posture. `init="scenario"` starts from the
     scenario's own initial state instead (for `floor`, the authors' θ(0) = (0.9, −1.6)).
     `reset(options={"theta": ..., "dtheta": ...})` gives an explicit state.
 
@@ -146,7 +147,7 @@ class ComplementarityArmEnv(gym.Env):
     | observe_params | False | observe the true model's parameters |
     | observe_integral | False | observe a leaky integral of q − q_d (memory for a hidden payload) |
     | integral_tau | 1.0 | time constant of that integral [s] |
-    | mismatch | None | "payload", "masses", "restitution", "all", "friction", None or a MismatchConfig |
+    | mismatch | None | a preset ("payload", "masses", "restitution", "all", "friction") |
     | oracle | False | the controller is given the true model |
     | randomize | False | draw the mismatch parameters at every reset |
     | init | "random" | "random" or "scenario" |
