@@ -59,6 +59,7 @@ def friction_episode(env_id: str, mu: float, seed: int, policy: str = "expert",
     import gymnasium as gym
 
     import envs
+    from agents.evaluate import _projected_reference
     from controllers.phases import Phase
     from envs.config import MismatchConfig
     from sim import Model
@@ -97,13 +98,8 @@ def friction_episode(env_id: str, mu: float, seed: int, policy: str = "expert",
             failure = info["failure"]
         phase = info["phase"]
         if phase in err:
-            p = fk(core.loop.theta[0])
-            target = np.array(ctl.reference.point(info["t"]))
-            for w in ctl.walls:
-                g = w.gap_of_point(target)
-                if g < 0:
-                    target = target - g * np.array(w.normal)
-            err[phase].append(float(np.sum((p - target) ** 2)))
+            e = fk(core.loop.theta[0]) - _projected_reference(ctl, info["t"])
+            err[phase].append(float(np.sum(e ** 2)))
         if phase == Phase.CONSTRAINED.name:
             constrained += 1
             loaded = info["force"] > 0.0
