@@ -125,6 +125,105 @@ def friction_episode(env_id: str, mu: float, seed: int, policy: str = "expert",
             "steps": steps}
 
 
+def impulse_work_episode(env_id: str, mu: float, seed: int, cycles: int | None = None) -> dict:
+    """The work of the contact impulses at every plant step of one expert episode of
+    ``env_id`` with Coulomb ``mu`` on every wall (issue 17, item 5: Kane's paradox).
+
+    The env's episode is run again by :func:`controllers.closed_loop.run_closed_loop` from
+    the env's initial state with the torque recorded at every step, then replayed step by
+    step on :class:`sim.Simulator`, whose :class:`sim.StepReport` gives the impulses. The
+    replay is checked to be bitwise the closed loop's trajectory at every step
+    (``replay_bitwise``), and its final state the env's at the end of the episode
+    (``env_bitwise``). Per
+    step, with ``r = J^T (n P_n + t P_t)`` summed over the walls,
+
+        W = r . (v+ + v_free) / 2 = 1/2 v+^T M v+ - 1/2 v_free^T M v_free,
+
+    the kinetic energy the impulses add. A step counts as creating energy when
+    ``W > 1e-9 * (1/2 v_free^T M v_free + 1e-6 J)`` (far above the round-off of the
+    identity, 1e-12 relative in the tests). Returns the counts over the steps with a
+    non-zero impulse, the impact steps among them, and the largest relative gain.
+    ``cycles``: the env's option (``None``: its default, 2 periods of the circle)."""
+    from dataclasses import replace
+
+    import gymnasium as gym
+
+    import envs
+    from controllers.closed_loop import run_closed_loop
+    from envs.config import MismatchConfig
+    from sim import Model, Simulator
+    from sim.friction import tangent
+
+    kw = {"mode": "expert", "mismatch": MismatchConfig(mu=float(mu)), "randomize": False}
+    if cycles is not None:
+        kw["cycles"] = int(cycles)
+    n_env = envs.episode_steps(env_id, **kw)
+    env = gym.make(env_id, disable_env_checker=True, max_episode_steps=n_env, **kw)
+    core = env.unwrapped.core
+    env.reset(seed=seed)
+    theta0, dtheta0 = core.loop.theta[0].copy(), core.loop.dtheta[0].copy()
+    ctl, cfg = core.controller, core.sim_config
+    arm = core.scenario.arm
+    walls = tuple(replace(w, mu=float(mu)) for w in core.scenario.walls)
+    zero = np.zeros(env.action_space.shape, np.float32)
+    done = False
+    while not done:
+        _obs, _r, term, trunc, _info = env.step(zero)
+        done = term or trunc
+    env_theta = core.loop.theta[0].copy()
+    env.close()
+    n_steps = n_env * core.config.n_sub
+    res = run_closed_loop(ctl, cfg, theta0, dtheta0, duration=n_steps * cfg.h, log_every=1,
+                          max_trace=n_steps + 1, plant_walls=walls)
+    tr = res.trace
+    model = Model(arm)
+    sim = Simulator(model, walls, cfg)
+    sim.reset(theta0, dtheta0)
+    normals = [np.array(w.normal) for w in walls]
+    tangents = [tangent(w.normal) for w in walls]
+    bitwise = bool(np.array_equal(tr.theta[0], theta0))
+    loaded = impacts = gains = gains_at_impact = 0
+    worst, worst_t, work_sum, diss_sum = 0.0, float("nan"), 0.0, 0.0
+    rows = tr.u.shape[0]         # row k: the state before step k and its torque
+    if rows != n_steps:
+        raise RuntimeError(f"the closed loop recorded {rows} of {n_steps} steps.")
+    for k in range(rows):
+        theta_k = sim.theta.copy()
+        rep = sim.step(tr.u[k].copy())
+        if k + 1 < rows:
+            bitwise = bitwise and bool(np.array_equal(sim.theta, tr.theta[k + 1]))
+        if not (np.any(rep.P != 0.0) or np.any(rep.P_t != 0.0)):
+            continue
+        J = model.jacobian(theta_k)
+        M = model.M(theta_k)
+        r = np.zeros(model.n)
+        for i in range(len(walls)):
+            r += J.T @ (normals[i] * rep.P[i] + tangents[i] * rep.P_t[i])
+        v_free, v_new = rep.v_free.copy(), sim.dtheta.copy()
+        work = float(r @ (v_new + v_free)) / 2.0
+        ke = 0.5 * float(v_free @ M @ v_free)
+        loaded += 1
+        hit = bool(np.any(rep.impact))
+        impacts += hit
+        if work > 0.0:
+            work_sum += work
+        else:
+            diss_sum -= work
+        if work > 1e-9 * (ke + 1e-6):
+            gains += 1
+            gains_at_impact += hit
+            rel = work / max(ke, 1e-12)
+            if rel > worst:
+                worst, worst_t = rel, float((k + 1) * cfg.h)
+    env_bitwise = bool(np.array_equal(sim.theta, env_theta))
+    return {"env_id": env_id, "mu": float(mu), "seed": int(seed), "steps": int(n_steps),
+            "replay_bitwise": bitwise, "env_bitwise": env_bitwise,
+            "impulse_steps": loaded, "impact_steps": impacts,
+            "energy_creating_steps": gains, "energy_creating_impacts": gains_at_impact,
+            "largest_relative_gain": worst, "largest_gain_t": worst_t,
+            "work_created_J": work_sum, "work_dissipated_J": diss_sum}
+
+
 def policies_of(evaluations) -> dict:
     """``{env_id: {policy: arg}}`` from ``agents.evaluate`` JSON files (one per id, run
     with ``--mismatch friction --randomize``): the residual agent's run folder and the
@@ -169,6 +268,47 @@ def run(ids=IDS, mus=MU_GRID, seeds=SEEDS, *, policies=None, n_jobs: int = 2,
     with parallel_backend(backend, n_jobs=n_jobs) as kw:
         return Parallel(**kw)(delayed(friction_episode)(i, m, s, name, arg)
                               for i, m, s, name, arg in jobs)
+
+
+def run_impulse_work(ids=IDS, mus=(0.0, 0.1, 0.25, 0.5), seeds=SEEDS, *, n_jobs: int = 2,
+                     backend: str = "loky") -> list[dict]:
+    """:func:`impulse_work_episode` for every (id, μ, seed), in parallel."""
+    from joblib import Parallel, delayed
+
+    from experiments.friction import impulse_work_episode
+    from experiments.sweep import parallel_backend
+
+    jobs = [(i, m, s) for i in ids for m in mus for s in seeds]
+    with parallel_backend(backend, n_jobs=n_jobs) as kw:
+        return Parallel(**kw)(delayed(impulse_work_episode)(i, m, s) for i, m, s in jobs)
+
+
+def impulse_work_markdown(episodes: list[dict], meta: dict) -> str:
+    """Per id and μ: the steps with a contact impulse, those that create kinetic energy
+    (Kane's paradox), the largest relative gain, and the work created and dissipated."""
+    lines = ["# Work of the contact impulses in the expert's episodes (Kane's paradox)", "",
+             f"`{meta['command']}`: {meta['episodes']} expert episodes (seeds "
+             f"{meta['seeds']}), μ on every wall. Each episode is replayed step by step on "
+             f"`sim.Simulator` from the torques of the closed loop (bitwise the env's "
+             f"trajectory: {meta['bitwise']}/{meta['episodes']} episodes). A step creates "
+             f"energy when the impulses' work W = ½v⁺ᵀMv⁺ − ½v_freeᵀMv_free exceeds "
+             f"1e-9 (½v_freeᵀMv_free + 1 µJ).", "",
+             "| id | μ | steps with an impulse | impact steps | energy-creating steps "
+             "(at impacts) | largest gain / KE | work created [J] | work dissipated [J] |",
+             "|---|---|---|---|---|---|---|---|"]
+    groups: dict = {}
+    for ep in episodes:
+        groups.setdefault((ep["env_id"], ep["mu"]), []).append(ep)
+    for (env_id, mu), eps in sorted(groups.items()):
+        tot = {k: sum(e[k] for e in eps) for k in
+               ("impulse_steps", "impact_steps", "energy_creating_steps",
+                "energy_creating_impacts", "work_created_J", "work_dissipated_J")}
+        worst = max(e["largest_relative_gain"] for e in eps)
+        lines.append(f"| {env_id.split('/')[-1]} | {mu:.2f} | {tot['impulse_steps']} | "
+                     f"{tot['impact_steps']} | {tot['energy_creating_steps']} "
+                     f"({tot['energy_creating_impacts']}) | {worst:.3g} | "
+                     f"{tot['work_created_J']:.3g} | {tot['work_dissipated_J']:.4g} |")
+    return "\n".join(lines) + "\n"
 
 
 METRICS = ("v_cost", "rms_error_free_mm", "rms_error_wall_mm", "rms_force_error_N",
@@ -281,7 +421,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/friction-mu", help="output prefix")
     ap.add_argument("--n-jobs", type=int, default=2, help="parallel episodes")
     ap.add_argument("--backend", default="loky", help="joblib backend")
+    ap.add_argument("--impulse-work", action="store_true",
+                    help="instead of the per-μ study: count the steps where the contact "
+                         "impulses create energy (Kane's paradox) in expert episodes "
+                         "(default --mus 0 0.1 0.25 0.5, --out results/friction-impulse-work)")
     args = ap.parse_args(argv)
+    if args.impulse_work:
+        return _main_impulse_work(args, argv)
     for mu in args.mus:
         if not (math.isfinite(mu) and mu >= 0.0):
             ap.error(f"--mus must be finite and >= 0, got {mu}")
@@ -310,6 +456,29 @@ def main(argv=None) -> int:
     print(markdown(table, meta))
     print(f"wrote {out}.json, .md, .png in {meta['wall_s']:.1f} s")
     return 0
+
+
+def _main_impulse_work(args, argv) -> int:
+    mus = args.mus if args.mus != list(MU_GRID) else [0.0, 0.1, 0.25, 0.5]
+    out = Path(args.out if args.out != "results/friction-mu" else
+               "results/friction-impulse-work")
+    t0 = time.time()
+    episodes = run_impulse_work(args.ids, mus, args.seeds, n_jobs=args.n_jobs,
+                                backend=args.backend)
+    bitwise = sum(e["replay_bitwise"] and e["env_bitwise"] for e in episodes)
+    meta = {"command": "python -m experiments.friction " + " ".join(
+                sys.argv[1:] if argv is None else argv),
+            "episodes": len(episodes), "seeds": list(args.seeds), "mus": list(mus),
+            "bitwise": bitwise, "wall_s": time.time() - t0}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"meta": meta, "episodes": episodes}, indent=1))
+    tmp.replace(out.with_suffix(".json"))
+    text = impulse_work_markdown(episodes, meta)
+    out.with_suffix(".md").write_text(text)
+    print(text)
+    print(f"wrote {out}.json, .md in {meta['wall_s']:.1f} s")
+    return 0 if bitwise == len(episodes) else 1
 
 
 if __name__ == "__main__":

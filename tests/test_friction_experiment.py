@@ -81,3 +81,31 @@ def test_committed_friction_results_recompute_from_their_episodes():
     assert table == data["summary"]
     md = (root / "friction-mu.md").read_text()
     assert md == F.markdown(table, data["meta"])
+
+
+def test_impulse_work_replay_is_the_env_episode_and_dissipates():
+    """The replay on sim.Simulator is bitwise the closed loop at every step and ends in the
+    env's final state; the expert's frictional contacts only dissipate (W < 0), and more
+    of it with friction."""
+    hot = F.impulse_work_episode(FLOOR, 0.5, 1000, cycles=1)
+    cold = F.impulse_work_episode(FLOOR, 0.0, 1000, cycles=1)
+    for ep in (hot, cold):
+        assert ep["replay_bitwise"] and ep["env_bitwise"]
+        assert ep["steps"] == 100_000 and ep["impulse_steps"] > 10_000
+        assert ep["impact_steps"] > 0
+        assert ep["energy_creating_steps"] == 0 and ep["work_created_J"] == 0.0
+    assert hot["work_dissipated_J"] > 10 * cold["work_dissipated_J"]
+
+
+def test_committed_impulse_work_results_recompute_from_their_episodes():
+    """results/friction-impulse-work.json: every episode bitwise, its Markdown from it."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent / "results"
+    data = json.loads((root / "friction-impulse-work.json").read_text())
+    episodes = data["episodes"]
+    assert {e["env_id"] for e in episodes} == set(F.IDS)
+    assert data["meta"]["bitwise"] == len(episodes) == data["meta"]["episodes"]
+    assert all(e["replay_bitwise"] and e["env_bitwise"] for e in episodes)
+    md = (root / "friction-impulse-work.md").read_text()
+    assert md == F.impulse_work_markdown(episodes, data["meta"])
