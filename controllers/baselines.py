@@ -50,6 +50,7 @@ import difflib
 import math
 from collections import namedtuple
 from dataclasses import dataclass, fields
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -129,16 +130,31 @@ class AdaptiveConfig:
           penetration and rebounds) are zeroed, so that the wall's reaction is not learned
           as a model error. Substeps after an impact (``lam_ok`` false) are frozen.
         * take-off: frozen (short, epsilon; the released wall's force decays by design).
-    m_min, m_max, I_min: the projection's bounds (:class:`controllers.regressor.
-        ParameterBounds`): masses in [m_min, m_max] [kg], inertias about the centres of
-        mass >= I_min [kg m^2].
+    m_min, m_max, I_min, J_max, com_max: the projection's set (:class:`controllers.
+        regressor.ParameterBounds`): per link a mass in [m_min, m_max] [kg], a centre of
+        mass within com_max [m] of the joint, an inertia about the centre of mass >= I_min
+        and about the joint <= J_max [kg m^2]. ``None`` (the default): from the
+        controller's model when the expert is set, with k = ``bound_factor``:
+        ``m_min = m/k``, ``m_max = k m``, ``com_max = l`` (the link's length),
+        ``J_max = k (I + m l^2)`` (so that ``J_max >= m_max com_max^2``); ``I_min`` is 0.
+        Why bounded: the Slotine–Li law alone lets pi_hat drift under any unmodelled,
+        bounded input (a residual policy, friction, noise), and the estimate then leaves
+        every physical body. Measured: under random residual actions on TwoLinkFloor the
+        last link's mass fell to its floor while its first moment grew, J = h^2/m was
+        raised without bound, and the torque overflowed within 10 periods. A bounded
+        projection is the standard cure (Ioannou & Sun 1996, §8.5); a payload up to
+        k - 1 times the last link's mass (at its tip) stays inside the set.
+    bound_factor: k above (> 1).
     """
 
     gain: float | tuple[float, float, float] = 10.0
     adapt_phases: tuple[str, ...] = ("free", "approach", "constrained")
-    m_min: float = 1e-3
-    m_max: float = math.inf
+    m_min: float | None = None
+    m_max: float | None = None
     I_min: float = 0.0
+    J_max: float | None = None
+    com_max: float | None = None
+    bound_factor: float = 4.0
 
     def __post_init__(self):
         g = self.gain
@@ -160,7 +176,26 @@ class AdaptiveConfig:
                 raise ConfigError(f"AdaptiveConfig.adapt_phases: unknown phase {p!r}; "
                                   f"valid: {_PHASE_NAMES}.{hint}")
         object.__setattr__(self, "adapt_phases", tuple(phases))
-        ParameterBounds(self.m_min, self.m_max, self.I_min)  # validates
+        k = self.bound_factor
+        if not (isinstance(k, (int, float)) and math.isfinite(k) and k > 1.0):
+            raise ConfigError(f"AdaptiveConfig.bound_factor must be a finite number > 1, got "
+                              f"{k!r}.")
+        example = {"m_min": 1e-3, "m_max": 10.0, "I_min": 0.0, "J_max": 1.0, "com_max": 0.5}
+        ParameterBounds(**{f: (example[f] if getattr(self, f) is None else getattr(self, f))
+                           for f in example})  # validates the given ones
+
+    def bounds(self, model) -> ParameterBounds:
+        """The projection's set for the controller's model ``model`` (anything with the
+        (n,) arrays ``l``, ``m``, ``com``, ``I`` of :data:`sim.model.ModelParams`)."""
+        k = self.bound_factor
+        m = np.asarray(model.m, float)
+        l_ = np.asarray(model.l, float)
+        derived = {"m_min": m / k, "m_max": k * m, "com_max": l_,
+                   "J_max": k * (np.asarray(model.I, float) + m * l_ * l_)}
+        return ParameterBounds(**{f: (tuple(float(x) for x in derived[f])
+                                      if getattr(self, f) is None else getattr(self, f))
+                                  for f in ("m_min", "m_max", "J_max", "com_max")},
+                               I_min=self.I_min)
 
     @property
     def phase_mask(self) -> int:
@@ -247,9 +282,11 @@ BASE_FLOAT_FIELDS = (
     ("pi_hat", lambda n, m, mm: (3 * n,)),         # the estimate (state)
     ("pi_hat0", lambda n, m, mm: (3 * n,)),        # its value at reset (the model's)
     ("adapt_gain", lambda n, m, mm: (3 * n,)),     # diagonal of Gamma
-    ("m_min", lambda n, m, mm: (n,)),
+    ("m_min", lambda n, m, mm: (n,)),              # the projection's set
     ("m_max", lambda n, m, mm: (n,)),
     ("I_min", lambda n, m, mm: (n,)),
+    ("J_max", lambda n, m, mm: (n,)),
+    ("com_max", lambda n, m, mm: (n,)),
     ("Y", lambda n, m, mm: (n, 3 * n)),            # the regressor at the current state
     ("est_mass", lambda n, m, mm: (n,)),           # the estimated model (ModelParams)
     ("est_com", lambda n, m, mm: (n,)),
@@ -272,7 +309,8 @@ BASE_FLOAT_FIELDS = (
     ("b_tmp", lambda n, m, mm: (n,)),
 )
 #: Fields that hold configuration (kept by a reset); the others are state or scratch.
-BASE_CONFIG_FIELDS = ("law_params", "pi_hat0", "adapt_gain", "m_min", "m_max", "I_min")
+BASE_CONFIG_FIELDS = ("law_params", "pi_hat0", "adapt_gain", "m_min", "m_max", "I_min",
+                      "J_max", "com_max")
 
 BaseWork = namedtuple("BaseWork", [name for name, _ in BASE_FLOAT_FIELDS])
 
@@ -311,10 +349,11 @@ def set_expert(pc, expert: str, config=None, row: int | None = None) -> None:
         pc.view("law_params", r)[:] = law_params(expert, config)
         if expert == "mb08_adaptive":
             pc.view("adapt_gain", r)[:] = config.gains(n)
-            lo, hi, imin = ParameterBounds(config.m_min, config.m_max, config.I_min).arrays(n)
-            pc.view("m_min", r)[:] = lo
-            pc.view("m_max", r)[:] = hi
-            pc.view("I_min", r)[:] = imin
+            model = SimpleNamespace(l=pc.view("l", r), m=pc.view("mass", r),
+                                    I=pc.view("inertia", r))
+            arrays = config.bounds(model).arrays(n)
+            for name, a in zip(("m_min", "m_max", "I_min", "J_max", "com_max"), arrays):
+                pc.view(name, r)[:] = a
     reset_base(pc, row)
 
 
@@ -355,6 +394,10 @@ def unpack_baseline(cf, ci):
     o += n
     I_min = buf_view(cf, o, (n,))
     o += n
+    J_max = buf_view(cf, o, (n,))
+    o += n
+    com_max = buf_view(cf, o, (n,))
+    o += n
     Y = buf_view(cf, o, (n, 3 * n))
     o += 3 * n * n
     est_mass = buf_view(cf, o, (n,))
@@ -394,7 +437,8 @@ def unpack_baseline(cf, ci):
     v_adapt = buf_view(cf, o, (n,))
     o += n
     b_tmp = buf_view(cf, o, (n,))
-    return BaseWork(law_params_, pi_hat, pi_hat0, adapt_gain, m_min, m_max, I_min, Y,
+    return BaseWork(law_params_, pi_hat, pi_hat0, adapt_gain, m_min, m_max, I_min, J_max,
+                    com_max, Y,
                     est_mass, est_com, est_inertia, est_o, est_c, est_phi, est_dM, est_M,
                     est_L, est_G, saved_force, saved_unc, force_int, force_mode, q_ref,
                     dq_ref, ddq_ref,
@@ -498,7 +542,7 @@ def _adaptive_law(ctrl_model, ref, ctrl_params, switching, ctrl_work, bw, theta,
         for i in range(n):
             y += bw.Y[i, k] * bw.v_adapt[i]
         pi[k] -= h * bw.adapt_gain[k] * y
-    project_parameters_into(pi, bw.m_min, bw.m_max, bw.I_min)
+    project_parameters_into(pi, bw.m_min, bw.m_max, bw.I_min, bw.J_max, bw.com_max)
 
 
 @inlined

@@ -279,20 +279,30 @@ def paper_regressor(coords, theta, dtheta, dq_r, ddq_r) -> np.ndarray:
 # ----------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ParameterBounds:
-    """Bounds of :func:`project_parameters`: per link ``m_min <= m_i <= m_max`` [kg] and an
-    inertia about the centre of mass ``I_i = J_i - h_i^2 / m_i >= I_min`` [kg m^2]
-    (``h_i = m_i c_i`` the first moment, ``J_i`` the inertia about the joint).
+    """Bounds of :func:`project_parameters`: per link ``m_min <= m_i <= m_max`` [kg], a
+    centre of mass ``|c_i| = |h_i| / m_i <= com_max`` [m] from the joint, an inertia about
+    the centre of mass ``I_i = J_i - h_i^2 / m_i >= I_min`` and an inertia about the joint
+    ``J_i <= J_max`` [kg m^2] (``h_i = m_i c_i`` the first moment).
 
     Each field is a number (all links) or one number per link. ``m_min > 0``,
-    ``m_max >= m_min`` (``math.inf`` for no upper bound), ``I_min >= 0``.
+    ``m_max >= m_min``, ``com_max >= 0``, ``I_min >= 0``, ``J_max >= 0``; ``math.inf`` for
+    no upper bound. Every constraint is convex in ``(m, h, J)``, so the set is convex; with
+    ``m_max``, ``com_max``, ``J_max`` finite it is bounded, which is what keeps an adaptive
+    law from drifting under a bounded disturbance (parameter projection: Ioannou & Sun
+    1996, *Robust Adaptive Control*, §8.5). ``J_max >= m_max com_max^2 + I_min`` makes
+    every mass and centre of mass of the box reachable (else the lower bound on ``J``
+    wins, see :func:`project_parameters_into`).
     """
 
     m_min: float | tuple[float, ...] = 1e-3
     m_max: float | tuple[float, ...] = math.inf
     I_min: float | tuple[float, ...] = 0.0
+    J_max: float | tuple[float, ...] = math.inf
+    com_max: float | tuple[float, ...] = math.inf
 
     def __post_init__(self):
-        for name, example in (("m_min", 1e-3), ("m_max", 10.0), ("I_min", 0.0)):
+        for name, example in (("m_min", 1e-3), ("m_max", 10.0), ("I_min", 0.0),
+                              ("J_max", 1.0), ("com_max", 0.5)):
             v = getattr(self, name)
             if isinstance(v, (list, tuple, np.ndarray)):
                 v = real_sequence("ParameterBounds", name, v, (example, example))
@@ -311,16 +321,20 @@ class ParameterBounds:
             if name == "I_min" and not all(math.isfinite(x) and x >= 0.0 for x in vals):
                 raise ConfigError(f"ParameterBounds.I_min must be finite and >= 0 [kg m^2], "
                                   f"got {v!r}.")
+            if name in ("J_max", "com_max") and not all(x >= 0.0 for x in vals):
+                raise ConfigError(f"ParameterBounds.{name} must be >= 0 (math.inf for no "
+                                  f"bound), got {v!r}.")
         lo = np.atleast_1d(self.m_min)
         hi = np.atleast_1d(self.m_max)
         if (lo.size == hi.size or min(lo.size, hi.size) == 1) and np.any(hi < lo):
             raise ConfigError(f"ParameterBounds.m_max must be >= m_min, got m_min = "
                               f"{self.m_min!r}, m_max = {self.m_max!r}.")
 
-    def arrays(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(m_min, m_max, I_min)`` as (n,) arrays for :func:`project_parameters_into`."""
+    def arrays(self, n: int) -> tuple[np.ndarray, ...]:
+        """``(m_min, m_max, I_min, J_max, com_max)`` as (n,) arrays for
+        :func:`project_parameters_into`."""
         out = []
-        for name in ("m_min", "m_max", "I_min"):
+        for name in ("m_min", "m_max", "I_min", "J_max", "com_max"):
             v = getattr(self, name)
             if isinstance(v, tuple):
                 if len(v) != n:
@@ -332,18 +346,20 @@ class ParameterBounds:
         if np.any(out[1] < out[0]):
             raise ConfigError(f"ParameterBounds.m_max must be >= m_min, got m_min = "
                               f"{out[0].tolist()}, m_max = {out[1].tolist()}.")
-        return out[0], out[1], out[2]
+        return tuple(out)
 
 
 @kernel
-def project_parameters_into(pi_hat, m_min, m_max, I_min):
-    """Project ``pi_hat`` (3n,) in place onto the physically consistent set; returns the
-    number of entries changed. ``m_min``, ``m_max``, ``I_min``: (n,) bounds.
+def project_parameters_into(pi_hat, m_min, m_max, I_min, J_max, com_max):
+    """Project ``pi_hat`` (3n,) in place onto the set of :class:`ParameterBounds`; returns
+    the number of entries changed. The bounds are (n,) arrays.
 
-    Per link: ``m <- clip(m, m_min, m_max)``, then ``J <- max(J, h^2 / m + I_min)`` (the
-    inertia about the centre of mass ``J - h^2/m`` is >= I_min; the first moment ``h`` is
-    kept). Idempotent; leaves a point of the set unchanged. NaN entries stay NaN (the
-    Python wrapper refuses them). Allocates nothing.
+    Per link, in this order: ``m <- clip(m, m_min, m_max)``; ``h <- clip(h, -m com_max,
+    m com_max)`` (the centre of mass within ``com_max`` of the joint); ``J <- max(min(J,
+    J_max), h^2/m + I_min)`` (the inertia about the centre of mass >= I_min wins over
+    ``J_max``: the estimate stays a rigid body). Each bound depends only on the entries
+    clipped before it, so the map is idempotent and leaves a point of the set unchanged.
+    NaN entries stay NaN (the Python wrapper refuses them). Allocates nothing.
     """
     n = pi_hat.shape[0] // 3
     changed = 0
@@ -358,17 +374,31 @@ def project_parameters_into(pi_hat, m_min, m_max, I_min):
             pi_hat[3 * i] = m
             changed += 1
         h = pi_hat[3 * i + 1]
+        h_max = m * com_max[i]
+        if h > h_max:
+            h = h_max
+            pi_hat[3 * i + 1] = h
+            changed += 1
+        elif h < -h_max:
+            h = -h_max
+            pi_hat[3 * i + 1] = h
+            changed += 1
+        J_i = pi_hat[3 * i + 2]
         J_floor = h * h / m + I_min[i]
-        if pi_hat[3 * i + 2] < J_floor:
-            pi_hat[3 * i + 2] = J_floor
+        if J_i > J_max[i]:
+            J_i = J_max[i]
+        if J_i < J_floor:
+            J_i = J_floor
+        if J_i != pi_hat[3 * i + 2]:
+            pi_hat[3 * i + 2] = J_i
             changed += 1
     return changed
 
 
 def project_parameters(pi_hat, bounds: ParameterBounds | None = None) -> np.ndarray:
-    """A physically consistent copy of the estimate ``pi_hat`` (3n,): masses in
-    ``[m_min, m_max]`` and inertias about the centres of mass ``>= I_min``
-    (:func:`project_parameters_into`; ``bounds`` defaults to :class:`ParameterBounds`()).
+    """A physically consistent copy of the estimate ``pi_hat`` (3n,) in the set of
+    ``bounds`` (:func:`project_parameters_into`; ``bounds`` defaults to
+    :class:`ParameterBounds`(), which bounds only the mass from below).
 
     For a planar body, ``m > 0`` and ``J m - h^2 >= 0`` are exactly the conditions for
     ``(m, h, J)`` to be a rigid body's (the planar case of Wensing, Kim & Slotine 2018,
@@ -377,9 +407,10 @@ def project_parameters(pi_hat, bounds: ParameterBounds | None = None) -> np.ndar
     (or ``Gamma^{-1}``-weighted) projection onto it: it clips the mass, then raises ``J``
     alone. It is idempotent and onto the set; the usual Lyapunov argument for projected
     adaptation (``pi_tilde^T Gamma^{-1}`` times the correction ``<= 0``) holds for the
-    mass clip with a diagonal ``Gamma`` but is not guaranteed for the inertia step.
-    Centres of mass are not confined to the link (``h / m`` in [0, l]): a rigid body
-    does not need that.
+    mass clip with a diagonal ``Gamma`` but is not guaranteed for the other steps.
+    A rigid body does not need its centre of mass on the link; ``com_max`` and ``J_max``
+    are there to bound the set (the adaptive controller derives them from its model,
+    :class:`controllers.baselines.AdaptiveConfig`).
     """
     bounds = ParameterBounds() if bounds is None else bounds
     if not isinstance(bounds, ParameterBounds):
@@ -390,6 +421,5 @@ def project_parameters(pi_hat, bounds: ParameterBounds | None = None) -> np.ndar
     except NonFiniteError as err:
         raise NonFiniteError(f"{err} An adaptation that diverged cannot be projected back; "
                              f"reduce the adaptation gain Gamma.") from None
-    m_min, m_max, I_min = bounds.arrays(pi.size // PARAMS_PER_LINK)
-    project_parameters_into(pi, m_min, m_max, I_min)
+    project_parameters_into(pi, *bounds.arrays(pi.size // PARAMS_PER_LINK))
     return pi

@@ -246,10 +246,11 @@ BOUNDS = ParameterBounds(m_min=0.05, m_max=5.0, I_min=1e-3)
 
 def is_physical(pi, bounds=BOUNDS) -> bool:
     n = pi.size // 3
-    m_min, m_max, I_min = bounds.arrays(n)
+    m_min, m_max, I_min, J_max, com_max = bounds.arrays(n)
     m, h, J = pi[MASS::3], pi[FIRST_MOMENT::3], pi[JOINT_INERTIA::3]
     # J - h^2/m loses the last bits of J when h^2/m is large: compare relative to J
-    return bool(np.all(m >= m_min) and np.all(m <= m_max)
+    return bool(np.all(m >= m_min) and np.all(m <= m_max) and np.all(J_max >= J)
+                and np.all(np.abs(h) <= m * com_max)
                 and np.all(J - h * h / m >= I_min - 1e-14 * np.abs(J)))
 
 
@@ -285,6 +286,26 @@ def test_projection_with_per_link_bounds_and_the_kernel():
     assert changed == 4
     assert project_parameters_into(work, *bounds.arrays(2)) == 0
     assert np.all(pi == [0.01, 0.3, 0.0, 3.0, -0.4, 0.0])  # the wrapper copies
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_bounded_projection_is_idempotent_and_lands_in_the_bounded_set(seed):
+    """With com_max and J_max (J_max >= m_max com_max^2 + I_min): every output is a rigid
+    body inside the box, points of the set are kept, and a second pass changes nothing."""
+    rng = np.random.default_rng(seed)
+    bounds = ParameterBounds(m_min=0.2, m_max=2.0, I_min=1e-3, J_max=3.0, com_max=1.0)
+    for _ in range(50):
+        pi = rng.normal(0.0, 3.0, 9)
+        once = project_parameters(pi, bounds)
+        assert is_physical(once, bounds)
+        np.testing.assert_array_equal(project_parameters(once, bounds), once)
+    inside = np.array([1.0, 0.4, 0.5, 2.0, -1.9, 2.9, 0.3, 0.0, 0.01])
+    assert is_physical(inside, bounds)
+    np.testing.assert_array_equal(project_parameters(inside, bounds), inside)
+    # the drift measured in the closed loop: mass at its floor, first moment growing
+    out = project_parameters([0.01, 3.0, 1e6, 1.0, 0.1, 0.001, 1.0, 0.1, 0.1], bounds)
+    np.testing.assert_allclose(out[:3], [0.2, 0.2, 3.0])
+    assert out[5] == pytest.approx(0.1 ** 2 / 1.0 + 1e-3)       # raised to the floor
 
 
 def test_projection_errors():
@@ -352,6 +373,7 @@ def test_kernels_do_not_allocate(kernel):
     if kernel is joint_regressor:
         fresh(arm, np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros((2, 6)))
     else:
-        fresh(np.ones(6), np.full(2, 0.1), np.full(2, 2.0), np.zeros(2))
+        fresh(np.ones(6), np.full(2, 0.1), np.full(2, 2.0), np.zeros(2), np.full(2, 3.0),
+              np.full(2, 1.0))
     ir = "".join(fresh.inspect_llvm().values())
     assert not re.findall(r"NRT_(?:MemInfo_alloc\w*|Allocate\w*)", ir)
