@@ -432,17 +432,22 @@ def eval_stage(c: Campaign, env_id: str, runs, *, backend="loky", n_jobs=None,
     par = {"backend": backend, "n_jobs": n_jobs, "scheduler": scheduler}
     out = {"baselines": {}, "payload_zero": {}, "runs": {}}
     t0 = time.perf_counter()
-    for name, kw in (("expert", dict(base, mode="expert")),
-                     ("oracle", dict(base, mode="expert", oracle=True))):
+    # the expert, the oracle and the adaptive [MB08] controller (issue 15; no learning)
+    experts = (("expert", {}), ("oracle", {"oracle": True}),
+               ("mb08_adaptive", {"expert": "mb08_adaptive"}))
+    for name, extra in experts:
+        kw = dict(base, mode="expert", **extra)
         spec = {"policy": name, "env_id": env_id, "env": kw, "seeds": ev.seeds}
         hit = cache.require(name, spec) or cache.put(name, spec, {"episodes": _episodes(
             [(env_id, kw, s, "none", None) for s in ev.seeds], **par)})
         out["baselines"][name] = hit
-    kw = dict(nominal, mode="expert")
-    spec = {"policy": "expert", "env_id": env_id, "env": kw, "seeds": ev.payload_zero_seeds}
-    out["payload_zero"]["expert"] = cache.require("payload_zero-expert", spec) or cache.put(
-        "payload_zero-expert", spec, {"episodes": _episodes(
-            [(env_id, kw, s, "none", None) for s in ev.payload_zero_seeds], **par)})
+    for name, extra in (experts[0], experts[2]):
+        kw = dict(nominal, mode="expert", **extra)
+        spec = {"policy": name, "env_id": env_id, "env": kw, "seeds": ev.payload_zero_seeds}
+        key = f"payload_zero-{name}"
+        out["payload_zero"][name] = cache.require(key, spec) or cache.put(
+            key, spec, {"episodes": _episodes(
+                [(env_id, kw, s, "none", None) for s in ev.payload_zero_seeds], **par)})
     kw = dict(base, mode="residual")
     spec = {"policy": "constant_residual", "env_id": env_id, "env": kw, "seeds": ev.seeds,
             "fit_seeds": ev.fit_seeds, "fit_max_evals": ev.fit_max_evals}

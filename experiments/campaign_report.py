@@ -27,9 +27,10 @@ import numpy as np
 
 from experiments import rl_stats
 
-BASELINES = ("expert", "oracle", "constant_residual")
+BASELINES = ("expert", "oracle", "constant_residual", "mb08_adaptive")
 BASELINE_LABELS = {"expert": "expert", "oracle": "oracle",
-                   "constant_residual": "best constant residual"}
+                   "constant_residual": "best constant residual",
+                   "mb08_adaptive": "adaptive [MB08] (no learning)"}
 SCHEMA = 1
 
 
@@ -73,7 +74,7 @@ def collect(campaign, env_id: str, runs, evaluation: dict, *, command: str = "")
         "report": {"reps": campaign.report.reps, "confidence": campaign.report.confidence,
                    "seed": campaign.report.seed},
         "baselines": {k: evaluation["baselines"][k] for k in BASELINES},
-        "payload_zero": {"expert": evaluation["payload_zero"]["expert"]["episodes"]},
+        "payload_zero": {k: v["episodes"] for k, v in evaluation["payload_zero"].items()},
         "runs": rows,
         "meta": {"command": command, "git_revision": git_revision(),
                  "package_version": package_version(), "rliable_version": rliable_version,
@@ -104,7 +105,7 @@ def matrices(report: dict) -> dict[str, np.ndarray]:
 
 def payload_zero_matrices(report: dict) -> dict[str, np.ndarray]:
     seeds = report["payload_zero_seeds"]
-    out = {"expert": _costs(report["payload_zero"]["expert"], seeds)[None, :]}
+    out = {k: _costs(eps, seeds)[None, :] for k, eps in report["payload_zero"].items()}
     for g in report["groups"]:
         rows = sorted((r for r in report["runs"] if r["group"] == g["name"]),
                       key=lambda r: r["seed"])
@@ -254,7 +255,8 @@ def _plt():
     return plt
 
 
-COLORS = {"expert": "k", "oracle": "tab:green", "constant_residual": "tab:gray"}
+COLORS = {"expert": "k", "oracle": "tab:green", "constant_residual": "tab:gray",
+          "mb08_adaptive": "tab:olive"}
 GROUP_COLORS = ("tab:blue", "tab:red", "tab:purple", "tab:orange", "tab:brown")
 
 

@@ -203,8 +203,10 @@ def _synthetic_report(seed=0) -> dict:
         "eval_seeds": eval_seeds, "payload_zero_seeds": zero_seeds, "fit_seeds": [0, 1],
         "report": {"reps": 300, "confidence": 0.95, "seed": 0},
         "baselines": {"expert": {"episodes": eps(expert)}, "oracle": {"episodes": eps(oracle)},
-                      "constant_residual": {"episodes": eps(0.8 * expert), "action": [0.1]}},
-        "payload_zero": {"expert": eps([0.012, 0.011, 0.013], zero_seeds, [0.0] * 3)},
+                      "constant_residual": {"episodes": eps(0.8 * expert), "action": [0.1]},
+                      "mb08_adaptive": {"episodes": eps(1.1 * oracle)}},
+        "payload_zero": {"expert": eps([0.012, 0.011, 0.013], zero_seeds, [0.0] * 3),
+                         "mb08_adaptive": eps([0.011, 0.012, 0.012], zero_seeds, [0.0] * 3)},
         "runs": runs, "meta": {"rliable_version": "1.2.0", "command": "synthetic"}}
     report["statistics"] = cr.statistics(report)
     return report
@@ -218,6 +220,7 @@ def check_report(report: dict, md: str) -> None:
     seeds = report["eval_seeds"]
     assert set(seeds).isdisjoint(report["fit_seeds"])
     assert len(seeds) >= 5
+    assert set(report["baselines"]) == set(cr.BASELINES)
     for name in cr.BASELINES:
         assert [e["seed"] for e in report["baselines"][name]["episodes"]] == seeds
     for g in report["groups"]:  # a complete campaign: every seed of every group
@@ -256,6 +259,9 @@ def test_a_synthetic_report_recomputes_and_a_tampered_one_does_not(tmp_path):
     s = report["statistics"]["policies"]
     assert s["residual"]["gap_closed"]["value"] > 0.8 > s["torque"]["gap_closed"]["value"]
     assert s["residual"]["poi_vs_torque"]["value"] == 1.0
+    assert s["mb08_adaptive"]["gap_closed"]["value"] > 0.9
+    assert "payload_zero_over_expert" in s["mb08_adaptive"]
+    assert "adaptive [MB08] (no learning)" in md
     assert "gap closed (IQM)" in md and re.search(r"\d+(\.\d+)? % \[", md)
     for fig in (cr.payload_figure, cr.learning_figure, cr.profile_figure):
         p = fig(report, tmp_path / f"{fig.__name__}.png")
