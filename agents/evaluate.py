@@ -324,9 +324,11 @@ def markdown(result: dict) -> str:
     meta = result["meta"]
     if meta.get("gap_closed") is not None:
         lines.append("")
+        ratio = meta.get("residual_over_constant")
+        tail = (f"; residual / constant residual: {ratio:.3f}" if ratio is not None
+                else " (no constant residual fitted)")
         lines.append(f"Gap closed by the residual agent (expert → oracle, mean ∫V dt): "
-                     f"{100 * meta['gap_closed']:.1f} %; residual / constant residual: "
-                     f"{meta.get('residual_over_constant', float('nan')):.3f}.")
+                     f"{100 * meta['gap_closed']:.1f} %{tail}.")
     return "\n".join(lines) + "\n"
 
 

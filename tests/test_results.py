@@ -23,9 +23,17 @@ BASELINE_TUNES = sorted((ROOT / "results").glob("baselines-*-tune.json"))
 @pytest.mark.parametrize("path", RESULTS, ids=[p.stem for p in RESULTS])
 def test_result_files_are_shaped_as_documented(path):
     data = json.loads(path.read_text())
-    policies = ["expert", "oracle", "constant_residual", "residual"]
-    if "torque_run" in data["meta"] or "-friction" not in path.stem:
-        policies.append("torque")        # the friction results have no pure-RL agent
+    policies = ["expert", "oracle", "residual"]
+    if "-adaptive-residual" in path.stem:
+        # a residual agent on the adaptive expert (issue 15): compared with that expert
+        # alone, no constant residual and no pure-RL agent
+        policies.append("mb08_adaptive")
+        env_kwargs = [tuple(kv) for kv in data["meta"]["residual_config"]["env_kwargs"]]
+        assert ("expert", "mb08_adaptive") in env_kwargs
+    else:
+        policies.append("constant_residual")
+        if "torque_run" in data["meta"] or "-friction" not in path.stem:
+            policies.append("torque")    # the friction results have no pure-RL agent
     for policy in policies:
         assert policy in data, policy
         row = data[policy]
