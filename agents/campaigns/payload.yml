@@ -2,7 +2,8 @@
 # intervals.  python -m agents.campaign --config agents/campaigns/payload.yml
 name: payload
 description: >-
-  Residual PPO on top of the [MB08] expert (5 seeds) and pure RL (3 seeds) on each id, with
+  Residual PPO on top of the [MB08] expert (5 seeds), on top of the adaptive [MB08]
+  controller (5 seeds) and pure RL (3 seeds) on each id, with
   a payload in [0, 60 %] of the last link's mass drawn per episode and hidden from the
   agent; evaluated on 20 held-out episodes and 10 payload-0 episodes per trained agent.
 ids: [Complementarity/TwoLinkFloor-v0, Complementarity/TwoLinkCorner-v0,
@@ -23,6 +24,16 @@ train:
 groups:
   residual: {mode: residual, seeds: [0, 1, 2, 3, 4], label: residual PPO}
   torque: {mode: torque, seeds: [0, 1, 2], label: pure RL (PPO torque)}
+  # the residual on the adaptive [MB08] controller (issue 15): the expert adapts its model,
+  # the agent learns what is left. Its env steps cost 1.5x (6.9 k against 10.5 k env
+  # steps/s with 8 envs: the regressor at every substep), so 1.0 M steps keep a run near
+  # 10 min on one core.
+  residual_adaptive:
+    mode: residual
+    seeds: [0, 1, 2, 3, 4]
+    label: residual PPO on adaptive [MB08]
+    env: {expert: mb08_adaptive}
+    train: {timesteps: 1000000}
 eval:
   seeds: {start: 1000, count: 20}              # held out: training envs use seeds 0-11
   payload_zero_seeds: {start: 2000, count: 10}
