@@ -494,6 +494,55 @@ def eval_stage(c: Campaign, env_id: str, runs, *, backend="loky", n_jobs=None,
     return out
 
 
+def export_agents(runs, dest: str | os.PathLike, *, log=print) -> list[Path]:
+    """Copy every finished run's final checkpoint, with its ``config.json``,
+    ``summary.json`` and learning curves, to ``dest/<run name>/`` (the layout of a run
+    folder: :class:`agents.evaluate.AgentPolicy` and ``agents.checkpoint.verify`` read
+    it). Each checkpoint is verified (checksums) before it is copied. A run already in
+    ``dest`` with the same checkpoint is skipped; one with another checkpoint is an error
+    (a committed agent is never overwritten: move it away first). Returns the folders."""
+    import shutil
+
+    from agents import checkpoint as ck
+    from agents.training import run_dir_of, run_status
+
+    dest = Path(dest)
+    out = []
+    for _, _, cfg in runs:
+        if run_status(cfg) != "finished":
+            log(f"  {cfg.run_name}: not finished, not exported")
+            continue
+        src = run_dir_of(cfg)
+        point = ck.latest(src)
+        meta = ck.verify(point)
+        target = dest / cfg.run_name
+        if target.exists():
+            have = ck.verify(ck.latest(target))
+            if have["files"] != meta["files"]:
+                raise CampaignError(f"{target} holds another checkpoint than {point} "
+                                    f"(steps {have.get('num_timesteps')} against "
+                                    f"{meta.get('num_timesteps')}); it is never overwritten: "
+                                    f"move it away, or export elsewhere.")
+            log(f"  {cfg.run_name}: already in {dest}")
+            out.append(target)
+            continue
+        tmp = dest / f".{cfg.run_name}.tmp"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        (tmp / "checkpoints").mkdir(parents=True)
+        shutil.copytree(point, tmp / "checkpoints" / point.name)
+        (tmp / "checkpoints" / ck.LATEST).write_text(json.dumps({"checkpoint": point.name}))
+        for name in ("config.json", "summary.json"):
+            shutil.copy2(src / name, tmp / name)
+        for csv in sorted((src / "logs").glob("progress*.csv")):
+            shutil.copy2(csv, tmp / csv.name)
+        ck.verify(ck.latest(tmp))
+        tmp.rename(target)
+        log(f"  {cfg.run_name}: exported to {target}")
+        out.append(target)
+    return out
+
+
 # -- the command ----------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m agents.campaign",
@@ -519,6 +568,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="training runs at a time (each uses torch_threads cores)")
     ap.add_argument("--eval-jobs", type=int, default=None,
                     help="parallel evaluation episodes (default: the file's eval.n_jobs)")
+    ap.add_argument("--export-agents", default=None, metavar="DIR",
+                    help="after the stages, copy each finished run's final checkpoint to "
+                         "DIR/<run> (e.g. results/campaign-agents); never overwrites")
     return ap
 
 
@@ -588,6 +640,9 @@ def main(argv=None) -> int:
                                          argv if argv is not None else sys.argv[1:]))
                 print(f"report {short_name(env_id)}: " + ", ".join(str(p) for p in paths),
                       flush=True)
+        if args.export_agents:
+            print(f"export to {args.export_agents}:", flush=True)
+            export_agents(runs, args.export_agents, log=lambda m: print(m, flush=True))
         print(f"campaign {c.name}: done in {time.perf_counter() - t0:.0f} s", flush=True)
         return 0
     except (CampaignError, TrainConfigError, CheckpointError, ConfigError, SweepError,

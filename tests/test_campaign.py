@@ -279,6 +279,13 @@ def test_committed_campaign_reports(path):
     check_report(report, md)
     for suffix in ("payload", "learning", "profile"):
         assert path.with_name(f"{path.stem}-{suffix}.png").exists(), suffix
+    # the final checkpoint of every run is committed (agents.campaign --export-agents)
+    from agents import checkpoint as ck
+
+    agents = path.parent / "campaign-agents"
+    for r in report["runs"]:
+        meta = ck.verify(ck.latest(agents / r["run"]))
+        assert meta["num_timesteps"] == r["num_timesteps"], r["run"]
 
 
 def test_evaluation_cache_hits_sets_stale_entries_aside_and_never_deletes(tmp_path):
@@ -329,3 +336,35 @@ def test_resumed_run_counts_its_sessions_wall_time_and_keeps_its_learning_curve(
     assert steps == sorted(steps) and steps[0] <= 128 < steps[-1]
     again, = train_many([cfg(256)], resume="auto", n_jobs=1)
     assert again.get("skipped") and again["num_timesteps"] == second["num_timesteps"]
+
+
+def test_export_agents_copies_verified_checkpoints_and_never_overwrites(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from agents import checkpoint as ck
+    from agents.campaign import export_agents
+    from agents.config import TrainConfig
+    from agents.evaluate import AgentPolicy
+    from agents.training import train_many
+
+    def cfg(out, seed):
+        return TrainConfig(timesteps=64, n_envs=2, out_dir=str(tmp_path / out), seed=seed,
+                           progress_bar=False, checkpoint_every=64, run_name="r",
+                           env_kwargs=(("cycles", 1),),
+                           hyperparams=(("n_steps", 32), ("batch_size", 32), ("n_epochs", 1)))
+
+    a, b = cfg("a", 0), cfg("b", 1)
+    train_many([a, b], resume="auto", n_jobs=1)
+    dest = tmp_path / "agents"
+    logs = []
+    got, = export_agents([(None, None, a)], dest, log=logs.append)
+    assert got == dest / "r" and "exported" in logs[-1]
+    meta = ck.verify(ck.latest(got))
+    assert meta["files"] == ck.verify(ck.latest(tmp_path / "a" / "r"))["files"]
+    assert (got / "summary.json").exists() and (got / "progress.csv").exists()
+    obs = np.zeros(AgentPolicy(got).model.observation_space.shape, np.float32)
+    assert np.all(np.isfinite(AgentPolicy(got)(obs)))
+    export_agents([(None, None, a)], dest, log=logs.append)       # the same: skipped
+    assert "already" in logs[-1]
+    with pytest.raises(CampaignError, match="never overwritten"):   # another run, same name
+        export_agents([(None, None, b)], dest, log=logs.append)
+    assert ck.verify(ck.latest(got))["files"] == meta["files"]
