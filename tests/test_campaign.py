@@ -109,7 +109,10 @@ def test_the_shipped_campaign_is_the_one_of_issue_14():
     assert len(c.ids) == 3
     assert c.group("residual").mode == "residual" and len(c.group("residual").seeds) == 5
     assert c.group("torque").mode == "torque" and len(c.group("torque").seeds) == 3
-    assert len(c.runs()) == 3 * (5 + 3)
+    ada = c.group("residual_adaptive")
+    assert ada.mode == "residual" and len(ada.seeds) == 5
+    assert dict(c.run_config(c.ids[0], ada, 0).env_kwargs)["expert"] == "mb08_adaptive"
+    assert len(c.runs()) == 3 * (5 + 3 + 5)
     assert len(c.evaluation.seeds) == 20
     cfg = c.runs()[0][2]
     assert cfg.mismatch == "payload" and cfg.randomize and cfg.torch_threads == 1

@@ -10,10 +10,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 # campaign reports (results/campaign-*.json) have their own checks (tests/test_campaign.py),
-# and so has the per-mu friction study (tests/test_friction_experiment.py)
+# and so have the per-mu friction study and the impulse work (tests/test_friction_experiment.py)
 RESULTS = sorted(p for p in (ROOT / "results").glob("*.json")
                  if not p.name.startswith(("campaign-", "baselines-"))
-                 and p.name != "friction-mu.json")
+                 and p.name not in ("friction-mu.json", "friction-impulse-work.json"))
 #: The controller baselines' tables (experiments/baselines.py) and gain searches.
 BASELINE_TABLES = sorted(p for p in (ROOT / "results").glob("baselines-*.json")
                          if not p.stem.endswith("-tune"))
