@@ -186,7 +186,7 @@ class AdaptiveConfig:
 
     def bounds(self, model) -> ParameterBounds:
         """The projection's set for the controller's model ``model`` (anything with the
-        (n,) arrays ``l``, ``m``, ``com``, ``I`` of :data:`sim.model.ModelParams`)."""
+        (n,) arrays ``l``, ``m``, ``I`` of :data:`sim.model.ModelParams`)."""
         k = self.bound_factor
         m = np.asarray(model.m, float)
         l_ = np.asarray(model.l, float)
@@ -352,7 +352,7 @@ def set_expert(pc, expert: str, config=None, row: int | None = None) -> None:
             model = SimpleNamespace(l=pc.view("l", r), m=pc.view("mass", r),
                                     I=pc.view("inertia", r))
             arrays = config.bounds(model).arrays(n)
-            for name, a in zip(("m_min", "m_max", "I_min", "J_max", "com_max"), arrays):
+            for name, a in zip(ParameterBounds.ARRAY_FIELDS, arrays, strict=True):
                 pc.view(name, r)[:] = a
     reset_base(pc, row)
 

@@ -330,11 +330,14 @@ class ParameterBounds:
             raise ConfigError(f"ParameterBounds.m_max must be >= m_min, got m_min = "
                               f"{self.m_min!r}, m_max = {self.m_max!r}.")
 
+    #: The order of :meth:`arrays` (the bound arguments of :func:`project_parameters_into`).
+    ARRAY_FIELDS = ("m_min", "m_max", "I_min", "J_max", "com_max")
+
     def arrays(self, n: int) -> tuple[np.ndarray, ...]:
-        """``(m_min, m_max, I_min, J_max, com_max)`` as (n,) arrays for
+        """The bounds of :data:`ARRAY_FIELDS`, in that order, as (n,) arrays for
         :func:`project_parameters_into`."""
         out = []
-        for name in ("m_min", "m_max", "I_min", "J_max", "com_max"):
+        for name in self.ARRAY_FIELDS:
             v = getattr(self, name)
             if isinstance(v, tuple):
                 if len(v) != n:

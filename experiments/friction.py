@@ -144,8 +144,6 @@ def impulse_work_episode(env_id: str, mu: float, seed: int, cycles: int | None =
     identity, 1e-12 relative in the tests). Returns the counts over the steps with a
     non-zero impulse, the impact steps among them, and the largest relative gain.
     ``cycles``: the env's option (``None``: its default, 2 periods of the circle)."""
-    from dataclasses import replace
-
     import gymnasium as gym
 
     import envs
@@ -163,8 +161,7 @@ def impulse_work_episode(env_id: str, mu: float, seed: int, cycles: int | None =
     env.reset(seed=seed)
     theta0, dtheta0 = core.loop.theta[0].copy(), core.loop.dtheta[0].copy()
     ctl, cfg = core.controller, core.sim_config
-    arm = core.scenario.arm
-    walls = tuple(replace(w, mu=float(mu)) for w in core.scenario.walls)
+    arm, walls = kw["mismatch"].plant(core.scenario.arm, core.scenario.walls)  # the env's
     zero = np.zeros(env.action_space.shape, np.float32)
     done = False
     while not done:
