@@ -34,10 +34,11 @@ Experts (:data:`EXPERTS`):
   and ``u = M a + C dtheta + G - sum_i H_i lambda_cmd,i`` with
   ``a = Jq^{-1} (ddq_cmd - dJq dtheta)`` on the nominal model. No transition design.
 
-The baselines are compiled only when used: the closed loop's drivers that run them
-(``controllers.closed_loop._run_packed_baseline``, ``envs.kernels.env_step_row_baseline``
-and its batch kernels) are separate from the [MB08]-only ones, which pass the inlined
-no-op :func:`controllers.loop.no_baseline` instead of :func:`baseline_torque`.
+The baselines are compiled only when used: the closed loop that runs them
+(``controllers.entries.CLOSED_LOOP_BASELINE``, a C function called by address) is
+separate from the [MB08]-only one (``CLOSED_LOOP``), which passes the inlined no-op
+:func:`controllers.loop.no_baseline` instead of :func:`baseline_torque`; the drivers pick
+one by ``ci[3]``.
 
 The baselines' arrays live in a section of the controller's float buffer after the
 [MB08] controller's (:data:`BASE_FLOAT_FIELDS`); ``ci[3]`` holds the law

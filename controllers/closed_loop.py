@@ -18,17 +18,16 @@ from controllers.config import DEPTH_LAWS, T_F_RULES, CircleReference, Controlle
 from controllers.coordinates import (PaperCoordinates, check_dimensions, check_walls,
                                      coordinate_frame)
 from controllers.law import CtrlParams
+from controllers.entries import TASK_STEPS, load_closed_loop, run_loop, trace_addresses
 from controllers.loop import (
     STATUS_BAD_TORQUE,
     Trace,
     TorqueMode,
     advance_substep,
-    closed_loop_steps,
     control_substep,
     new_trace,
-    no_baseline,
 )
-from controllers.baselines import baseline_torque, check_expert
+from controllers.baselines import check_expert
 from controllers.packing import pack_controller
 from controllers.phases import Phase, mask_to_walls, new_state, new_stats
 from controllers.reference import make_ref_params
@@ -37,28 +36,7 @@ from sim.errors import ConfigError, NonFiniteError, SimulationError
 from sim.integrator import STEP_OK, STEP_STATUS_TEXT
 from sim.model import make_params
 from sim.simulator import Simulator
-from sim.jit import compile_notice, kernel
-
-@kernel
-def _run_packed(fb, ib, cf, ci, switching_arr, stats, n_steps, every, trace):
-    """``n_steps`` steps of the closed loop on packed buffers, the expert's torque applied
-    (:func:`controllers.loop.closed_loop_steps`). Returns (status, steps done, rows)."""
-    return closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, TorqueMode.EXPERT,
-                             n_steps, every, trace, no_baseline)
-
-
-@kernel
-def _run_packed_baseline(fb, ib, cf, ci, switching_arr, stats, n_steps, every, trace):
-    """:func:`_run_packed` with a baseline of :mod:`controllers.baselines` as the expert
-    (compiled on its first use only)."""
-    return closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, TorqueMode.EXPERT,
-                             n_steps, every, trace, baseline_torque)
-
-
-def run_packed(expert: str):
-    """The compiled driver of ``expert``: :func:`_run_packed` for ``"mb08"``, else
-    :func:`_run_packed_baseline`."""
-    return _run_packed if expert == "mb08" else _run_packed_baseline
+from sim.jit import compile_notice
 
 
 def _ctrl_params(cfg: ControllerConfig) -> CtrlParams:
@@ -358,10 +336,13 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     pc = pack_controller(ctl, make_params(ctl.arm), expert=check_expert(expert),
                          expert_config=expert_config)
     t0 = time.perf_counter()
-    driver = run_packed(expert)
-    with compile_notice(driver, "the closed loop (controller + plant)"):
-        status, done, _rows = driver(sim._fb, sim._ib, pc.cf, pc.ci, st, stats, n_steps,
-                                     int(log_every), tr)
+    load_closed_loop(expert)
+    out = np.zeros(2, np.int64)
+    with compile_notice(run_loop, "the closed loop's driver"):
+        status = run_loop(sim._fb, sim._ib, pc.cf, pc.ci, st, stats, TASK_STEPS,
+                          int(TorqueMode.EXPERT), n_steps, int(log_every), int(K),
+                          trace_addresses(tr), out)
+    done = int(out[0])
     wall = time.perf_counter() - t0
     if status != STEP_OK:
         t_fail = sim.t

@@ -159,8 +159,8 @@ def jit_compiled() -> bool | None:
     """Whether this process compiled the closed loop instead of loading numba's cache
     (then ``wall_time_s`` is mostly compilation); None if numba does not say."""
     try:
-        from controllers.closed_loop import _run_packed
-        return sum(_run_packed.stats.cache_misses.values()) > 0
+        from controllers.entries import CLOSED_LOOP
+        return CLOSED_LOOP.compiled_here
     except (ImportError, AttributeError):
         return None
 

@@ -3,8 +3,8 @@
 This is the narrow call behind the Gymnasium environments. :class:`ClosedLoopBatch` holds
 B closed loops (B = 1 for a single environment) in packed buffers; the environments'
 compiled step (:mod:`envs.kernels`) advances a row by one control period with
-:func:`controllers.loop.closed_loop_steps`, the same compiled body as every closed-loop
-run, so batched results are bitwise those of single loops and of
+:data:`controllers.entries.CLOSED_LOOP`, the same compiled closed loop as every
+closed-loop run, so batched results are bitwise those of single loops and of
 :func:`controllers.closed_loop.run_closed_loop`. The plant and controller models can be
 changed per row at reset (model mismatch, randomisation).
 """
@@ -14,31 +14,32 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.closed_loop import TrackingController, check_plant
-from controllers.coordinates import paper_coordinates
-from controllers.law import desired
+from controllers.entries import (
+    STATUS_LOOP_UNAVAILABLE,
+    TASK_PRIME,
+    TASK_STEPS,
+    load_closed_loop,
+    run_loop,
+)
 from controllers.loop import (
     STATUS_BAD_TORQUE,
     STATUS_DIVERGED,
     STATUS_SINGULAR,
     TorqueMode,
-    plant_lyapunov,
 )
 from controllers.packing import (
     PackedController,
     pack_controller,
     reset_work,
     set_model,
-    unpack_controller,
 )
 from controllers.phases import STATE_DTYPE, Phase, new_state, new_stats
 from sim.config import ArmConfig, SimConfig
 from sim.errors import ConfigError
 from sim.integrator import STEP_OK, STEP_STATUS_TEXT
-from sim.layout import unpack
-from sim.linalg import lu_factor
-from sim.model import kinematics, make_params, mass_matrix
+from sim.model import make_params
 from sim.simulator import Simulator
-from sim.jit import compile_notice, kernel
+from sim.jit import compile_notice
 
 #: Failure names of the statuses a period can end with (``None``: no failure).
 FAILURE_NAMES = {
@@ -57,36 +58,9 @@ STATUS_TEXT.update({
     STATUS_SINGULAR: "the arm reached a kinematic singularity or its reach limit "
                      "(|det Jq| below the singular tolerance)",
     STATUS_DIVERGED: "the Lyapunov function V exceeded the divergence bound",
+    STATUS_LOOP_UNAVAILABLE: "the compiled closed loop of this expert is not loaded in this "
+                             "process (controllers.entries.load_closed_loop)",
 })
-
-
-@kernel
-def _prime_row(fb, ib, cf, ci, st_arr):
-    """The controller's view of a freshly reset state without stepping: q, dq, q_d, dq_d
-    and V (plant's mass matrix) into ``acc[3]``, as the first period would see them.
-
-    Only what V (13) needs, computed as the law computes it (the paper coordinates and
-    the LU factors of Jq, q_d, q̃ = q - q_d, s = q̇ - q̇_d + γ2 q̃ [MB08, (12), (13)]), not
-    the law itself: a second inlined copy of the whole law cost 19 s of CPU in an
-    environment's cold start. The first period recomputes everything from the state."""
-    plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
-    (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
-     u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, acc, v_scratch,
-     _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
-    n = ctrl_model.n
-    g2 = ctrl_params.gamma2
-    kinematics(ctrl_model, theta, ctrl_model_work)
-    paper_coordinates(ctrl_model, ctrl_model_work, theta, dtheta, R, c, ctrl_work.q,
-                      ctrl_work.dq, ctrl_work.Jq, ctrl_work.dJq, ctrl_work.Jd)
-    lu_factor(ctrl_work.Jq, ctrl_work.LU, ctrl_work.piv, n)
-    desired(ref, R, c, n, scalars[3], st_arr[0], ctrl_params, ctrl_work)
-    for i in range(n):
-        ctrl_work.qt[i] = ctrl_work.q[i] - ctrl_work.qd[i]
-        ctrl_work.s[i] = ctrl_work.dq[i] - ctrl_work.dqd[i] + g2 * ctrl_work.qt[i]
-    kinematics(plant, theta, step_work.mw)
-    mass_matrix(plant, step_work.mw, step_work.M)
-    acc[3] = plant_lyapunov(ctrl_work, step_work.M, v_scratch, plant.n,
-                            ctrl_params.gamma1 * ctrl_params.gamma2)
 
 
 def singular_scale(arm: ArmConfig) -> float:
@@ -139,6 +113,9 @@ class ClosedLoopBatch:
         self.pc: PackedController = pack_controller(controller, self._nominal, batch=self.B,
                                                     env_scalars=env_scalars, expert=expert,
                                                     expert_config=expert_config)
+        load_closed_loop(expert)
+        self._no_trace = np.zeros(0, np.int64)
+        self._loop_out = np.zeros(2, np.int64)
         self.plants = [Simulator(controller.arm, controller.walls, sim_config)
                        for _ in range(self.B)]
         self.FB = np.tile(self.plants[0]._fb, (self.B, 1))
@@ -207,9 +184,31 @@ class ClosedLoopBatch:
         self.acc[row] = 0.0
         self.impulse_sum[row] = 0.0
         self.impulse_t_sum[row] = 0.0
-        with compile_notice(_prime_row, "the controller's view of the reset state"):
-            _prime_row(self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
-                       self.ST[row:row + 1])
+        # the controller's view of the reset state (q, dq, q_d, dq_d, V), for the first
+        # observation, by the closed loop's own compiled code (controllers.entries)
+        with compile_notice(run_loop, "the closed loop's driver"):
+            run_loop(self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
+                     self.ST[row:row + 1], self.STATS[row], TASK_PRIME, 0, 0, 0, 0,
+                     self._no_trace, self._loop_out)
+
+    def advance(self, row: int, n_steps: int | None = None,
+                mode: TorqueMode = TorqueMode.EXPERT) -> int:
+        """Run loop ``row`` for ``n_steps`` simulator steps (default: one control period,
+        ``n_sub``) with the torque ``mode`` (the external torque is the packed controller's
+        ``u_external``), by the closed loop's compiled code. Returns the status (0: ok; see
+        :meth:`failure_text`) and sets ``status[row]``, ``done[row]``. The environments step
+        through their own kernel (:mod:`envs.kernels`); this is for scripts and tests."""
+        n_steps = self.n_sub if n_steps is None else n_steps
+        if int(n_steps) != n_steps or n_steps < 0:
+            raise ConfigError(f"n_steps must be an integer >= 0, got {n_steps!r}.")
+        with compile_notice(run_loop, "the closed loop's driver"):
+            status = run_loop(self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
+                              self.ST[row:row + 1], self.STATS[row], TASK_STEPS,
+                              int(TorqueMode(mode)), int(n_steps), 0, 0, self._no_trace,
+                              self._loop_out)
+        self.status[row] = status
+        self.done[row] = self._loop_out[0]
+        return int(status)
 
     def failure_text(self, row: int = 0) -> str | None:
         """A sentence on why loop ``row`` failed in its last period (``None``: it did not)."""

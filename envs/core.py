@@ -113,7 +113,9 @@ class EnvCore:
                                     n_envs=self.B, singular_tol=cfg.singular_tol,
                                     V_bound=cfg.divergence_V, max_transitions=max_rows,
                                     expert=cfg.expert)
-        self._kernels = K.step_kernels(cfg.expert)
+        # the row, serial and thread-pool kernels; the closed loop they call by address is
+        # the expert's (loaded by ClosedLoopBatch)
+        self._kernels = (K.env_step_row, K.env_step_serial, K.env_step_batch)
         self.mode = {"residual": TorqueMode.RESIDUAL, "torque": TorqueMode.TORQUE,
                      "expert": TorqueMode.EXPERT}[cfg.mode]
         self.scale = np.array(cfg.action_scale, dtype=float)
@@ -167,10 +169,12 @@ class EnvCore:
         self.status = np.zeros(self.B, np.int64)
         self.done = np.zeros(self.B, np.int64)
         self.clipped = np.zeros(self.B, np.int64)
+        self.loop_out = np.zeros((self.B, 2), np.int64)
         loop = self.loop
         self._row0 = (loop.FB[0], loop.IB[0], loop.pc.cf[0], loop.pc.ci[0], loop.ST[0:1],
                       loop.STATS[0], self.actions[0], self.env_p, self.env_i, self.steps[0:1],
-                      self.int_error[0], self.params_obs[0], self.obs[0], self.terms[0])
+                      self.int_error[0], self.params_obs[0], self.obs[0], self.terms[0],
+                      self.loop_out[0])
 
     # -- reset -------------------------------------------------------------------------
     def _nominal_params(self) -> dict:
@@ -285,7 +289,7 @@ class EnvCore:
         loop = self.loop
         args = (loop.FB, loop.IB, loop.pc.cf, loop.pc.ci, loop.ST, loop.STATS, self.actions,
                 self.env_p, self.env_i, self.steps, self.int_error, self.params_obs,
-                self.obs, self.terms)
+                self.obs, self.terms, self.loop_out)
         if active is None:
             self.skip[:] = 0
         else:

@@ -1,8 +1,8 @@
 """The compiled environment step: action -> control period -> observation and reward terms.
 
 One call per environment step (or per batch of steps): it clips and scales the action,
-runs the closed loop for one control period (:func:`controllers.loop.closed_loop_steps`,
-the compiled body of every closed-loop run), and writes the observation of
+runs the closed loop for one control period (:data:`controllers.entries.CLOSED_LOOP`, the
+one compiled closed loop of every driver, called by address), and writes the observation of
 :func:`envs.core.observation_layout` and the reward terms. Python then only checks the
 action and builds ``info``. The single environment calls :func:`env_step_row` directly;
 the vector environment's kernels call it once per row, so the two agree bitwise.
@@ -13,12 +13,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from controllers.baselines import baseline_torque
-from controllers.loop import closed_loop_steps, empty_trace, no_baseline
+from controllers.entries import TASK_STEPS, call_loop
 from controllers.packing import unpack_controller
 from controllers.phases import Phase
 from sim.integrator import STEP_OK
-from sim.layout import unpack
+from sim.layout import buf_view, unpack
 from sim.jit import expanded, inlined, kernel
 
 N_PHASES = len(Phase)
@@ -36,25 +35,11 @@ N_TERMS = 6
 
 @kernel
 def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
-                 int_error, params_obs, obs, terms):
-    """One environment step of one row. Returns (status, substeps done, clipped count)."""
-    return _env_step(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
-                     int_error, params_obs, obs, terms, no_baseline)
-
-
-@kernel
-def env_step_row_baseline(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
-                          int_error, params_obs, obs, terms):
-    """:func:`env_step_row` with a baseline of :mod:`controllers.baselines` as the expert
-    (compiled on its first use only)."""
-    return _env_step(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
-                     int_error, params_obs, obs, terms, baseline_torque)
-
-
-@expanded
-def _env_step(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
-              int_error, params_obs, obs, terms, expert_law):
-    """The body of :func:`env_step_row` with the expert law ``expert_law``."""
+                 int_error, params_obs, obs, terms, loop_out):
+    """One environment step of one row: the action, one control period of the closed loop
+    (:func:`controllers.entries.call_loop`, the expert law ``ci[3]``), the observation and
+    the reward terms. ``loop_out`` (2,): scratch of the loop call. Returns (status,
+    substeps done, clipped count)."""
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, u_apply, u_external, u_expert_mean, impulse_sum, acc, v_scratch,
@@ -74,9 +59,10 @@ def _env_step(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
             clipped += 1
         effort += a * a
         u_external[i] = env_p[N_ENV_P + i] * a
-    status, done, _rows = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats,
-                                            env_i[I_MODE], env_i[I_N_SUB], 0,
-                                            empty_trace(cf, ci, n, m), expert_law)
+    status = call_loop(fb, ib, cf, ci, switching_arr, stats, np.int64(TASK_STEPS),
+                       env_i[I_MODE], env_i[I_N_SUB], np.int64(0), np.int64(0),
+                       buf_view(ib, 0, (0,)), loop_out)
+    done = loop_out[0]
     steps[0] += 1
     T = env_p[P_T]
     if env_i[I_OBS_INTEGRAL] != 0:
@@ -173,36 +159,25 @@ def observe_row(fb, ib, cf, ci, switching_arr, env_p, env_i, int_error, params_o
 
 @kernel
 def env_step_serial(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
+                    PARAMS_OBS, OBS, TERMS, LOOP_OUT, skip, status, done, clipped):
     """Every row whose ``skip`` flag is 0, one after the other in the calling thread (no
     thread pool: the right choice on a loaded machine, or beside a learner)."""
     for b in range(FB.shape[0]):
         _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped, env_step_row)
-
-
-@kernel
-def env_step_serial_baseline(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS,
-                             INT_ERROR, PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
-    """:func:`env_step_serial` with a baseline expert."""
-    for b in range(FB.shape[0]):
-        _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped,
-                    env_step_row_baseline)
+                    PARAMS_OBS, OBS, TERMS, LOOP_OUT, skip, status, done, clipped)
 
 
 @expanded
 def _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                PARAMS_OBS, OBS, TERMS, skip, status, done, clipped, row_step):
-    """Row ``b`` of a batch (nothing if its ``skip`` flag is set), stepped by
-    ``row_step`` (:func:`env_step_row` or :func:`env_step_row_baseline`)."""
+                PARAMS_OBS, OBS, TERMS, LOOP_OUT, skip, status, done, clipped):
+    """Row ``b`` of a batch (nothing if its ``skip`` flag is set)."""
     if skip[b] != 0:
         status[b] = 0
         clipped[b] = 0
         return
-    s, d, k = row_step(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b], ACTION[b],
-                       env_p, env_i, STEPS[b:b + 1], INT_ERROR[b], PARAMS_OBS[b],
-                       OBS[b], TERMS[b])
+    s, d, k = env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b], ACTION[b],
+                           env_p, env_i, STEPS[b:b + 1], INT_ERROR[b], PARAMS_OBS[b],
+                           OBS[b], TERMS[b], LOOP_OUT[b])
     status[b] = s
     done[b] = d
     clipped[b] = k
@@ -210,25 +185,8 @@ def _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_E
 
 @njit(cache=True, parallel=True)
 def env_step_batch(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                   PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
+                   PARAMS_OBS, OBS, TERMS, LOOP_OUT, skip, status, done, clipped):
     """Every row whose ``skip`` flag is 0, in parallel (numba prange)."""
     for b in prange(FB.shape[0]):
         _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped, env_step_row)
-
-
-@njit(cache=True, parallel=True)
-def env_step_batch_baseline(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS,
-                            INT_ERROR, PARAMS_OBS, OBS, TERMS, skip, status, done, clipped):
-    """:func:`env_step_batch` with a baseline expert."""
-    for b in prange(FB.shape[0]):
-        _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                    PARAMS_OBS, OBS, TERMS, skip, status, done, clipped,
-                    env_step_row_baseline)
-
-
-def step_kernels(expert: str):
-    """``(row, serial, batch)`` kernels of ``expert`` (the [MB08]-only ones for "mb08")."""
-    if expert == "mb08":
-        return env_step_row, env_step_serial, env_step_batch
-    return env_step_row_baseline, env_step_serial_baseline, env_step_batch_baseline
+                    PARAMS_OBS, OBS, TERMS, LOOP_OUT, skip, status, done, clipped)

@@ -32,7 +32,7 @@ from numba import cfunc, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-__all__ = ["PointerEntry", "pointer_view", "flat_signature"]
+__all__ = ["PointerEntry", "pointer_view", "pointer_at", "flat_signature"]
 
 
 def flat_signature(*args) -> types.Signature:
@@ -70,6 +70,22 @@ def pointer_view(typingctx, ptr, shape):
     return sig, codegen
 
 
+@intrinsic
+def pointer_at(typingctx, address, like):
+    """The data pointer at ``address`` (an integer), typed as a pointer to the dtype of the
+    array ``like`` (a marker only: its data is not used). For arrays whose addresses are
+    passed in an int64 array, e.g. the trace of :mod:`controllers.entries`."""
+    if not isinstance(address, types.Integer) or not isinstance(like, types.Array):
+        return None
+    sig = types.CPointer(like.dtype)(address, like)
+
+    def codegen(context, builder, signature, args):
+        ptr_type = context.get_data_type(like.dtype).as_pointer()
+        return builder.inttoptr(args[0], ptr_type)
+
+    return sig, codegen
+
+
 class PointerEntry:
     """A compiled C function called by address from compiled code (module docstring).
 
@@ -77,15 +93,18 @@ class PointerEntry:
     change it when the signature changes); ``signature``: :func:`flat_signature` of the
     arguments; ``function``: the Python function to compile as the C function (it
     receives the flattened arguments); ``unavailable``: the status a call returns while
-    the entry is not loaded.
+    the entry is not loaded; ``options``: numba options of the C function (e.g.
+    ``{"_nrt": False}``, as :mod:`sim.jit`'s kinds, for a body that must not inherit the
+    reference-counting runtime).
     """
 
     def __init__(self, symbol: str, signature: types.Signature, function,
-                 unavailable: int):
+                 unavailable: int, options: dict | None = None):
         self.symbol = symbol
         self.signature = signature
         self.function = function
         self.unavailable = int(unavailable)
+        self.options = dict(options or {})
         self._cell = ctypes.c_int64(0)
         llvm.add_symbol(symbol, ctypes.addressof(self._cell))
         self._compiled = None
@@ -95,11 +114,19 @@ class PointerEntry:
     def loaded(self) -> bool:
         return self._cell.value != 0
 
+    @property
+    def compiled_here(self) -> bool | None:
+        """Whether this process compiled the C function (a cold cache) rather than loading
+        it from numba's cache; ``None`` before :meth:`load`."""
+        if self._compiled is None:
+            return None
+        return self._compiled.cache_hits == 0
+
     def load(self) -> int:
         """Compile (or load from numba's cache) the C function and publish its address to
         the compiled code of this process; returns the address. Idempotent."""
         if self._compiled is None:
-            compiled = cfunc(self.signature, cache=True)(self.function)
+            compiled = cfunc(self.signature, cache=True, **self.options)(self.function)
             self._compiled = compiled            # keeps the machine code alive
             self._cell.value = compiled.address
         return self._cell.value

@@ -51,12 +51,13 @@ def expanded(fn):
 
 
 class compile_notice:
-    """Say on stderr that numba is compiling, when the first call of ``dispatcher`` in this
+    """Say on stderr that numba is compiling, when the first call of ``dispatcher`` (a
+    numba dispatcher, or a :class:`sim.entries.PointerEntry` being loaded) in this
     process takes longer than ``after`` seconds (a cold cache: a new install, CI, a fresh
     worker), so that a wait of seconds to minutes does not look like a hang. Calls after
     the first, and a first call that loads the cache, say nothing.
 
-    ``with compile_notice(_run_packed, "the closed loop (controller + plant)"): ...``
+    ``with compile_notice(run_loop, "the closed loop's driver"): ...``
     """
 
     def __init__(self, dispatcher, what: str, after: float = 2.0):
@@ -74,7 +75,10 @@ class compile_notice:
         sys.stderr.flush()
 
     def __enter__(self):
-        if not self.dispatcher.overloads and os.environ.get("CGYM_QUIET_COMPILE") != "1":
+        ready = getattr(self.dispatcher, "loaded", None)   # a sim.entries.PointerEntry
+        if ready is None:
+            ready = bool(self.dispatcher.overloads)
+        if not ready and os.environ.get("CGYM_QUIET_COMPILE") != "1":
             self._timer = threading.Timer(self.after, self._say)
             self._timer.daemon = True
             self._timer.start()

@@ -16,9 +16,7 @@ from controllers.baselines import (
     expert_torque,
     set_expert,
 )
-from controllers.closed_loop import (TrackingController, _run_packed_baseline,
-                                     run_closed_loop)
-from controllers.loop import new_trace
+from controllers.closed_loop import TrackingController, run_closed_loop
 from controllers.phases import Phase
 from controllers.regressor import link_parameters
 from controllers.scenarios import SCENARIOS
@@ -93,13 +91,10 @@ def _free_run(payload, config, periods, theta0=None):
                            expert="mb08_adaptive", expert_config=config)
     loop.set_models(0, plant)
     loop.reset(0, ctl.initial_state_on_reference() if theta0 is None else theta0)
-    trace = new_trace(0, 2, 1)
     V, pis = [], []
     for _ in range(periods):
-        status, _, _ = _run_packed_baseline(loop.FB[0], loop.IB[0], loop.pc.cf[0],
-                                            loop.pc.ci[0], loop.ST[0:1], loop.STATS[0],
-                                            np.int64(10), np.int64(0), trace)
-        assert status == 0
+        status = loop.advance(0, 10)
+        assert status == 0, loop.failure_text(0)
         assert loop.phase(0) == Phase.FREE
         V.append(loop.acc[0, 3])
         pis.append(loop.pc.view("pi_hat", 0).copy())

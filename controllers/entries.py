@@ -1,0 +1,214 @@
+"""The closed loop compiled once, as a C function that every driver calls by address.
+
+numba links the machine code of each compiled callee into its caller and optimises it
+again there (docs/compile.md). The closed loop (the [MB08] law, the Moreau–Jean step, the
+events, the accumulators: :func:`controllers.loop.closed_loop_steps`) is by far the largest
+compiled body, and when it was expanded into each of its drivers, a process that ran both
+``run_scenario`` and an environment compiled it twice, a test run eight times. It is now
+one :class:`sim.entries.PointerEntry` per expert law:
+
+* :data:`CLOSED_LOOP`: the [MB08] law (the default path);
+* :data:`CLOSED_LOOP_BASELINE`: the baselines of :mod:`controllers.baselines` (the [MB08]
+  controller in their shadow), compiled only when a baseline is used.
+
+Its drivers are small kernels: :func:`run_loop` (``run_closed_loop``, the reset of
+:class:`controllers.stepper.ClosedLoopBatch`) and the environments' step
+(:func:`envs.kernels.env_step_row`, which the vector env's kernels call per row). Each
+calls :func:`call_loop`, which picks the entry from the expert law in ``ci[3]``.
+
+One call does one of two tasks:
+
+* :data:`TASK_STEPS`: ``n_sub`` steps of controller + plant, with the torque ``mode``
+  (:class:`controllers.loop.TorqueMode`), a trace every ``every`` steps (``every = 0``:
+  none);
+* :data:`TASK_PRIME`: the controller's view of a freshly reset state without stepping (q,
+  q̇, q_d, q̇_d, and V (13) with the plant's mass matrix into ``acc[3]``), as the first
+  period sees it: the first observation of an environment.
+
+The trace crosses the C boundary as the addresses of its arrays (``trace_at``, in the
+order of :data:`controllers.loop.Trace`, C-contiguous, ``rows`` rows each; only read when
+``rows > 0``). ``out`` receives the steps done and the trace rows written.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import from_dtype, types
+
+from controllers.baselines import LAW_MB08, baseline_torque
+from controllers.coordinates import paper_coordinates
+from controllers.law import desired
+from controllers.loop import Trace, closed_loop_steps, no_baseline, plant_lyapunov
+from controllers.packing import unpack_controller
+from controllers.phases import STATE_DTYPE, STATS_DTYPE
+from sim.entries import PointerEntry, flat_signature, pointer_at, pointer_view
+from sim.jit import expanded, inlined, kernel
+from sim.layout import unpack
+from sim.linalg import lu_factor
+from sim.model import kinematics, mass_matrix
+
+__all__ = ["CLOSED_LOOP", "CLOSED_LOOP_BASELINE", "TASK_STEPS", "TASK_PRIME",
+           "STATUS_LOOP_UNAVAILABLE", "call_loop", "run_loop", "load_closed_loop",
+           "trace_addresses"]
+
+#: ``task``: run ``n_sub`` steps.
+TASK_STEPS = 0
+#: ``task``: the controller's view of the current state, no step.
+TASK_PRIME = 1
+#: What a call returns while its entry is not loaded in this process.
+STATUS_LOOP_UNAVAILABLE = 103
+
+_STATE = from_dtype(STATE_DTYPE)
+_STATS = from_dtype(STATS_DTYPE)
+_F1, _I1 = (types.float64, 1), (types.int64, 1)
+#: fb, ib, cf, ci, switching, stats, task, mode, n_sub, every, rows, trace_at, out
+_SIGNATURE = flat_signature(_F1, _I1, _F1, _I1, (_STATE, 1), (_STATS, 1), "i8", "i8", "i8",
+                            "i8", "i8", _I1, _I1)
+
+
+@inlined
+def _trace_address(trace_at, k, rows):
+    """Address of the trace's array ``k``; 0 for a call that records none."""
+    return trace_at[k] if rows > 0 else 0
+
+
+@expanded
+def _trace_views(trace_at, rows, n, m, fb, ib):
+    """The :data:`controllers.loop.Trace` at the addresses ``trace_at`` (views, no copy)."""
+    F = fb  # dtype markers of pointer_at: float64, int64
+    I = ib
+    return Trace(
+        pointer_view(pointer_at(_trace_address(trace_at, 0, rows), F), (rows,)),
+        pointer_view(pointer_at(_trace_address(trace_at, 1, rows), I), (rows,)),
+        pointer_view(pointer_at(_trace_address(trace_at, 2, rows), F), (rows,)),
+        pointer_view(pointer_at(_trace_address(trace_at, 3, rows), F), (rows, n)),
+        pointer_view(pointer_at(_trace_address(trace_at, 4, rows), F), (rows, n)),
+        pointer_view(pointer_at(_trace_address(trace_at, 5, rows), F), (rows, n)),
+        pointer_view(pointer_at(_trace_address(trace_at, 6, rows), F), (rows, n)),
+        pointer_view(pointer_at(_trace_address(trace_at, 7, rows), F), (rows, m)),
+        pointer_view(pointer_at(_trace_address(trace_at, 8, rows), F), (rows, m)),
+        pointer_view(pointer_at(_trace_address(trace_at, 9, rows), F), (rows, m)),
+        pointer_view(pointer_at(_trace_address(trace_at, 10, rows), F), (rows, m)),
+        pointer_view(pointer_at(_trace_address(trace_at, 11, rows), F), (rows, n)),
+        pointer_view(pointer_at(_trace_address(trace_at, 12, rows), I), (rows, m)))
+
+
+@expanded
+def _prime(fb, ib, cf, ci, switching_arr):
+    """:data:`TASK_PRIME`. Only what V (13) needs, computed as the law computes it (the
+    paper coordinates and the LU factors of Jq, q_d, q̃ = q - q_d, s = q̇ - q̇_d + γ2 q̃
+    [MB08, (12), (13)]), not the law: the first period recomputes everything from the
+    state."""
+    plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
+    (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
+     u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, acc, v_scratch,
+     _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
+    n = ctrl_model.n
+    gamma2 = ctrl_params.gamma2
+    kinematics(ctrl_model, theta, ctrl_model_work)
+    paper_coordinates(ctrl_model, ctrl_model_work, theta, dtheta, R, c, ctrl_work.q,
+                      ctrl_work.dq, ctrl_work.Jq, ctrl_work.dJq, ctrl_work.Jd)
+    lu_factor(ctrl_work.Jq, ctrl_work.LU, ctrl_work.piv, n)
+    desired(ref, R, c, n, scalars[3], switching_arr[0], ctrl_params, ctrl_work)
+    for i in range(n):
+        ctrl_work.qt[i] = ctrl_work.q[i] - ctrl_work.qd[i]
+        ctrl_work.s[i] = ctrl_work.dq[i] - ctrl_work.dqd[i] + gamma2 * ctrl_work.qt[i]
+    kinematics(plant, theta, step_work.mw)
+    mass_matrix(plant, step_work.mw, step_work.M)
+    acc[3] = plant_lyapunov(ctrl_work, step_work.M, v_scratch, plant.n,
+                            ctrl_params.gamma1 * ctrl_params.gamma2)
+
+
+@expanded
+def _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
+                stats_ptr, n_stats, task, mode, n_sub, every, rows, trace_ptr, n_trace,
+                out_ptr, n_out, expert_law):
+    """The C function of an entry, with the expert law ``expert_law``."""
+    fb = pointer_view(fb_ptr, (n_fb,))
+    ib = pointer_view(ib_ptr, (n_ib,))
+    cf = pointer_view(cf_ptr, (n_cf,))
+    ci = pointer_view(ci_ptr, (n_ci,))
+    switching_arr = pointer_view(st_ptr, (n_st,))
+    stats = pointer_view(stats_ptr, (n_stats,))
+    out = pointer_view(out_ptr, (n_out,))
+    if task == TASK_PRIME:
+        _prime(fb, ib, cf, ci, switching_arr)
+        out[0] = 0
+        out[1] = 0
+        return 0
+    trace = _trace_views(pointer_view(trace_ptr, (n_trace,)), rows, ib[0], ib[1], fb, ib)
+    status, done, r = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub,
+                                        every, trace, expert_law)
+    out[0] = done
+    out[1] = r
+    return status
+
+
+def _closed_loop_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
+                   stats_ptr, n_stats, task, mode, n_sub, every, rows, trace_ptr, n_trace,
+                   out_ptr, n_out):
+    return _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
+                       stats_ptr, n_stats, task, mode, n_sub, every, rows, trace_ptr,
+                       n_trace, out_ptr, n_out, no_baseline)
+
+
+def _closed_loop_baseline_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr,
+                            n_st, stats_ptr, n_stats, task, mode, n_sub, every, rows,
+                            trace_ptr, n_trace, out_ptr, n_out):
+    return _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
+                       stats_ptr, n_stats, task, mode, n_sub, every, rows, trace_ptr,
+                       n_trace, out_ptr, n_out, baseline_torque)
+
+
+#: The closed loop with the [MB08] law.
+CLOSED_LOOP = PointerEntry("complementarity_gym_closed_loop_v1", _SIGNATURE, _closed_loop_c,
+                           STATUS_LOOP_UNAVAILABLE, options={"_nrt": False})
+#: The closed loop with a baseline law (``ci[3]``), the [MB08] controller in its shadow.
+CLOSED_LOOP_BASELINE = PointerEntry("complementarity_gym_closed_loop_baseline_v1", _SIGNATURE,
+                                    _closed_loop_baseline_c, STATUS_LOOP_UNAVAILABLE,
+                                    options={"_nrt": False})
+_call_mb08 = CLOSED_LOOP.caller
+_call_baseline = CLOSED_LOOP_BASELINE.caller
+
+
+@inlined
+def call_loop(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every, rows, trace_at,
+              out):
+    """One call of the closed loop (module docstring) through the entry of the expert law
+    ``ci[3]``. Returns the status (``STEP_OK``, a ``STEP_*`` or ``STATUS_*`` failure)."""
+    if ci[3] == LAW_MB08:
+        return _call_mb08(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every,
+                          rows, trace_at, out)
+    return _call_baseline(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every,
+                          rows, trace_at, out)
+
+
+@kernel
+def run_loop(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every, rows, trace_at,
+             out):
+    """:func:`call_loop` from Python."""
+    return call_loop(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every, rows,
+                     trace_at, out)
+
+
+def load_closed_loop(expert: str = "mb08") -> None:
+    """Compile (or load from numba's cache) the closed loop of ``expert`` and publish it to
+    the compiled code of this process, saying on stderr when this compiles (a cold cache).
+    Idempotent."""
+    from sim.jit import compile_notice
+
+    entry = CLOSED_LOOP if expert == "mb08" else CLOSED_LOOP_BASELINE
+    if not entry.loaded:
+        what = "the closed loop (controller + plant)" if expert == "mb08" else \
+            "the closed loop with the baseline controllers"
+        with compile_notice(entry, what):
+            entry.load()
+
+
+def trace_addresses(trace: Trace) -> np.ndarray:
+    """The addresses of a trace's arrays, in :data:`controllers.loop.Trace` order (each
+    must be C-contiguous; the trace must stay alive during the call)."""
+    for name, a in zip(Trace._fields, trace):
+        if not a.flags.c_contiguous:
+            raise ValueError(f"trace.{name} must be C-contiguous.")
+    return np.array([a.ctypes.data for a in trace], dtype=np.int64)
