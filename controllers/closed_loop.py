@@ -34,6 +34,7 @@ from controllers.reference import make_ref_params
 from sim.config import ArmConfig, SimConfig, Wall
 from sim.errors import ConfigError, NonFiniteError, SimulationError
 from sim.integrator import STEP_OK, STEP_STATUS_TEXT
+from sim.lcp import prepare_lcp_entries
 from sim.model import make_params
 from sim.simulator import Simulator
 from sim.jit import compile_notice
@@ -321,6 +322,7 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     ctl = controller
     arm, walls = check_plant(ctl, plant_arm, plant_walls)
     check_settle_time(ctl.config, sim_config.h)
+    prepare_lcp_entries()    # on a cold cache: compiled beside the closed loop
     sim = Simulator(arm, walls, sim_config)
     sim.reset(theta0, dtheta0)
     n, m = ctl.n, ctl.m

@@ -44,6 +44,7 @@ from controllers.phases import STATE_DTYPE, STATS_DTYPE
 from sim.entries import PointerEntry, flat_signature, pointer_at, pointer_view
 from sim.jit import expanded, inlined, kernel
 from sim.layout import unpack
+from sim.lcp import load_lcp_entries
 from sim.linalg import lu_factor
 from sim.model import kinematics, mass_matrix
 
@@ -194,7 +195,10 @@ def run_loop(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every, row
 def load_closed_loop(expert: str = "mb08") -> None:
     """Compile (or load from numba's cache) the closed loop of ``expert`` and publish it to
     the compiled code of this process, saying on stderr when this compiles (a cold cache).
-    Idempotent."""
+    Idempotent. Then loads the step's LCP fallbacks (:func:`sim.lcp.load_lcp_entries`): on a
+    cold cache they were compiled meanwhile in a background process
+    (:func:`sim.lcp.prepare_lcp_entries`, which the closed loop's front ends call before
+    they build their systems)."""
     from sim.jit import compile_notice
 
     entry = CLOSED_LOOP if expert == "mb08" else CLOSED_LOOP_BASELINE
@@ -203,6 +207,7 @@ def load_closed_loop(expert: str = "mb08") -> None:
             "the closed loop with the baseline controllers"
         with compile_notice(entry, what):
             entry.load()
+    load_lcp_entries()
 
 
 def trace_addresses(trace: Trace) -> np.ndarray:

@@ -37,6 +37,7 @@ from controllers.phases import STATE_DTYPE, Phase, new_state, new_stats
 from sim.config import ArmConfig, SimConfig
 from sim.errors import ConfigError
 from sim.integrator import STEP_OK, STEP_STATUS_TEXT
+from sim.lcp import prepare_lcp_entries
 from sim.model import make_params
 from sim.simulator import Simulator
 from sim.jit import compile_notice
@@ -110,6 +111,7 @@ class ClosedLoopBatch:
         env_scalars = (singular_scale(controller.arm), float(singular_tol), float(V_bound))
         self._nominal = make_params(controller.arm)
         self.expert = expert
+        prepare_lcp_entries()    # on a cold cache: compiled beside the closed loop
         self.pc: PackedController = pack_controller(controller, self._nominal, batch=self.B,
                                                     env_scalars=env_scalars, expert=expert,
                                                     expert_config=expert_config)

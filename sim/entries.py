@@ -25,6 +25,9 @@ Arguments cross the C boundary flattened: an integer (or a boolean) as an ``int6
 from __future__ import annotations
 
 import ctypes
+import os
+import subprocess
+import sys
 
 import llvmlite.binding as llvm
 from llvmlite import ir
@@ -32,7 +35,8 @@ from numba import cfunc, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-__all__ = ["PointerEntry", "pointer_view", "pointer_at", "flat_signature"]
+__all__ = ["PointerEntry", "pointer_view", "pointer_at", "flat_signature",
+           "BackgroundCompile"]
 
 
 def flat_signature(*args) -> types.Signature:
@@ -122,6 +126,20 @@ class PointerEntry:
             return None
         return self._compiled.cache_hits == 0
 
+    def is_cached(self) -> bool:
+        """Whether numba's on-disk cache holds this C function (then :meth:`load` takes
+        milliseconds). Loaded already: True."""
+        if self._compiled is not None:
+            return True
+        from numba.core import sigutils
+        from numba.core.ccallback import CFunc
+
+        probe = CFunc(self.function, sigutils.normalize_signature(self.signature), {},
+                      dict(self.options))
+        probe.enable_caching()
+        return probe._cache.load_overload(probe._sig,
+                                          probe._targetdescr.target_context) is not None
+
     def load(self) -> int:
         """Compile (or load from numba's cache) the C function and publish its address to
         the compiled code of this process; returns the address. Idempotent."""
@@ -191,3 +209,53 @@ class PointerEntry:
 
         call.__name__ = f"call_{symbol}"
         return call
+
+
+class BackgroundCompile:
+    """Entries compiled into numba's on-disk cache by a child process, while this process
+    compiles something else: on a cold cache with two cores, their compile seconds then
+    come off the wall time (docs/compile.md).
+
+    ``target``: ``"module:function"``, a function that loads the entries (the child runs
+    it); :meth:`wait` waits for the child, after which the caller's :meth:`PointerEntry.load`
+    is a cache hit (or compiles in-process, if the child failed). ``CGYM_BACKGROUND_COMPILE=0``
+    turns this off (:meth:`start` then returns ``None``).
+    """
+
+    def __init__(self, target: str):
+        self.target = target
+        self.process: subprocess.Popen | None = None
+
+    @staticmethod
+    def enabled() -> bool:
+        return os.environ.get("CGYM_BACKGROUND_COMPILE", "1") != "0"
+
+    @property
+    def running(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+    def start(self) -> subprocess.Popen | None:
+        """Start the child (once); ``None`` if background compiles are off."""
+        if self.process is not None or not self.enabled():
+            return self.process
+        module, function = self.target.split(":")
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        env = dict(os.environ)
+        env["CGYM_BACKGROUND_COMPILE"] = "0"          # the child starts no child
+        env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in
+                                                      [env.get("PYTHONPATH")] if p])
+        code = f"import importlib; importlib.import_module({module!r}).{function}()"
+        self.process = subprocess.Popen([sys.executable, "-c", code], env=env,
+                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.DEVNULL)
+        return self.process
+
+    def wait(self, timeout: float = 900.0) -> int | None:
+        """Wait for the child (if one was started); its exit code, or ``None``."""
+        if self.process is None:
+            return None
+        try:
+            return self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            return self.process.wait()

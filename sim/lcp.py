@@ -46,11 +46,15 @@ import numpy as np
 
 from numba import types
 
-from sim.entries import PointerEntry, flat_signature, pointer_view
+from sim.entries import BackgroundCompile, PointerEntry, flat_signature, pointer_view
 from sim.errors import LCPError, NonFiniteError, ShapeError
 from sim.jit import inlined, kernel
 
 __all__ = [
+    "load_lcp_entries",
+    "prepare_lcp_entries",
+    "lcp_entries_loaded",
+    "lcp_entries_pending",
     "CERT_TOL",
     "METHODS",
     "SMALL_MAX",
@@ -1232,8 +1236,50 @@ small_general_call = SMALL_GENERAL_ENTRY.caller
 lemke_call = LEMKE_ENTRY.caller
 
 
+_LCP_ENTRIES = (SMALL_GENERAL_ENTRY, LEMKE_ENTRY)
+_BACKGROUND = BackgroundCompile("sim.lcp:load_lcp_entries")
+
+
+def lcp_entries_loaded() -> bool:
+    return SMALL_GENERAL_ENTRY.loaded and LEMKE_ENTRY.loaded
+
+
 def load_lcp_entries() -> None:
     """Compile (or load from the cache) the step's LCP fallbacks and publish them to the
-    compiled code of this process (the simulator calls this when it builds a system)."""
-    SMALL_GENERAL_ENTRY.load()
-    LEMKE_ENTRY.load()
+    compiled code of this process. The simulator calls this when it builds a system and
+    before it steps; fast once loaded. After :func:`prepare_lcp_entries` it first waits for
+    the background compile, so that the load is a cache hit."""
+    if SMALL_GENERAL_ENTRY.loaded and LEMKE_ENTRY.loaded:
+        return
+    if _BACKGROUND.running:
+        from sim.jit import compile_notice
+
+        class _Pending:                     # compile_notice's view of the wait
+            loaded = False
+
+        with compile_notice(_Pending, "the LCP fallback solvers (in a background process)"):
+            _BACKGROUND.wait()
+    for entry in _LCP_ENTRIES:
+        entry.load()
+
+
+def prepare_lcp_entries() -> bool:
+    """Make the fallbacks loadable without waiting for their compile: load them when
+    numba's cache has them (milliseconds); on a cold cache, compile them in a background
+    process (:class:`sim.entries.BackgroundCompile`) while this process compiles the
+    closed loop, and let :func:`load_lcp_entries` load them before the first step.
+    Returns whether they are loaded now."""
+    if lcp_entries_loaded():
+        return True
+    if _BACKGROUND.process is None:
+        if all(entry.is_cached() for entry in _LCP_ENTRIES) or not _BACKGROUND.enabled():
+            load_lcp_entries()
+            return True
+        _BACKGROUND.start()
+    return lcp_entries_loaded()
+
+
+def lcp_entries_pending() -> bool:
+    """A background compile of the fallbacks is running (a system built now defers their
+    load to its first step)."""
+    return not lcp_entries_loaded() and _BACKGROUND.running

@@ -48,7 +48,8 @@ from sim.integrator import (
     save_report,
 )
 from sim.friction import friction_lcp_size, friction_offsets, load_friction_kernels
-from sim.lcp import CERT_TOL, lcp_growth, lcp_residual, load_lcp_entries, max_growth
+from sim.lcp import (CERT_TOL, lcp_entries_pending, lcp_growth, lcp_residual,
+                     load_lcp_entries, max_growth)
 from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
 from sim.model import Model, gravity_vector, kinematics
 from sim.jit import compile_notice, expanded, inlined, kernel
@@ -256,7 +257,8 @@ def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
     view(fb, ib, shapes, "normal")[:] = normals
     view(fb, ib, shapes, "offset")[:] = offsets
     view(fb, ib, shapes, "e")[:] = e
-    load_lcp_entries()                       # the step's LCP fallbacks (sim.entries)
+    if not lcp_entries_pending():            # the step's LCP fallbacks (sim.entries); while
+        load_lcp_entries()                   # a background compile runs: before the step
     view(fb, ib, shapes, "mu")[:] = [w.mu for w in walls]
     if any(w.mu > 0.0 for w in walls):
         load_friction_kernels()              # compiled (or loaded) at the first such system
@@ -521,6 +523,7 @@ class Simulator:
                 and u.flags.c_contiguous and u.flags.writeable):
             u = _as_torque(u, self.n)
         self._check_reset()
+        load_lcp_entries()
         if _step_packed.overloads:
             status = _step_packed(self._fb, self._ib, u, self._backup)
         else:
@@ -534,6 +537,7 @@ class Simulator:
     def run(self, law: PDLaw, n_steps: int, *, record_every: int = 0) -> Trajectory | None:
         """Run ``n_steps`` steps of ``law`` in one compiled loop; optionally record samples."""
         self._check_reset()
+        load_lcp_entries()
         if not isinstance(law, PDLaw):
             raise ConfigError(f"law must be a PDLaw, got {type(law).__name__}.")
         n_steps = _check_count("n_steps", n_steps)
@@ -638,6 +642,7 @@ class BatchSimulator:
     def step(self, u, n_substeps: int = 1) -> StepReport:
         """Hold torques ``u`` (B, n) for ``n_substeps`` (>= 1) steps in every system."""
         self._check_reset()
+        load_lcp_entries()
         n_substeps = _check_count("n_substeps", n_substeps, minimum=1)
         U = _as_compiled(u, (self.B, self.n), "u")
         if not np.all(np.isfinite(U)):
@@ -651,6 +656,7 @@ class BatchSimulator:
     def run(self, law: PDLaw, n_steps: int, theta_ref=None) -> None:
         """Run ``law`` for ``n_steps`` in every system; ``theta_ref`` (B, n) overrides the law's."""
         self._check_reset()
+        load_lcp_entries()
         if not isinstance(law, PDLaw):
             raise ConfigError(f"law must be a PDLaw, got {type(law).__name__}.")
         n_steps = _check_count("n_steps", n_steps)

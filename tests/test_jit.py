@@ -4,7 +4,9 @@ runtime-free array views alias the packed buffers, and a cold first call says so
 
 from __future__ import annotations
 
+import glob
 import importlib
+import os
 import pkgutil
 import time
 
@@ -43,14 +45,46 @@ def test_every_kernel_declares_no_refcount_runtime_except_thread_pool_kernels():
 
 
 def test_closed_loop_body_is_expanded_not_compiled_on_its_own():
-    """One compiled closed-loop body: it is numba-inlined into its drivers (run_closed_loop
-    and the env step), so it has no machine code of its own to compile."""
+    """One compiled closed-loop body: it is numba-inlined into the C functions of
+    controllers.entries only, so it has no machine code of its own to compile."""
     from controllers import loop
 
     assert loop.closed_loop_steps.targetoptions.get("inline") == "always"
     for name in ("control_law", "desired", "apply_events", "detect_events"):
         d = getattr(importlib.import_module("controllers.law"), name)
         assert d.targetoptions.get("forceinline") is True, name
+
+
+def test_drivers_call_the_one_closed_loop_by_address_and_do_not_compile_it():
+    """The env step and run_closed_loop's driver call the closed loop through the entry's
+    cell and hold no copy of the law and the plant (a copy costs a compile of the closed
+    loop per driver, docs/compile.md): their machine code, in numba's cache, is a small
+    fraction of the closed loop's."""
+    import gymnasium as gym
+
+    from controllers.entries import CLOSED_LOOP, run_loop
+    from controllers.scenarios import run_scenario
+    from envs import kernels
+
+    env = gym.make("Complementarity/TwoLinkFloor-v0")
+    env.reset(seed=0)
+    env.step(np.zeros(2))
+    run_scenario("floor", cycles=1)
+    assert CLOSED_LOOP.loaded
+
+    def cached_bytes(cache):
+        index = cache._cache_file._index_path
+        files = glob.glob(index[:-len(".nbi")] + ".*.nbc")
+        assert files, f"no cache entry next to {index}"
+        return sum(os.path.getsize(f) for f in files)
+
+    loop_size = cached_bytes(CLOSED_LOOP._compiled._cache)
+    for driver in (kernels.env_step_row, run_loop):
+        assert len(driver.overloads) == 1
+        size = cached_bytes(driver._cache)
+        # measured: 1.4 MB for the closed loop, 152 kB and 35 kB for these drivers; a
+        # driver with its own copy of the loop was 0.9-1.6 MB
+        assert size < 0.2 * loop_size, (driver.py_func.__name__, size, loop_size)
 
 
 class _FakeDispatcher:
