@@ -67,9 +67,10 @@ _SIGNATURE = flat_signature(_F1, _I1, _F1, _I1, (_STATE, 1), (_STATS, 1), "i8", 
                             "i8", "i8", _I1, _I1)
 
 
-@inlined
+@expanded
 def _trace_address(trace_at, k, rows):
-    """Address of the trace's array ``k``; 0 for a call that records none."""
+    """Address of the trace's array ``k``; 0 for a call that records none. (Expanded, not
+    inlined: a compiled callee would be compiled once per literal ``k``.)"""
     return trace_at[k] if rows > 0 else 0
 
 

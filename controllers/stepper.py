@@ -115,7 +115,7 @@ class ClosedLoopBatch:
         self.pc: PackedController = pack_controller(controller, self._nominal, batch=self.B,
                                                     env_scalars=env_scalars, expert=expert,
                                                     expert_config=expert_config)
-        load_closed_loop(expert)
+        self._loaded = False     # the closed loop: loaded (compiled) at the first reset
         self._no_trace = np.zeros(0, np.int64)
         self._loop_out = np.zeros(2, np.int64)
         self.plants = [Simulator(controller.arm, controller.walls, sim_config)
@@ -171,6 +171,21 @@ class ClosedLoopBatch:
             set_model(self.pc, make_params(arm_c), row)
 
     # -- reset / step ----------------------------------------------------------------------
+    def load(self) -> None:
+        """Load the compiled closed loop of this batch's expert (compile it on a cold
+        cache; :func:`controllers.entries.load_closed_loop`). The first :meth:`reset` does
+        this; calling it earlier moves the wait there."""
+        if not self._loaded:
+            load_closed_loop(self.expert)
+            self._loaded = True
+
+    def prime_args(self, row: int = 0) -> tuple:
+        """The arguments of the reset's call of :func:`controllers.entries.run_loop` (for
+        :func:`sim.jit.compile_in_background`)."""
+        return (self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
+                self.ST[row:row + 1], self.STATS[row], TASK_PRIME, 0, 0, 0, 0, self._no_trace,
+                self._loop_out)
+
     def reset(self, row: int, theta, dtheta=None):
         """Restart loop ``row`` at ``(theta, dtheta)``, t = 0, with a fresh controller memory.
         Raises :class:`sim.errors.PenetrationError` for a penetrating state."""
@@ -180,6 +195,7 @@ class ClosedLoopBatch:
         self.IB[row] = plant._ib
         self.ST[row] = new_state()[0]
         self.STATS[row] = self._fresh_stats
+        self.load()
         reset_work(self.pc, row)
         self.status[row] = 0
         self.done[row] = 0
@@ -189,9 +205,7 @@ class ClosedLoopBatch:
         # the controller's view of the reset state (q, dq, q_d, dq_d, V), for the first
         # observation, by the closed loop's own compiled code (controllers.entries)
         with compile_notice(run_loop, "the closed loop's driver"):
-            run_loop(self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
-                     self.ST[row:row + 1], self.STATS[row], TASK_PRIME, 0, 0, 0, 0,
-                     self._no_trace, self._loop_out)
+            run_loop(*self.prime_args(row))
 
     def advance(self, row: int, n_steps: int | None = None,
                 mode: TorqueMode = TorqueMode.EXPERT) -> int:
@@ -203,6 +217,7 @@ class ClosedLoopBatch:
         n_steps = self.n_sub if n_steps is None else n_steps
         if int(n_steps) != n_steps or n_steps < 0:
             raise ConfigError(f"n_steps must be an integer >= 0, got {n_steps!r}.")
+        self.load()
         with compile_notice(run_loop, "the closed loop's driver"):
             status = run_loop(self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
                               self.ST[row:row + 1], self.STATS[row], TASK_STEPS,

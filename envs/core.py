@@ -17,13 +17,14 @@ import numba
 import numpy as np
 
 from controllers.closed_loop import TrackingController, transition_row
+from controllers.entries import run_loop
 from controllers.phases import Phase
 from controllers.scenarios import SCENARIOS
 from controllers.stepper import FAILURE_NAMES, ClosedLoopBatch, TorqueMode
 from envs import kernels as K
 from envs.config import EnvConfig
 from sim.errors import ConfigError, ShapeError
-from sim.jit import compile_notice
+from sim.jit import compile_in_background, compile_notice
 
 #: Contact forces are observed divided by this [N] (the design forces are 1.5-5 N).
 FORCE_OBS_SCALE = 10.0
@@ -41,6 +42,12 @@ _PHASE_NAMES = tuple(p.name for p in Phase)
 REWARD_TERMS = ("lyapunov", "effort", "impacts", "penetration", "force", "failure")
 #: Status of a row whose observation was not finite (never expected; see EnvCore.step).
 STATUS_BAD_OBSERVATION = -1
+
+
+class _Waiting:
+    """What :func:`sim.jit.compile_notice` sees of a wait for a background compile."""
+
+    loaded = False
 
 
 def observation_layout(config: EnvConfig) -> list[tuple[str, int, str]]:
@@ -175,6 +182,43 @@ class EnvCore:
                       loop.STATS[0], self.actions[0], self.env_p, self.env_i, self.steps[0:1],
                       self.int_error[0], self.params_obs[0], self.obs[0], self.terms[0],
                       self.loop_out[0])
+        # on a cold numba cache: the env's own kernels compile in a child process while
+        # this one compiles the closed loop (at the first reset); see docs/compile.md
+        self._background = compile_in_background(self._first_calls())
+
+    def _first_calls(self) -> list:
+        """The compiled calls of a first reset and step, with their arguments."""
+        loop = self.loop
+        calls = [(run_loop, loop.prime_args(0)),
+                 (K.observe_row, self._observe_args(0))]
+        if self.B == 1:
+            calls.append((K.env_step_row, self._row0))
+        else:
+            batch = self._kernels[1] if self.threads == 1 else self._kernels[2]
+            calls.append((batch, (*self._step_args(), self.skip, self.status, self.done,
+                                  self.clipped)))
+        return calls
+
+    def _step_args(self) -> tuple:
+        loop = self.loop
+        return (loop.FB, loop.IB, loop.pc.cf, loop.pc.ci, loop.ST, loop.STATS, self.actions,
+                self.env_p, self.env_i, self.steps, self.int_error, self.params_obs,
+                self.obs, self.terms, self.loop_out)
+
+    def _observe_args(self, b: int) -> tuple:
+        loop = self.loop
+        return (loop.FB[b], loop.IB[b], loop.pc.cf[b], loop.pc.ci[b], loop.ST[b:b + 1],
+                self.env_p, self.env_i, self.int_error[b], self.params_obs[b], self.obs[b])
+
+    def _await_background(self) -> None:
+        """Load the closed loop, then wait for the background compile of the env's kernels
+        (if one runs), so that their first calls load the cached code."""
+        if self._background is not None:
+            self.loop.load()
+            with compile_notice(_Waiting, "the environment's kernels (in a background "
+                                "process)"):
+                self._background.wait()
+            self._background = None
 
     # -- reset -------------------------------------------------------------------------
     def _nominal_params(self) -> dict:
@@ -243,6 +287,8 @@ class EnvCore:
                                  controller_arm=arm if self.config.oracle else None)
         theta = options.get("theta")
         theta = self._initial_theta(rng) if theta is None else theta
+        if self._background is not None:
+            self._await_background()
         self.loop.reset(b, theta, options.get("dtheta"))
         self.params[b] = params
         self.params_obs[b, 0] = params["payload"]
@@ -287,9 +333,9 @@ class EnvCore:
         returns ``(obs float32, reward, terminated, truncated)``."""
         self.actions[:] = self.check_action(actions)
         loop = self.loop
-        args = (loop.FB, loop.IB, loop.pc.cf, loop.pc.ci, loop.ST, loop.STATS, self.actions,
-                self.env_p, self.env_i, self.steps, self.int_error, self.params_obs,
-                self.obs, self.terms, self.loop_out)
+        if self._background is not None:
+            self._await_background()
+        args = self._step_args()
         if active is None:
             self.skip[:] = 0
         else:
@@ -427,9 +473,8 @@ class EnvCore:
 
     def observation(self) -> np.ndarray:
         """(B, d) float32 observation of every row, without stepping (after a reset)."""
-        loop = self.loop
+        if self._background is not None:
+            self._await_background()
         for b in range(self.B):
-            K.observe_row(loop.FB[b], loop.IB[b], loop.pc.cf[b], loop.pc.ci[b],
-                          loop.ST[b:b + 1], self.env_p, self.env_i, self.int_error[b],
-                          self.params_obs[b], self.obs[b])
+            K.observe_row(*self._observe_args(b))
         return self.obs.astype(np.float32)

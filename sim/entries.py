@@ -216,14 +216,15 @@ class BackgroundCompile:
     compiles something else: on a cold cache with two cores, their compile seconds then
     come off the wall time (docs/compile.md).
 
-    ``target``: ``"module:function"``, a function that loads the entries (the child runs
-    it); :meth:`wait` waits for the child, after which the caller's :meth:`PointerEntry.load`
-    is a cache hit (or compiles in-process, if the child failed). ``CGYM_BACKGROUND_COMPILE=0``
-    turns this off (:meth:`start` then returns ``None``).
+    ``target``: ``"module:function"``, a function that compiles what is wanted (the child
+    runs it, with the literal ``args``); :meth:`wait` waits for the child, after which the
+    caller's load is a cache hit (or compiles in-process, if the child failed).
+    ``CGYM_BACKGROUND_COMPILE=0`` turns this off (:meth:`start` then returns ``None``).
     """
 
-    def __init__(self, target: str):
+    def __init__(self, target: str, args: tuple = ()):
         self.target = target
+        self.args = tuple(args)
         self.process: subprocess.Popen | None = None
 
     @staticmethod
@@ -244,7 +245,8 @@ class BackgroundCompile:
         env["CGYM_BACKGROUND_COMPILE"] = "0"          # the child starts no child
         env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in
                                                       [env.get("PYTHONPATH")] if p])
-        code = f"import importlib; importlib.import_module({module!r}).{function}()"
+        code = (f"import importlib; "
+                f"importlib.import_module({module!r}).{function}(*{self.args!r})")
         self.process = subprocess.Popen([sys.executable, "-c", code], env=env,
                                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                         stderr=subprocess.DEVNULL)

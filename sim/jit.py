@@ -30,7 +30,7 @@ import threading
 
 from numba import njit
 
-__all__ = ["kernel", "inlined", "expanded", "compile_notice"]
+__all__ = ["kernel", "inlined", "expanded", "compile_notice", "compile_in_background"]
 
 
 def kernel(fn):
@@ -88,3 +88,60 @@ class compile_notice:
         if self._timer is not None:
             self._timer.cancel()
         return False
+
+
+def _in_cache(dispatcher, sig) -> bool:
+    """Whether numba's on-disk cache holds ``dispatcher`` for the argument types ``sig``
+    (loaded into the dispatcher if so)."""
+    if sig in dispatcher.overloads:
+        return True
+    cres = dispatcher._cache.load_overload(sig, dispatcher.targetctx)
+    if cres is None:
+        return False
+    dispatcher.add_overload(cres)
+    return True
+
+
+def compile_in_background(calls):
+    """Compile the kernels of ``calls`` (``(dispatcher, args)`` pairs: the arguments of a
+    future call, typed now) into numba's on-disk cache in a child process, so that this
+    process can compile something else meanwhile (on a cold cache: the closed loop). The
+    call itself then loads the cached code. Returns the
+    :class:`sim.entries.BackgroundCompile`, or ``None`` when every kernel is cached already
+    or background compiles are off (``CGYM_BACKGROUND_COMPILE=0``)."""
+    import pickle
+    import tempfile
+
+    from numba import typeof
+
+    from sim.entries import BackgroundCompile
+
+    if not BackgroundCompile.enabled():
+        return None
+    todo = []
+    for dispatcher, args in calls:
+        sig = tuple(typeof(a) for a in args)
+        if not _in_cache(dispatcher, sig):
+            todo.append((dispatcher.py_func.__module__, dispatcher.py_func.__name__, sig))
+    if not todo:
+        return None
+    fd, path = tempfile.mkstemp(prefix="cgym-compile-", suffix=".pkl")
+    with os.fdopen(fd, "wb") as f:
+        pickle.dump(todo, f)
+    job = BackgroundCompile("sim.jit:_compile_listed", (path,))
+    job.start()
+    return job
+
+
+def _compile_listed(path: str) -> None:
+    """The child of :func:`compile_in_background`: compile each listed kernel (cached)."""
+    import importlib
+    import pickle
+
+    try:
+        with open(path, "rb") as f:
+            todo = pickle.load(f)
+    finally:
+        os.unlink(path)
+    for module, name, sig in todo:
+        getattr(importlib.import_module(module), name).compile(sig)
