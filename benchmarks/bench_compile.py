@@ -3,7 +3,9 @@
 Every entry point runs in a fresh subprocess. *Cold*: ``NUMBA_CACHE_DIR`` is a new, empty
 directory, so the process compiles every kernel it needs (what a new user, a CI run or a
 fresh Dask worker pays); its CPU seconds are given too, which depend less on what else
-runs on the machine. *Warm*: the same command again with that directory, now filled
+runs on the machine, and the CPU seconds of its background compiles (child processes that
+compile into the same cache while it compiles the closed loop, docs/compile.md) are
+given apart. *Warm*: the same command again with that directory, now filled
 (every later start). The time runs from before the first import to the first result.
 In the same run, with a warm cache, the script also measures the closed loop's steps/s
 (``run_scenario("floor")``) and the single env's steps/s (``TwoLinkFloor-v0``).
@@ -33,8 +35,10 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 _T0 = "import time as _time; _t0 = _time.perf_counter(); _c0 = _time.process_time()\n"
-_DONE = "import json as _json; print('RESULT', _json.dumps({'seconds': " \
-        "_time.perf_counter() - _t0, 'cpu_seconds': _time.process_time() - _c0}))\n"
+_DONE = "import json as _json, resource as _res; _ch = _res.getrusage(_res.RUSAGE_CHILDREN); " \
+        "print('RESULT', _json.dumps({'seconds': _time.perf_counter() - _t0, " \
+        "'cpu_seconds': _time.process_time() - _c0, " \
+        "'child_cpu_seconds': _ch.ru_utime + _ch.ru_stime}))\n"
 
 #: entry point -> code that produces its first result (timed from its first line)
 ENTRY_POINTS = {
@@ -142,7 +146,9 @@ def bench_entry(name: str, repo: str, timeout: float) -> dict:
         size = sum(os.path.getsize(os.path.join(d, f))
                    for d, _, fs in os.walk(cache) for f in fs)
     return {"entry": name, "cold_s": round(cold["seconds"], 2),
-            "cold_cpu_s": round(cold["cpu_seconds"], 2), "warm_s": round(warm["seconds"], 3),
+            "cold_cpu_s": round(cold["cpu_seconds"], 2),
+            "cold_child_cpu_s": round(cold.get("child_cpu_seconds", 0.0), 2),
+            "warm_s": round(warm["seconds"], 3),
             "cache_mb": round(size / 2**20, 2)}
 
 
@@ -200,7 +206,8 @@ def main(argv=None) -> int:
         row = bench_entry(name, repo, args.timeout)
         report["entries"].append(row)
         if not args.json:
-            print(f"{name:<24} cold {row['cold_s']:>8.2f} s ({row['cold_cpu_s']:>7.2f} s CPU)"
+            print(f"{name:<24} cold {row['cold_s']:>8.2f} s ({row['cold_cpu_s']:>7.2f} s CPU, "
+                  f"{row['cold_child_cpu_s']:>6.2f} s in background compiles)"
                   f"   warm {row['warm_s']:>7.3f} s   cache {row['cache_mb']:>6.2f} MB",
                   flush=True)
     if not args.no_rates:
