@@ -37,7 +37,7 @@ from sim.integrator import STEP_OK, STEP_STATUS_TEXT
 from sim.lcp import prepare_lcp_entries
 from sim.model import make_params
 from sim.simulator import Simulator
-from sim.jit import compile_notice
+from sim.jit import compile_in_background, compile_notice
 
 
 def _ctrl_params(cfg: ControllerConfig) -> CtrlParams:
@@ -338,12 +338,17 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     pc = pack_controller(ctl, make_params(ctl.arm), expert=check_expert(expert),
                          expert_config=expert_config)
     t0 = time.perf_counter()
-    load_closed_loop(expert)
     out = np.zeros(2, np.int64)
+    args = (sim._fb, sim._ib, pc.cf, pc.ci, st, stats, TASK_STEPS, int(TorqueMode.EXPERT),
+            n_steps, int(log_every), int(K), trace_addresses(tr), out)
+    # on a cold cache the driver compiles in a child process while this one compiles the
+    # closed loop (docs/compile.md)
+    job = compile_in_background([(run_loop, args)])
+    load_closed_loop(expert)
+    if job is not None:
+        job.wait()
     with compile_notice(run_loop, "the closed loop's driver"):
-        status = run_loop(sim._fb, sim._ib, pc.cf, pc.ci, st, stats, TASK_STEPS,
-                          int(TorqueMode.EXPERT), n_steps, int(log_every), int(K),
-                          trace_addresses(tr), out)
+        status = run_loop(*args)
     done = int(out[0])
     wall = time.perf_counter() - t0
     if status != STEP_OK:
