@@ -39,3 +39,27 @@ def scenario_run():
         return _run(name, float(h), int(cycles), log_every)
 
     return get
+
+
+@pytest.fixture
+def cold_python(tmp_path):
+    """``run(code) -> dict``: run ``code`` in a fresh interpreter at the repository root
+    with an empty numba cache (``tmp_path``, the same for every call of one test: the second
+    call sees what the first compiled) and background compiles on; returns the JSON object
+    that the code prints last."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), CGYM_QUIET_COMPILE="1")
+    env.pop("CGYM_BACKGROUND_COMPILE", None)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def run(code: str, timeout: float = 900.0) -> dict:
+        out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root,
+                             capture_output=True, text=True, timeout=timeout)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    return run

@@ -102,15 +102,10 @@ def test_closed_loop_batch_advance_in_periods_equals_one_long_call():
     assert a.t[0] == b.t[0] and a.t[0] > 0.0
 
 
-def test_lcp_fallbacks_compile_in_a_background_process_on_a_cold_cache(tmp_path):
+def test_lcp_fallbacks_compile_in_a_background_process_on_a_cold_cache(cold_python):
     """prepare_lcp_entries() on an empty numba cache returns at once and leaves the
     compile to a child process; load_lcp_entries() waits for it and then loads the cached
     code (no compile in the parent); a later process finds them cached."""
-    import json
-    import os
-    import subprocess
-    import sys
-
     code = (
         "import json, time\n"
         "from sim.lcp import (LEMKE_ENTRY, SMALL_GENERAL_ENTRY, lcp_entries_loaded,\n"
@@ -122,19 +117,9 @@ def test_lcp_fallbacks_compile_in_a_background_process_on_a_cold_cache(tmp_path)
         "                  'loaded': lcp_entries_loaded(),\n"
         "                  'compiled_here': [SMALL_GENERAL_ENTRY.compiled_here,\n"
         "                                    LEMKE_ENTRY.compiled_here]}))\n")
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), CGYM_QUIET_COMPILE="1")
-    env.pop("CGYM_BACKGROUND_COMPILE", None)
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-    def run():
-        out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root,
-                             capture_output=True, text=True, timeout=900)
-        assert out.returncode == 0, out.stderr[-2000:]
-        return json.loads(out.stdout.strip().splitlines()[-1])
-
-    cold = run()
+    cold = cold_python(code)
     assert cold["now"] is False and cold["pending"] is True and cold["dt"] < 5.0
     assert cold["loaded"] is True and cold["compiled_here"] == [False, False]
-    warm = run()
+    warm = cold_python(code)
     assert warm["now"] is True and warm["pending"] is False
     assert warm["compiled_here"] == [False, False]

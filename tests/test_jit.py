@@ -147,13 +147,10 @@ def _triple(x):
     return 3.0 * x[0]
 
 
-def test_compile_in_background_fills_the_cache_that_the_first_call_then_loads(tmp_path):
+def test_compile_in_background_fills_the_cache_that_the_first_call_then_loads(cold_python):
     """On an empty numba cache, compile_in_background() types the future call, compiles the
     kernel in a child process, and the call after wait() is a cache hit, not a compile; a
     cached kernel starts no child."""
-    import json
-    import subprocess
-    import sys
 
     code = (
         "import json, numpy as np\n"
@@ -166,17 +163,7 @@ def test_compile_in_background_fills_the_cache_that_the_first_call_then_loads(tm
         "print(json.dumps({'child': job is not None, 'rc': rc, 'y': y,\n"
         "                  'hits': sum(_triple.stats.cache_hits.values()),\n"
         "                  'misses': sum(_triple.stats.cache_misses.values())}))\n")
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
-    env.pop("CGYM_BACKGROUND_COMPILE", None)
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-    def run():
-        out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root,
-                             capture_output=True, text=True, timeout=300)
-        assert out.returncode == 0, out.stderr[-2000:]
-        return json.loads(out.stdout.strip().splitlines()[-1])
-
-    cold = run()
+    cold = cold_python(code)
     assert cold == {"child": True, "rc": 0, "y": 3.0, "hits": 1, "misses": 0}
-    warm = run()
+    warm = cold_python(code)
     assert warm["child"] is False and warm["misses"] == 0 and warm["y"] == 3.0
