@@ -18,7 +18,7 @@ from controllers.config import DEPTH_LAWS, T_F_RULES, CircleReference, Controlle
 from controllers.coordinates import (PaperCoordinates, check_dimensions, check_walls,
                                      coordinate_frame)
 from controllers.law import CtrlParams
-from controllers.entries import TASK_STEPS, load_closed_loop, run_loop, trace_addresses
+from controllers.entries import load_closed_loop, run_loop, trace_addresses
 from controllers.loop import (
     STATUS_BAD_TORQUE,
     Trace,
@@ -339,8 +339,8 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
                          expert_config=expert_config)
     t0 = time.perf_counter()
     out = np.zeros(2, np.int64)
-    args = (sim._fb, sim._ib, pc.cf, pc.ci, st, stats, TASK_STEPS, int(TorqueMode.EXPERT),
-            n_steps, int(log_every), int(K), trace_addresses(tr), out)
+    args = (sim._fb, sim._ib, pc.cf, pc.ci, st, stats, int(TorqueMode.EXPERT), n_steps,
+            int(log_every), int(K), trace_addresses(tr), out)
     # on a cold cache the driver compiles in a child process while this one compiles the
     # closed loop (docs/compile.md)
     job = compile_in_background([(run_loop, args)])

@@ -11,19 +11,14 @@ one :class:`sim.entries.PointerEntry` per expert law:
 * :data:`CLOSED_LOOP_BASELINE`: the baselines of :mod:`controllers.baselines` (the [MB08]
   controller in their shadow), compiled only when a baseline is used.
 
-Its drivers are small kernels: :func:`run_loop` (``run_closed_loop``, the reset of
-:class:`controllers.stepper.ClosedLoopBatch`) and the environments' step
+Its drivers are small kernels: :func:`run_loop` (``run_closed_loop``,
+:meth:`controllers.stepper.ClosedLoopBatch.advance`) and the environments' step
 (:func:`envs.kernels.env_step_row`, which the vector env's kernels call per row). Each
-calls :func:`call_loop`, which picks the entry from the expert law in ``ci[3]``.
-
-One call does one of two tasks:
-
-* :data:`TASK_STEPS`: ``n_sub`` steps of controller + plant, with the torque ``mode``
-  (:class:`controllers.loop.TorqueMode`), a trace every ``every`` steps (``every = 0``:
-  none);
-* :data:`TASK_PRIME`: the controller's view of a freshly reset state without stepping (q,
-  q̇, q_d, q̇_d, and V (13) with the plant's mass matrix into ``acc[3]``), as the first
-  period sees it: the first observation of an environment.
+calls :func:`call_loop`, which picks the entry from the expert law in ``ci[3]``. One call
+runs ``n_sub`` steps of controller + plant, with the torque ``mode``
+(:class:`controllers.loop.TorqueMode`) and a trace every ``every`` steps (``every = 0``:
+none). The reset's view of a fresh state is a kernel of its own, :func:`prime_row`, which
+the environments compile in a background process (it is not on the closed loop's path).
 
 The trace crosses the C boundary as the addresses of its arrays (``trace_at``, in the
 order of :data:`controllers.loop.Trace`, C-contiguous, ``rows`` rows each; only read when
@@ -48,23 +43,18 @@ from sim.lcp import load_lcp_entries
 from sim.linalg import lu_factor
 from sim.model import kinematics, mass_matrix
 
-__all__ = ["CLOSED_LOOP", "CLOSED_LOOP_BASELINE", "TASK_STEPS", "TASK_PRIME",
-           "STATUS_LOOP_UNAVAILABLE", "call_loop", "run_loop", "load_closed_loop",
-           "trace_addresses"]
+__all__ = ["CLOSED_LOOP", "CLOSED_LOOP_BASELINE", "STATUS_LOOP_UNAVAILABLE", "call_loop",
+           "run_loop", "prime_row", "load_closed_loop", "trace_addresses"]
 
-#: ``task``: run ``n_sub`` steps.
-TASK_STEPS = 0
-#: ``task``: the controller's view of the current state, no step.
-TASK_PRIME = 1
 #: What a call returns while its entry is not loaded in this process.
 STATUS_LOOP_UNAVAILABLE = 103
 
 _STATE = from_dtype(STATE_DTYPE)
 _STATS = from_dtype(STATS_DTYPE)
 _F1, _I1 = (types.float64, 1), (types.int64, 1)
-#: fb, ib, cf, ci, switching, stats, task, mode, n_sub, every, rows, trace_at, out
+#: fb, ib, cf, ci, switching, stats, mode, n_sub, every, rows, trace_at, out
 _SIGNATURE = flat_signature(_F1, _I1, _F1, _I1, (_STATE, 1), (_STATS, 1), "i8", "i8", "i8",
-                            "i8", "i8", _I1, _I1)
+                            "i8", _I1, _I1)
 
 
 @expanded
@@ -95,12 +85,15 @@ def _trace_views(trace_at, rows, n, m, fb, ib):
         pointer_view(pointer_at(_trace_address(trace_at, 12, rows), I), (rows, m)))
 
 
-@expanded
-def _prime(fb, ib, cf, ci, switching_arr):
-    """:data:`TASK_PRIME`. Only what V (13) needs, computed as the law computes it (the
-    paper coordinates and the LU factors of Jq, q_d, q̃ = q - q_d, s = q̇ - q̇_d + γ2 q̃
-    [MB08, (12), (13)]), not the law: the first period recomputes everything from the
-    state."""
+@kernel
+def prime_row(fb, ib, cf, ci, switching_arr):
+    """The controller's view of a freshly reset state without stepping: q, q̇, q_d, q̇_d
+    and V (13) with the plant's mass matrix into ``acc[3]``, as the first period sees them
+    (the first observation of an environment).
+
+    Only what V (13) needs, computed as the law computes it (the paper coordinates and the
+    LU factors of Jq, q_d, q̃ = q - q_d, s = q̇ - q̇_d + γ2 q̃ [MB08, (12), (13)]), not the
+    law: the first period recomputes everything from the state."""
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, acc, v_scratch,
@@ -123,8 +116,8 @@ def _prime(fb, ib, cf, ci, switching_arr):
 
 @expanded
 def _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
-                stats_ptr, n_stats, task, mode, n_sub, every, rows, trace_ptr, n_trace,
-                out_ptr, n_out, expert_law):
+                stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr, n_trace, out_ptr,
+                n_out, expert_law):
     """The C function of an entry, with the expert law ``expert_law``."""
     fb = pointer_view(fb_ptr, (n_fb,))
     ib = pointer_view(ib_ptr, (n_ib,))
@@ -133,11 +126,6 @@ def _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, 
     switching_arr = pointer_view(st_ptr, (n_st,))
     stats = pointer_view(stats_ptr, (n_stats,))
     out = pointer_view(out_ptr, (n_out,))
-    if task == TASK_PRIME:
-        _prime(fb, ib, cf, ci, switching_arr)
-        out[0] = 0
-        out[1] = 0
-        return 0
     trace = _trace_views(pointer_view(trace_ptr, (n_trace,)), rows, ib[0], ib[1], fb, ib)
     status, done, r = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub,
                                         every, trace, expert_law)
@@ -147,26 +135,26 @@ def _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, 
 
 
 def _closed_loop_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
-                   stats_ptr, n_stats, task, mode, n_sub, every, rows, trace_ptr, n_trace,
+                   stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr, n_trace,
                    out_ptr, n_out):
     return _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
-                       stats_ptr, n_stats, task, mode, n_sub, every, rows, trace_ptr,
+                       stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr,
                        n_trace, out_ptr, n_out, no_baseline)
 
 
 def _closed_loop_baseline_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr,
-                            n_st, stats_ptr, n_stats, task, mode, n_sub, every, rows,
+                            n_st, stats_ptr, n_stats, mode, n_sub, every, rows,
                             trace_ptr, n_trace, out_ptr, n_out):
     return _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
-                       stats_ptr, n_stats, task, mode, n_sub, every, rows, trace_ptr,
+                       stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr,
                        n_trace, out_ptr, n_out, baseline_torque)
 
 
 #: The closed loop with the [MB08] law.
-CLOSED_LOOP = PointerEntry("complementarity_gym_closed_loop_v1", _SIGNATURE, _closed_loop_c,
+CLOSED_LOOP = PointerEntry("complementarity_gym_closed_loop_v2", _SIGNATURE, _closed_loop_c,
                            STATUS_LOOP_UNAVAILABLE, options={"_nrt": False})
 #: The closed loop with a baseline law (``ci[3]``), the [MB08] controller in its shadow.
-CLOSED_LOOP_BASELINE = PointerEntry("complementarity_gym_closed_loop_baseline_v1", _SIGNATURE,
+CLOSED_LOOP_BASELINE = PointerEntry("complementarity_gym_closed_loop_baseline_v2", _SIGNATURE,
                                     _closed_loop_baseline_c, STATUS_LOOP_UNAVAILABLE,
                                     options={"_nrt": False})
 _call_mb08 = CLOSED_LOOP.caller
@@ -174,23 +162,21 @@ _call_baseline = CLOSED_LOOP_BASELINE.caller
 
 
 @inlined
-def call_loop(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every, rows, trace_at,
-              out):
+def call_loop(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows, trace_at, out):
     """One call of the closed loop (module docstring) through the entry of the expert law
     ``ci[3]``. Returns the status (``STEP_OK``, a ``STEP_*`` or ``STATUS_*`` failure)."""
     if ci[3] == LAW_MB08:
-        return _call_mb08(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every,
-                          rows, trace_at, out)
-    return _call_baseline(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every,
-                          rows, trace_at, out)
+        return _call_mb08(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
+                          trace_at, out)
+    return _call_baseline(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
+                          trace_at, out)
 
 
 @kernel
-def run_loop(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every, rows, trace_at,
-             out):
+def run_loop(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows, trace_at, out):
     """:func:`call_loop` from Python."""
-    return call_loop(fb, ib, cf, ci, switching_arr, stats, task, mode, n_sub, every, rows,
-                     trace_at, out)
+    return call_loop(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows, trace_at,
+                     out)
 
 
 def load_closed_loop(expert: str = "mb08") -> None:

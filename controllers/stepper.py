@@ -14,13 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.closed_loop import TrackingController, check_plant
-from controllers.entries import (
-    STATUS_LOOP_UNAVAILABLE,
-    TASK_PRIME,
-    TASK_STEPS,
-    load_closed_loop,
-    run_loop,
-)
+from controllers.entries import STATUS_LOOP_UNAVAILABLE, load_closed_loop, prime_row, run_loop
 from controllers.loop import (
     STATUS_BAD_TORQUE,
     STATUS_DIVERGED,
@@ -180,11 +174,10 @@ class ClosedLoopBatch:
             self._loaded = True
 
     def prime_args(self, row: int = 0) -> tuple:
-        """The arguments of the reset's call of :func:`controllers.entries.run_loop` (for
+        """The arguments of the reset's :func:`controllers.entries.prime_row` (also for
         :func:`sim.jit.compile_in_background`)."""
         return (self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
-                self.ST[row:row + 1], self.STATS[row], TASK_PRIME, 0, 0, 0, 0, self._no_trace,
-                self._loop_out)
+                self.ST[row:row + 1])
 
     def reset(self, row: int, theta, dtheta=None):
         """Restart loop ``row`` at ``(theta, dtheta)``, t = 0, with a fresh controller memory.
@@ -203,9 +196,9 @@ class ClosedLoopBatch:
         self.impulse_sum[row] = 0.0
         self.impulse_t_sum[row] = 0.0
         # the controller's view of the reset state (q, dq, q_d, dq_d, V), for the first
-        # observation, by the closed loop's own compiled code (controllers.entries)
-        with compile_notice(run_loop, "the closed loop's driver"):
-            run_loop(*self.prime_args(row))
+        # observation
+        with compile_notice(prime_row, "the controller's view of the reset state"):
+            prime_row(*self.prime_args(row))
 
     def advance(self, row: int, n_steps: int | None = None,
                 mode: TorqueMode = TorqueMode.EXPERT) -> int:
@@ -220,9 +213,8 @@ class ClosedLoopBatch:
         self.load()
         with compile_notice(run_loop, "the closed loop's driver"):
             status = run_loop(self.FB[row], self.IB[row], self.pc.cf[row], self.pc.ci[row],
-                              self.ST[row:row + 1], self.STATS[row], TASK_STEPS,
-                              int(TorqueMode(mode)), int(n_steps), 0, 0, self._no_trace,
-                              self._loop_out)
+                              self.ST[row:row + 1], self.STATS[row], int(TorqueMode(mode)),
+                              int(n_steps), 0, 0, self._no_trace, self._loop_out)
         self.status[row] = status
         self.done[row] = self._loop_out[0]
         return int(status)

@@ -17,7 +17,7 @@ import numba
 import numpy as np
 
 from controllers.closed_loop import TrackingController, transition_row
-from controllers.entries import run_loop
+from controllers.entries import prime_row
 from controllers.phases import Phase
 from controllers.scenarios import SCENARIOS
 from controllers.stepper import FAILURE_NAMES, ClosedLoopBatch, TorqueMode
@@ -189,7 +189,7 @@ class EnvCore:
     def _first_calls(self) -> list:
         """The compiled calls of a first reset and step, with their arguments."""
         loop = self.loop
-        calls = [(run_loop, loop.prime_args(0)),
+        calls = [(prime_row, loop.prime_args(0)),
                  (K.observe_row, self._observe_args(0))]
         if self.B == 1:
             calls.append((K.env_step_row, self._row0))

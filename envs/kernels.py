@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from controllers.entries import TASK_STEPS, call_loop
+from controllers.entries import call_loop
 from controllers.packing import unpack_controller
 from controllers.phases import Phase
 from sim.integrator import STEP_OK
@@ -59,9 +59,8 @@ def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, ste
             clipped += 1
         effort += a * a
         u_external[i] = env_p[N_ENV_P + i] * a
-    status = call_loop(fb, ib, cf, ci, switching_arr, stats, np.int64(TASK_STEPS),
-                       env_i[I_MODE], env_i[I_N_SUB], np.int64(0), np.int64(0),
-                       buf_view(ib, 0, (0,)), loop_out)
+    status = call_loop(fb, ib, cf, ci, switching_arr, stats, env_i[I_MODE], env_i[I_N_SUB],
+                       np.int64(0), np.int64(0), buf_view(ib, 0, (0,)), loop_out)
     done = loop_out[0]
     steps[0] += 1
     T = env_p[P_T]
