@@ -3,8 +3,8 @@
 Every driver of the closed loop runs the same compiled body, :func:`closed_loop_steps`:
 :func:`controllers.closed_loop.run_closed_loop` (``run_scenario``, the §8 reproduction,
 the evaluation CLI) and the environments' step (:mod:`envs.kernels`, single and vector).
-It is typed once by numba and inlined by LLVM into each driver (``forceinline``, see
-:mod:`sim.jit`), so a driver adds LLVM work but no numba typing of the loop.
+It is expanded into one C function per expert law (:mod:`controllers.entries`), compiled
+once and called by address by every driver, so that no driver compiles the loop again.
 
 At every step the [MB08] controller computes ``u_expert`` from its own model of the arm; the
 plant (the simulator's, possibly different, true model) receives
@@ -18,9 +18,9 @@ The expert is the [MB08] law, or a baseline of :mod:`controllers.baselines` (``c
 then the [MB08] controller still runs first, in the shadow (its phase, q_d and V (13)
 define the score of every expert), and the baseline's compiled law replaces ``u_expert``.
 The baseline law is an argument of :func:`closed_loop_steps` (``expert_law``): the
-[MB08]-only drivers pass :func:`no_baseline`, which LLVM inlines away, so that the default
-path neither compiles nor calls the baselines (their drivers are separate kernels,
-compiled on first use; see docs/compile.md).
+[MB08] entry passes :func:`no_baseline`, which LLVM inlines away, so that the default
+path neither compiles nor calls the baselines (their entry is compiled on first use; see
+docs/compile.md).
 
 ``u_external`` is held over the call (zero-order hold). The call accumulates what an
 environment's observation and reward need (``acc``, :data:`controllers.packing.ACC_FIELDS`)
