@@ -167,3 +167,16 @@ def test_compile_in_background_fills_the_cache_that_the_first_call_then_loads(co
     assert cold == {"child": True, "rc": 0, "y": 3.0, "hits": 1, "misses": 0}
     warm = cold_python(code)
     assert warm["child"] is False and warm["misses"] == 0 and warm["y"] == 3.0
+
+
+def test_background_compiles_can_be_turned_off(monkeypatch):
+    """CGYM_BACKGROUND_COMPILE=0: no child process; the kernels compile at their first
+    call, in this process, as before."""
+    from sim.entries import BackgroundCompile
+    from sim.jit import compile_in_background
+
+    monkeypatch.setenv("CGYM_BACKGROUND_COMPILE", "0")
+    job = BackgroundCompile("sim.lcp:load_lcp_entries")
+    assert job.start() is None and not job.running and job.wait() is None
+    assert compile_in_background([(_triple, (np.ones(3),))]) is None
+    assert _triple(np.ones(3)) == 3.0
