@@ -346,7 +346,7 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     job = compile_in_background([(run_loop, args)])
     load_closed_loop(expert)
     if job is not None:
-        job.wait()
+        job.wait("the closed loop's driver")
     with compile_notice(run_loop, "the closed loop's driver"):
         status = run_loop(*args)
     done = int(out[0])

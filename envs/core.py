@@ -44,12 +44,6 @@ REWARD_TERMS = ("lyapunov", "effort", "impacts", "penetration", "force", "failur
 STATUS_BAD_OBSERVATION = -1
 
 
-class _Waiting:
-    """What :func:`sim.jit.compile_notice` sees of a wait for a background compile."""
-
-    loaded = False
-
-
 def observation_layout(config: EnvConfig) -> list[tuple[str, int, str]]:
     """``[(name, size, description), ...]`` of the observation, in order."""
     sc = SCENARIOS[config.scenario]
@@ -215,9 +209,7 @@ class EnvCore:
         (if one runs), so that their first calls load the cached code."""
         if self._background is not None:
             self.loop.load()
-            with compile_notice(_Waiting, "the environment's kernels (in a background "
-                                "process)"):
-                self._background.wait()
+            self._background.wait("the environment's kernels")
             self._background = None
 
     # -- reset -------------------------------------------------------------------------

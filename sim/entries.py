@@ -252,12 +252,22 @@ class BackgroundCompile:
                                         stderr=subprocess.DEVNULL)
         return self.process
 
-    def wait(self, timeout: float = 900.0) -> int | None:
-        """Wait for the child (if one was started); its exit code, or ``None``."""
+    def wait(self, what: str = "", timeout: float = 900.0) -> int | None:
+        """Wait for the child (if one was started); its exit code, or ``None``. A wait of
+        more than 2 s says on stderr that ``what`` is compiling (:class:`sim.jit.
+        compile_notice`)."""
         if self.process is None:
             return None
-        try:
-            return self.process.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            return self.process.wait()
+        from sim.jit import compile_notice
+
+        with compile_notice(self, f"{what or self.target} (in a background process)"):
+            try:
+                return self.process.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                return self.process.wait()
+
+    @property
+    def loaded(self) -> bool:
+        """For :class:`sim.jit.compile_notice`: the child has finished."""
+        return not self.running

@@ -1249,16 +1249,10 @@ def load_lcp_entries() -> None:
     compiled code of this process. The simulator calls this when it builds a system and
     before it steps; fast once loaded. After :func:`prepare_lcp_entries` it first waits for
     the background compile, so that the load is a cache hit."""
-    if SMALL_GENERAL_ENTRY.loaded and LEMKE_ENTRY.loaded:
+    if lcp_entries_loaded():
         return
     if _BACKGROUND.running:
-        from sim.jit import compile_notice
-
-        class _Pending:                     # compile_notice's view of the wait
-            loaded = False
-
-        with compile_notice(_Pending, "the LCP fallback solvers (in a background process)"):
-            _BACKGROUND.wait()
+        _BACKGROUND.wait("the LCP fallback solvers")
     for entry in _LCP_ENTRIES:
         entry.load()
 
