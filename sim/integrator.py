@@ -126,6 +126,7 @@ STEP_LCP_NONFINITE = 5
 STEP_W_SINGULAR = 6
 STEP_FRICTION_UNAVAILABLE = 7
 STEP_LCP_FALLBACK_UNAVAILABLE = 8
+STEP_ENTRY_UNAVAILABLE = 9
 
 STEP_STATUS_TEXT = {
     STEP_OK: "ok",
@@ -147,6 +148,10 @@ STEP_STATUS_TEXT = {
                                    "process (sim.lcp.load_lcp_entries, called when a "
                                    "Simulator is built; buffers copied from another "
                                    "process?)",
+    STEP_ENTRY_UNAVAILABLE: "the simulator's compiled step (sim.simulator.PLANT_STEPS) is "
+                            "not loaded in this process (sim.simulator.load_plant_steps, "
+                            "called before a Simulator's first step; buffers stepped by "
+                            "another process's kernel?)",
 }
 
 #: Every answer of the impact LCP is certified (sim.lcp.lcp_certified) before it is used:

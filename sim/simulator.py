@@ -14,8 +14,9 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
 
+from sim.entries import PointerEntry, flat_signature, pointer_view
 from sim.config import ArmConfig, PointMassConfig, SimConfig, check_wall_set, walls_to_arrays
 from sim.errors import (
     ConfigError,
@@ -36,6 +37,7 @@ from sim.integrator import (
     SMOOTH_EXPLICIT,
     SMOOTH_THETA,
     STEP_BAD_TORQUE,
+    STEP_ENTRY_UNAVAILABLE,
     STEP_LCP_FAILED,
     STEP_LCP_NONFINITE,
     STEP_NONFINITE,
@@ -48,8 +50,8 @@ from sim.integrator import (
     save_report,
 )
 from sim.friction import friction_lcp_size, friction_offsets, load_friction_kernels
-from sim.lcp import (CERT_TOL, lcp_entries_pending, lcp_growth, lcp_residual,
-                     load_lcp_entries, max_growth)
+from sim.lcp import (CERT_TOL, lcp_growth, lcp_residual, load_lcp_entries, max_growth,
+                     prepare_lcp_entries)
 from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
 from sim.model import Model, gravity_vector, kinematics
 from sim.jit import compile_notice, expanded, inlined, kernel
@@ -102,18 +104,59 @@ class Trajectory:
 # compiled entry points (packed buffers; see sim.layout)
 # ----------------------------------------------------------------------------------------
 @expanded
-def _step_one(params, walls, theta, dtheta, scal, ws, rep, u, backup):
-    save_report(rep, backup)
-    status = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
-    if status == STEP_OK:
+def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup):
+    """``n_sub`` Moreau–Jean steps under a constant torque ``u``. Returns (status, steps
+    done). ``backup`` receives the report before every step (:func:`save_report`), so that
+    the caller can restore it after a failed step."""
+    for k in range(n_sub):
+        save_report(rep, backup)
+        st = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
+        if st != STEP_OK:
+            return st, k
         scal[3] += scal[1]
+    return STEP_OK, n_sub
+
+
+def _plant_steps_entry(fb_ptr, n_fb, ib_ptr, n_ib, u_ptr, n_u, n_sub, backup_ptr, n_backup,
+                       done_ptr, n_done):
+    """The C function of :data:`PLANT_STEPS`: :func:`_hold_loop` on a packed system."""
+    fb = pointer_view(fb_ptr, (n_fb,))
+    ib = pointer_view(ib_ptr, (n_ib,))
+    done = pointer_view(done_ptr, (n_done,))
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    status, k = _hold_loop(params, walls, theta, dtheta, scal, ws, rep,
+                           pointer_view(u_ptr, (n_u,)), n_sub,
+                           pointer_view(backup_ptr, (n_backup,)))
+    done[0] = k
     return status
 
 
+_F1, _I1 = (types.float64, 1), (types.int64, 1)
+#: ``status = plant_steps_call(fb, ib, u, n_sub, backup, done)``: ``n_sub`` Moreau–Jean
+#: steps of a packed system under the torque ``u``, the steps done in ``done[0]``. The
+#: simulator's kernels (:class:`Simulator` ``.step`` and ``.run``, :class:`BatchSimulator`
+#: ``.step`` and ``.run``) call this one compiled step by address instead of linking (and
+#: compiling) a copy of the step each (docs/compile.md). The closed loop of
+#: :mod:`controllers` keeps its own, inlined, copy: it is the hot path.
+PLANT_STEPS = PointerEntry(
+    "complementarity_gym_plant_steps_v1",
+    flat_signature(_F1, _I1, _F1, "i8", _F1, _I1), _plant_steps_entry,
+    STEP_ENTRY_UNAVAILABLE, options={"_nrt": False})
+plant_steps_call = PLANT_STEPS.caller
+
+
+def load_plant_steps() -> None:
+    """Compile (or load from numba's cache) the simulator's step (:data:`PLANT_STEPS`) and
+    the LCP fallbacks it calls; a cold compile says so on stderr."""
+    if not PLANT_STEPS.loaded:
+        with compile_notice(PLANT_STEPS, "the Moreau-Jean step"):
+            PLANT_STEPS.load()
+    load_lcp_entries()
+
+
 @kernel
-def _step_packed(fb, ib, u, backup):
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    return _step_one(params, walls, theta, dtheta, scal, ws, rep, u, backup)
+def _step_packed(fb, ib, u, n_sub, backup, done):
+    return plant_steps_call(fb, ib, u, n_sub, backup, done)
 
 
 @inlined
@@ -129,19 +172,16 @@ def _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u):
 
 
 @expanded
-def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps, every,
-                 rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u, backup):
+def _run_pd_loop(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth, rec_P,
+                 rec_gap, rec_imp, u, backup, done):
     """PD law + Moreau–Jean, ``n_steps`` steps, all compiled. Returns (status, steps done).
 
-    ``backup`` receives the report before every step (:func:`save_report`), so that the
-    caller can restore it after a failed step.
-
-    Like every hot loop it is compiled with ``_nrt=False`` (see :mod:`sim.jit`): it
-    cannot allocate and carries no reference counting, which otherwise costs more than
-    the physics of a step. It is expanded into each entry point that runs it.
+    Each step is one call of :data:`PLANT_STEPS` (``backup`` receives the report before
+    the step, so that the caller can restore it after a failed step). Like every hot loop
+    it is compiled with ``_nrt=False`` (see :mod:`sim.jit`): it cannot allocate and
+    carries no reference counting, which otherwise costs more than the physics of a step.
     """
-    h = scal[1]
-    mt = scal[2]
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
     m = walls.offset.shape[0]
     r = 0
     if every > 0:
@@ -152,11 +192,9 @@ def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n
         r = 1
     for k in range(n_steps):
         _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u)
-        save_report(rep, backup)
-        status = mj_step(params, walls, h, mt, theta, dtheta, u, ws, rep)
+        status = plant_steps_call(fb, ib, u, 1, backup, done)
         if status != STEP_OK:
             return status, k
-        scal[3] += h
         if every > 0 and (k + 1) % every == 0:
             rec_t[r] = scal[3]
             for i in range(theta.shape[0]):
@@ -172,37 +210,16 @@ def _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n
 
 @kernel
 def _run_pd_packed(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth, rec_P,
-                   rec_gap, rec_imp, u, backup):
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    return _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps,
-                        every, rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp, u, backup)
-
-
-@expanded
-def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup):
-    """``n_sub`` steps under a constant torque ``u``. Returns (status, steps done)."""
-    for k in range(n_sub):
-        save_report(rep, backup)
-        st = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
-        if st != STEP_OK:
-            return st, k
-        scal[3] += scal[1]
-    return STEP_OK, n_sub
+                   rec_gap, rec_imp, u, backup, done):
+    return _run_pd_loop(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth,
+                        rec_P, rec_gap, rec_imp, u, backup, done)
 
 
 @kernel
-def _run_pd_row(fb, ib, kp, kd, ref, gc, n_steps, u, backup, rec_1, rec_2, rec_i):
+def _run_pd_row(fb, ib, kp, kd, ref, gc, n_steps, u, backup, done, rec_1, rec_2, rec_i):
     """One system of :func:`_run_pd_batch` (no recording). Returns (status, steps done)."""
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    return _run_pd_loop(params, walls, theta, dtheta, scal, ws, rep, kp, kd, ref, gc, n_steps,
-                        0, rec_1, rec_2, rec_2, rec_2, rec_2, rec_i, u, backup)
-
-
-@kernel
-def _hold_row(fb, ib, u, n_sub, backup):
-    """One system of :func:`_step_batch`. Returns (status, steps done)."""
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    return _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup)
+    return _run_pd_loop(fb, ib, kp, kd, ref, gc, n_steps, 0, rec_1, rec_2, rec_2, rec_2,
+                        rec_2, rec_i, u, backup, done)
 
 
 # The thread-pool kernels call one compiled function per row: numba's parallel array
@@ -214,7 +231,7 @@ def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U, BACKUP):
     empty_i = np.zeros((1, 1), np.int64)
     for b in prange(FB.shape[0]):
         st, k = _run_pd_row(FB[b], IB[b], kp, kd, REF[b], gc, n_steps, U[b], BACKUP[b],
-                            empty1, empty2, empty_i)
+                            done[b:b + 1], empty1, empty2, empty_i)
         status[b] = st
         done[b] = k
 
@@ -222,9 +239,7 @@ def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U, BACKUP):
 @njit(cache=True, parallel=True)
 def _step_batch(FB, IB, U, n_sub, status, done, BACKUP):
     for b in prange(FB.shape[0]):
-        st, k = _hold_row(FB[b], IB[b], U[b], n_sub, BACKUP[b])
-        status[b] = st
-        done[b] = k
+        status[b] = _step_packed(FB[b], IB[b], U[b], n_sub, BACKUP[b], done[b:b + 1])
 
 
 # ----------------------------------------------------------------------------------------
@@ -257,8 +272,10 @@ def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
     view(fb, ib, shapes, "normal")[:] = normals
     view(fb, ib, shapes, "offset")[:] = offsets
     view(fb, ib, shapes, "e")[:] = e
-    if not lcp_entries_pending():            # the step's LCP fallbacks (sim.entries); while
-        load_lcp_entries()                   # a background compile runs: before the step
+    # the step's LCP fallbacks (sim.entries): loaded now if numba's cache has them, else
+    # compiled by a background process and loaded before the first step
+    # (load_plant_steps), while this process compiles the step
+    prepare_lcp_entries()
     view(fb, ib, shapes, "mu")[:] = [w.mu for w in walls]
     if any(w.mu > 0.0 for w in walls):
         load_friction_kernels()              # compiled (or loaded) at the first such system
@@ -450,6 +467,7 @@ class Simulator:
         self._u = np.zeros(self.n)
         #: the report before the current step (restored after a failed step)
         self._backup = np.zeros(report_backup_size(self.n, self.m))
+        self._done = np.zeros(1, np.int64)      # steps done by the last step call
         self._steps = 0
         self._is_reset = False
 
@@ -523,12 +541,13 @@ class Simulator:
                 and u.flags.c_contiguous and u.flags.writeable):
             u = _as_torque(u, self.n)
         self._check_reset()
-        load_lcp_entries()
+        if not PLANT_STEPS.loaded:
+            load_plant_steps()
         if _step_packed.overloads:
-            status = _step_packed(self._fb, self._ib, u, self._backup)
+            status = _step_packed(self._fb, self._ib, u, 1, self._backup, self._done)
         else:
-            with compile_notice(_step_packed, "the Moreau-Jean step"):
-                status = _step_packed(self._fb, self._ib, u, self._backup)
+            with compile_notice(_step_packed, "the simulator's step call"):
+                status = _step_packed(self._fb, self._ib, u, 1, self._backup, self._done)
         if status != STEP_OK:
             self._fail(status)
         self._steps += 1
@@ -537,7 +556,7 @@ class Simulator:
     def run(self, law: PDLaw, n_steps: int, *, record_every: int = 0) -> Trajectory | None:
         """Run ``n_steps`` steps of ``law`` in one compiled loop; optionally record samples."""
         self._check_reset()
-        load_lcp_entries()
+        load_plant_steps()
         if not isinstance(law, PDLaw):
             raise ConfigError(f"law must be a PDLaw, got {type(law).__name__}.")
         n_steps = _check_count("n_steps", n_steps)
@@ -548,7 +567,7 @@ class Simulator:
                np.zeros((k, self.m)), np.zeros((k, self.m)), np.zeros((k, self.m), np.int64))
         with compile_notice(_run_pd_packed, "the simulator's PD loop"):
             status, done = _run_pd_packed(self._fb, self._ib, kp, kd, ref, gc, n_steps,
-                                          every, *rec, self._u, self._backup)
+                                          every, *rec, self._u, self._backup, self._done)
         self._steps += int(done)
         if status != STEP_OK:
             self._fail(status)
@@ -642,7 +661,7 @@ class BatchSimulator:
     def step(self, u, n_substeps: int = 1) -> StepReport:
         """Hold torques ``u`` (B, n) for ``n_substeps`` (>= 1) steps in every system."""
         self._check_reset()
-        load_lcp_entries()
+        load_plant_steps()
         n_substeps = _check_count("n_substeps", n_substeps, minimum=1)
         U = _as_compiled(u, (self.B, self.n), "u")
         if not np.all(np.isfinite(U)):
@@ -656,7 +675,7 @@ class BatchSimulator:
     def run(self, law: PDLaw, n_steps: int, theta_ref=None) -> None:
         """Run ``law`` for ``n_steps`` in every system; ``theta_ref`` (B, n) overrides the law's."""
         self._check_reset()
-        load_lcp_entries()
+        load_plant_steps()
         if not isinstance(law, PDLaw):
             raise ConfigError(f"law must be a PDLaw, got {type(law).__name__}.")
         n_steps = _check_count("n_steps", n_steps)

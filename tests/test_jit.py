@@ -17,6 +17,7 @@ from numba.core.registry import CPUDispatcher
 import controllers
 import envs
 import sim
+from sim import ArmConfig, SimConfig, Simulator, Wall
 from sim.jit import compile_notice, kernel
 from sim.layout import buf_view
 
@@ -55,6 +56,14 @@ def test_closed_loop_body_is_expanded_not_compiled_on_its_own():
         assert d.targetoptions.get("forceinline") is True, name
 
 
+def _cached_bytes(cache) -> int:
+    """Bytes of machine code that numba's on-disk cache holds for a compiled function."""
+    index = cache._cache_file._index_path
+    files = glob.glob(index[:-len(".nbi")] + ".*.nbc")
+    assert files, f"no cache entry next to {index}"
+    return sum(os.path.getsize(f) for f in files)
+
+
 def test_drivers_call_the_one_closed_loop_by_address_and_do_not_compile_it():
     """The env step and run_closed_loop's driver call the closed loop through the entry's
     cell and hold no copy of the law and the plant (a copy costs a compile of the closed
@@ -72,19 +81,40 @@ def test_drivers_call_the_one_closed_loop_by_address_and_do_not_compile_it():
     run_scenario("floor", cycles=1)
     assert CLOSED_LOOP.loaded
 
-    def cached_bytes(cache):
-        index = cache._cache_file._index_path
-        files = glob.glob(index[:-len(".nbi")] + ".*.nbc")
-        assert files, f"no cache entry next to {index}"
-        return sum(os.path.getsize(f) for f in files)
-
-    loop_size = cached_bytes(CLOSED_LOOP._compiled._cache)
+    loop_size = _cached_bytes(CLOSED_LOOP._compiled._cache)
     for driver in (kernels.env_step_row, run_loop):
         assert len(driver.overloads) == 1
-        size = cached_bytes(driver._cache)
+        size = _cached_bytes(driver._cache)
         # measured: 1.4 MB for the closed loop, 152 kB and 35 kB for these drivers; a
         # driver with its own copy of the loop was 0.9-1.6 MB
         assert size < 0.2 * loop_size, (driver.py_func.__name__, size, loop_size)
+
+
+def test_simulator_kernels_call_the_one_compiled_step_and_do_not_compile_it():
+    """Simulator.step/.run and BatchSimulator.step/.run call the Moreau-Jean step through
+    sim.simulator.PLANT_STEPS and hold no copy of it (each copy cost about 20 s of a cold
+    compile, docs/compile.md): their machine code is a small fraction of the step's."""
+    from sim import BatchSimulator, PDLaw
+    from sim import simulator as S
+
+    s = Simulator(ArmConfig.two_link(), [Wall.floor(e=0.5)], SimConfig(h=1e-3))
+    s.reset([0.9, -1.6])
+    s.step(np.zeros(2))
+    s.run(PDLaw(theta_ref=np.array([0.3, -2.0])), 5)
+    b = BatchSimulator(ArmConfig.two_link(), [Wall.floor(e=0.5)], SimConfig(h=1e-3),
+                       n_systems=2)
+    b.reset([0.9, -1.6])
+    b.step(np.zeros((2, 2)))
+    b.run(PDLaw(theta_ref=np.array([0.3, -2.0])), 5)
+    assert S.PLANT_STEPS.loaded
+    step_size = _cached_bytes(S.PLANT_STEPS._compiled._cache)
+    for caller in (S._step_packed, S._run_pd_packed, S._step_batch, S._run_pd_batch):
+        assert len(caller.overloads) == 1, caller.py_func.__name__
+        size = _cached_bytes(caller._cache)
+        # measured: 326 kB for the step; 15, 90, 37 and 126 kB for these kernels (the PD
+        # ones with the kinematics and gravity of the PD law, the batch ones with numba's
+        # thread pool), against 0.33-0.42 MB each when they linked a copy of the step
+        assert size < 0.5 * step_size, (caller.py_func.__name__, size, step_size)
 
 
 class _FakeDispatcher:
