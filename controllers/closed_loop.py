@@ -18,7 +18,8 @@ from controllers.config import DEPTH_LAWS, T_F_RULES, CircleReference, Controlle
 from controllers.coordinates import (PaperCoordinates, check_dimensions, check_walls,
                                      coordinate_frame)
 from controllers.law import CtrlParams
-from controllers.entries import load_closed_loop, run_loop, trace_addresses
+from controllers.entries import (load_closed_loop, prepare_closed_loop, run_loop,
+                                 trace_addresses)
 from controllers.loop import (
     STATUS_BAD_TORQUE,
     Trace,
@@ -322,7 +323,9 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     ctl = controller
     arm, walls = check_plant(ctl, plant_arm, plant_walls)
     check_settle_time(ctl.config, sim_config.h)
-    prepare_lcp_entries()    # on a cold cache: compiled beside the closed loop
+    expert = check_expert(expert)
+    prepare_closed_loop(expert)  # on a cold cache: half of it in a background process,
+    prepare_lcp_entries()        # then the LCP fallbacks, beside the closed loop
     sim = Simulator(arm, walls, sim_config)
     sim.reset(theta0, dtheta0)
     n, m = ctl.n, ctl.m

@@ -33,10 +33,12 @@ from numba import from_dtype, types
 from controllers.baselines import LAW_MB08, baseline_torque
 from controllers.coordinates import paper_coordinates
 from controllers.law import desired
-from controllers.loop import Trace, closed_loop_steps, no_baseline, plant_lyapunov
+from controllers.loop import (Trace, advance_substep, closed_loop_steps, control_substep,
+                              no_baseline, plant_lyapunov)
 from controllers.packing import unpack_controller
 from controllers.phases import STATE_DTYPE, STATS_DTYPE
-from sim.entries import PointerEntry, flat_signature, pointer_at, pointer_view
+from sim.entries import (BackgroundCompile, PointerEntry, flat_signature, pointer_at,
+                         pointer_view)
 from sim.jit import expanded, inlined, kernel
 from sim.layout import unpack
 from sim.lcp import load_lcp_entries
@@ -44,7 +46,8 @@ from sim.linalg import lu_factor
 from sim.model import kinematics, mass_matrix
 
 __all__ = ["CLOSED_LOOP", "CLOSED_LOOP_BASELINE", "STATUS_LOOP_UNAVAILABLE", "call_loop",
-           "run_loop", "prime_row", "load_closed_loop", "trace_addresses"]
+           "run_loop", "prime_row", "prepare_closed_loop", "load_closed_loop",
+           "trace_addresses"]
 
 #: What a call returns while its entry is not loaded in this process.
 STATUS_LOOP_UNAVAILABLE = 103
@@ -179,22 +182,98 @@ def run_loop(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows, tra
                      out)
 
 
+def _entry_of(expert: str) -> PointerEntry:
+    return CLOSED_LOOP if expert == "mb08" else CLOSED_LOOP_BASELINE
+
+
+def prepare_closed_loop(expert: str = "mb08") -> None:
+    """On a cold cache, start the background compile of the law's half of the closed loop
+    (:func:`compile_law_half`), first in the background compiler's queue: the closed
+    loop's front ends call this before anything else, and :func:`load_closed_loop` then
+    compiles the plant's half meanwhile. Nothing when the closed loop is loaded or cached,
+    or background compiles are off."""
+    entry = _entry_of(expert)
+    if entry.loaded or _LAW_HALF.started or not BackgroundCompile.enabled():
+        return
+    if not entry.is_cached():
+        _LAW_HALF.start()
+
+
 def load_closed_loop(expert: str = "mb08") -> None:
     """Compile (or load from numba's cache) the closed loop of ``expert`` and publish it to
     the compiled code of this process, saying on stderr when this compiles (a cold cache).
-    Idempotent. Then loads the step's LCP fallbacks (:func:`sim.lcp.load_lcp_entries`): on a
-    cold cache they were compiled meanwhile in a background process
-    (:func:`sim.lcp.prepare_lcp_entries`, which the closed loop's front ends call before
-    they build their systems)."""
+    Idempotent. After :func:`prepare_closed_loop` on a cold cache, this process first
+    compiles the callees of the plant's half while the background process compiles those
+    of the law's half, waits for it, and then compiles the closed loop itself, which finds
+    both halves compiled. Then loads the step's LCP fallbacks
+    (:func:`sim.lcp.load_lcp_entries`; on a cold cache they were compiled meanwhile in the
+    background process, :func:`sim.lcp.prepare_lcp_entries`)."""
     from sim.jit import compile_notice
 
-    entry = CLOSED_LOOP if expert == "mb08" else CLOSED_LOOP_BASELINE
+    entry = _entry_of(expert)
     if not entry.loaded:
         what = "the closed loop (controller + plant)" if expert == "mb08" else \
             "the closed loop with the baseline controllers"
         with compile_notice(entry, what):
+            if _LAW_HALF.running:
+                compile_plant_half()
+            _LAW_HALF.wait("the controller's half of the closed loop")
             entry.load()
     load_lcp_entries()
+
+
+# -- the closed loop's compile, split between two processes ------------------------------
+# On a cold cache about half of the closed loop's compile is that of its compiled callees
+# (measured: control_law 9.6 s, mj_step 7.0 s, apply_events 4.3 s of a 46 s compile):
+# the law's are compiled by a background process (compile_law_half) while this process
+# compiles the plant's (compile_plant_half); the closed loop's own compile then finds
+# both compiled. These two functions are only typed (sim.jit.compile_callees), never
+# compiled: each calls one half of closed_loop_steps with the loop's argument types.
+
+def _law_half(fb, ib, cf, ci, switching_arr, stats):
+    plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
+    (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
+     u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, _acc, _v_scratch,
+     _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
+    control_substep(ctrl_model, ref, R, c, ctrl_params, scalars[1], scalars[3], theta,
+                    dtheta, switching_arr[0], stats, ctrl_work, ctrl_model_work, ctrl_M,
+                    ctrl_L, ctrl_G, report, u_expert)
+
+
+def _plant_half(fb, ib, cf, ci, switching_arr, stats):
+    plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
+    (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
+     u_expert, u_apply, _u_external, _u_expert_mean, _impulse_sum, _acc, v_scratch,
+     _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
+    advance_substep(plant, walls, scalars, theta, dtheta, u_apply, step_work, report, ref, R,
+                    c, ctrl_params, switching_arr[0], stats, ctrl_work, scalars[0],
+                    scalars[0])
+    plant_lyapunov(ctrl_work, step_work.M, v_scratch, plant.n, scalars[0])
+
+
+#: The background compile of the law's half (:func:`prepare_closed_loop`).
+_LAW_HALF = BackgroundCompile("controllers.entries:compile_law_half", priority=0)
+
+
+def _half_types():
+    f1 = types.Array(types.float64, 1, "C")
+    i1 = types.Array(types.int64, 1, "C")
+    return (f1, i1, f1, i1, types.Array(_STATE, 1, "C"), types.Array(_STATS, 1, "C"))
+
+
+def compile_law_half() -> None:
+    """Compile the callees of the law's half of the closed loop into numba's cache (the
+    background process of :func:`load_closed_loop`)."""
+    from sim.jit import compile_callees
+
+    compile_callees(_law_half, _half_types())
+
+
+def compile_plant_half() -> None:
+    """Compile the callees of the plant's half of the closed loop (in this process)."""
+    from sim.jit import compile_callees
+
+    compile_callees(_plant_half, _half_types())
 
 
 def trace_addresses(trace: Trace) -> np.ndarray:

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.closed_loop import TrackingController, check_plant
-from controllers.entries import STATUS_LOOP_UNAVAILABLE, load_closed_loop, prime_row, run_loop
+from controllers.entries import (STATUS_LOOP_UNAVAILABLE, load_closed_loop, prepare_closed_loop,
+                                 prime_row, run_loop)
 from controllers.loop import (
     STATUS_BAD_TORQUE,
     STATUS_DIVERGED,
@@ -105,7 +106,8 @@ class ClosedLoopBatch:
         env_scalars = (singular_scale(controller.arm), float(singular_tol), float(V_bound))
         self._nominal = make_params(controller.arm)
         self.expert = expert
-        prepare_lcp_entries()    # on a cold cache: compiled beside the closed loop
+        prepare_closed_loop(expert)  # on a cold cache: half of it in a background process,
+        prepare_lcp_entries()        # then the LCP fallbacks, beside the closed loop
         self.pc: PackedController = pack_controller(controller, self._nominal, batch=self.B,
                                                     env_scalars=env_scalars, expert=expert,
                                                     expert_config=expert_config)

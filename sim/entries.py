@@ -25,9 +25,12 @@ Arguments cross the C boundary flattened: an integer (or a boolean) as an ``int6
 from __future__ import annotations
 
 import ctypes
+import heapq
+import json
 import os
 import subprocess
 import sys
+import threading
 
 import llvmlite.binding as llvm
 from llvmlite import ir
@@ -212,20 +215,26 @@ class PointerEntry:
 
 
 class BackgroundCompile:
-    """Entries compiled into numba's on-disk cache by a child process, while this process
-    compiles something else: on a cold cache with two cores, their compile seconds then
-    come off the wall time (docs/compile.md).
+    """A job for this process's background compiler: a child process that compiles into
+    numba's on-disk cache while this process compiles something else (on a cold cache with
+    two cores, its compile seconds then come off the wall time; docs/compile.md).
 
     ``target``: ``"module:function"``, a function that compiles what is wanted (the child
-    runs it, with the literal ``args``); :meth:`wait` waits for the child, after which the
-    caller's load is a cache hit (or compiles in-process, if the child failed).
-    ``CGYM_BACKGROUND_COMPILE=0`` turns this off (:meth:`start` then returns ``None``).
+    calls it with the literal ``args``). One child runs the jobs one at a time, lowest
+    ``priority`` first (then in the order they were started), so that they do not share
+    the second core with each other and the job needed first is done first. :meth:`wait`
+    waits for this job, after which the caller's load is a cache hit (or compiles
+    in-process, if the job failed). ``CGYM_BACKGROUND_COMPILE=0`` turns this off
+    (:meth:`start` then returns ``None``).
     """
 
-    def __init__(self, target: str, args: tuple = ()):
+    def __init__(self, target: str, args: tuple = (), priority: int = 10):
         self.target = target
         self.args = tuple(args)
-        self.process: subprocess.Popen | None = None
+        self.priority = int(priority)
+        self.started = False
+        self.ok: bool | None = None          # None until done; False: the job failed
+        self._done = threading.Event()
 
     @staticmethod
     def enabled() -> bool:
@@ -233,41 +242,119 @@ class BackgroundCompile:
 
     @property
     def running(self) -> bool:
-        return self.process is not None and self.process.poll() is None
+        """Started and not finished."""
+        return self.started and not self._done.is_set()
 
-    def start(self) -> subprocess.Popen | None:
-        """Start the child (once); ``None`` if background compiles are off."""
-        if self.process is not None or not self.enabled():
-            return self.process
-        module, function = self.target.split(":")
+    def start(self) -> BackgroundCompile | None:
+        """Queue the job (once); ``None`` if background compiles are off."""
+        if not self.enabled():
+            return None
+        if not self.started:
+            self.started = True
+            _compiler().submit(self)
+        return self
+
+    def _finish(self, ok: bool) -> None:
+        self.ok = ok
+        self._done.set()
+
+    def wait(self, what: str = "", timeout: float = 900.0) -> bool | None:
+        """Wait for the job (if it was started): whether it succeeded, or ``None``. A wait
+        of more than 2 s says on stderr that ``what`` is compiling (:class:`sim.jit.
+        compile_notice`)."""
+        if not self.started:
+            return None
+        from sim.jit import compile_notice
+
+        with compile_notice(self, f"{what or self.target} (in a background process)"):
+            self._done.wait(timeout)
+        return self.ok
+
+    @property
+    def loaded(self) -> bool:
+        """For :class:`sim.jit.compile_notice`: the job has finished."""
+        return self._done.is_set()
+
+
+class _Compiler:
+    """The child process of :class:`BackgroundCompile` and the thread that feeds it: one
+    job at a time, one JSON line each way (``[module, function, args]`` in, ``{"ok": ...}``
+    out). When the queue is empty the child exits (its stdin is closed); a later job starts
+    a new one."""
+
+    def __init__(self):
+        self._lock = threading.Condition()
+        self._queue: list = []
+        self._seq = 0
+        self._thread: threading.Thread | None = None
+
+    def submit(self, job: BackgroundCompile) -> None:
+        with self._lock:
+            self._seq += 1
+            heapq.heappush(self._queue, (job.priority, self._seq, job))
+            self._lock.notify()
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._feed, name="cgym-compile",
+                                                daemon=True)
+                self._thread.start()
+
+    def _spawn(self) -> subprocess.Popen:
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
         env = dict(os.environ)
         env["CGYM_BACKGROUND_COMPILE"] = "0"          # the child starts no child
         env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in
                                                       [env.get("PYTHONPATH")] if p])
-        code = (f"import importlib; "
-                f"importlib.import_module({module!r}).{function}(*{self.args!r})")
-        self.process = subprocess.Popen([sys.executable, "-c", code], env=env,
-                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                        stderr=subprocess.DEVNULL)
-        return self.process
+        return subprocess.Popen([sys.executable, "-c", "import sim.entries as e; e._serve()"],
+                                env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True, bufsize=1)
 
-    def wait(self, what: str = "", timeout: float = 900.0) -> int | None:
-        """Wait for the child (if one was started); its exit code, or ``None``. A wait of
-        more than 2 s says on stderr that ``what`` is compiling (:class:`sim.jit.
-        compile_notice`)."""
-        if self.process is None:
-            return None
-        from sim.jit import compile_notice
-
-        with compile_notice(self, f"{what or self.target} (in a background process)"):
+    def _feed(self) -> None:
+        child = None
+        while True:
+            with self._lock:
+                while not self._queue:
+                    self._lock.wait()
+                _, _, job = heapq.heappop(self._queue)
+            ok = False
             try:
-                return self.process.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                return self.process.wait()
+                if child is None or child.poll() is not None:
+                    child = self._spawn()
+                module, function = job.target.split(":")
+                child.stdin.write(json.dumps([module, function, list(job.args)]) + "\n")
+                child.stdin.flush()
+                line = child.stdout.readline()
+                ok = bool(line) and bool(json.loads(line).get("ok"))
+            except (OSError, ValueError):
+                child = None
+            with self._lock:
+                idle = not self._queue
+            if idle and child is not None:       # no job left: let the child exit (and
+                child.stdin.close()              # reap it, so that its CPU seconds count
+                child.wait()                     # in RUSAGE_CHILDREN)
+                child = None
+            job._finish(ok)
 
-    @property
-    def loaded(self) -> bool:
-        """For :class:`sim.jit.compile_notice`: the child has finished."""
-        return not self.running
+
+_COMPILER: list = []
+
+
+def _compiler() -> _Compiler:
+    if not _COMPILER:
+        _COMPILER.append(_Compiler())
+    return _COMPILER[0]
+
+
+def _serve() -> None:
+    """The background compiler's child: run each job read from stdin, answer on stdout."""
+    import importlib
+
+    answers, sys.stdout = sys.stdout, sys.stderr     # nothing else writes to the pipe
+    for line in sys.stdin:
+        try:
+            module, function, args = json.loads(line)
+            getattr(importlib.import_module(module), function)(*args)
+            answer = {"ok": True}
+        except Exception as exc:  # the parent compiles in-process instead
+            answer = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+        answers.write(json.dumps(answer) + "\n")
+        answers.flush()

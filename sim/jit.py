@@ -25,12 +25,14 @@ reference count (a reference-counted hot loop was measured 5-10x slower). Only
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 
 from numba import njit
 
-__all__ = ["kernel", "inlined", "expanded", "compile_notice", "compile_in_background"]
+__all__ = ["kernel", "inlined", "expanded", "compile_notice", "compile_in_background",
+           "compile_callees"]
 
 
 def kernel(fn):
@@ -128,8 +130,10 @@ def compile_in_background(calls):
     fd, path = tempfile.mkstemp(prefix="cgym-compile-", suffix=".pkl")
     with os.fdopen(fd, "wb") as f:
         pickle.dump(todo, f)
-    job = BackgroundCompile("sim.jit:_compile_listed", (path,))
-    job.start()
+    job = BackgroundCompile("sim.jit:_compile_listed", (path,), priority=10)
+    if job.start() is None:
+        os.unlink(path)
+        return None
     return job
 
 
@@ -145,3 +149,61 @@ def _compile_listed(path: str) -> None:
         os.unlink(path)
     for module, name, sig in todo:
         getattr(importlib.import_module(module), name).compile(sig)
+
+
+def compile_callees(py_func, argtypes) -> None:
+    """Compile (into numba's cache) every compiled function that ``py_func`` calls, for
+    the argument types ``argtypes`` (numba types), without compiling ``py_func`` itself:
+    numba's front end up to type inference, which compiles each callee it types, then
+    stop (no lowering and no LLVM for ``py_func``).
+
+    For splitting a big compile between processes: a child compiles the callees of one
+    half of a body (:func:`controllers.entries.compile_law_half`) while the parent compiles
+    those of the other half; the body's own compile then finds them compiled (in memory, or
+    in the on-disk cache that the child filled)."""
+    from numba.core import compiler, typed_passes
+    from numba.core.compiler_machinery import FunctionPass, register_pass
+    from numba.core.registry import cpu_target
+
+    pipeline = _typing_only_pipeline(compiler, typed_passes, FunctionPass, register_pass)
+    flags = compiler.Flags()
+    flags.nrt = False
+    flags.no_cpython_wrapper = True
+    flags.no_cfunc_wrapper = True
+    with contextlib.suppress(_TypingDone):
+        compiler.compile_extra(cpu_target.typing_context, cpu_target.target_context, py_func,
+                               tuple(argtypes), None, flags, {}, pipeline_class=pipeline)
+
+
+class _TypingDone(Exception):
+    pass
+
+
+_PIPELINE = []
+
+
+def _typing_only_pipeline(compiler, typed_passes, FunctionPass, register_pass):
+    """numba's untyped pipeline and type inference, then a pass that stops the compile."""
+    if _PIPELINE:
+        return _PIPELINE[0]
+
+    @register_pass(mutates_CFG=False, analysis_only=True)
+    class _StopAfterTyping(FunctionPass):
+        _name = "cgym_stop_after_typing"
+
+        def __init__(self):
+            FunctionPass.__init__(self)
+
+        def run_pass(self, state):
+            raise _TypingDone()
+
+    class _TypingOnly(compiler.CompilerBase):
+        def define_pipelines(self):
+            pm = compiler.DefaultPassBuilder.define_untyped_pipeline(self.state)
+            pm.add_pass(typed_passes.NopythonTypeInference, "nopython frontend")
+            pm.add_pass(_StopAfterTyping, "stop after typing")
+            pm.finalize()
+            return [pm]
+
+    _PIPELINE.append(_TypingOnly)
+    return _TypingOnly

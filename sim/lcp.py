@@ -1237,7 +1237,7 @@ lemke_call = LEMKE_ENTRY.caller
 
 
 _LCP_ENTRIES = (SMALL_GENERAL_ENTRY, LEMKE_ENTRY)
-_BACKGROUND = BackgroundCompile("sim.lcp:load_lcp_entries")
+_BACKGROUND = BackgroundCompile("sim.lcp:load_lcp_entries", priority=5)
 
 
 def lcp_entries_loaded() -> bool:
@@ -1265,7 +1265,7 @@ def prepare_lcp_entries() -> bool:
     Returns whether they are loaded now."""
     if lcp_entries_loaded():
         return True
-    if _BACKGROUND.process is None:
+    if not _BACKGROUND.started:
         if all(entry.is_cached() for entry in _LCP_ENTRIES) or not _BACKGROUND.enabled():
             load_lcp_entries()
             return True

@@ -9,6 +9,7 @@ import importlib
 import os
 import pkgutil
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -188,15 +189,51 @@ def test_compile_in_background_fills_the_cache_that_the_first_call_then_loads(co
         "from tests.test_jit import _triple\n"
         "x = np.ones(3)\n"
         "job = compile_in_background([(_triple, (x,))])\n"
-        "rc = job.wait() if job is not None else None\n"
+        "ok = job.wait() if job is not None else None\n"
         "y = _triple(x)\n"
-        "print(json.dumps({'child': job is not None, 'rc': rc, 'y': y,\n"
+        "print(json.dumps({'child': job is not None, 'ok': ok, 'y': y,\n"
         "                  'hits': sum(_triple.stats.cache_hits.values()),\n"
         "                  'misses': sum(_triple.stats.cache_misses.values())}))\n")
     cold = cold_python(code)
-    assert cold == {"child": True, "rc": 0, "y": 3.0, "hits": 1, "misses": 0}
+    assert cold == {"child": True, "ok": True, "y": 3.0, "hits": 1, "misses": 0}
     warm = cold_python(code)
     assert warm["child"] is False and warm["misses"] == 0 and warm["y"] == 3.0
+
+
+def _append(path: str, tag: str, seconds: float = 0.0) -> None:
+    """A background job for the test below: append ``tag:start``, wait, append ``tag``."""
+    with open(path, "a") as f:
+        f.write(tag + ":start\n")
+    time.sleep(seconds)
+    with open(path, "a") as f:
+        f.write(tag + "\n")
+
+
+def test_background_jobs_run_one_at_a_time_lowest_priority_first(tmp_path, monkeypatch):
+    """One child runs the jobs in priority order (the job that runs is not interrupted);
+    a failing job reports False and the next one still runs; the child exits when the
+    queue is empty."""
+    from sim.entries import BackgroundCompile, _compiler
+
+    monkeypatch.delenv("CGYM_BACKGROUND_COMPILE", raising=False)
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parents[1]))
+    log = str(tmp_path / "order.txt")
+    first = BackgroundCompile("tests.test_jit:_append", (log, "first", 1.0), priority=10)
+    late = BackgroundCompile("tests.test_jit:_append", (log, "late"), priority=10)
+    urgent = BackgroundCompile("tests.test_jit:_append", (log, "urgent"), priority=0)
+    broken = BackgroundCompile("tests.test_jit:_no_such_function", (), priority=5)
+    assert first.start() is first and first.running
+    deadline = time.monotonic() + 120.0
+    while not (Path(log).exists() and "first:start" in Path(log).read_text()):
+        assert time.monotonic() < deadline, "the background job did not start"
+        time.sleep(0.05)
+    for job in (late, urgent, broken):                  # queued while `first` runs
+        assert job.start() is job and job.running
+    assert [job.wait() for job in (first, late, urgent, broken)] == [True, True, True, False]
+    done = [t for t in Path(log).read_text().split() if not t.endswith(":start")]
+    assert done == ["first", "urgent", "late"]
+    assert not any(job.running for job in (first, late, urgent, broken))
+    assert not _compiler()._queue
 
 
 def test_background_compiles_can_be_turned_off(monkeypatch):
