@@ -31,6 +31,7 @@ import os
 import subprocess
 import sys
 import threading
+import weakref
 
 import llvmlite.binding as llvm
 from llvmlite import ir
@@ -232,6 +233,12 @@ class BackgroundCompile:
         self.target = target
         self.args = tuple(args)
         self.priority = int(priority)
+        self._forget()
+        _JOBS.add(self)
+
+    def _forget(self) -> None:
+        """Not started (also in a forked child, where the parent's child and feeding thread
+        do not exist: a job the parent had queued would never finish there)."""
         self.started = False
         self.ok: bool | None = None          # None until done; False: the job failed
         self._done = threading.Event()
@@ -336,6 +343,17 @@ class _Compiler:
 
 
 _COMPILER: list = []
+_JOBS: weakref.WeakSet = weakref.WeakSet()
+
+
+def _after_fork_in_child() -> None:
+    _COMPILER.clear()
+    for job in list(_JOBS):
+        if job.running:
+            job._forget()
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 def _compiler() -> _Compiler:

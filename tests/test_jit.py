@@ -236,6 +236,31 @@ def test_background_jobs_run_one_at_a_time_lowest_priority_first(tmp_path, monke
     assert not _compiler()._queue
 
 
+def test_a_forked_child_does_not_wait_for_its_parents_background_jobs():
+    """After os.fork (e.g. a fork-started vector env worker) the parent's job is not
+    running in the child, whose wait returns at once, and a job started in the child runs
+    on a compiler of its own."""
+    import subprocess
+    import sys
+
+    code = (
+        "import os, time\n"
+        "from sim.entries import BackgroundCompile\n"
+        "j = BackgroundCompile('time:sleep', (2,), priority=0); j.start()\n"
+        "pid = os.fork()\n"
+        "if pid == 0:\n"
+        "    t = time.time(); r = j.wait(); j2 = BackgroundCompile('time:sleep', (0.1,))\n"
+        "    j2.start(); r2 = j2.wait()\n"
+        "    print('child', r, r2, time.time() - t < 1.9, flush=True); os._exit(0)\n"
+        "os.waitpid(pid, 0)\n"
+        "print('parent', j.wait(), flush=True)\n")
+    env = dict(os.environ, CGYM_QUIET_COMPILE="1")
+    env.pop("CGYM_BACKGROUND_COMPILE", None)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, cwd=Path(__file__).resolve().parents[1], env=env)
+    assert out.stdout.split("\n")[:2] == ["child None True True", "parent True"], out
+
+
 def test_background_compiles_can_be_turned_off(monkeypatch):
     """CGYM_BACKGROUND_COMPILE=0: no child process; the kernels compile at their first
     call, in this process, as before."""
