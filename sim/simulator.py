@@ -52,7 +52,8 @@ from sim.integrator import (
 from sim.friction import friction_lcp_size, friction_offsets, load_friction_kernels
 from sim.lcp import (CERT_TOL, lcp_growth, lcp_residual, load_lcp_entries, max_growth,
                      prepare_lcp_entries)
-from sim.layout import SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, build_layout, unpack, view
+from sim.layout import (SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, buf_view, build_layout,
+                        unpack, view)
 from sim.model import Model, gravity_vector, kinematics
 from sim.jit import compile_notice, expanded, inlined, kernel
 
@@ -103,62 +104,6 @@ class Trajectory:
 # ----------------------------------------------------------------------------------------
 # compiled entry points (packed buffers; see sim.layout)
 # ----------------------------------------------------------------------------------------
-@expanded
-def _hold_loop(params, walls, theta, dtheta, scal, ws, rep, u, n_sub, backup):
-    """``n_sub`` Moreau–Jean steps under a constant torque ``u``. Returns (status, steps
-    done). ``backup`` receives the report before every step (:func:`save_report`), so that
-    the caller can restore it after a failed step."""
-    for k in range(n_sub):
-        save_report(rep, backup)
-        st = mj_step(params, walls, scal[1], scal[2], theta, dtheta, u, ws, rep)
-        if st != STEP_OK:
-            return st, k
-        scal[3] += scal[1]
-    return STEP_OK, n_sub
-
-
-def _plant_steps_entry(fb_ptr, n_fb, ib_ptr, n_ib, u_ptr, n_u, n_sub, backup_ptr, n_backup,
-                       done_ptr, n_done):
-    """The C function of :data:`PLANT_STEPS`: :func:`_hold_loop` on a packed system."""
-    fb = pointer_view(fb_ptr, (n_fb,))
-    ib = pointer_view(ib_ptr, (n_ib,))
-    done = pointer_view(done_ptr, (n_done,))
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
-    status, k = _hold_loop(params, walls, theta, dtheta, scal, ws, rep,
-                           pointer_view(u_ptr, (n_u,)), n_sub,
-                           pointer_view(backup_ptr, (n_backup,)))
-    done[0] = k
-    return status
-
-
-_F1, _I1 = (types.float64, 1), (types.int64, 1)
-#: ``status = plant_steps_call(fb, ib, u, n_sub, backup, done)``: ``n_sub`` Moreau–Jean
-#: steps of a packed system under the torque ``u``, the steps done in ``done[0]``. The
-#: simulator's kernels (:class:`Simulator` ``.step`` and ``.run``, :class:`BatchSimulator`
-#: ``.step`` and ``.run``) call this one compiled step by address instead of linking (and
-#: compiling) a copy of the step each (docs/compile.md). The closed loop of
-#: :mod:`controllers` keeps its own, inlined, copy: it is the hot path.
-PLANT_STEPS = PointerEntry(
-    "complementarity_gym_plant_steps_v1",
-    flat_signature(_F1, _I1, _F1, "i8", _F1, _I1), _plant_steps_entry,
-    STEP_ENTRY_UNAVAILABLE, options={"_nrt": False})
-plant_steps_call = PLANT_STEPS.caller
-
-
-def load_plant_steps() -> None:
-    """Compile (or load from numba's cache) the simulator's step (:data:`PLANT_STEPS`) and
-    the LCP fallbacks it calls; a cold compile says so on stderr."""
-    if not PLANT_STEPS.loaded:
-        with compile_notice(PLANT_STEPS, "the Moreau-Jean step"):
-            PLANT_STEPS.load()
-    load_lcp_entries()
-
-
-@kernel
-def _step_packed(fb, ib, u, n_sub, backup, done):
-    return plant_steps_call(fb, ib, u, n_sub, backup, done)
-
-
 @inlined
 def _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u):
     n = params.n
@@ -171,18 +116,27 @@ def _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u):
             u[k] += ws.G[k]
 
 
-@expanded
-def _run_pd_loop(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth, rec_P,
-                 rec_gap, rec_imp, u, backup, done):
-    """PD law + Moreau–Jean, ``n_steps`` steps, all compiled. Returns (status, steps done).
+#: ``law`` of :data:`PLANT_STEPS`: hold the torque ``u``, or the PD law (``kp, kd, ref``)
+#: without or with gravity compensation
+LAW_HOLD, LAW_PD, LAW_PD_GRAVITY = 0, 1, 2
 
-    Each step is one call of :data:`PLANT_STEPS` (``backup`` receives the report before
-    the step, so that the caller can restore it after a failed step). Like every hot loop
-    it is compiled with ``_nrt=False`` (see :mod:`sim.jit`): it cannot allocate and
-    carries no reference counting, which otherwise costs more than the physics of a step.
+
+@expanded
+def _run_steps(params, walls, theta, dtheta, scal, ws, rep, law, kp, kd, ref, u, n_steps,
+               backup, every, rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp):
+    """``n_steps`` Moreau–Jean steps under the torque ``u`` (``law = LAW_HOLD``) or the PD
+    law (the torque written into ``u`` at each step). Returns (status, steps done).
+
+    ``backup`` receives the report before every step (:func:`save_report`), so that the
+    caller can restore it after a failed step. ``every > 0`` records the initial state and
+    every ``every``-th step into the ``rec_*`` arrays. Like every hot loop it is compiled
+    with ``_nrt=False`` (see :mod:`sim.jit`): it cannot allocate and carries no reference
+    counting, which otherwise costs more than the physics of a step.
     """
-    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    h = scal[1]
+    mt = scal[2]
     m = walls.offset.shape[0]
+    gc = law == LAW_PD_GRAVITY
     r = 0
     if every > 0:
         rec_t[0] = scal[3]
@@ -191,10 +145,13 @@ def _run_pd_loop(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth
             rec_dth[0, i] = dtheta[i]
         r = 1
     for k in range(n_steps):
-        _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u)
-        status = plant_steps_call(fb, ib, u, 1, backup, done)
+        if law != LAW_HOLD:
+            _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u)
+        save_report(rep, backup)
+        status = mj_step(params, walls, h, mt, theta, dtheta, u, ws, rep)
         if status != STEP_OK:
             return status, k
+        scal[3] += h
         if every > 0 and (k + 1) % every == 0:
             rec_t[r] = scal[3]
             for i in range(theta.shape[0]):
@@ -208,32 +165,90 @@ def _run_pd_loop(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth
     return STEP_OK, n_steps
 
 
+def _plant_steps_entry(fb_ptr, n_fb, ib_ptr, n_ib, law, kp_ptr, n_kp, kd_ptr, n_kd, ref_ptr,
+                       n_ref, u_ptr, n_u, n_steps, backup_ptr, n_backup, done_ptr, n_done,
+                       every, t_ptr, n_t, th_ptr, th_r, th_c, dth_ptr, dth_r, dth_c, P_ptr,
+                       P_r, P_c, gap_ptr, gap_r, gap_c, imp_ptr, imp_r, imp_c):
+    """The C function of :data:`PLANT_STEPS`: :func:`_run_steps` on a packed system."""
+    fb = pointer_view(fb_ptr, (n_fb,))
+    ib = pointer_view(ib_ptr, (n_ib,))
+    done = pointer_view(done_ptr, (n_done,))
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    status, k = _run_steps(params, walls, theta, dtheta, scal, ws, rep, law,
+                           pointer_view(kp_ptr, (n_kp,)), pointer_view(kd_ptr, (n_kd,)),
+                           pointer_view(ref_ptr, (n_ref,)), pointer_view(u_ptr, (n_u,)),
+                           n_steps, pointer_view(backup_ptr, (n_backup,)), every,
+                           pointer_view(t_ptr, (n_t,)), pointer_view(th_ptr, (th_r, th_c)),
+                           pointer_view(dth_ptr, (dth_r, dth_c)),
+                           pointer_view(P_ptr, (P_r, P_c)),
+                           pointer_view(gap_ptr, (gap_r, gap_c)),
+                           pointer_view(imp_ptr, (imp_r, imp_c)))
+    done[0] = k
+    return status
+
+
+_F1, _F2, _I1, _I2 = (types.float64, 1), (types.float64, 2), (types.int64, 1), (types.int64, 2)
+#: ``status = plant_steps_call(fb, ib, law, kp, kd, ref, u, n_steps, backup, done, every,
+#: rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp)``: :func:`_run_steps` on a packed
+#: system, the steps done in ``done[0]``. The simulator's kernels (:class:`Simulator`
+#: ``.step`` and ``.run``, :class:`BatchSimulator` ``.step`` and ``.run``) call this one
+#: compiled loop by address, once per call, instead of linking (and compiling) a copy of
+#: the step each (docs/compile.md). The closed loop of :mod:`controllers` keeps its own,
+#: inlined, copy of the step.
+PLANT_STEPS = PointerEntry(
+    "complementarity_gym_plant_steps_v1",
+    flat_signature(_F1, _I1, "i8", _F1, _F1, _F1, _F1, "i8", _F1, _I1, "i8", _F1, _F2, _F2,
+                   _F2, _F2, _I2), _plant_steps_entry,
+    STEP_ENTRY_UNAVAILABLE, options={"_nrt": False})
+plant_steps_call = PLANT_STEPS.caller
+
+
+def load_plant_steps() -> None:
+    """Compile (or load from numba's cache) the simulator's step (:data:`PLANT_STEPS`) and
+    the LCP fallbacks it calls; a cold compile says so on stderr."""
+    if not PLANT_STEPS.loaded:
+        with compile_notice(PLANT_STEPS, "the Moreau-Jean step"):
+            PLANT_STEPS.load()
+    load_lcp_entries()
+
+
+@expanded
+def _hold(fb, ib, u, n_sub, backup, done):
+    """``n_sub`` steps under the constant torque ``u`` (no recording)."""
+    none_f1 = fb[:0]
+    none_f2 = buf_view(fb, 0, (0, 0))
+    return plant_steps_call(fb, ib, LAW_HOLD, none_f1, none_f1, none_f1, u, n_sub, backup,
+                            done, 0, none_f1, none_f2, none_f2, none_f2, none_f2,
+                            buf_view(ib, 0, (0, 0)))
+
+
+@kernel
+def _step_packed(fb, ib, u, n_sub, backup, done):
+    return _hold(fb, ib, u, n_sub, backup, done)
+
+
 @kernel
 def _run_pd_packed(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth, rec_P,
                    rec_gap, rec_imp, u, backup, done):
-    return _run_pd_loop(fb, ib, kp, kd, ref, gc, n_steps, every, rec_t, rec_th, rec_dth,
-                        rec_P, rec_gap, rec_imp, u, backup, done)
-
-
-@kernel
-def _run_pd_row(fb, ib, kp, kd, ref, gc, n_steps, u, backup, done, rec_1, rec_2, rec_i):
-    """One system of :func:`_run_pd_batch` (no recording). Returns (status, steps done)."""
-    return _run_pd_loop(fb, ib, kp, kd, ref, gc, n_steps, 0, rec_1, rec_2, rec_2, rec_2,
-                        rec_2, rec_i, u, backup, done)
+    """PD law + Moreau–Jean, ``n_steps`` steps in one compiled call. Returns (status, steps
+    done)."""
+    status = plant_steps_call(fb, ib, LAW_PD_GRAVITY if gc else LAW_PD, kp, kd, ref, u,
+                              n_steps, backup, done, every, rec_t, rec_th, rec_dth, rec_P,
+                              rec_gap, rec_imp)
+    return status, done[0]
 
 
 # The thread-pool kernels call one compiled function per row: numba's parallel array
 # analysis must not see the unpacking of the buffers into views.
 @njit(cache=True, parallel=True)
 def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U, BACKUP):
-    empty1 = np.zeros(1)
-    empty2 = np.zeros((1, 1))
-    empty_i = np.zeros((1, 1), np.int64)
+    rec_1 = np.zeros(1)
+    rec_2 = np.zeros((1, 1))
+    rec_i = np.zeros((1, 1), np.int64)
     for b in prange(FB.shape[0]):
-        st, k = _run_pd_row(FB[b], IB[b], kp, kd, REF[b], gc, n_steps, U[b], BACKUP[b],
-                            done[b:b + 1], empty1, empty2, empty_i)
+        st, k = _run_pd_packed(FB[b], IB[b], kp, kd, REF[b], gc, n_steps, 0, rec_1, rec_2,
+                               rec_2, rec_2, rec_2, rec_i, U[b], BACKUP[b], done[b:b + 1])
         status[b] = st
-        done[b] = k
 
 
 @njit(cache=True, parallel=True)

@@ -92,8 +92,8 @@ def test_drivers_call_the_one_closed_loop_by_address_and_do_not_compile_it():
 
 
 def test_simulator_kernels_call_the_one_compiled_step_and_do_not_compile_it():
-    """Simulator.step/.run and BatchSimulator.step/.run call the Moreau-Jean step through
-    sim.simulator.PLANT_STEPS and hold no copy of it (each copy cost about 20 s of a cold
+    """Simulator.step/.run and BatchSimulator.step/.run call the Moreau-Jean loop through
+    sim.simulator.PLANT_STEPS and hold no copy of the step (each copy cost about 20 s of a cold
     compile, docs/compile.md): their machine code is a small fraction of the step's."""
     from sim import BatchSimulator, PDLaw
     from sim import simulator as S
@@ -112,10 +112,10 @@ def test_simulator_kernels_call_the_one_compiled_step_and_do_not_compile_it():
     for caller in (S._step_packed, S._run_pd_packed, S._step_batch, S._run_pd_batch):
         assert len(caller.overloads) == 1, caller.py_func.__name__
         size = _cached_bytes(caller._cache)
-        # measured: 326 kB for the step; 15, 90, 37 and 126 kB for these kernels (the PD
-        # ones with the kinematics and gravity of the PD law, the batch ones with numba's
-        # thread pool), against 0.33-0.42 MB each when they linked a copy of the step
-        assert size < 0.5 * step_size, (caller.py_func.__name__, size, step_size)
+        # measured: 385 kB for the step's loop; 15, 33, 37 and 80 kB for these kernels (the
+        # batch ones with numba's thread pool), against 0.33-0.42 MB each when they linked
+        # a copy of the step
+        assert size < 0.3 * step_size, (caller.py_func.__name__, size, step_size)
 
 
 class _FakeDispatcher:
