@@ -245,9 +245,11 @@ def _run_pd_batch(FB, IB, kp, kd, REF, gc, n_steps, status, done, U, BACKUP):
     rec_1 = np.zeros(1)
     rec_2 = np.zeros((1, 1))
     rec_i = np.zeros((1, 1), np.int64)
+    no_record = np.int64(0)      # an int64, not the literal 0: Simulator.run's signature
     for b in prange(FB.shape[0]):
-        st, k = _run_pd_packed(FB[b], IB[b], kp, kd, REF[b], gc, n_steps, 0, rec_1, rec_2,
-                               rec_2, rec_2, rec_2, rec_i, U[b], BACKUP[b], done[b:b + 1])
+        st, k = _run_pd_packed(FB[b], IB[b], kp, kd, REF[b], gc, n_steps, no_record, rec_1,
+                               rec_2, rec_2, rec_2, rec_2, rec_i, U[b], BACKUP[b],
+                               done[b:b + 1])
         status[b] = st
 
 
