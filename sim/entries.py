@@ -131,18 +131,31 @@ class PointerEntry:
         return self._compiled.cache_hits == 0
 
     def is_cached(self) -> bool:
-        """Whether numba's on-disk cache holds this C function (then :meth:`load` takes
-        milliseconds). Loaded already: True."""
+        """Whether numba's on-disk cache holds this C function; if it does, the entry is
+        loaded from it now (the probe is the load: milliseconds, and no second read of
+        the cache). Loaded already: True."""
         if self._compiled is not None:
             return True
         from numba.core import sigutils
         from numba.core.ccallback import CFunc
+        from numba.core.compiler_lock import global_compiler_lock
 
         probe = CFunc(self.function, sigutils.normalize_signature(self.signature), {},
                       dict(self.options))
         probe.enable_caching()
-        return probe._cache.load_overload(probe._sig,
-                                          probe._targetdescr.target_context) is not None
+        with global_compiler_lock:
+            cres = probe._cache.load_overload(probe._sig, probe._targetdescr.target_context)
+            if cres is None:
+                return False
+            # the rest of CFunc.compile() on a cache hit
+            probe._cache_hits += 1
+            probe._library = cres.library
+            probe._wrapper_name = cres.fndesc.llvm_cfunc_wrapper_name
+            probe._wrapper_address = probe._library.get_pointer_to_function(
+                probe._wrapper_name)
+        self._compiled = probe
+        self._cell.value = probe.address
+        return True
 
     def load(self) -> int:
         """Compile (or load from numba's cache) the C function and publish its address to

@@ -1246,8 +1246,9 @@ def lcp_entries_loaded() -> bool:
 
 def load_lcp_entries() -> None:
     """Compile (or load from the cache) the step's LCP fallbacks and publish them to the
-    compiled code of this process. The simulator calls this when it builds a system and
-    before it steps; fast once loaded. After :func:`prepare_lcp_entries` it first waits for
+    compiled code of this process. The simulator calls this before it steps (it starts
+    their background compile, :func:`prepare_lcp_entries`, when it builds a system); fast
+    once loaded. After :func:`prepare_lcp_entries` it first waits for
     the background compile, so that the load is a cache hit."""
     if lcp_entries_loaded():
         return

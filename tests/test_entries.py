@@ -55,9 +55,9 @@ def test_the_simulator_loads_the_lcp_fallbacks_and_uses_them():
     walls = [Wall.floor(e=0.0), Wall(normal=(1.0, 1.0), offset=0.0, e=0.0),
              Wall(normal=(-1.0, 1.0), offset=0.0, e=0.0)]
     s = Simulator(PointMassConfig(), walls, SimConfig(h=1e-3))
-    assert SMALL_GENERAL_ENTRY.loaded and LEMKE_ENTRY.loaded
     s.reset([0.0, 0.0], [0.0, -1.0])
-    s.step(np.zeros(2))
+    s.step(np.zeros(2))            # on a cold cache they compiled in the background
+    assert SMALL_GENERAL_ENTRY.loaded and LEMKE_ENTRY.loaded
     assert int(np.count_nonzero(s.report.active)) == 3
     assert np.allclose(s.dtheta, 0.0, atol=1e-12)
 
