@@ -118,39 +118,41 @@ def prime_row(fb, ib, cf, ci, switching_arr):
 
 
 @expanded
-def _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
-                stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr, n_trace, out_ptr,
-                n_out, expert_law):
-    """The C function of an entry, with the expert law ``expert_law``."""
+def _entry_views(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
+                 stats_ptr, n_stats, rows, trace_ptr, n_trace, out_ptr, n_out):
+    """The views of an entry's flattened arguments: ``(fb, ib, cf, ci, switching_arr,
+    stats, trace, out)``."""
     fb = pointer_view(fb_ptr, (n_fb,))
     ib = pointer_view(ib_ptr, (n_ib,))
-    cf = pointer_view(cf_ptr, (n_cf,))
-    ci = pointer_view(ci_ptr, (n_ci,))
-    switching_arr = pointer_view(st_ptr, (n_st,))
-    stats = pointer_view(stats_ptr, (n_stats,))
-    out = pointer_view(out_ptr, (n_out,))
-    trace = _trace_views(pointer_view(trace_ptr, (n_trace,)), rows, ib[0], ib[1], fb, ib)
-    status, done, r = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub,
-                                        every, trace, expert_law)
-    out[0] = done
-    out[1] = r
-    return status
+    return (fb, ib, pointer_view(cf_ptr, (n_cf,)), pointer_view(ci_ptr, (n_ci,)),
+            pointer_view(st_ptr, (n_st,)), pointer_view(stats_ptr, (n_stats,)),
+            _trace_views(pointer_view(trace_ptr, (n_trace,)), rows, ib[0], ib[1], fb, ib),
+            pointer_view(out_ptr, (n_out,)))
 
 
+# The two C functions call closed_loop_steps themselves rather than through a shared
+# expanded wrapper: numba's IR inlining of the whole loop into a one-line function cost
+# 3.3 s of a cold compile (measured: the loop's own compile 23.6 -> 20.3 s of CPU).
 def _closed_loop_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
                    stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr, n_trace,
                    out_ptr, n_out):
-    return _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
-                       stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr,
-                       n_trace, out_ptr, n_out, no_baseline)
+    fb, ib, cf, ci, switching_arr, stats, trace, out = _entry_views(
+        fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st, stats_ptr,
+        n_stats, rows, trace_ptr, n_trace, out_ptr, n_out)
+    status, out[0], out[1] = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode,
+                                               n_sub, every, trace, no_baseline)
+    return status
 
 
 def _closed_loop_baseline_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr,
                             n_st, stats_ptr, n_stats, mode, n_sub, every, rows,
                             trace_ptr, n_trace, out_ptr, n_out):
-    return _entry_body(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
-                       stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr,
-                       n_trace, out_ptr, n_out, baseline_torque)
+    fb, ib, cf, ci, switching_arr, stats, trace, out = _entry_views(
+        fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st, stats_ptr,
+        n_stats, rows, trace_ptr, n_trace, out_ptr, n_out)
+    status, out[0], out[1] = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode,
+                                               n_sub, every, trace, baseline_torque)
+    return status
 
 
 #: The closed loop with the [MB08] law.
