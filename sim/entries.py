@@ -254,6 +254,8 @@ class BackgroundCompile:
         do not exist: a job the parent had queued would never finish there)."""
         self.started = False
         self.ok: bool | None = None          # None until done; False: the job failed
+        self.error: str | None = None        # why it failed (the child's exception)
+        self._told = False
         self._done = threading.Event()
 
     @staticmethod
@@ -287,7 +289,13 @@ class BackgroundCompile:
         from sim.jit import compile_notice
 
         with compile_notice(self, f"{what or self.target} (in a background process)"):
-            self._done.wait(timeout)
+            if not self._done.wait(timeout):
+                self.error = f"no answer within {timeout:g} s"
+        if not self.ok and os.environ.get("CGYM_QUIET_COMPILE") != "1" and not self._told:
+            self._told = True
+            sys.stderr.write(f"complementarity-gym: the background compile of "
+                             f"{what or self.target} failed ({self.error}); this process "
+                             f"compiles it instead.\n")
         return self.ok
 
     @property
@@ -343,8 +351,11 @@ class _Compiler:
                 child.stdin.write(json.dumps([module, function, list(job.args)]) + "\n")
                 child.stdin.flush()
                 line = child.stdout.readline()
-                ok = bool(line) and bool(json.loads(line).get("ok"))
-            except (OSError, ValueError):
+                answer = json.loads(line) if line else {"error": "the child process died"}
+                ok = bool(answer.get("ok"))
+                job.error = answer.get("error")
+            except (OSError, ValueError) as exc:
+                job.error = f"{type(exc).__name__}: {exc}"
                 child = None
             with self._lock:
                 idle = not self._queue

@@ -209,13 +209,15 @@ def _append(path: str, tag: str, seconds: float = 0.0) -> None:
         f.write(tag + "\n")
 
 
-def test_background_jobs_run_one_at_a_time_lowest_priority_first(tmp_path, monkeypatch):
+def test_background_jobs_run_one_at_a_time_lowest_priority_first(tmp_path, monkeypatch,
+                                                                 capsys):
     """One child runs the jobs in priority order (the job that runs is not interrupted);
     a failing job reports False and the next one still runs; the child exits when the
     queue is empty."""
     from sim.entries import BackgroundCompile, _compiler
 
     monkeypatch.delenv("CGYM_BACKGROUND_COMPILE", raising=False)
+    monkeypatch.delenv("CGYM_QUIET_COMPILE", raising=False)
     monkeypatch.setenv("PYTHONPATH", str(Path(__file__).resolve().parents[1]))
     log = str(tmp_path / "order.txt")
     first = BackgroundCompile("tests.test_jit:_append", (log, "first", 1.0), priority=10)
@@ -230,6 +232,9 @@ def test_background_jobs_run_one_at_a_time_lowest_priority_first(tmp_path, monke
     for job in (late, urgent, broken):                  # queued while `first` runs
         assert job.start() is job and job.running
     assert [job.wait() for job in (first, late, urgent, broken)] == [True, True, True, False]
+    assert "AttributeError" in broken.error and "_no_such_function" in broken.error
+    assert "background compile of tests.test_jit:_no_such_function failed" in \
+        capsys.readouterr().err
     done = [t for t in Path(log).read_text().split() if not t.endswith(":start")]
     assert done == ["first", "urgent", "late"]
     assert not any(job.running for job in (first, late, urgent, broken))
