@@ -338,7 +338,7 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     n_periods = duration / ctl.reference.period
     stats = new_stats(int(n_periods * (m + 1)) + 8)
     st = new_state()
-    pc = pack_controller(ctl, make_params(ctl.arm), expert=check_expert(expert),
+    pc = pack_controller(ctl, make_params(ctl.arm), expert=expert,
                          expert_config=expert_config)
     t0 = time.perf_counter()
     out = np.zeros(2, np.int64)

@@ -145,8 +145,8 @@ STEP_STATUS_TEXT = {
                                "wall is built; buffers copied from another process?)",
     STEP_LCP_FALLBACK_UNAVAILABLE: "the impact LCP needs a fallback solver (Murty, "
                                    "enumeration or Lemke) that is not loaded in this "
-                                   "process (sim.lcp.load_lcp_entries, called when a "
-                                   "Simulator is built; buffers copied from another "
+                                   "process (sim.lcp.load_lcp_entries, called before a "
+                                   "Simulator's first step; buffers copied from another "
                                    "process?)",
     STEP_ENTRY_UNAVAILABLE: "the simulator's compiled step (sim.simulator.PLANT_STEPS) is "
                             "not loaded in this process (sim.simulator.load_plant_steps, "

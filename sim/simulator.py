@@ -212,19 +212,14 @@ def load_plant_steps() -> None:
     load_lcp_entries()
 
 
-@expanded
-def _hold(fb, ib, u, n_sub, backup, done):
+@kernel
+def _step_packed(fb, ib, u, n_sub, backup, done):
     """``n_sub`` steps under the constant torque ``u`` (no recording)."""
     none_f1 = fb[:0]
     none_f2 = buf_view(fb, 0, (0, 0))
     return plant_steps_call(fb, ib, LAW_HOLD, none_f1, none_f1, none_f1, u, n_sub, backup,
                             done, 0, none_f1, none_f2, none_f2, none_f2, none_f2,
                             buf_view(ib, 0, (0, 0)))
-
-
-@kernel
-def _step_packed(fb, ib, u, n_sub, backup, done):
-    return _hold(fb, ib, u, n_sub, backup, done)
 
 
 @kernel
