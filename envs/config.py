@@ -180,6 +180,10 @@ def mismatch_preset(name) -> MismatchConfig | None:
                       f"{sorted(MISMATCH_PRESETS)}, None, or a MismatchConfig.{hint}")
 
 
+#: Largest ``observe_history`` (control periods kept in the observation).
+MAX_HISTORY = 64
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Every option of the environments (the keywords of ``gym.make``).
@@ -203,6 +207,7 @@ class EnvConfig:
     observe_params: bool = False
     observe_integral: bool = False
     integral_tau: float = 1.0
+    observe_history: int = 0
     mismatch: str | MismatchConfig | None = None
     oracle: bool = False
     randomize: bool = False
@@ -255,6 +260,8 @@ class EnvConfig:
                      "randomize"):
             _check_bool(name, getattr(self, name))
         _check_number("integral_tau", self.integral_tau, lo=0.0, lo_open=True)
+        object.__setattr__(self, "observe_history", _check_number(
+            "observe_history", self.observe_history, lo=0, hi=MAX_HISTORY, integer=True))
         mm = mismatch_preset(self.mismatch)
         if self.randomize and mm is None:
             raise ConfigError(

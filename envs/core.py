@@ -77,6 +77,12 @@ def observation_layout(config: EnvConfig) -> list[tuple[str, int, str]]:
         else:
             rows.append(("params", 2 + n, "true payload fraction, restitution e, mass "
                          "factors"))
+    if config.observe_history:
+        k = config.observe_history
+        # last: the compiled kernels write the columns before it (EnvCore._push_history)
+        rows.append(("history", 2 * n * k, f"the last {k} control periods, newest first: "
+                     "q - q_d at the period's end [m, rad], then the expert's mean torque "
+                     "over it / the action scale (zeros before the first period)"))
     return rows
 
 
@@ -163,6 +169,10 @@ class EnvCore:
         env_i[K.I_MAX_STEPS] = self.max_steps
         self.env_i = env_i
         self.obs = np.zeros((self.B, self.obs_dim))
+        # observe_history: (B, k, 2n), newest period first; the kernels write the columns
+        # before it, this object the history's (see _push_history)
+        self.history = np.zeros((self.B, cfg.observe_history, 2 * self.n))
+        self._history_col = self._layout_offset("history")
         self.terms = np.zeros((self.B, K.N_TERMS))
         self.actions = np.zeros((self.B, self.n))
         self.action_shape = (self.n,) if single else (self.B, self.n)
@@ -179,6 +189,26 @@ class EnvCore:
         # on a cold numba cache: the env's own kernels compile in a child process while
         # this one compiles the closed loop (at the first reset); see docs/compile.md
         self._background = compile_in_background(self._first_calls())
+
+    def _layout_offset(self, name: str) -> int | None:
+        """First observation column of the layout part ``name`` (None: not observed)."""
+        col = 0
+        for part, size, _ in self.layout:
+            if part == name:
+                return col
+            col += size
+        return None
+
+    def _push_history(self, rows) -> None:
+        """After a control period of ``rows`` (a slice or index array): shift their history
+        by one period and put the period just run first (q − q_d at its end, the expert's
+        mean torque over it / the action scale), then copy it into ``obs``."""
+        n, loop, hist = self.n, self.loop, self.history
+        hist[rows, 1:] = hist[rows, :-1]
+        hist[rows, 0, :n] = loop.q[rows] - loop.qd[rows]
+        hist[rows, 0, n:] = loop.u_expert_mean[rows] / self.scale
+        block = hist[rows]
+        self.obs[rows, self._history_col:] = block.reshape(block.shape[0], hist[0].size)
 
     def _first_calls(self) -> list:
         """The compiled calls of a first reset and step, with their arguments."""
@@ -293,6 +323,9 @@ class EnvCore:
         self.clipped_total[b] = 0
         self.next_row[b] = 0
         self.int_error[b] = 0.0
+        self.history[b] = 0.0
+        if self._history_col is not None:
+            self.obs[b, self._history_col:] = 0.0
 
     # -- step ------------------------------------------------------------------------------
     def check_action(self, action) -> np.ndarray:
@@ -358,6 +391,8 @@ class EnvCore:
         loop.status[:] = self.status
         loop.done[:] = self.done
         self.clipped_total += self.clipped
+        if self._history_col is not None:
+            self._push_history(slice(None) if active is None else np.flatnonzero(active))
         obs = self.obs.astype(np.float32)
         if not np.isfinite(obs).all():  # cannot come from a finite state; never let it out
             bad = ~np.isfinite(obs).all(axis=1)

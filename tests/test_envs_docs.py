@@ -48,7 +48,7 @@ def test_observation_table_matches_the_layout():
     doc_parts = []
     for r in _table("Observation Space"):
         doc_parts += [re.sub(r" \(E\)$", "", p.strip()) for p in r[0].split(",")]
-    cfg = EnvConfig(observe_integral=True, observe_params=True)
+    cfg = EnvConfig(observe_integral=True, observe_history=3, observe_params=True)
     names = [name for name, _, _ in observation_layout(cfg)]
     assert doc_parts == names
     d = sum(size for _, size, _ in observation_layout(EnvConfig()))

@@ -7,6 +7,10 @@
 #    TwoLinkFloor): aimed at the geometric-mean and payload-0 targets.
 #  residual_epochs5: PPO's n_epochs 10 -> 5, half the gradient steps per rollout: aimed at
 #    the wall-clock target (the updates took 36 % of a run).
+#  residual_history: the last 8 control periods of (q - q_d, expert torque) observed
+#    (env observe_history), on top of the leaky integral, so that the policy can tell the
+#    payload from the arm's response: aimed at the geometric-mean and payload-0 targets.
+#    With payload.yml's budget (1.4 M steps), to compare with its committed residual runs.
 name: payload-attempts
 ids: [Complementarity/TwoLinkFloor-v0, Complementarity/TwoLinkCorner-v0,
       Complementarity/ThreeLinkCorner-v0]
@@ -24,6 +28,9 @@ groups:
                   env: {V_ref: 1.0e-4}}
   residual_epochs5: {mode: residual, seeds: [0, 1, 2, 3, 4], label: "residual PPO, 5 epochs",
                      train: {hyperparams: {n_epochs: 5}}}
+  residual_history: {mode: residual, seeds: [0, 1, 2, 3, 4],
+                     label: "residual PPO, 8-period history",
+                     env: {observe_history: 8}, train: {timesteps: 1400000}}
 eval:
   seeds: {start: 1000, count: 20}
   payload_zero_seeds: {start: 2000, count: 10}
