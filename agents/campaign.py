@@ -39,8 +39,8 @@ from agents.config import MODES, TrainConfig, TrainConfigError, resolve_env_id
 STAGES = ("train", "eval", "report")
 #: The fields of TrainConfig that a campaign's ``train:`` section may set.
 TRAIN_FIELDS = ("algo", "timesteps", "n_envs", "checkpoint_every", "keep_checkpoints",
-                "torch_threads", "normalize_obs", "memory", "learning_rate", "max_minutes",
-                "normalize_reward", "hyperparams", "env_kwargs")
+                "torch_threads", "normalize_obs", "memory", "learning_rate", "lr_schedule",
+                "max_minutes", "normalize_reward", "hyperparams", "env_kwargs")
 
 
 class CampaignError(ValueError):

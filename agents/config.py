@@ -86,7 +86,11 @@ class TrainConfig:
     normalize_obs: normalise observations with running statistics (VecNormalize).
     memory: observe a leaky integral of the tracking error (the env's observe_integral),
         so that a hidden payload shows in the observation.
-    learning_rate: the optimiser's step size.
+    learning_rate: the optimiser's step size (its start value under ``lr_schedule``).
+    lr_schedule: "constant", or "linear": the step size falls linearly from
+        ``learning_rate`` to 0 over ``timesteps`` (rl-zoo3's ``lin_`` schedules), so that
+        the last updates are small and the final policy does not sit in a late swing of
+        the training return.
     progress_bar: show SB3's progress bar.
     max_minutes: stop (and checkpoint) after this wall time, whatever the step count.
     normalize_reward: scale rewards by a running return std (VecNormalize); None: on for
@@ -112,6 +116,7 @@ class TrainConfig:
     normalize_obs: bool = True
     memory: bool = True
     learning_rate: float = 3e-4
+    lr_schedule: str = "constant"
     progress_bar: bool = True
     max_minutes: float | None = None
     normalize_reward: bool | None = None
@@ -138,6 +143,9 @@ class TrainConfig:
                 math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise TrainConfigError(f"learning_rate must be a number > 0, got "
                                    f"{self.learning_rate!r}.")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise TrainConfigError(f"lr_schedule must be one of {list(LR_SCHEDULES)}, got "
+                                   f"{self.lr_schedule!r}.")
         if self.max_minutes is not None and not (
                 isinstance(self.max_minutes, (int, float)) and self.max_minutes > 0):
             raise TrainConfigError(f"max_minutes must be a number > 0, got "
@@ -182,6 +190,9 @@ class TrainConfig:
                                    f"it was written by another version of the package.")
         return cls(**d)
 
+
+#: Learning-rate schedules of :attr:`TrainConfig.lr_schedule`.
+LR_SCHEDULES = ("constant", "linear")
 
 #: Fields that may differ between a checkpoint's config and a resumed run's.
 RESUMABLE_FIELDS = ("timesteps", "progress_bar", "checkpoint_every", "keep_checkpoints",

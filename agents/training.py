@@ -18,7 +18,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from agents import _require_sb3
-from agents.config import ALGOS, MODES, TrainConfig, TrainConfigError, parse_env_kwargs
+from agents.config import (ALGOS, LR_SCHEDULES, MODES, TrainConfig, TrainConfigError,
+                           parse_env_kwargs)
 
 
 def run_dir_of(cfg: TrainConfig) -> Path:
@@ -46,7 +47,12 @@ def build_model(cfg: TrainConfig, env):
     n_actions = int(env.action_space.shape[0])
     kw = algorithm_kwargs(cfg.algo, cfg.mode, n_actions, dict(cfg.hyperparams))
     cls = ALGORITHMS[cfg.mode][cfg.algo]
-    model = cls("MlpPolicy", env, learning_rate=cfg.learning_rate, seed=cfg.seed,
+    lr = cfg.learning_rate
+    if cfg.lr_schedule == "linear":
+        from stable_baselines3.common.utils import LinearSchedule
+
+        lr = LinearSchedule(cfg.learning_rate, 0.0, 1.0)  # of SB3's progress_remaining
+    model = cls("MlpPolicy", env, learning_rate=lr, seed=cfg.seed,
                 device="cpu", verbose=0, **kw)
     if cfg.mode == "residual":
         zero_residual(model)
@@ -311,6 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--memory", action=argparse.BooleanOptionalAction, default=d.memory,
                     help="observe a leaky integral of the tracking error (hidden payloads)")
     ap.add_argument("--lr", type=float, default=d.learning_rate, help="learning rate")
+    ap.add_argument("--lr-schedule", default=d.lr_schedule, choices=LR_SCHEDULES,
+                    help="constant, or linear: decay to 0 over --timesteps")
     ap.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE",
                     help="SB3 keywords overriding the defaults, e.g. n_steps=512")
     ap.add_argument("--progress-bar", action=argparse.BooleanOptionalAction, default=True,
@@ -338,7 +346,7 @@ def configs_from_args(args) -> list[TrainConfig]:
                       (args.run_name if len(args.seed) == 1 else f"{args.run_name}-s{seed}")),
             checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints,
             save_replay_buffer=args.save_replay_buffer, torch_threads=args.torch_threads,
-            normalize_obs=args.normalize_obs, memory=args.memory, learning_rate=args.lr,
+            normalize_obs=args.normalize_obs, memory=args.memory, learning_rate=args.lr, lr_schedule=args.lr_schedule,
             progress_bar=args.progress_bar, max_minutes=args.max_minutes,
             normalize_reward=args.normalize_reward,
             hyperparams=tuple(parse_env_kwargs(args.hyperparams).items())))

@@ -112,6 +112,29 @@ def test_resume_continues_the_step_counter(tmp_path):
     assert steps == sorted(steps) and steps[-1] >= 256
 
 
+def test_linear_lr_schedule_decays_to_zero_over_the_run(tmp_path):
+    from stable_baselines3 import PPO
+
+    def final_model(cfg):
+        train(cfg, quiet=True)
+        return PPO.load(tmp_path / cfg.run_name / "checkpoints" / "final" / "model.zip",
+                        device="cpu")
+
+    lin = final_model(_cfg(tmp_path, "ppo", timesteps=256, learning_rate=1e-3,
+                           lr_schedule="linear", run_name="lin"))
+    assert [lin.lr_schedule(p) for p in (1.0, 0.5, 0.0)] == pytest.approx([1e-3, 5e-4, 0.0])
+    # the optimiser followed it: the last update ran at the end of the schedule
+    assert lin.policy.optimizer.param_groups[0]["lr"] == 0.0
+    const = final_model(_cfg(tmp_path, "ppo", timesteps=256, learning_rate=1e-3,
+                             run_name="const"))
+    assert const.policy.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
+    other = _cfg(tmp_path, "ppo", timesteps=512, learning_rate=1e-3, run_name="lin")
+    with pytest.raises(ck.CheckpointError, match="lr_schedule"):
+        train(other, resume=True, quiet=True)  # resuming keeps the schedule
+    with pytest.raises(TrainConfigError, match="lr_schedule must be one of"):
+        _cfg(tmp_path, "ppo", lr_schedule="cosine")
+
+
 def _col(header: str, name: str) -> int:
     return header.split(",").index(name)
 

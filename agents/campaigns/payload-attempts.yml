@@ -11,6 +11,10 @@
 #    (env observe_history), on top of the leaky integral, so that the policy can tell the
 #    payload from the arm's response: aimed at the geometric-mean and payload-0 targets.
 #    With payload.yml's budget (1.4 M steps), to compare with its committed residual runs.
+#  residual_adaptive_linlr: payload.yml's residual_adaptive with the learning rate decayed
+#    linearly to 0 (train lr_schedule): aimed at the late collapse of TwoLinkCorner's seed 3
+#    (37 J s per episode at the final checkpoint, its training return swinging from -65 to
+#    -226 over the last 150 k steps).
 name: payload-attempts
 ids: [Complementarity/TwoLinkFloor-v0, Complementarity/TwoLinkCorner-v0,
       Complementarity/ThreeLinkCorner-v0]
@@ -31,6 +35,10 @@ groups:
   residual_history: {mode: residual, seeds: [0, 1, 2, 3, 4],
                      label: "residual PPO, 8-period history",
                      env: {observe_history: 8}, train: {timesteps: 1400000}}
+  residual_adaptive_linlr: {mode: residual, seeds: [3, 0, 1, 2, 4],
+                            label: "residual PPO on adaptive [MB08], linear lr",
+                            env: {expert: mb08_adaptive},
+                            train: {timesteps: 1000000, lr_schedule: linear}}
 eval:
   seeds: {start: 1000, count: 20}
   payload_zero_seeds: {start: 2000, count: 10}
