@@ -116,7 +116,10 @@ def test_the_shipped_campaign_is_the_one_of_issue_14():
     assert len(c.evaluation.seeds) == 20
     cfg = c.runs()[0][2]
     assert cfg.mismatch == "payload" and cfg.randomize and cfg.torch_threads == 1
-    load_campaign(ROOT / "agents" / "campaigns" / "smoke.yml")
+    # the issue's budget: at most 10 min per run; the learning rate decays to 0
+    assert all(r[2].max_minutes <= 10 and r[2].lr_schedule == "linear" for r in c.runs())
+    for other in ("smoke.yml", "payload-constant-lr.yml", "payload-attempts.yml"):
+        load_campaign(ROOT / "agents" / "campaigns" / other)
 
 
 @pytest.mark.parametrize("over, match", [

@@ -13,10 +13,14 @@ env: {mismatch: payload, randomize: true}
 # TrainConfig fields (agents/config.py); hyperparams override agents/residual.py's DEFAULTS
 train:
   algo: ppo
-  # about 10 min on one core at the 2.3-2.4 k steps/s measured with other jobs on the
-  # machine (docs/campaign-first-run.md: 1.8 M steps did not fit in 12 min there)
+  # 443-541 s on one core for TwoLinkFloor with another run on the other core (2.6-3.2 k
+  # steps/s); ThreeLinkCorner's take about 700 s, so the guard stops them near 1.2 M
   timesteps: 1400000
-  max_minutes: 12        # a guard only: a run stopped by it says status time_limit
+  max_minutes: 10        # the issue's budget per run; a run stopped by it says time_limit
+  # decayed linearly to 0 over the run: on TwoLinkCorner's residual_adaptive (5 seeds) the
+  # seed whose final checkpoint had collapsed (37 J s per episode) ends at 0.0029 J s and
+  # the IQM goes from 0.0046 to 0.0026 J s (docs/campaign-attempts.md)
+  lr_schedule: linear
   n_envs: 8
   torch_threads: 1
   checkpoint_every: 50000

@@ -1,0 +1,47 @@
+# payload.yml as it was before the learning rate decayed (constant 3e-4, 12-min guard): the
+# campaign of the results committed on 2026-12-17/18 (under the name "payload"), kept so that
+# they can be reproduced and compared with the final campaign (docs/campaign-attempts.md).
+#   python -m agents.campaign --config agents/campaigns/payload-constant-lr.yml
+name: payload-constant-lr
+description: >-
+  Residual PPO on top of the [MB08] expert (5 seeds), on top of the adaptive [MB08]
+  controller (5 seeds) and pure RL (3 seeds) on each id, with
+  a payload in [0, 60 %] of the last link's mass drawn per episode and hidden from the
+  agent; evaluated on 20 held-out episodes and 10 payload-0 episodes per trained agent.
+ids: [Complementarity/TwoLinkFloor-v0, Complementarity/TwoLinkCorner-v0,
+      Complementarity/ThreeLinkCorner-v0]
+# env options of training and evaluation (mode comes from the group)
+env: {mismatch: payload, randomize: true}
+# TrainConfig fields (agents/config.py); hyperparams override agents/residual.py's DEFAULTS
+train:
+  algo: ppo
+  # about 10 min on one core at the 2.3-2.4 k steps/s measured with other jobs on the
+  # machine (docs/campaign-first-run.md: 1.8 M steps did not fit in 12 min there)
+  timesteps: 1400000
+  max_minutes: 12        # a guard only: a run stopped by it says status time_limit
+  n_envs: 8
+  torch_threads: 1
+  checkpoint_every: 50000
+  memory: true           # observe the leaky integral of the tracking error
+groups:
+  residual: {mode: residual, seeds: [0, 1, 2, 3, 4], label: residual PPO}
+  torque: {mode: torque, seeds: [0, 1, 2], label: pure RL (PPO torque)}
+  # the residual on the adaptive [MB08] controller (issue 15): the expert adapts its model,
+  # the agent learns what is left. Its env steps cost 1.5x (6.9 k against 10.5 k env
+  # steps/s with 8 envs: the regressor at every substep), so 1.0 M steps keep a run near
+  # 10 min on one core.
+  residual_adaptive:
+    mode: residual
+    seeds: [0, 1, 2, 3, 4]
+    label: residual PPO on adaptive [MB08]
+    env: {expert: mb08_adaptive}
+    train: {timesteps: 1000000}
+eval:
+  seeds: {start: 1000, count: 20}              # held out: training envs use seeds 0-11
+  payload_zero_seeds: {start: 2000, count: 10}
+  fit_seeds: [0, 1, 2, 3]                      # constant residual: fitted on training seeds
+  fit_max_evals: 80
+  n_jobs: 2
+report: {reps: 2000, confidence: 0.95, seed: 0}
+out: campaigns/payload   # runs and evaluation cache (not committed)
+results: results         # campaign-<id>.json/.md/png
