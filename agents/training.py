@@ -346,7 +346,8 @@ def configs_from_args(args) -> list[TrainConfig]:
                       (args.run_name if len(args.seed) == 1 else f"{args.run_name}-s{seed}")),
             checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints,
             save_replay_buffer=args.save_replay_buffer, torch_threads=args.torch_threads,
-            normalize_obs=args.normalize_obs, memory=args.memory, learning_rate=args.lr, lr_schedule=args.lr_schedule,
+            normalize_obs=args.normalize_obs, memory=args.memory, learning_rate=args.lr,
+            lr_schedule=args.lr_schedule,
             progress_bar=args.progress_bar, max_minutes=args.max_minutes,
             normalize_reward=args.normalize_reward,
             hyperparams=tuple(parse_env_kwargs(args.hyperparams).items())))

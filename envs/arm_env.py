@@ -69,7 +69,7 @@ class ComplementarityArmEnv(gym.Env):
     | log_V (E) | 1 | log10(V + 1e-8), V of (13) in J |
     | int_error | n | with `observe_integral`: leaky ∫(q − q_d) dt, time constant integral_tau |
     | params | 2 + n (+ m) | with `observe_params`: payload, true e, mass factors (+ μ per wall) |
-    | history | 2nk | with `observe_history` = k: the last k periods, newest first, each q − q_d at the period's end and the expert's mean torque over it / the action scale (zeros before the first period) |
+    | history | 2nk | `observe_history` = k: q − q_d, u_expert / scale; last k periods, newest first |
 
     The observed force is the normal one. Every step's `info` also holds the contact
     forces of the period per wall [N]: `force` (mean normal force), `force_t` (mean
@@ -148,7 +148,7 @@ class ComplementarityArmEnv(gym.Env):
     | observe_params | False | observe the true model's parameters |
     | observe_integral | False | observe a leaky integral of q − q_d (memory for a hidden payload) |
     | integral_tau | 1.0 | time constant of that integral [s] |
-    | observe_history | 0 | control periods of (q − q_d, expert torque) observed, newest first (memory for a hidden payload) |
+    | observe_history | 0 | periods of (q − q_d, expert torque) observed (memory for a payload) |
     | mismatch | None | a preset ("payload", "masses", "restitution", "all", "friction") |
     | oracle | False | the controller is given the true model |
     | randomize | False | draw the mismatch parameters at every reset |
