@@ -69,7 +69,7 @@ class ComplementarityArmEnv(gym.Env):
     | log_V (E) | 1 | log10(V + 1e-8), V of (13) in J |
     | int_error | n | with `observe_integral`: leaky ∫(q − q_d) dt, time constant integral_tau |
     | params | 2 + n (+ m) | with `observe_params`: payload, true e, mass factors (+ μ per wall) |
-    | history | 2nk | `observe_history` = k: q − q_d, u_expert / scale; last k periods, newest first |
+    | history | 2nk | `observe_history` = k: q − q_d, u_expert/scale; last k periods, newest first |
 
     The observed force is the normal one. Every step's `info` also holds the contact
     forces of the period per wall [N]: `force` (mean normal force), `force_t` (mean
