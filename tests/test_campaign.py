@@ -23,7 +23,12 @@ from experiments import campaign_report as cr
 from experiments import rl_stats
 
 ROOT = Path(__file__).resolve().parent.parent
-COMMITTED = sorted((ROOT / "results").glob("campaign-*.json"))
+#: the final campaign (payload.yml) and the one it replaces id by id (payload-constant-lr.yml),
+#: each with its agents in campaign-agents/ beside the reports
+COMMITTED = sorted((ROOT / "results").glob("campaign-*.json")) + \
+    sorted((ROOT / "results" / "constant-lr").glob("campaign-*.json"))
+#: attempts (payload-attempts.yml): reports only, their agents are not committed
+ATTEMPTS = sorted((ROOT / "results" / "attempts").glob("campaign-*.json"))
 EPISODE_FIELDS = ("seed", "payload", "v_cost", "return", "impacts_per_cycle", "failed",
                   "failure")
 
@@ -218,8 +223,10 @@ def _synthetic_report(seed=0) -> dict:
     return report
 
 
-def check_report(report: dict, md: str) -> None:
-    """The shape of a campaign report, and its statistics recomputed from the episodes."""
+def check_report(report: dict, md: str, complete: bool = True) -> None:
+    """The shape of a campaign report, and its statistics recomputed from the episodes.
+    ``complete=False``: an attempt's report, which may hold some of its file's groups and
+    seeds only (each one run at least)."""
     for key in ("campaign", "env_id", "groups", "eval_seeds", "payload_zero_seeds", "baselines",
                 "payload_zero", "runs", "statistics", "meta", "report"):
         assert key in report, key
@@ -231,7 +238,11 @@ def check_report(report: dict, md: str) -> None:
         assert [e["seed"] for e in report["baselines"][name]["episodes"]] == seeds
     for g in report["groups"]:  # a complete campaign: every seed of every group
         got = sorted(r["seed"] for r in report["runs"] if r["group"] == g["name"])
-        assert got == sorted(g["seeds"]), (g["name"], got)
+        if complete:
+            assert got == sorted(g["seeds"]), (g["name"], got)
+        else:
+            assert set(got) <= set(g["seeds"]), (g["name"], got)
+    assert report["runs"]
     for r in report["runs"]:
         assert r["num_timesteps"] > 0 and r["wall_s_total"] > 0
         assert [e["seed"] for e in r["episodes"]] == seeds
@@ -278,7 +289,16 @@ def test_a_synthetic_report_recomputes_and_a_tampered_one_does_not(tmp_path):
         check_report(bad, md)
 
 
-@pytest.mark.parametrize("path", COMMITTED, ids=[p.stem for p in COMMITTED])
+@pytest.mark.parametrize("path", ATTEMPTS, ids=[p.stem for p in ATTEMPTS])
+def test_committed_attempt_reports_recompute(path):
+    check_report(json.loads(path.read_text()), path.with_suffix(".md").read_text(),
+                 complete=False)
+    for suffix in ("payload", "learning", "profile"):
+        assert path.with_name(f"{path.stem}-{suffix}.png").exists(), suffix
+
+
+@pytest.mark.parametrize("path", COMMITTED,
+                         ids=[f"{p.parent.name}/{p.stem}" for p in COMMITTED])
 def test_committed_campaign_reports(path):
     report = json.loads(path.read_text())
     md = path.with_suffix(".md").read_text()
