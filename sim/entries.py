@@ -100,7 +100,9 @@ class PointerEntry:
     ``symbol``: the process-global name of the cell that holds the address (versioned:
     change it when the signature changes); ``signature``: :func:`flat_signature` of the
     arguments; ``function``: the Python function to compile as the C function (it
-    receives the flattened arguments); ``unavailable``: the status a call returns while
+    receives the flattened arguments), or its ``"module:name"`` (imported when the entry
+    is loaded: for a body that needs a module which imports the caller's);
+    ``unavailable``: the status a call returns while
     the entry is not loaded; ``options``: numba options of the C function (e.g.
     ``{"_nrt": False}``, as :mod:`sim.jit`'s kinds, for a body that must not inherit the
     reference-counting runtime).
@@ -110,13 +112,23 @@ class PointerEntry:
                  unavailable: int, options: dict | None = None):
         self.symbol = symbol
         self.signature = signature
-        self.function = function
+        self._function = function
         self.unavailable = int(unavailable)
         self.options = dict(options or {})
         self._cell = ctypes.c_int64(0)
         llvm.add_symbol(symbol, ctypes.addressof(self._cell))
         self._compiled = None
         self.caller = self._make_caller()
+
+    @property
+    def function(self):
+        """The Python function compiled as the C function."""
+        if isinstance(self._function, str):
+            import importlib
+
+            module, name = self._function.split(":")
+            self._function = getattr(importlib.import_module(module), name)
+        return self._function
 
     @property
     def loaded(self) -> bool:

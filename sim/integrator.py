@@ -8,7 +8,7 @@ Acary & Brogliato 2008, ch. 9):
    (sampled control).
 2. *Free velocity*: ``v_free = v_k + h M(theta_k)^{-1} f_k`` (``smooth_scheme="explicit"``),
    or the θ-method ``W (v_free - v_k) = h f_k - h^2 θ dF/dtheta v_k``, ``W = M + hθ dF/dv +
-   h^2 θ^2 dF/dtheta`` (``smooth_scheme="theta"``, :func:`_theta_free_velocity`); below,
+   h^2 θ^2 dF/dtheta`` (``smooth_scheme="theta"``, :func:`theta_free_velocity`); below,
    read ``W`` for ``M`` in the impulse map with the θ-method.
 3. *Index set*: walls whose predicted gap ``g_i + (h/2) gdot_i`` is ``<= 0`` (or below
    ``contact_hold_acc h^2`` for a wall already in contact).
@@ -52,10 +52,12 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
+from numba import types
 
+from sim.entries import PointerEntry, flat_signature
 from sim.friction import FRICTION_UNAVAILABLE, OP_IMPULSES, OP_REPORT, friction_call
 from sim.friction import STATE_WRITTEN as FRICTION_STATE_WRITTEN
-from sim.jit import inlined, kernel
+from sim.jit import inlined
 from sim.lcp import (
     CERT_TOL,
     SMALL_MAX,
@@ -127,6 +129,7 @@ STEP_W_SINGULAR = 6
 STEP_FRICTION_UNAVAILABLE = 7
 STEP_LCP_FALLBACK_UNAVAILABLE = 8
 STEP_ENTRY_UNAVAILABLE = 9
+STEP_THETA_UNAVAILABLE = 10
 
 STEP_STATUS_TEXT = {
     STEP_OK: "ok",
@@ -152,6 +155,10 @@ STEP_STATUS_TEXT = {
                             "not loaded in this process (sim.simulator.load_plant_steps, "
                             "called before a Simulator's first step; buffers stepped by "
                             "another process's kernel?)",
+    STEP_THETA_UNAVAILABLE: "the θ-method's free velocity (sim.integrator.THETA_ENTRY) is not "
+                            "loaded in this process (sim.integrator.load_theta_method, "
+                            "called when a Simulator with smooth_scheme='theta' is built; "
+                            "buffers copied from another process?)",
 }
 
 #: Every answer of the impact LCP is certified (sim.lcp.lcp_certified) before it is used:
@@ -243,8 +250,8 @@ def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
     return True
 
 
-@kernel
-def _theta_free_velocity(p, h, moreau_theta, dtheta, ws, piv, v_free):
+@inlined
+def theta_free_velocity(p, h, moreau_theta, dtheta, ws, piv, v_free):
     """The θ-method's free velocity, after :func:`_smooth_arrays` (which left ``f_k =
     u - F(theta_k, v_k)`` and ``M(theta_k)`` in ``ws``).
 
@@ -278,6 +285,32 @@ def _theta_free_velocity(p, h, moreau_theta, dtheta, ws, piv, v_free):
     for i in range(n):
         v_free[i] += dtheta[i]
     return True
+
+
+# The θ-method is an option (SimConfig.smooth_scheme="theta"; the default is explicit): the
+# step calls it through a pointer, so that neither its code nor that of the smooth forces'
+# Jacobians is compiled into, and optimised again in, every compiled step (the closed loop,
+# the simulator's steps) that does not use it. Its C function unpacks the packed system
+# (sim.simulator._theta_method_entry: sim.layout imports this module).
+#: ``status = theta_call(fb, ib, h, moreau_theta)``: :func:`theta_free_velocity` on the
+#: packed system ``fb, ib``: STEP_OK, STEP_W_SINGULAR, or STEP_THETA_UNAVAILABLE.
+THETA_ENTRY = PointerEntry(
+    "complementarity_gym_theta_method_v1",
+    flat_signature((types.float64, 1), (types.int64, 1), "f8", "f8"),
+    "sim.simulator:_theta_method_entry", STEP_THETA_UNAVAILABLE, options={"_nrt": False})
+theta_call = THETA_ENTRY.caller
+
+
+def load_theta_method() -> int:
+    """Compile (or load from numba's cache) the θ-method's C function and publish it to the
+    compiled steps of this process (called when a simulator with
+    ``smooth_scheme="theta"`` is built); returns its address."""
+    if not THETA_ENTRY.loaded:
+        from sim.jit import compile_notice
+
+        with compile_notice(THETA_ENTRY, "the θ-method's free velocity"):
+            THETA_ENTRY.load()
+    return THETA_ENTRY.load()
 
 
 @inlined
@@ -328,8 +361,10 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
         return STEP_MASS_NOT_PD
     if theta_method:
         # v_free = v + W^{-1} (h f - h^2 θ dF/dtheta v); ws.W holds the LU factors of W
-        if not _theta_free_velocity(p, h, moreau_theta, dtheta, ws, ws.piv, v_free):
-            return STEP_W_SINGULAR
+        # (THETA_ENTRY, by address, on the packed system: ws.friction's views of it)
+        status = theta_call(ws.friction.fb, ws.friction.ib, h, moreau_theta)
+        if status != STEP_OK:
+            return status
     else:
         # free velocity v_free = v + h M^{-1} f
         cholesky_solve(L, f, tmp, n)

@@ -7,10 +7,11 @@ each function is chosen for compile time as much as for run time (measured by
 * :func:`kernel`: an ordinary compiled function with its own machine code. Entry points
   called from Python, and big, rarely taken paths (Lemke, Murty, the θ-method, the
   planning of a take-off) called from the hot loop.
-* :func:`inlined`: typed and optimised once by numba, then inlined by LLVM at every call
-  site (``forceinline``, LLVM's ``alwaysinline``). The hot leaves and the control law: the
-  call costs nothing at run time, and, unlike numba-IR inlining, the function is not
-  re-typed in each caller.
+* :func:`inlined`: typed once by numba, then inlined by LLVM at every call site
+  (``forceinline``, LLVM's ``alwaysinline``) and optimised there, in the caller's module
+  (its own library skips LLVM's module passes: :class:`_InlinedCompiler`). The hot
+  leaves and the control law: the call costs nothing at run time, and, unlike numba-IR
+  inlining, the function is not re-typed in each caller.
 * :func:`expanded`: numba-IR inlining (``inline="always"``): the body is re-typed in its
   caller. Only for code that must be typed in the caller, such as the unpacking of the
   packed buffers into views, and for thin orchestration with a single call site.
@@ -43,13 +44,73 @@ def kernel(fn):
 
 
 def inlined(fn):
-    """A compiled function that LLVM inlines at every call site (typed once)."""
-    return njit(cache=True, _nrt=False, forceinline=True)(fn)
+    """A compiled function that LLVM inlines at every call site (typed once). Its own
+    library skips LLVM's module passes (:class:`_InlinedCompiler`)."""
+    return njit(cache=True, _nrt=False, forceinline=True, pipeline_class=_InlinedCompiler)(fn)
 
 
 def expanded(fn):
     """A function whose numba IR is inlined into (and typed in) each caller."""
     return njit(cache=True, _nrt=False, inline="always")(fn)
+
+
+# -- the module passes of an inlined function's own library are deferred to its callers --
+# numba compiles an inlined function into a library of its own and finalises it: it links
+# in the callees' libraries and runs LLVM's module passes (a cheap and a full O3 pipeline)
+# on the whole, then emits machine code. Every caller links that library in and runs the
+# module passes again, on everything. Since every call of an inlined function from
+# compiled code is inlined, and so optimised in the caller, the passes on its own library
+# are work done twice over, at every level of the call tree. They are skipped there: the
+# library still gets numba's function passes and its machine code (called only from
+# Python, e.g. by the tests, where the call's overhead dominates), and the callers' module
+# passes, with the callee inlined, are what make the fast code (docs/compile.md, measured).
+
+from numba.core import codegen as _codegen  # noqa: E402
+from numba.core import compiler as _compiler  # noqa: E402
+from numba.core import typed_passes as _typed_passes  # noqa: E402
+from numba.core.compiler_machinery import LoweringPass as _LoweringPass  # noqa: E402
+from numba.core.compiler_machinery import register_pass as _register_pass  # noqa: E402
+
+_DEFER = "_cgym_defer_module_passes"
+
+
+@_register_pass(mutates_CFG=False, analysis_only=True)
+class _DeferModulePasses(_LoweringPass):
+    """Before lowering: create the function's library (as numba's lowering would) and mark
+    it, so that its finalisation skips the module passes."""
+
+    _name = "cgym_defer_module_passes"
+
+    def __init__(self):
+        _LoweringPass.__init__(self)
+
+    def run_pass(self, state):
+        if state.library is None:
+            state.library = state.targetctx.codegen().create_library(
+                state.func_id.func_qualname)
+            state.library.enable_object_caching()
+        setattr(state.library, _DEFER, True)
+        return False
+
+
+class _InlinedCompiler(_compiler.CompilerBase):
+    """numba's nopython pipeline with :class:`_DeferModulePasses` before the lowering."""
+
+    def define_pipelines(self):
+        pm = _compiler.DefaultPassBuilder.define_nopython_pipeline(self.state)
+        pm.add_pass_after(_DeferModulePasses, _typed_passes.IRLegalization)
+        pm.finalize()
+        return [pm]
+
+
+def _optimize_final_module(self, _numba_passes=_codegen.CPUCodeLibrary._optimize_final_module):
+    if not getattr(self, _DEFER, False):
+        _numba_passes(self)
+
+
+if not getattr(_codegen.CPUCodeLibrary._optimize_final_module, "_cgym", False):
+    _optimize_final_module._cgym = True
+    _codegen.CPUCodeLibrary._optimize_final_module = _optimize_final_module
 
 
 class compile_notice:

@@ -43,11 +43,14 @@ from sim.integrator import (
     STEP_NONFINITE,
     STEP_OK,
     STEP_STATUS_TEXT,
+    STEP_W_SINGULAR,
     StepReport,
+    load_theta_method,
     mj_step,
     report_backup_size,
     restore_report,
     save_report,
+    theta_free_velocity,
 )
 from sim.friction import friction_lcp_size, friction_offsets, load_friction_kernels
 from sim.lcp import (CERT_TOL, lcp_growth, lcp_residual, load_lcp_entries, max_growth,
@@ -187,6 +190,17 @@ def _plant_steps_entry(fb_ptr, n_fb, ib_ptr, n_ib, law, kp_ptr, n_kp, kd_ptr, n_
     return status
 
 
+def _theta_method_entry(fb_ptr, n_fb, ib_ptr, n_ib, h, moreau_theta):
+    """The C function of :data:`sim.integrator.THETA_ENTRY`: the θ-method's free velocity
+    (:func:`sim.integrator.theta_free_velocity`) of the packed system."""
+    fb = pointer_view(fb_ptr, (n_fb,))
+    ib = pointer_view(ib_ptr, (n_ib,))
+    params, walls, theta, dtheta, scal, ws, rep = unpack(fb, ib)
+    if theta_free_velocity(params, h, moreau_theta, dtheta, ws, ws.piv, rep.v_free):
+        return STEP_OK
+    return STEP_W_SINGULAR
+
+
 _F1, _F2, _I1, _I2 = (types.float64, 1), (types.float64, 2), (types.int64, 1), (types.int64, 2)
 #: ``status = plant_steps_call(fb, ib, law, kp, kd, ref, u, n_steps, backup, done, every,
 #: rec_t, rec_th, rec_dth, rec_P, rec_gap, rec_imp)``: :func:`_run_steps` on a packed
@@ -291,6 +305,8 @@ def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
     view(fb, ib, shapes, "mu")[:] = [w.mu for w in walls]
     if any(w.mu > 0.0 for w in walls):
         load_friction_kernels()              # compiled (or loaded) at the first such system
+    if config.smooth_scheme == "theta":
+        load_theta_method()                  # likewise
     view(fb, ib, shapes, "fr_offsets")[:] = friction_offsets(shapes)
 
 

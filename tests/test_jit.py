@@ -13,11 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from numba import njit
 from numba.core.registry import CPUDispatcher
 
 import controllers
 import envs
 import sim
+import sim.jit
 from sim import ArmConfig, SimConfig, Simulator, Wall
 from sim.jit import compile_notice, kernel
 from sim.layout import buf_view
@@ -44,6 +46,56 @@ def test_every_kernel_declares_no_refcount_runtime_except_thread_pool_kernels():
     assert bad == [], f"kernels without an explicit _nrt=False (use sim.jit): {bad}"
     parallel = [name for name, d in found if d.targetoptions.get("parallel")]
     assert parallel, "the thread-pool kernels were not found"
+
+
+def _leaf_py(x, y):
+    return 2.0 * x * y + 1.0 / (x + 3.0)
+
+
+def _caller_py(x):
+    s = 0.0
+    for k in range(4):
+        s += _leaf_uncached(x + k, 0.5)
+    return s
+
+
+_INLINED_OPTIONS = dict(_nrt=False, forceinline=True, pipeline_class=sim.jit._InlinedCompiler)
+_leaf_uncached = njit(cache=False, **_INLINED_OPTIONS)(_leaf_py)
+_caller_uncached = njit(cache=False, _nrt=False, forceinline=False)(_caller_py)
+
+
+def test_every_inlined_function_defers_its_module_passes():
+    """sim.jit's inlined kind compiles with the pipeline that skips LLVM's module passes
+    on the function's own library (docs/compile.md): every forceinline kernel must use
+    it, or its library is optimised twice over."""
+    found = [(name, d) for name, d in _dispatchers() if d.targetoptions.get("forceinline")]
+    assert len(found) > 40, "the scan found too few inlined functions"
+    bad = [name for name, d in found
+           if d._compiler.pipeline_class is not sim.jit._InlinedCompiler]
+    assert bad == [], f"inlined functions compiled with numba's own pipeline: {bad}"
+
+
+def test_the_module_passes_run_in_the_caller_only_and_the_leaf_is_inlined(monkeypatch):
+    """An inlined leaf's library skips the module passes; the caller's library runs them
+    with the leaf linked in and inlines it (no call to it is left), and both give Python's
+    result bit for bit."""
+    numba_passes = sim.jit._optimize_final_module.__defaults__[0]
+    ran = []
+
+    def recording(library):
+        ran.append(library.name)
+        numba_passes(library)
+
+    monkeypatch.setattr(sim.jit._optimize_final_module, "__defaults__", (recording,))
+    expected = sum(_leaf_py(0.25 + k, 0.5) for k in range(4))
+    assert _caller_uncached(0.25) == expected
+    assert _leaf_uncached(1.5, 0.5) == _leaf_py(1.5, 0.5)
+    names = " ".join(ran)
+    assert "_caller_py" in names, f"the caller's module passes did not run: {ran}"
+    assert "_leaf_py" not in names, f"the leaf's own library was optimised: {ran}"
+    (llvm_ir,) = _caller_uncached.inspect_llvm().values()
+    calls = [ln for ln in llvm_ir.splitlines() if "call" in ln and "_leaf_py" in ln]
+    assert calls == [], f"the leaf was not inlined into its caller: {calls[:2]}"
 
 
 def test_closed_loop_body_is_expanded_not_compiled_on_its_own():
@@ -112,10 +164,10 @@ def test_simulator_kernels_call_the_one_compiled_step_and_do_not_compile_it():
     for caller in (S._step_packed, S._run_pd_packed, S._step_batch, S._run_pd_batch):
         assert len(caller.overloads) == 1, caller.py_func.__name__
         size = _cached_bytes(caller._cache)
-        # measured: 385 kB for the step's loop; 15, 33, 37 and 80 kB for these kernels (the
-        # batch ones with numba's thread pool), against 0.33-0.42 MB each when they linked
-        # a copy of the step
-        assert size < 0.3 * step_size, (caller.py_func.__name__, size, step_size)
+        # measured: 385 kB for the step's loop (253 kB since the θ-method is behind its
+        # own entry); 15, 33, 37 and 80 kB for these kernels (the batch ones with numba's
+        # thread pool), against 0.33-0.42 MB each when they linked a copy of the step
+        assert size < 0.5 * step_size, (caller.py_func.__name__, size, step_size)
 
 
 class _FakeDispatcher:

@@ -128,3 +128,26 @@ def test_theta_impact_obeys_newton_law():
             y = model.jacobian(theta_k)[1]
             assert y @ s.dtheta == pytest.approx(-0.7 * (y @ v_k), rel=1e-10, abs=1e-13)
     assert n_hit >= 3
+
+
+def test_theta_method_runs_through_its_entry_loaded_by_a_theta_simulator():
+    """The θ-method is called by address (sim.integrator.THETA_ENTRY), so that the explicit
+    steps do not compile it: building a θ simulator loads it, and a step whose entry is
+    not loaded fails with a message that names the loader, leaving the state as it was."""
+    from sim.errors import SimulationError
+    from sim.integrator import THETA_ENTRY
+
+    cfg = ArmConfig.two_link()
+    s = Simulator(cfg, [], SimConfig(h=1e-3, smooth_scheme="theta"))
+    assert THETA_ENTRY.loaded
+    s.reset([0.4, -0.9], [0.3, 0.1])
+    address = THETA_ENTRY._cell.value
+    try:
+        THETA_ENTRY._cell.value = 0
+        with pytest.raises(SimulationError, match="load_theta_method"):
+            s.step([0.0, 0.0])
+    finally:
+        THETA_ENTRY._cell.value = address
+    np.testing.assert_array_equal(s.theta, [0.4, -0.9])
+    s.step([0.0, 0.0])
+    assert np.all(np.isfinite(s.dtheta)) and not np.array_equal(s.dtheta, [0.3, 0.1])
