@@ -31,6 +31,11 @@ import os
 import threading
 
 from numba import njit
+from numba.core import codegen as _codegen
+from numba.core import compiler as _compiler
+from numba.core import typed_passes as _typed_passes
+from numba.core.compiler_machinery import LoweringPass as _LoweringPass
+from numba.core.compiler_machinery import register_pass as _register_pass
 
 __all__ = ["kernel", "inlined", "expanded", "compile_notice", "compile_in_background",
            "compile_callees"]
@@ -64,12 +69,6 @@ def expanded(fn):
 # library still gets numba's function passes and its machine code (called only from
 # Python, e.g. by the tests, where the call's overhead dominates), and the callers' module
 # passes, with the callee inlined, are what make the fast code (docs/compile.md, measured).
-
-from numba.core import codegen as _codegen  # noqa: E402
-from numba.core import compiler as _compiler  # noqa: E402
-from numba.core import typed_passes as _typed_passes  # noqa: E402
-from numba.core.compiler_machinery import LoweringPass as _LoweringPass  # noqa: E402
-from numba.core.compiler_machinery import register_pass as _register_pass  # noqa: E402
 
 _DEFER = "_cgym_defer_module_passes"
 
