@@ -305,12 +305,10 @@ def load_theta_method() -> int:
     """Compile (or load from numba's cache) the θ-method's C function and publish it to the
     compiled steps of this process (called when a simulator with
     ``smooth_scheme="theta"`` is built); returns its address."""
-    if not THETA_ENTRY.loaded:
-        from sim.jit import compile_notice
+    from sim.jit import compile_notice
 
-        with compile_notice(THETA_ENTRY, "the θ-method's free velocity"):
-            THETA_ENTRY.load()
-    return THETA_ENTRY.load()
+    with compile_notice(THETA_ENTRY, "the θ-method's free velocity"):   # silent if loaded
+        return THETA_ENTRY.load()
 
 
 @inlined
