@@ -297,7 +297,10 @@ def test_committed_attempt_reports_recompute(path):
         assert path.with_name(f"{path.stem}-{suffix}.png").exists(), suffix
 
 
-@pytest.mark.parametrize("path", COMMITTED,
+# The earlier (constant-lr) campaign's reports recompute like the final one's, in about 5 s
+# each: they are historical, so they run with the slow tests (`pytest -m slow`).
+@pytest.mark.parametrize("path", [pytest.param(p, marks=pytest.mark.slow)
+                                  if p.parent.name == "constant-lr" else p for p in COMMITTED],
                          ids=[f"{p.parent.name}/{p.stem}" for p in COMMITTED])
 def test_committed_campaign_reports(path):
     report = json.loads(path.read_text())
