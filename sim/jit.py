@@ -5,8 +5,9 @@ each function is chosen for compile time as much as for run time (measured by
 ``benchmarks/bench_compile.py``):
 
 * :func:`kernel`: an ordinary compiled function with its own machine code. Entry points
-  called from Python, and big, rarely taken paths (Lemke, Murty, the θ-method, the
-  planning of a take-off) called from the hot loop.
+  called from Python, and big, rarely taken paths (Lemke, Murty, the planning of a
+  take-off) called from the hot loop. (An optional path that most configurations never
+  take, such as the θ-method, is a :class:`sim.entries.PointerEntry` instead.)
 * :func:`inlined`: typed once by numba, then inlined by LLVM at every call site
   (``forceinline``, LLVM's ``alwaysinline``) and optimised there, in the caller's module
   (its own library skips LLVM's module passes: :class:`_InlinedCompiler`). The hot
