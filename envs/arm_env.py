@@ -201,12 +201,11 @@ class ComplementarityArmEnv(gym.Env):
         if self._ended:
             raise RuntimeError("step() called on an episode that has ended (terminated or "
                                "truncated) or was never started: call reset() first.")
-        obs, reward, terminated, truncated = self.core.step(action)
-        term, trunc = bool(terminated[0]), bool(truncated[0])
+        obs, reward, term, trunc = self.core.step_single(action)
         self._ended = term or trunc
         if self.render_mode == "human":
             self.render()
-        return obs[0], float(reward[0]), term, trunc, self.core.info(0)
+        return obs, reward, term, trunc, self.core.info(0)
 
     def _warn_if_cut_by_time_limit(self):
         """gym.make wraps the env in ``TimeLimit(max_episode_steps)``, the id's registered

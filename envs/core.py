@@ -40,6 +40,8 @@ _PHASE_NAMES = tuple(p.name for p in Phase)
 #: The reward's named terms, in the order of the compiled step's ``terms`` (envs.kernels);
 #: ``info["reward_<name>"]`` holds each.
 REWARD_TERMS = ("lyapunov", "effort", "impacts", "penetration", "force", "failure")
+#: the info keys of the reward terms, in their order
+_REWARD_KEYS = tuple(f"reward_{name}" for name in REWARD_TERMS)
 #: Status of a row whose observation was not finite (never expected; see EnvCore.step).
 STATUS_BAD_OBSERVATION = -1
 
@@ -181,11 +183,19 @@ class EnvCore:
         self.done = np.zeros(self.B, np.int64)
         self.clipped = np.zeros(self.B, np.int64)
         self.loop_out = np.zeros((self.B, 2), np.int64)
+        # per row: the reward, whether the observation is finite, u_residual, the forces
+        # (envs.kernels.step_out_size); the info's arrays are slices of it
+        self.step_out = np.zeros((self.B, K.step_out_size(self.n, self.m)))
+        n0, m0 = K.N_STEP_OUT, K.N_STEP_OUT + self.n
+        self._out_slices = (("u_residual", slice(n0, m0)),
+                            ("force", slice(m0, m0 + self.m)),
+                            ("force_t", slice(m0 + self.m, m0 + 2 * self.m)))
         loop = self.loop
+        self._action0, self._obs0, self._out0 = self.actions[0], self.obs[0], self.step_out[0]
         self._row0 = (loop.FB[0], loop.IB[0], loop.pc.cf[0], loop.pc.ci[0], loop.ST[0:1],
                       loop.STATS[0], self.actions[0], self.env_p, self.env_i, self.steps[0:1],
                       self.int_error[0], self.params_obs[0], self.obs[0], self.terms[0],
-                      self.loop_out[0])
+                      self.loop_out[0], self.step_out[0])
         # on a cold numba cache: the env's own kernels compile in a child process while
         # this one compiles the closed loop (at the first reset); see docs/compile.md
         self._background = compile_in_background(self._first_calls())
@@ -227,7 +237,7 @@ class EnvCore:
         loop = self.loop
         return (loop.FB, loop.IB, loop.pc.cf, loop.pc.ci, loop.ST, loop.STATS, self.actions,
                 self.env_p, self.env_i, self.steps, self.int_error, self.params_obs,
-                self.obs, self.terms, self.loop_out)
+                self.obs, self.terms, self.loop_out, self.step_out)
 
     def _observe_args(self, b: int) -> tuple:
         loop = self.loop
@@ -324,6 +334,8 @@ class EnvCore:
         self.next_row[b] = 0
         self.int_error[b] = 0.0
         self.history[b] = 0.0
+        self.step_out[b] = 0.0
+        self.step_out[b, K.O_OBS_FINITE] = 1.0
         if self._history_col is not None:
             self.obs[b, self._history_col:] = 0.0
 
@@ -354,38 +366,29 @@ class EnvCore:
 
     def step(self, actions, active=None):
         """One control period of the rows in ``active`` (all by default). Writes
-        ``self.obs`` (B, d), ``self.terms`` (B, 6), ``self.status``, ``self.clipped``;
-        returns ``(obs float32, reward, terminated, truncated)``."""
+        ``self.obs`` (B, d), ``self.terms`` (B, 6), ``self.step_out``, ``self.status``,
+        ``self.clipped``; returns ``(obs float32, reward, terminated, truncated)``."""
         self.actions[:] = self.check_action(actions)
         loop = self.loop
         if self._background is not None:
             self._await_background()
-        args = self._step_args()
         if active is None:
             self.skip[:] = 0
         else:
             np.logical_not(active, out=self.skip, casting="unsafe")
-        outs = (self.skip, self.status, self.done, self.clipped)
         if self.B == 1 and active is None:
-            # the single env: one compiled call on the row's 1-D views (no batch kernel)
-            row_step = self._kernels[0]
-            if row_step.overloads:
-                s, d, k = row_step(*self._row0)
-            else:
-                with compile_notice(row_step, "the environment's step (controller + "
-                                    "plant)"):
-                    s, d, k = row_step(*self._row0)
-            self.status[0], self.done[0], self.clipped[0] = s, d, k
+            self._step_row0()
         else:
             batch = self._kernels[1] if self.threads == 1 else self._kernels[2]
+            args = (*self._step_args(), self.skip, self.status, self.done, self.clipped)
             with compile_notice(batch, "the vector environment's step"):
                 if self.threads in (None, 1):
-                    batch(*args, *outs)
+                    batch(*args)
                 else:
                     prev = numba.get_num_threads()
                     numba.set_num_threads(self.threads)
                     try:
-                        batch(*args, *outs)
+                        batch(*args)
                     finally:
                         numba.set_num_threads(prev)
         loop.status[:] = self.status
@@ -394,11 +397,13 @@ class EnvCore:
         if self._history_col is not None:
             self._push_history(slice(None) if active is None else np.flatnonzero(active))
         obs = self.obs.astype(np.float32)
-        if not np.isfinite(obs).all():  # cannot come from a finite state; never let it out
-            bad = ~np.isfinite(obs).all(axis=1)
-            self.status[bad & (self.status == 0)] = STATUS_BAD_OBSERVATION
+        finite = (self.step_out[:, K.O_OBS_FINITE] != 0.0) | (self.skip != 0)
+        if self._history_col is not None:
+            finite &= np.isfinite(obs).all(axis=1)
+        if not finite.all():  # cannot come from a finite state; never let it out
+            self.status[~finite & (self.status == 0)] = STATUS_BAD_OBSERVATION
             obs = np.nan_to_num(obs, nan=0.0, posinf=1e6, neginf=-1e6)
-        reward = self.terms.sum(axis=1)
+        reward = self.step_out[:, K.O_REWARD].copy()
         terminated = self.status != 0
         truncated = (self.steps >= self.truncate_at) & ~terminated
         if active is not None:
@@ -406,6 +411,51 @@ class EnvCore:
             truncated &= active
         self.needs_reset |= terminated | truncated
         return obs, reward, terminated, truncated
+
+    def step_single(self, action) -> tuple:
+        """The single environment's step (``B == 1``): :meth:`step` with Python scalars,
+        ``(obs float32 (d,), reward, terminated, truncated)``, without its batch
+        bookkeeping. The same kernel, the same results."""
+        if self._history_col is not None:
+            obs, reward, term, trunc = self.step(action)
+            return obs[0], float(reward[0]), bool(term[0]), bool(trunc[0])
+        if (type(action) is not np.ndarray or action.shape != self.action_shape
+                or action.dtype.kind != "f"):
+            action = self.check_action(action)[0]  # refuses a wrong shape with a message
+        self._action0[:] = action
+        if self._background is not None:
+            self._await_background()
+        s = self._step_row0()
+        if s == K.STATUS_BAD_ACTION:  # nothing was stepped: say what is wrong
+            self.check_action(action)
+            raise AssertionError("unreachable: check_action accepted a non-finite action")
+        self.loop.status[0] = s
+        self.loop.done[0] = self.done[0]
+        self.clipped_total[0] += self.clipped[0]
+        obs = self._obs0.astype(np.float32)
+        out = self._out0
+        if out[K.O_OBS_FINITE] == 0.0:  # cannot come from a finite state; never let it out
+            if s == 0:
+                s = self.status[0] = self.loop.status[0] = STATUS_BAD_OBSERVATION
+            obs = np.nan_to_num(obs, nan=0.0, posinf=1e6, neginf=-1e6)
+        terminated = s != 0
+        truncated = not terminated and int(self.steps[0]) >= self.truncate_at
+        if terminated or truncated:
+            self.needs_reset[0] = True
+        return obs, float(out[K.O_REWARD]), terminated, truncated
+
+    def _step_row0(self) -> int:
+        """Row 0's kernel on its 1-D views (no batch kernel); returns the status."""
+        row_step = self._kernels[0]
+        if row_step.overloads:
+            s, d, k = row_step(*self._row0)
+        else:
+            with compile_notice(row_step, "the environment's step (controller + plant)"):
+                s, d, k = row_step(*self._row0)
+        if s == K.STATUS_BAD_ACTION:
+            return s
+        self.status[0], self.done[0], self.clipped[0] = s, d, k
+        return s
 
     #: ``info`` keys read from the period's accumulators (:data:`controllers.packing.ACC`):
     #: (key, index in ``acc``, type)
@@ -423,8 +473,8 @@ class EnvCore:
         sel = b if one else slice(None)
         terms, acc = self.terms[sel], loop.acc[sel]
         if one:
-            t, a = terms.tolist(), acc.tolist()
-            info = {f"reward_{name}": t[j] for j, name in enumerate(REWARD_TERMS)}
+            a = acc.tolist()
+            info = dict(zip(_REWARD_KEYS, terms.tolist()))
             for key, j, kind in self._ACC_INFO:
                 info[key] = kind(a[j])
             info["action_clipped"] = int(self.clipped[b])
@@ -432,25 +482,21 @@ class EnvCore:
             info["t"] = float(loop.scalars[b, 3])
             info["steps"] = int(self.steps[b])
         else:
-            info = {f"reward_{name}": terms[:, j].copy()
-                    for j, name in enumerate(REWARD_TERMS)}
+            info = {key: terms[:, j].copy() for j, key in enumerate(_REWARD_KEYS)}
             for key, j, kind in self._ACC_INFO:
                 info[key] = acc[:, j].astype(np.int64) if kind is int else acc[:, j].copy()
             info["action_clipped"] = self.clipped.copy()
             info["clipped_total"] = self.clipped_total.copy()
             info["t"] = loop.scalars[:, 3].copy()
             info["steps"] = self.steps.copy()
-        u_expert = loop.u_expert_mean[sel].copy()
-        u_external = self.actions[sel].clip(-1.0, 1.0) * self.scale
-        info["u_expert"] = u_expert
-        info["u_residual"] = (u_external - u_expert if self.mode == TorqueMode.TORQUE
-                              else u_external)
-        # contact forces of the period [N]: the mean normal force and the mean tangential
-        # force along each wall's tangent t = (-n_y, n_x) (0 on a frictionless wall), and
-        # the stick/slip state (sim.Slip) at the end of the period
-        inv_T = 1.0 / self.T
-        info["force"] = loop.impulse_sum[sel] * inv_T
-        info["force_t"] = loop.impulse_t_sum[sel] * inv_T
+        # the torques [N m] and the contact forces of the period [N] (envs.kernels
+        # write_step_out): the mean normal force and the mean tangential force along each
+        # wall's tangent t = (-n_y, n_x) (0 on a frictionless wall), and the stick/slip
+        # state (sim.Slip) at the end of the period
+        info["u_expert"] = loop.u_expert_mean[sel].copy()
+        out = self.step_out[sel].copy()
+        for key, cols in self._out_slices:
+            info[key] = out[cols] if one else out[:, cols]
         info["slip"] = loop.slip[sel].copy()
         if one:
             info.update(self._row_objects(b))

@@ -3,8 +3,10 @@
 One call per environment step (or per batch of steps): it clips and scales the action,
 runs the closed loop for one control period (:data:`controllers.entries.CLOSED_LOOP`, the
 one compiled closed loop of every driver, called by address), and writes the observation of
-:func:`envs.core.observation_layout` and the reward terms. Python then only checks the
-action and builds ``info``. The single environment calls :func:`env_step_row` directly;
+:func:`envs.core.observation_layout`, the reward terms, and the reward and the info's
+torques and forces (``step_out``). It refuses a non-finite action before it changes
+anything, so that the single env's Python side only copies the action in, and builds
+``info`` (issue 13: the Python side was a third of a warm env step). The single environment calls :func:`env_step_row` directly;
 the vector environment's kernels call it once per row, so the two agree bitwise.
 """
 
@@ -14,6 +16,7 @@ import numpy as np
 from numba import njit, prange
 
 from controllers.entries import call_loop
+from controllers.loop import TorqueMode
 from controllers.packing import unpack_controller
 from controllers.phases import Phase
 from sim.integrator import STEP_OK
@@ -31,21 +34,38 @@ I_MODE, I_N_SUB, I_EXPERT_OBS, I_OBS_INTEGRAL, I_OBS_PARAMS, I_MAX_STEPS = range
 N_ENV_I = 6
 # reward terms, in the order of envs.core.REWARD_TERMS
 N_TERMS = 6
+# layout of a row's step outputs ``step_out`` (then u_residual (n), the mean normal and
+# tangential contact forces (m each): :func:`step_out_size`)
+O_REWARD, O_OBS_FINITE = range(2)
+N_STEP_OUT = 2
+#: env_step_row's status for an action with a NaN or an infinity (nothing was stepped)
+STATUS_BAD_ACTION = 200
+
+
+def step_out_size(n: int, m: int) -> int:
+    """Length of a row's ``step_out``: reward, observation finite, u_residual (n), force
+    (m), force_t (m)."""
+    return N_STEP_OUT + n + 2 * m
 
 
 @kernel
 def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, steps,
-                 int_error, params_obs, obs, terms, loop_out):
+                 int_error, params_obs, obs, terms, loop_out, step_out):
     """One environment step of one row: the action, one control period of the closed loop
-    (:func:`controllers.entries.call_loop`, the expert law ``ci[3]``), the observation and
-    the reward terms. ``loop_out`` (2,): scratch of the loop call. Returns (status,
-    substeps done, clipped count)."""
+    (:func:`controllers.entries.call_loop`, the expert law ``ci[3]``), the observation, the
+    reward terms and ``step_out`` (:func:`step_out_size`: the reward, whether the
+    observation is finite, and the info's torques and forces). ``loop_out`` (2,): scratch
+    of the loop call. Returns (status, substeps done, clipped count); an action that is not
+    finite returns :data:`STATUS_BAD_ACTION` before anything is changed."""
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, u_apply, u_external, u_expert_mean, impulse_sum, acc, v_scratch,
      env_scalars, impulse_t_sum) = unpack_controller(cf, ci)
     n = plant.n
     m = walls.offset.shape[0]
+    for i in range(n):
+        if not np.isfinite(action[i]):
+            return STATUS_BAD_ACTION, 0, 0
     # the action: clipped to [-1, 1], scaled, held over the period
     clipped = 0
     effort = 0.0
@@ -81,7 +101,35 @@ def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, ste
         left = env_i[I_MAX_STEPS] - steps[0]
         if left > 0:
             terms[5] = -env_p[P_FAIL_COST] * left
+    write_step_out(terms, obs, u_external, u_expert_mean, impulse_sum, impulse_t_sum,
+                   env_i[I_MODE] == TorqueMode.TORQUE, T, n, m, step_out)
     return status, done, clipped
+
+
+@inlined
+def write_step_out(terms, obs, u_external, u_expert_mean, impulse_sum, impulse_t_sum,
+                   torque_mode, T, n, m, step_out):
+    """The row's ``step_out``: the reward (the terms summed in order from 0, as numpy sums
+    a row of 6), 1.0 if every observation entry is finite, the residual torque [N m] (the
+    applied external torque; in the torque mode, its difference from the expert's mean
+    torque), and the mean normal and tangential contact forces of the period [N]."""
+    reward = 0.0
+    for j in range(N_TERMS):
+        reward += terms[j]
+    step_out[O_REWARD] = reward
+    finite = 1.0
+    for j in range(obs.shape[0]):
+        if not np.isfinite(obs[j]):
+            finite = 0.0
+    step_out[O_OBS_FINITE] = finite
+    k = N_STEP_OUT
+    for i in range(n):
+        step_out[k + i] = u_external[i] - u_expert_mean[i] if torque_mode else u_external[i]
+    k += n
+    inv_T = 1.0 / T
+    for i in range(m):
+        step_out[k + i] = impulse_sum[i] * inv_T
+        step_out[k + m + i] = impulse_t_sum[i] * inv_T
 
 
 @inlined
@@ -158,17 +206,17 @@ def observe_row(fb, ib, cf, ci, switching_arr, env_p, env_i, int_error, params_o
 
 @kernel
 def env_step_serial(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                    PARAMS_OBS, OBS, TERMS, LOOP_OUT, skip, status, done, clipped):
+                    PARAMS_OBS, OBS, TERMS, LOOP_OUT, STEP_OUT, skip, status, done, clipped):
     """Every row whose ``skip`` flag is 0, one after the other in the calling thread (no
     thread pool: the right choice on a loaded machine, or beside a learner)."""
     for b in range(FB.shape[0]):
         _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                    PARAMS_OBS, OBS, TERMS, LOOP_OUT, skip, status, done, clipped)
+                    PARAMS_OBS, OBS, TERMS, LOOP_OUT, STEP_OUT, skip, status, done, clipped)
 
 
 @expanded
 def _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                PARAMS_OBS, OBS, TERMS, LOOP_OUT, skip, status, done, clipped):
+                PARAMS_OBS, OBS, TERMS, LOOP_OUT, STEP_OUT, skip, status, done, clipped):
     """Row ``b`` of a batch (nothing if its ``skip`` flag is set)."""
     if skip[b] != 0:
         status[b] = 0
@@ -176,7 +224,7 @@ def _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_E
         return
     s, d, k = env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b], ACTION[b],
                            env_p, env_i, STEPS[b:b + 1], INT_ERROR[b], PARAMS_OBS[b],
-                           OBS[b], TERMS[b], LOOP_OUT[b])
+                           OBS[b], TERMS[b], LOOP_OUT[b], STEP_OUT[b])
     status[b] = s
     done[b] = d
     clipped[b] = k
@@ -184,8 +232,8 @@ def _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_E
 
 @njit(cache=True, parallel=True)
 def env_step_batch(FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                   PARAMS_OBS, OBS, TERMS, LOOP_OUT, skip, status, done, clipped):
+                   PARAMS_OBS, OBS, TERMS, LOOP_OUT, STEP_OUT, skip, status, done, clipped):
     """Every row whose ``skip`` flag is 0, in parallel (numba prange)."""
     for b in prange(FB.shape[0]):
         _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_ERROR,
-                    PARAMS_OBS, OBS, TERMS, LOOP_OUT, skip, status, done, clipped)
+                    PARAMS_OBS, OBS, TERMS, LOOP_OUT, STEP_OUT, skip, status, done, clipped)

@@ -279,7 +279,8 @@ def test_reward_terms_sum_to_reward():
     for r, info in zip(rewards, infos):
         terms = [v for k, v in info.items() if k.startswith("reward_")]
         assert len(terms) == 6
-        assert r == pytest.approx(sum(terms), abs=1e-12)
+        # the compiled step sums the terms in order from 0, as numpy sums a row: exactly
+        assert r == sum(terms) == float(np.sum(terms))
     assert any(info["reward_impacts"] < 0 for info in infos)   # the transition's impacts
     assert all(info["reward_effort"] < 0 for info in infos)
 
@@ -338,6 +339,25 @@ def test_bad_actions_raise_value_error():
         env.step(np.array([np.inf, 0.0]))
     with pytest.raises(ValueError, match=r"shape \(2,\)"):
         env.step(np.zeros(3))
+
+
+@pytest.mark.parametrize("action", [np.array([0.3, np.nan], np.float32),
+                                    np.array([-np.inf, 0.1]), [0.2, float("nan")]])
+def test_a_refused_action_changes_nothing(action):
+    """The compiled step refuses a non-finite action before it touches the state: the env
+    then steps exactly as a twin that never saw it (the same observation, reward, info)."""
+    env, twin = gym.make(FLOOR), gym.make(FLOOR)
+    for e in (env, twin):
+        e.reset(seed=4)
+        e.step(np.array([0.5, -0.5], np.float32))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(action)
+    a = np.array([0.1, 0.2], np.float32)
+    (o1, r1, te1, tr1, i1), (o2, r2, te2, tr2, i2) = env.step(a), twin.step(a)
+    assert np.array_equal(o1, o2) and r1 == r2 and (te1, tr1) == (te2, tr2)
+    assert i1["steps"] == i2["steps"] == 2 and i1["t"] == i2["t"]
+    for key in ("u_residual", "u_expert", "force"):
+        assert np.array_equal(i1[key], i2[key]), key
 
 
 @pytest.mark.parametrize("shape", [(1, 2), (2, 1), (1, 1, 2)])
