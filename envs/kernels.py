@@ -6,8 +6,9 @@ one compiled closed loop of every driver, called by address), and writes the obs
 :func:`envs.core.observation_layout`, the reward terms, and the reward and the info's
 torques and forces (``step_out``). It refuses a non-finite action before it changes
 anything, so that the single env's Python side only copies the action in, and builds
-``info`` (issue 13: the Python side was a third of a warm env step). The single environment calls :func:`env_step_row` directly;
-the vector environment's kernels call it once per row, so the two agree bitwise.
+``info`` (issue 13: the Python side was a third of a warm env step). The single environment
+calls :func:`env_step_row` directly; the vector environment's kernels call it once per row,
+so the two agree bitwise.
 """
 
 from __future__ import annotations
