@@ -43,7 +43,7 @@ from sim.jit import expanded, inlined, kernel
 from sim.layout import unpack
 from sim.lcp import load_lcp_entries
 from sim.linalg import lu_factor
-from sim.model import kinematics, mass_matrix
+from sim.model import kinematics, mass_matrix, same_model
 
 __all__ = ["CLOSED_LOOP", "CLOSED_LOOP_BASELINE", "STATUS_LOOP_UNAVAILABLE", "call_loop",
            "run_loop", "prime_row", "prepare_closed_loop", "load_closed_loop",
@@ -249,7 +249,7 @@ def _plant_half(fb, ib, cf, ci, switching_arr, stats):
      _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
     advance_substep(plant, walls, scalars, theta, dtheta, u_apply, step_work, report, ref, R,
                     c, ctrl_params, switching_arr[0], stats, ctrl_work, scalars[0],
-                    scalars[0])
+                    scalars[0], same_model(plant, ctrl_model))
     plant_lyapunov(ctrl_work, step_work.M, v_scratch, plant.n, scalars[0])
 
 

@@ -255,7 +255,6 @@ def control_law(model, ref, R, c, ctrl_params, t, theta, dtheta, switching, ctrl
     g2 = ctrl_params.gamma2
     kinematics(model, theta, model_work)
     mass_matrix(model, model_work, M)
-    cholesky(M, L, n)
     mass_matrix_derivative(model, model_work)
     gravity_vector(model, model_work, G)
     paper_coordinates(model, model_work, theta, dtheta, R, c, ctrl_work.q, ctrl_work.dq,
@@ -306,6 +305,9 @@ def control_law(model, ref, R, c, ctrl_params, t, theta, dtheta, switching, ctrl
         ctrl_work.lam_d[i] = 0.0
         ctrl_work.lambda_target[i] = 0.0
     if force != 0 or (ph == Phase.CONSTRAINED and switching.release != 0):
+        # the Cholesky factor L of M: only the force control solves with M (none of the
+        # free motion's substeps needs it)
+        cholesky(M, L, n)
         _force_control(model, ref, ctrl_params, t, dtheta, switching, ctrl_work, model_work, L, G,
                        u, force, ph)
     return V, V1

@@ -34,6 +34,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from controllers.baselines import LAW_MB08
 from controllers.coordinates import paper_coordinates
 from controllers.law import (
     account_flow,
@@ -49,7 +50,7 @@ from controllers.phases import Phase
 from sim.integrator import STEP_OK, mj_step
 from sim.layout import buf_view, unpack
 from sim.linalg import lu_solve
-from sim.model import kinematics
+from sim.model import kinematics, same_model
 from sim.jit import expanded, inlined
 
 #: Decimated trace of a run (arrays with one row per sample).
@@ -113,11 +114,13 @@ def control_substep(ctrl_model, ref, R, c, ctrl_params, h, t, theta, dtheta, swi
 
 @expanded
 def advance_substep(plant, walls, scalars, theta, dtheta, u, step_work, report, ref, R, c,
-                    ctrl_params, switching, stats, ctrl_work, V, V1):
+                    ctrl_params, switching, stats, ctrl_work, V, V1, shared):
     """The plant's half: one Moreau–Jean step of the true model ``plant`` under ``u``, then
-    the events of that step and the phase machine. Returns the step's ``STEP_*`` status."""
+    the events of that step and the phase machine. ``shared``: the law has computed the
+    plant's kinematics, M and G at this state (:func:`closed_loop_steps`). Returns the
+    step's ``STEP_*`` status."""
     h = scalars[1]
-    status = mj_step(plant, walls, h, scalars[2], theta, dtheta, u, step_work, report)
+    status = mj_step(plant, walls, h, scalars[2], theta, dtheta, u, step_work, report, shared)
     if status != STEP_OK:
         return status
     t_new = scalars[3] + h
@@ -192,12 +195,20 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     rows = trace.t.shape[0]
     r = 0
     V_plant = 0.0
+    # The controller's model is the plant's (no mismatch, or the oracle) and no baseline
+    # reads the law's model arrays afterwards: the law computes the kinematics, M and G
+    # of the state into the plant's work arrays, and the step does not compute them again
+    # (bitwise the same: the same kernels on the same values). Otherwise each has its own.
+    shared = ci[3] == LAW_MB08 and same_model(plant, ctrl_model)
+    law_model_work = step_work.mw if shared else ctrl_model_work
+    law_M = step_work.M if shared else ctrl_M
+    law_G = step_work.G if shared else ctrl_G
     for k in range(n_sub):
         t = scalars[3]
         phase_start = switching.phase
         V, V1 = control_substep(ctrl_model, ref, R, c, ctrl_params, h, t, theta, dtheta,
-                                switching, stats, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L,
-                                ctrl_G, report, u_expert)
+                                switching, stats, ctrl_work, law_model_work, law_M, ctrl_L,
+                                law_G, report, u_expert)
         # a baseline's torque, the [MB08] controller in its shadow (no_baseline: nothing;
         # no branch here, so that the [MB08]-only loop is the loop it was)
         expert_law(cf, ci, switching_arr, theta, dtheta, report.contact, h, t, u_expert)
@@ -233,7 +244,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
                 trace.u[r, i] = u_apply[i]
         status = advance_substep(plant, walls, scalars, theta, dtheta, u_apply, step_work,
                                  report, ref, R, c, ctrl_params, switching, stats, ctrl_work,
-                                 V, V1)
+                                 V, V1, shared)
         if status != STEP_OK:
             return status, k, r
         # V (13) with the plant's mass matrix, at the state the law saw: step_work.M holds

@@ -235,16 +235,19 @@ RESTITUTION_THRESHOLD = 2.0
 
 
 @inlined
-def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
+def _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G, given):
     """Kinematics, ``M``, its Cholesky factor ``L`` and ``f = u - C v - G`` at
-    ``(theta, dtheta)``. Returns ``False`` if ``M`` is not positive definite."""
+    ``(theta, dtheta)``; ``given``: the kinematics, ``M`` and ``G`` of this model at this
+    ``theta`` are already in ``mw``, ``M``, ``G`` (see :func:`mj_step`). Returns ``False``
+    if ``M`` is not positive definite."""
     n = p.n
-    kinematics(p, theta, mw)
-    mass_matrix(p, mw, M)
+    if not given:
+        kinematics(p, theta, mw)
+        mass_matrix(p, mw, M)
+        gravity_vector(p, mw, G)
     if not cholesky(M, L, n):
         return False
     coriolis_vector(p, mw, dtheta, Cv)
-    gravity_vector(p, mw, G)
     for i in range(n):
         f[i] = u[i] - Cv[i] - G[i]
     return True
@@ -327,8 +330,13 @@ def _lu_solve_column(LU, piv, H, i, X, a, n):
 
 
 @inlined
-def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
+def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep, given):
     """Advance ``(theta, dtheta)`` by one Moreau–Jean step of length ``h`` under torque ``u``.
+
+    ``given``: the caller has already computed, with this model ``p`` at this ``theta``,
+    the kinematics into ``ws.mw``, ``M(theta)`` into ``ws.M`` and ``G(theta)`` into
+    ``ws.G`` (the closed loop, whose control law computes them when the controller's model
+    is the plant's); the step then does not compute them again. ``False`` everywhere else.
 
     The impact law and the smooth scheme are the runtime options in ``ws.scheme``
     (``SCHEME_*``, from :class:`sim.SimConfig`). ``theta``, ``dtheta`` (n,) are updated in
@@ -355,7 +363,7 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep):
     for k in range(n):
         if not np.isfinite(u[k]):
             return STEP_BAD_TORQUE
-    if not _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G):
+    if not _smooth_arrays(p, theta, dtheta, u, mw, M, L, f, Cv, G, given):
         return STEP_MASS_NOT_PD
     if theta_method:
         # v_free = v + W^{-1} (h f - h^2 θ dF/dtheta v); ws.W holds the LU factors of W

@@ -165,6 +165,18 @@ def mass_matrix(p, wk, M):
 
 
 @inlined
+def same_model(p, q):
+    """True if the two :data:`ModelParams` are the same model, value for value (then every
+    kernel of this module gives bitwise the same results for both)."""
+    if p.kind != q.kind or p.n != q.n or p.g != q.g:
+        return False
+    for k in range(p.n):
+        if p.l[k] != q.l[k] or p.m[k] != q.m[k] or p.com[k] != q.com[k] or p.I[k] != q.I[k]:
+            return False
+    return True
+
+
+@inlined
 def mass_matrix_derivative(p, wk):
     """``wk.dM[l, j, k] = dM_jk / dtheta_l`` (see the module docstring)."""
     n = p.n

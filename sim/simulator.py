@@ -151,7 +151,7 @@ def _run_steps(params, walls, theta, dtheta, scal, ws, rep, law, kp, kd, ref, u,
         if law != LAW_HOLD:
             _pd_torque(params, ws, theta, dtheta, kp, kd, ref, gc, u)
         save_report(rep, backup)
-        status = mj_step(params, walls, h, mt, theta, dtheta, u, ws, rep)
+        status = mj_step(params, walls, h, mt, theta, dtheta, u, ws, rep, np.bool_(False))
         if status != STEP_OK:
             return status, k
         scal[3] += h

@@ -401,3 +401,25 @@ def test_coriolis_vector_equals_christoffel_form(model):
     for theta, dtheta in states(model.n, count=4):
         np.testing.assert_allclose(model.coriolis_vector(theta, dtheta),
                                    model.C(theta, dtheta) @ dtheta, rtol=1e-12, atol=1e-13)
+
+
+def test_same_model_compares_every_parameter():
+    """The closed loop lets the control law compute the plant's kinematics, M and G only
+    when :func:`sim.model.same_model` says the two models are one (controllers.loop); every
+    parameter must therefore count, and the kind, and gravity."""
+    from dataclasses import replace
+
+    from sim.model import make_params, same_model
+
+    base = ArmConfig(lengths=(0.7, 0.3), masses=(2.0, 0.45), inertias=(0.3, 0.05))
+    p = make_params(base)
+    assert same_model(p, make_params(replace(base)))
+    for other in (replace(base, masses=(base.masses[0], base.masses[1] * 1.000001)),
+                  replace(base, lengths=(base.lengths[0] + 1e-12, base.lengths[1])),
+                  replace(base, com=(base.com[0], base.com[1] * 0.5)),
+                  replace(base, inertias=(base.inertias[0] * 2, base.inertias[1])),
+                  replace(base, gravity=False),
+                  base.with_tip_mass(0.1),
+                  PointMassConfig(mass=2.0)):
+        q = make_params(other)
+        assert not same_model(p, q) and not same_model(q, p), other
