@@ -308,6 +308,8 @@ BASE_FLOAT_FIELDS = (
     ("ddq_ref", lambda n, m, mm: (n,)),
     ("v_adapt", lambda n, m, mm: (n,)),
     ("b_tmp", lambda n, m, mm: (n,)),
+    ("est_cphi", lambda n, m, mm: (n,)),           # appended in issue 13: its ModelWork's
+    ("est_sphi", lambda n, m, mm: (n,)),           # cos and sin of the link angles
 )
 #: Fields that hold configuration (kept by a reset); the others are state or scratch.
 BASE_CONFIG_FIELDS = ("law_params", "pi_hat0", "adapt_gain", "m_min", "m_max", "I_min",
@@ -438,12 +440,16 @@ def unpack_baseline(cf, ci):
     v_adapt = buf_view(cf, o, (n,))
     o += n
     b_tmp = buf_view(cf, o, (n,))
+    o += n
+    est_cphi = buf_view(cf, o, (n,))
+    o += n
+    est_sphi = buf_view(cf, o, (n,))
     return BaseWork(law_params_, pi_hat, pi_hat0, adapt_gain, m_min, m_max, I_min, J_max,
                     com_max, Y,
                     est_mass, est_com, est_inertia, est_o, est_c, est_phi, est_dM, est_M,
                     est_L, est_G, saved_force, saved_unc, force_int, force_mode, q_ref,
                     dq_ref, ddq_ref,
-                    v_adapt, b_tmp)
+                    v_adapt, b_tmp, est_cphi, est_sphi)
 
 
 # ----------------------------------------------------------------------------------------
@@ -503,7 +509,8 @@ def _adaptive_law(ctrl_model, ref, ctrl_params, switching, ctrl_work, bw, theta,
     if ph == Phase.TAKEOFF:
         force = switching.active & ~switching.release
     if force != 0 or (ph == Phase.CONSTRAINED and switching.release != 0):
-        est_work = ModelWork(bw.est_o, bw.est_c, bw.est_phi, bw.est_dM)
+        est_work = ModelWork(bw.est_o, bw.est_c, bw.est_phi, bw.est_dM, bw.est_cphi,
+                             bw.est_sphi)
         kinematics(est, theta, est_work)
         mass_matrix(est, est_work, bw.est_M)
         cholesky(bw.est_M, bw.est_L, n)

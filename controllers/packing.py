@@ -126,6 +126,9 @@ CTRL_FLOAT_FIELDS = (
     # appended in issue 17: the period's sum of the tangential impulses per wall [N s]
     # (StepReport.P_t, along each wall's tangent; 0 on frictionless walls)
     ("impulse_t_sum", lambda n, m, mm, ne: (mm,)),
+    # appended in issue 13: cos and sin of the absolute link angles (the ModelWork)
+    ("cphi", lambda n, m, mm, ne: (n,)),
+    ("sphi", lambda n, m, mm, ne: (n,)),
 )
 CTRL_INT_FIELDS = (
     ("piv", lambda n, m, mm, ne: (n,)),
@@ -382,7 +385,6 @@ def unpack_controller(cf, ci):
     o += n
     dM = buf_view(cf, o, (n, n, n))
     o += n * n * n
-    mw = ModelWork(jo, jc, phi_abs, dM)
     M = buf_view(cf, o, (n, n))
     o += n * n
     L = buf_view(cf, o, (n, n))
@@ -406,6 +408,8 @@ def unpack_controller(cf, ci):
     env_scalars = buf_view(cf, o, (3,))
     o += 3
     impulse_t_sum = buf_view(cf, o, (mm,))
+    o += mm
+    mw = ModelWork(jo, jc, phi_abs, dM, buf_view(cf, o, (n,)), buf_view(cf, o + n, (n,)))
     return (model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external,
             u_expert_mean, impulse_sum, acc, v_scratch, env_scalars, impulse_t_sum)
 

@@ -84,6 +84,9 @@ FLOAT_FIELDS = (
     ("fr_scale", lambda n, m, mm: (mm,)),
     ("fr_vt", lambda n, m, mm: (mm,)),
     ("fr_P_t", lambda n, m, mm: (mm,)),
+    # appended in issue 13: cos and sin of the absolute link angles (ModelWork)
+    ("cphi", lambda n, m, mm: (n,)),
+    ("sphi", lambda n, m, mm: (n,)),
 )
 INT_FIELDS = (
     ("idx", lambda n, m, mm: (mm,)),
@@ -205,7 +208,8 @@ def unpack(fb, ib):
     theta = buf_view(fb, ib[F + 8], (n,))
     dtheta = buf_view(fb, ib[F + 9], (n,))
     mw = ModelWork(buf_view(fb, ib[F + 10], (n + 1, 2)), buf_view(fb, ib[F + 11], (n, 2)),
-                   buf_view(fb, ib[F + 12], (n,)), buf_view(fb, ib[F + 13], (n, n, n)))
+                   buf_view(fb, ib[F + 12], (n,)), buf_view(fb, ib[F + 13], (n, n, n)),
+                   buf_view(fb, ib[F + 55], (n,)), buf_view(fb, ib[F + 56], (n,)))
     ws = StepWork(
         mw,
         buf_view(fb, ib[F + 14], (n, n)),           # M
@@ -243,4 +247,4 @@ def unpack(fb, ib):
     return params, walls, theta, dtheta, scal, ws, rep
 
 
-assert len(FLOAT_FIELDS) == 55 and len(INT_FIELDS) == 14, "update the indices in unpack"
+assert len(FLOAT_FIELDS) == 57 and len(INT_FIELDS) == 14, "update the indices in unpack"

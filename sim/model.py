@@ -37,8 +37,10 @@ KIND_POINT_MASS = 1
 #: Numba-friendly model parameters (all float64 arrays of length n, except kind, n, g).
 ModelParams = namedtuple("ModelParams", ["kind", "n", "l", "m", "com", "I", "g"])
 #: Scratch arrays used by the kernels: joint origins (n+1, 2), centres of mass (n, 2),
-#: absolute link angles (n,), dM/dtheta (n, n, n) with dM[l, j, k] = dM_jk/dtheta_l.
-ModelWork = namedtuple("ModelWork", ["o", "c", "phi", "dM"])
+#: absolute link angles (n,), dM/dtheta (n, n, n) with dM[l, j, k] = dM_jk/dtheta_l, and
+#: cos and sin of the absolute angles (n,) each (:func:`kinematics` computes them once for
+#: every kernel that needs them).
+ModelWork = namedtuple("ModelWork", ["o", "c", "phi", "dM", "cphi", "sphi"])
 
 
 def make_params(cfg: ArmConfig | PointMassConfig) -> ModelParams:
@@ -59,7 +61,8 @@ def make_params(cfg: ArmConfig | PointMassConfig) -> ModelParams:
 
 def make_work(n: int) -> ModelWork:
     """Allocate the scratch arrays of the kernels for an ``n``-DOF model."""
-    return ModelWork(np.zeros((n + 1, 2)), np.zeros((n, 2)), np.zeros(n), np.zeros((n, n, n)))
+    return ModelWork(np.zeros((n + 1, 2)), np.zeros((n, 2)), np.zeros(n), np.zeros((n, n, n)),
+                     np.zeros(n), np.zeros(n))
 
 
 # ----------------------------------------------------------------------------------------
@@ -67,7 +70,8 @@ def make_work(n: int) -> ModelWork:
 # ----------------------------------------------------------------------------------------
 @inlined
 def kinematics(p, theta, wk):
-    """Joint origins ``wk.o``, centres of mass ``wk.c`` and absolute angles ``wk.phi``."""
+    """Joint origins ``wk.o``, centres of mass ``wk.c``, absolute angles ``wk.phi`` and
+    their cosines and sines ``wk.cphi``, ``wk.sphi``."""
     if p.kind == KIND_POINT_MASS:
         wk.o[0, 0] = 0.0
         wk.o[0, 1] = 0.0
@@ -83,6 +87,8 @@ def kinematics(p, theta, wk):
         ca = np.cos(ang)
         sa = np.sin(ang)
         wk.phi[k] = ang
+        wk.cphi[k] = ca
+        wk.sphi[k] = sa
         wk.o[k, 0] = ox
         wk.o[k, 1] = oy
         wk.c[k, 0] = ox + p.com[k] * ca
@@ -134,8 +140,8 @@ def jacobian_dot(p, wk, dtheta, Jd):
     sx = 0.0
     sy = 0.0
     for i in range(n - 1, -1, -1):
-        sx -= p.l[i] * np.cos(wk.phi[i]) * dph
-        sy -= p.l[i] * np.sin(wk.phi[i]) * dph
+        sx -= p.l[i] * wk.cphi[i] * dph
+        sy -= p.l[i] * wk.sphi[i] * dph
         Jd[0, i] = sx
         Jd[1, i] = sy
         dph -= dtheta[i]
@@ -261,8 +267,8 @@ def coriolis_vector(p, wk, dtheta, out):
     for i in range(n):
         w += dtheta[i]
         w2 = w * w
-        ca = np.cos(wk.phi[i])
-        sa = np.sin(wk.phi[i])
+        ca = wk.cphi[i]
+        sa = wk.sphi[i]
         ax = bx - p.com[i] * w2 * ca
         ay = by - p.com[i] * w2 * sa
         mi = p.m[i]
@@ -333,8 +339,8 @@ def smooth_force_jacobians(p, wk, dtheta, acc_com, acc_joint, dF_dtheta, dF_dv):
         acc_joint[i, 1] = by
         w += dtheta[i]
         w2 = w * w
-        ca = np.cos(wk.phi[i])
-        sa = np.sin(wk.phi[i])
+        ca = wk.cphi[i]
+        sa = wk.sphi[i]
         acc_com[i, 0] = bx - p.com[i] * w2 * ca
         acc_com[i, 1] = by - p.com[i] * w2 * sa
         bx -= p.l[i] * w2 * ca
@@ -375,8 +381,8 @@ def smooth_force_jacobians(p, wk, dtheta, acc_com, acc_joint, dF_dtheta, dF_dv):
             w += dtheta[k]
         for i in range(m, n):
             w += dtheta[i]
-            ca = np.cos(wk.phi[i])
-            sa = np.sin(wk.phi[i])
+            ca = wk.cphi[i]
+            sa = wk.sphi[i]
             dax = sx - 2.0 * p.com[i] * w * ca
             day = sy - 2.0 * p.com[i] * w * sa
             mi = p.m[i]

@@ -423,3 +423,22 @@ def test_same_model_compares_every_parameter():
                   PointMassConfig(mass=2.0)):
         q = make_params(other)
         assert not same_model(p, q) and not same_model(q, p), other
+
+
+@pytest.mark.parametrize("name", ARMS)
+def test_kinematics_keeps_cos_and_sin_of_the_link_angles(name):
+    """jacobian_dot, coriolis_vector and the smooth forces' Jacobians read cos/sin of the
+    absolute angles from ModelWork instead of computing them again: kinematics must leave
+    them there, for the angles it left in ``phi``."""
+    import math
+
+    from sim.model import kinematics, make_params, make_work
+
+    cfg = MODELS[name]
+    p, wk = make_params(cfg), make_work(cfg.n)
+    theta = np.linspace(-2.0, 1.3, cfg.n)
+    kinematics(p, theta, wk)
+    np.testing.assert_allclose(wk.phi, np.cumsum(theta), rtol=1e-15)
+    for k in range(cfg.n):
+        assert wk.cphi[k] == pytest.approx(math.cos(wk.phi[k]), rel=1e-15, abs=1e-16)
+        assert wk.sphi[k] == pytest.approx(math.sin(wk.phi[k]), rel=1e-15, abs=1e-16)
