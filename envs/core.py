@@ -482,9 +482,10 @@ class EnvCore:
             info["t"] = float(loop.scalars[b, 3])
             info["steps"] = int(self.steps[b])
         else:
-            info = {key: terms[:, j].copy() for j, key in enumerate(_REWARD_KEYS)}
+            terms, acc = terms.copy(), acc.copy()  # the columns below are views of these
+            info = {key: terms[:, j] for j, key in enumerate(_REWARD_KEYS)}
             for key, j, kind in self._ACC_INFO:
-                info[key] = acc[:, j].astype(np.int64) if kind is int else acc[:, j].copy()
+                info[key] = acc[:, j].astype(np.int64) if kind is int else acc[:, j]
             info["action_clipped"] = self.clipped.copy()
             info["clipped_total"] = self.clipped_total.copy()
             info["t"] = loop.scalars[:, 3].copy()
@@ -499,26 +500,34 @@ class EnvCore:
             info[key] = out[cols] if one else out[:, cols]
         info["slip"] = loop.slip[sel].copy()
         if one:
-            info.update(self._row_objects(b))
+            info.update(self._row_objects([b])[0])
             return info
-        rows = np.flatnonzero(live) if live is not None else range(self.B)
-        for key in self._ROW_OBJECTS:
-            info[key] = np.full(self.B + 1, None, dtype=object)[:-1]  # never a 2-D array
-        for r in rows:
-            for key, value in self._row_objects(int(r)).items():
-                info[key][r] = value
+        rows = np.flatnonzero(live).tolist() if live is not None else list(range(self.B))
+        cols = {key: np.empty(self.B, dtype=object) for key in self._ROW_OBJECTS}  # None
+        for r, objects in zip(rows, self._row_objects(rows)):
+            for key, value in objects.items():
+                cols[key][r] = value
+        info.update(cols)
         return info
 
     _ROW_OBJECTS = ("phase", "failure", "failure_message", "transition", "params")
 
-    def _row_objects(self, r: int) -> dict:
-        """The Python objects of row ``r``'s info (the keys of :attr:`_ROW_OBJECTS`)."""
-        s = int(self.status[r])
-        return {"phase": _PHASE_NAMES[int(self.loop.ST["phase"][r])],
-                "failure": None if s == 0 else self._failure_name(s),
-                "failure_message": None if s == 0 else self._failure_message(r, s),
-                "transition": self._finished_transition(r),
-                "params": dict(self.params[r])}
+    def _row_objects(self, rows) -> list:
+        """The Python objects of the info of each row in ``rows`` (a list of ints): one dict
+        of the keys of :attr:`_ROW_OBJECTS` per row."""
+        ST = self.loop.ST
+        out = []
+        for r, phase, s, row, next_row in zip(rows, ST["phase"][rows].tolist(),
+                                              self.status[rows].tolist(),
+                                              ST["row"][rows].tolist(),
+                                              self.next_row[rows].tolist()):
+            out.append({"phase": _PHASE_NAMES[phase],
+                        "failure": None if s == 0 else self._failure_name(s),
+                        "failure_message": None if s == 0 else self._failure_message(r, s),
+                        "transition": (None if row < next_row
+                                       else self._finished_transition(r)),
+                        "params": dict(self.params[r])})
+        return out
 
     def _failure_name(self, s: int):
         if s == STATUS_BAD_OBSERVATION:

@@ -179,7 +179,7 @@ class ComplementarityVectorEnv(gym.vector.VectorEnv):
             out["_" + key] = live
         failed = (self.core.status != 0) & live
         out["_failure"], out["_failure_message"] = failed, failed.copy()
-        out["_transition"] = np.array([t is not None for t in info["transition"]])
+        out["_transition"] = np.not_equal(info["transition"], None).astype(bool)
         return out
 
     # -- render / close ----------------------------------------------------------------------

@@ -595,6 +595,35 @@ def test_vector_env_is_bitwise_n_single_envs(threads):
             assert np.array_equal(o, O[k + 1, b]) and r == R[k, b], (b, k)
 
 
+def test_vector_info_row_is_the_single_envs_info():
+    """The two forms of EnvCore.info come from one table: row b of the vector env's info is
+    the single env's info, key for key (numbers, arrays, the phase, the finished
+    transition's row, the parameters), through a transition and its impacts."""
+    kw = dict(mode="expert", control_period=0.05, mismatch="payload", randomize=True)
+    N, steps = 2, 150
+    vec = gym.make_vec(FLOOR, num_envs=N, vectorization_mode="vector_entry_point", **kw)
+    vec.reset(seed=3)
+    singles = [gym.make(FLOOR, **kw) for _ in range(N)]
+    for b, env in enumerate(singles):
+        env.reset(seed=3 + b)
+    transitions = 0
+    for _ in range(steps):
+        a = np.zeros((N, 2), np.float32)
+        *_, vinfo = vec.step(a)
+        for b, env in enumerate(singles):
+            *_, info = env.step(a[b])
+            assert set(info) == {k for k in vinfo if not k.startswith("_")}
+            for key, value in info.items():
+                row = vinfo[key][b]
+                if isinstance(value, np.ndarray):
+                    assert np.array_equal(value, row), key
+                else:
+                    assert value == row and type(value) is type(row) or \
+                        (isinstance(value, (int, float)) and value == row), key
+            transitions += info["transition"] is not None
+    assert transitions >= N  # every row finished a transition: its info row was compared
+
+
 def test_vector_autoreset_next_step():
     vec = ComplementarityVectorEnv(2, mode="expert", cycles=1, control_period=0.5)
     vec.reset(seed=0)
