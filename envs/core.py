@@ -516,11 +516,15 @@ class EnvCore:
         """The Python objects of the info of each row in ``rows`` (a list of ints): one dict
         of the keys of :attr:`_ROW_OBJECTS` per row."""
         ST = self.loop.ST
+        if len(rows) == 1:  # the single env: scalar reads (a fancy index costs more)
+            r = rows[0]
+            columns = ((int(ST["phase"][r]),), (int(self.status[r]),), (int(ST["row"][r]),),
+                       (int(self.next_row[r]),))
+        else:
+            columns = (ST["phase"][rows].tolist(), self.status[rows].tolist(),
+                       ST["row"][rows].tolist(), self.next_row[rows].tolist())
         out = []
-        for r, phase, s, row, next_row in zip(rows, ST["phase"][rows].tolist(),
-                                              self.status[rows].tolist(),
-                                              ST["row"][rows].tolist(),
-                                              self.next_row[rows].tolist()):
+        for r, phase, s, row, next_row in zip(rows, *columns):
             out.append({"phase": _PHASE_NAMES[phase],
                         "failure": None if s == 0 else self._failure_name(s),
                         "failure_message": None if s == 0 else self._failure_message(r, s),
