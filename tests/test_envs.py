@@ -424,6 +424,32 @@ def test_step_after_end_without_reset_raises():
         env.step(np.zeros(2, np.float32))
 
 
+@pytest.mark.parametrize("vector", [False, True])
+def test_a_non_finite_observation_never_gets_out(vector):
+    """The compiled step flags a non-finite observation; the env then terminates the row
+    with the failure ``non_finite_observation`` and returns a finite observation. (It
+    cannot come from a finite state: here a NaN is planted in the observed parameters.)"""
+    if vector:
+        env = gym.make_vec(FLOOR, num_envs=2, vectorization_mode="vector_entry_point",
+                           observe_params=True, autoreset_mode="SameStep")
+    else:
+        env = gym.make(FLOOR, observe_params=True)
+    env.reset(seed=0)
+    core = env.unwrapped.core if not vector else env.core
+    core.params_obs[-1, 0] = np.nan
+    a = np.zeros(env.action_space.shape, np.float32)
+    obs, r, term, trunc, info = env.step(a)
+    assert np.all(np.isfinite(obs)) and np.all(np.isfinite(r))
+    if vector:
+        assert term.tolist() == [False, True]
+        assert info["failure"][1] == "non_finite_observation" and info["_failure"][1]
+        assert not info["_failure"][0]
+    else:
+        assert term and not trunc
+        assert info["failure"] == "non_finite_observation"
+        assert info["failure_message"] == "the observation was not finite"
+
+
 def test_agent_caused_failure_terminates_with_finite_observation():
     """Full torque on both joints drives the arm to a singularity (or the walls): the
     episode terminates, names the failure, and nothing escapes step()."""
