@@ -324,7 +324,7 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     arm, walls = check_plant(ctl, plant_arm, plant_walls)
     check_settle_time(ctl.config, sim_config.h)
     expert = check_expert(expert)
-    prepare_closed_loop(expert)  # on a cold cache: half of it in a background process,
+    prepare_closed_loop(expert, ctl.n)  # cold cache: half of it in a background process,
     prepare_lcp_entries()        # then the LCP fallbacks, beside the closed loop
     sim = Simulator(arm, walls, sim_config)
     sim.reset(theta0, dtheta0)
@@ -347,7 +347,7 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     # on a cold cache the driver compiles in a child process while this one compiles the
     # closed loop (docs/compile.md)
     job = compile_in_background([(run_loop, args)])
-    load_closed_loop(expert)
+    load_closed_loop(expert, ctl.n)
     if job is not None:
         job.wait("the closed loop's driver")
     with compile_notice(run_loop, "the closed loop's driver"):

@@ -7,9 +7,14 @@ compiled body, and when it was expanded into each of its drivers, a process that
 ``run_scenario`` and an environment compiled it twice, a test run eight times. It is now
 one :class:`sim.entries.PointerEntry` per expert law:
 
-* :data:`CLOSED_LOOP`: the [MB08] law (the default path);
+* :data:`CLOSED_LOOP`: the [MB08] law, for two-link arms (the default path);
 * :data:`CLOSED_LOOP_BASELINE`: the baselines of :mod:`controllers.baselines` (the [MB08]
-  controller in their shadow), compiled only when a baseline is used.
+  controller in their shadow), for two-link arms, compiled only when a baseline is used;
+* :data:`CLOSED_LOOP_ANY`, :data:`CLOSED_LOOP_BASELINE_ANY`: the same for arms of any size.
+
+The two-link entries are the same loop with the number of links a constant, which LLVM
+propagates into every inlined kernel and unrolls their loops over the links: about twice
+as fast, bitwise the same (:func:`sim.model.with_n`).
 
 Its drivers are small kernels: :func:`run_loop` (``run_closed_loop``,
 :meth:`controllers.stepper.ClosedLoopBatch.advance`) and the environments' step
@@ -45,7 +50,8 @@ from sim.lcp import load_lcp_entries
 from sim.linalg import lu_factor
 from sim.model import kinematics, mass_matrix, same_model
 
-__all__ = ["CLOSED_LOOP", "CLOSED_LOOP_BASELINE", "STATUS_LOOP_UNAVAILABLE", "call_loop",
+__all__ = ["CLOSED_LOOP", "CLOSED_LOOP_ANY", "CLOSED_LOOP_BASELINE", "CLOSED_LOOP_BASELINE_ANY",
+           "STATUS_LOOP_UNAVAILABLE", "call_loop", "closed_loop_entry",
            "run_loop", "prime_row", "prepare_closed_loop", "load_closed_loop",
            "trace_addresses"]
 
@@ -130,9 +136,13 @@ def _entry_views(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr,
             pointer_view(out_ptr, (n_out,)))
 
 
-# The two C functions call closed_loop_steps themselves rather than through a shared
+# The C functions call closed_loop_steps themselves rather than through a shared
 # expanded wrapper: numba's IR inlining of the whole loop into a one-line function cost
 # 3.3 s of a cold compile (measured: the loop's own compile 23.6 -> 20.3 s of CPU).
+# Each law has two: one for two-link arms, where the number of links is a constant that
+# LLVM propagates into every inlined kernel (their loops over the links unrolled: the
+# closed loop about 2x faster, bitwise the same), and one for any arm (ib[0]). A process
+# compiles only those it uses; the default path (the paper's two-link arm) one.
 def _closed_loop_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
                    stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr, n_trace,
                    out_ptr, n_out):
@@ -140,7 +150,19 @@ def _closed_loop_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_pt
         fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st, stats_ptr,
         n_stats, rows, trace_ptr, n_trace, out_ptr, n_out)
     status, out[0], out[1] = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode,
-                                               n_sub, every, trace, no_baseline)
+                                               n_sub, every, trace, no_baseline, ib[0])
+    return status
+
+
+def _closed_loop_two_link_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr,
+                            n_st, stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr,
+                            n_trace, out_ptr, n_out):
+    fb, ib, cf, ci, switching_arr, stats, trace, out = _entry_views(
+        fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st, stats_ptr,
+        n_stats, rows, trace_ptr, n_trace, out_ptr, n_out)
+    status, out[0], out[1] = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode,
+                                               n_sub, every, trace, no_baseline,
+                                               np.int64(2))
     return status
 
 
@@ -151,30 +173,59 @@ def _closed_loop_baseline_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_
         fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st, stats_ptr,
         n_stats, rows, trace_ptr, n_trace, out_ptr, n_out)
     status, out[0], out[1] = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode,
-                                               n_sub, every, trace, baseline_torque)
+                                               n_sub, every, trace, baseline_torque, ib[0])
     return status
 
 
-#: The closed loop with the [MB08] law.
-CLOSED_LOOP = PointerEntry("complementarity_gym_closed_loop_v2", _SIGNATURE, _closed_loop_c,
-                           STATUS_LOOP_UNAVAILABLE, options={"_nrt": False})
-#: The closed loop with a baseline law (``ci[3]``), the [MB08] controller in its shadow.
-CLOSED_LOOP_BASELINE = PointerEntry("complementarity_gym_closed_loop_baseline_v2", _SIGNATURE,
-                                    _closed_loop_baseline_c, STATUS_LOOP_UNAVAILABLE,
-                                    options={"_nrt": False})
+def _closed_loop_baseline_two_link_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci,
+                                     st_ptr, n_st, stats_ptr, n_stats, mode, n_sub, every,
+                                     rows, trace_ptr, n_trace, out_ptr, n_out):
+    fb, ib, cf, ci, switching_arr, stats, trace, out = _entry_views(
+        fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st, stats_ptr,
+        n_stats, rows, trace_ptr, n_trace, out_ptr, n_out)
+    status, out[0], out[1] = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode,
+                                               n_sub, every, trace, baseline_torque,
+                                               np.int64(2))
+    return status
+
+
+def _entry(name, body):
+    return PointerEntry(name, _SIGNATURE, body, STATUS_LOOP_UNAVAILABLE,
+                        options={"_nrt": False})
+
+
+#: The closed loop with the [MB08] law, for two-link arms (the default path).
+CLOSED_LOOP = _entry("complementarity_gym_closed_loop_two_link_v3", _closed_loop_two_link_c)
+#: The closed loop with the [MB08] law, for any arm.
+CLOSED_LOOP_ANY = _entry("complementarity_gym_closed_loop_v3", _closed_loop_c)
+#: The closed loop with a baseline law (``ci[3]``), the [MB08] controller in its shadow:
+#: for two-link arms, and for any arm.
+CLOSED_LOOP_BASELINE = _entry("complementarity_gym_closed_loop_baseline_two_link_v3",
+                              _closed_loop_baseline_two_link_c)
+CLOSED_LOOP_BASELINE_ANY = _entry("complementarity_gym_closed_loop_baseline_v3",
+                                  _closed_loop_baseline_c)
 _call_mb08 = CLOSED_LOOP.caller
+_call_mb08_any = CLOSED_LOOP_ANY.caller
 _call_baseline = CLOSED_LOOP_BASELINE.caller
+_call_baseline_any = CLOSED_LOOP_BASELINE_ANY.caller
 
 
 @inlined
 def call_loop(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows, trace_at, out):
     """One call of the closed loop (module docstring) through the entry of the expert law
-    ``ci[3]``. Returns the status (``STEP_OK``, a ``STEP_*`` or ``STATUS_*`` failure)."""
+    ``ci[3]`` and the arm's size ``ib[0]``. Returns the status (``STEP_OK``, a ``STEP_*``
+    or ``STATUS_*`` failure)."""
     if ci[3] == LAW_MB08:
-        return _call_mb08(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
-                          trace_at, out)
-    return _call_baseline(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
-                          trace_at, out)
+        if ib[0] == 2:
+            return _call_mb08(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
+                              trace_at, out)
+        return _call_mb08_any(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
+                              trace_at, out)
+    if ib[0] == 2:
+        return _call_baseline(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
+                              trace_at, out)
+    return _call_baseline_any(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
+                              trace_at, out)
 
 
 @kernel
@@ -184,25 +235,30 @@ def run_loop(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows, tra
                      out)
 
 
-def _entry_of(expert: str) -> PointerEntry:
-    return CLOSED_LOOP if expert == "mb08" else CLOSED_LOOP_BASELINE
+def closed_loop_entry(expert: str = "mb08", n: int = 2) -> PointerEntry:
+    """The entry of the closed loop for the expert law ``expert`` and an arm of ``n``
+    links (the one :func:`call_loop` calls)."""
+    if expert == "mb08":
+        return CLOSED_LOOP if n == 2 else CLOSED_LOOP_ANY
+    return CLOSED_LOOP_BASELINE if n == 2 else CLOSED_LOOP_BASELINE_ANY
 
 
-def prepare_closed_loop(expert: str = "mb08") -> None:
+def prepare_closed_loop(expert: str = "mb08", n: int = 2) -> None:
     """On a cold cache, start the background compile of the law's half of the closed loop
     (:func:`compile_law_half`), first in the background compiler's queue: the closed
     loop's front ends call this before anything else, and :func:`load_closed_loop` then
     compiles the plant's half meanwhile. Nothing when the closed loop is loaded or cached,
     or background compiles are off."""
-    entry = _entry_of(expert)
+    entry = closed_loop_entry(expert, n)
     if entry.loaded or _LAW_HALF.started or not BackgroundCompile.enabled():
         return
     if not entry.is_cached():
         _LAW_HALF.start()
 
 
-def load_closed_loop(expert: str = "mb08") -> None:
-    """Compile (or load from numba's cache) the closed loop of ``expert`` and publish it to
+def load_closed_loop(expert: str = "mb08", n: int = 2) -> None:
+    """Compile (or load from numba's cache) the closed loop of ``expert`` for an arm of
+    ``n`` links (:func:`closed_loop_entry`) and publish it to
     the compiled code of this process, saying on stderr when this compiles (a cold cache).
     Idempotent. After :func:`prepare_closed_loop` on a cold cache, this process first
     compiles the callees of the plant's half while the background process compiles those
@@ -212,7 +268,7 @@ def load_closed_loop(expert: str = "mb08") -> None:
     background process, :func:`sim.lcp.prepare_lcp_entries`)."""
     from sim.jit import compile_notice
 
-    entry = _entry_of(expert)
+    entry = closed_loop_entry(expert, n)
     if not entry.loaded:
         what = "the closed loop (controller + plant)" if expert == "mb08" else \
             "the closed loop with the baseline controllers"

@@ -50,7 +50,7 @@ from controllers.phases import Phase
 from sim.integrator import STEP_OK, mj_step
 from sim.layout import buf_view, unpack
 from sim.linalg import lu_solve
-from sim.model import kinematics, same_model
+from sim.model import kinematics, same_model, with_n
 from sim.jit import expanded, inlined
 
 #: Decimated trace of a run (arrays with one row per sample).
@@ -156,7 +156,7 @@ def no_baseline(cf, ci, switching_arr, theta, dtheta, contact, h, t, u):
 
 @expanded
 def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, trace,
-                      expert_law):
+                      expert_law, n_links):
     """``n_sub`` steps of controller + plant. Returns ``(status, steps done, trace rows)``.
 
     ``fb, ib``: the plant's packed buffers (:mod:`sim.layout`: the true model, the state,
@@ -170,12 +170,16 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     kept on the last recorded row. ``expert_law``: :func:`no_baseline`, or
     :func:`controllers.baselines.baseline_torque` (a compiled function, resolved when the
     driver is compiled), called after the [MB08] law at every substep (it reads the law
-    from ``ci[3]`` and leaves the [MB08] torque for the [MB08] law).
+    from ``ci[3]`` and leaves the [MB08] torque for the [MB08] law). ``n_links``: the arm's
+    number of links, the buffer's (``ib[0]``) or a constant of the C function compiled for
+    one arm size (:func:`sim.model.with_n`; the caller guarantees that it is ``ib[0]``).
     """
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, u_apply, u_external, u_expert_mean, impulse_sum, acc, v_scratch,
      env_scalars, impulse_t_sum) = unpack_controller(cf, ci)
+    plant = with_n(plant, n_links)
+    ctrl_model = with_n(ctrl_model, n_links)
     h = scalars[1]
     n = plant.n
     m = walls.offset.shape[0]

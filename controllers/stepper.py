@@ -106,7 +106,7 @@ class ClosedLoopBatch:
         env_scalars = (singular_scale(controller.arm), float(singular_tol), float(V_bound))
         self._nominal = make_params(controller.arm)
         self.expert = expert
-        prepare_closed_loop(expert)  # on a cold cache: half of it in a background process,
+        prepare_closed_loop(expert, self.n)  # cold cache: half of it in a background process,
         prepare_lcp_entries()        # then the LCP fallbacks, beside the closed loop
         self.pc: PackedController = pack_controller(controller, self._nominal, batch=self.B,
                                                     env_scalars=env_scalars, expert=expert,
@@ -172,7 +172,7 @@ class ClosedLoopBatch:
         cache; :func:`controllers.entries.load_closed_loop`). The first :meth:`reset` does
         this; calling it earlier moves the wait there."""
         if not self._loaded:
-            load_closed_loop(self.expert)
+            load_closed_loop(self.expert, self.n)
             self._loaded = True
 
     def prime_args(self, row: int = 0) -> tuple:

@@ -29,7 +29,7 @@ import numpy as np
 
 from sim.config import ArmConfig, PointMassConfig
 from sim.errors import ConfigError, as_finite_vector
-from sim.jit import inlined
+from sim.jit import expanded, inlined
 
 KIND_ARM = 0
 KIND_POINT_MASS = 1
@@ -168,6 +168,16 @@ def mass_matrix(p, wk, M):
                 s += p.m[i] * (rjx * rkx + rjy * rky) + p.I[i]
             M[j, k] = s
             M[k, j] = s
+
+
+@expanded
+def with_n(p, n):
+    """``p`` with its number of links ``n`` given by the caller. A closed loop compiled for
+    one arm size passes ``np.int64(2)``: the constant then reaches every inlined kernel, and
+    LLVM unrolls their loops over the links (measured: a 2x2 ``lu_solve`` 13.9 -> 4.4 ns,
+    the two-link closed loop about 2x faster; the same operations in the same order, so the
+    results are bitwise the same)."""
+    return ModelParams(p.kind, n, p.l, p.m, p.com, p.I, p.g)
 
 
 @inlined

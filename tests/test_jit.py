@@ -138,9 +138,10 @@ def test_drivers_call_the_one_closed_loop_by_address_and_do_not_compile_it():
     for driver in (kernels.env_step_row, run_loop):
         assert len(driver.overloads) == 1
         size = _cached_bytes(driver._cache)
-        # measured: 1.4 MB for the closed loop, 152 kB and 35 kB for these drivers; a
-        # driver with its own copy of the loop was 0.9-1.6 MB
-        assert size < 0.2 * loop_size, (driver.py_func.__name__, size, loop_size)
+        # measured: 585 kB for the two-link closed loop (1.4 MB before its number of links
+        # became a constant), 180 kB and 35 kB for these drivers; a driver with its own
+        # copy of the loop holds at least the loop's machine code
+        assert size < 0.5 * loop_size, (driver.py_func.__name__, size, loop_size)
 
 
 def test_simulator_kernels_call_the_one_compiled_step_and_do_not_compile_it():
