@@ -10,11 +10,12 @@ one :class:`sim.entries.PointerEntry` per expert law:
 * :data:`CLOSED_LOOP`: the [MB08] law, for two-link arms (the default path);
 * :data:`CLOSED_LOOP_BASELINE`: the baselines of :mod:`controllers.baselines` (the [MB08]
   controller in their shadow), for two-link arms, compiled only when a baseline is used;
-* :data:`CLOSED_LOOP_ANY`, :data:`CLOSED_LOOP_BASELINE_ANY`: the same for arms of any size.
+* :data:`CLOSED_LOOP_THREE_LINK`, :data:`CLOSED_LOOP_BASELINE_THREE_LINK`: the same for
+  three-link arms; :data:`CLOSED_LOOP_ANY`, :data:`CLOSED_LOOP_BASELINE_ANY`: for any arm.
 
-The two-link entries are the same loop with the number of links a constant, which LLVM
-propagates into every inlined kernel and unrolls their loops over the links: about twice
-as fast, bitwise the same (:func:`sim.model.with_n`).
+The two- and three-link entries are the same loop with the number of links a constant,
+which LLVM propagates into every inlined kernel and unrolls their loops over the links
+(two-link: about twice as fast), bitwise the same (:func:`sim.model.with_n`).
 
 Its drivers are small kernels: :func:`run_loop` (``run_closed_loop``,
 :meth:`controllers.stepper.ClosedLoopBatch.advance`) and the environments' step
@@ -50,7 +51,8 @@ from sim.lcp import load_lcp_entries
 from sim.linalg import lu_factor
 from sim.model import kinematics, mass_matrix, same_model
 
-__all__ = ["CLOSED_LOOP", "CLOSED_LOOP_ANY", "CLOSED_LOOP_BASELINE", "CLOSED_LOOP_BASELINE_ANY",
+__all__ = ["CLOSED_LOOP", "CLOSED_LOOP_THREE_LINK", "CLOSED_LOOP_ANY", "CLOSED_LOOP_BASELINE",
+           "CLOSED_LOOP_BASELINE_THREE_LINK", "CLOSED_LOOP_BASELINE_ANY",
            "STATUS_LOOP_UNAVAILABLE", "call_loop", "closed_loop_entry",
            "run_loop", "prime_row", "prepare_closed_loop", "load_closed_loop",
            "trace_addresses"]
@@ -139,10 +141,11 @@ def _entry_views(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr,
 # The C functions call closed_loop_steps themselves rather than through a shared
 # expanded wrapper: numba's IR inlining of the whole loop into a one-line function cost
 # 3.3 s of a cold compile (measured: the loop's own compile 23.6 -> 20.3 s of CPU).
-# Each law has two: one for two-link arms, where the number of links is a constant that
-# LLVM propagates into every inlined kernel (their loops over the links unrolled: the
-# closed loop about 2x faster, bitwise the same), and one for any arm (ib[0]). A process
-# compiles only those it uses; the default path (the paper's two-link arm) one.
+# Each law has three: for two-link and for three-link arms, where the number of links is a
+# constant that LLVM propagates into every inlined kernel (their loops over the links
+# unrolled: the two-link closed loop about 2x faster, bitwise the same), and one for any
+# arm (ib[0]). A process compiles only those it uses; the default path (the paper's
+# two-link arm) one.
 def _closed_loop_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st,
                    stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr, n_trace,
                    out_ptr, n_out):
@@ -163,6 +166,18 @@ def _closed_loop_two_link_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_
     status, out[0], out[1] = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode,
                                                n_sub, every, trace, no_baseline,
                                                np.int64(2))
+    return status
+
+
+def _closed_loop_three_link_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr,
+                              n_st, stats_ptr, n_stats, mode, n_sub, every, rows, trace_ptr,
+                              n_trace, out_ptr, n_out):
+    fb, ib, cf, ci, switching_arr, stats, trace, out = _entry_views(
+        fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st, stats_ptr,
+        n_stats, rows, trace_ptr, n_trace, out_ptr, n_out)
+    status, out[0], out[1] = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode,
+                                               n_sub, every, trace, no_baseline,
+                                               np.int64(3))
     return status
 
 
@@ -189,6 +204,18 @@ def _closed_loop_baseline_two_link_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, c
     return status
 
 
+def _closed_loop_baseline_three_link_c(fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr,
+                                       n_ci, st_ptr, n_st, stats_ptr, n_stats, mode, n_sub,
+                                       every, rows, trace_ptr, n_trace, out_ptr, n_out):
+    fb, ib, cf, ci, switching_arr, stats, trace, out = _entry_views(
+        fb_ptr, n_fb, ib_ptr, n_ib, cf_ptr, n_cf, ci_ptr, n_ci, st_ptr, n_st, stats_ptr,
+        n_stats, rows, trace_ptr, n_trace, out_ptr, n_out)
+    status, out[0], out[1] = closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode,
+                                               n_sub, every, trace, baseline_torque,
+                                               np.int64(3))
+    return status
+
+
 def _entry(name, body):
     return PointerEntry(name, _SIGNATURE, body, STATUS_LOOP_UNAVAILABLE,
                         options={"_nrt": False})
@@ -196,17 +223,24 @@ def _entry(name, body):
 
 #: The closed loop with the [MB08] law, for two-link arms (the default path).
 CLOSED_LOOP = _entry("complementarity_gym_closed_loop_two_link_v3", _closed_loop_two_link_c)
-#: The closed loop with the [MB08] law, for any arm.
+#: The closed loop with the [MB08] law, for three-link arms, and for arms of any size.
+CLOSED_LOOP_THREE_LINK = _entry("complementarity_gym_closed_loop_three_link_v3",
+                                _closed_loop_three_link_c)
 CLOSED_LOOP_ANY = _entry("complementarity_gym_closed_loop_v3", _closed_loop_c)
 #: The closed loop with a baseline law (``ci[3]``), the [MB08] controller in its shadow:
-#: for two-link arms, and for any arm.
+#: for two-link arms, three-link arms, and arms of any size.
 CLOSED_LOOP_BASELINE = _entry("complementarity_gym_closed_loop_baseline_two_link_v3",
                               _closed_loop_baseline_two_link_c)
+CLOSED_LOOP_BASELINE_THREE_LINK = _entry(
+    "complementarity_gym_closed_loop_baseline_three_link_v3",
+    _closed_loop_baseline_three_link_c)
 CLOSED_LOOP_BASELINE_ANY = _entry("complementarity_gym_closed_loop_baseline_v3",
                                   _closed_loop_baseline_c)
 _call_mb08 = CLOSED_LOOP.caller
+_call_mb08_three = CLOSED_LOOP_THREE_LINK.caller
 _call_mb08_any = CLOSED_LOOP_ANY.caller
 _call_baseline = CLOSED_LOOP_BASELINE.caller
+_call_baseline_three = CLOSED_LOOP_BASELINE_THREE_LINK.caller
 _call_baseline_any = CLOSED_LOOP_BASELINE_ANY.caller
 
 
@@ -215,15 +249,22 @@ def call_loop(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows, tr
     """One call of the closed loop (module docstring) through the entry of the expert law
     ``ci[3]`` and the arm's size ``ib[0]``. Returns the status (``STEP_OK``, a ``STEP_*``
     or ``STATUS_*`` failure)."""
+    n = ib[0]
     if ci[3] == LAW_MB08:
-        if ib[0] == 2:
+        if n == 2:
             return _call_mb08(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
                               trace_at, out)
+        if n == 3:
+            return _call_mb08_three(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every,
+                                    rows, trace_at, out)
         return _call_mb08_any(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
                               trace_at, out)
-    if ib[0] == 2:
+    if n == 2:
         return _call_baseline(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
                               trace_at, out)
+    if n == 3:
+        return _call_baseline_three(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every,
+                                    rows, trace_at, out)
     return _call_baseline_any(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, rows,
                               trace_at, out)
 
@@ -239,8 +280,9 @@ def closed_loop_entry(expert: str = "mb08", n: int = 2) -> PointerEntry:
     """The entry of the closed loop for the expert law ``expert`` and an arm of ``n``
     links (the one :func:`call_loop` calls)."""
     if expert == "mb08":
-        return CLOSED_LOOP if n == 2 else CLOSED_LOOP_ANY
-    return CLOSED_LOOP_BASELINE if n == 2 else CLOSED_LOOP_BASELINE_ANY
+        return {2: CLOSED_LOOP, 3: CLOSED_LOOP_THREE_LINK}.get(n, CLOSED_LOOP_ANY)
+    return {2: CLOSED_LOOP_BASELINE, 3: CLOSED_LOOP_BASELINE_THREE_LINK}.get(
+        n, CLOSED_LOOP_BASELINE_ANY)
 
 
 def prepare_closed_loop(expert: str = "mb08", n: int = 2) -> None:
