@@ -62,7 +62,7 @@ from controllers.reference import reference_q
 from controllers.regressor import ParameterBounds, joint_regressor, link_parameters, \
     project_parameters_into
 from sim.errors import ConfigError
-from sim.jit import expanded, inlined, kernel
+from sim.jit import callee, expanded, inlined, kernel
 from sim.layout import buf_view, unpack
 from sim.linalg import cholesky, lu_solve
 from sim.model import KIND_ARM, ModelParams, ModelWork, coriolis_vector, gravity_vector, \
@@ -455,7 +455,7 @@ def unpack_baseline(cf, ci):
 # ----------------------------------------------------------------------------------------
 # the laws (compiled)
 # ----------------------------------------------------------------------------------------
-@kernel
+@callee
 def baseline_torque(cf, ci, switching_arr, theta, dtheta, contact, h, t, u):
     """The baseline's torque ``u`` (n,) at (t, theta, dtheta), after the shadow [MB08]
     controller's law filled its work arrays at the same state (``ci[3]``: the law).

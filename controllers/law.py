@@ -14,7 +14,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from sim.jit import inlined, kernel
+from sim.jit import callee, inlined
 from controllers.coordinates import paper_coordinates
 from controllers.phases import (
     EV_APPROACH,
@@ -219,7 +219,7 @@ def desired(ref, R, c, n, t, switching, ctrl_params, ctrl_work):
             ctrl_work.ddq_d_star[i] = ctrl_work.ddqd[i]
 
 
-@kernel
+@callee
 def takeoff_coefficients(ref, R, c, n, t_d, ctrl_params, ctrl_work):
     """Quintic q_r*(t_d + x eps) = a eps² x²/2 + k3 x³ + k4 x⁴ + k5 x⁵ of (26): zero value and
     velocity at t_d, acceleration ``a`` (cw.a_takeoff), and q^nc's value, velocity and
@@ -494,7 +494,7 @@ def _entry_after(ref, qnc, dqnc, i, t):
     return next_time_after(ref.t_entry[i], ref.period, t)
 
 
-@kernel
+@callee
 def plan_release(ref, R, c, n, t, switching, ctrl_work):
     """On entering a constrained phase on ``st.active``: the walls to release next and t_d.
 
@@ -721,7 +721,7 @@ def account_flow(switching, stats, V):
     switching.flow_pending = 0
 
 
-@kernel
+@callee
 def set_depth(switching, stats, ctrl_params, V, V1):
     """The depth of (14) from V(tau0) [MB08, eq. (14)]: ``phi V^(1/3)(tau0)`` as printed
     (DEPTH_PRINTED), or clamped to [depth_min, depth_max] (DEPTH_V13_BOUNDED), or the

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
-from sim.jit import kernel
+from sim.jit import callee
 
 
 class Phase(IntEnum):
@@ -41,7 +41,7 @@ EVENT_NAMES = {EV_APPROACH: "approach", EV_IMPACT: "impact", EV_SETTLED: "settle
                EV_DETACH: "detach", EV_TAKEOFF_DONE: "takeoff_done"}
 
 
-@kernel
+@callee
 def next_phase(phase, events, walls_remain):
     """The phase after a step with ``events`` (bit flags ``EV_*``).
 

@@ -76,7 +76,7 @@ from numba.extending import intrinsic
 
 from sim.entries import PointerEntry, flat_signature
 
-from sim.jit import inlined, kernel
+from sim.jit import callee, inlined, kernel
 from sim.lcp import CERT_TOL, lcp_certified, lcp_lemke
 
 
@@ -216,7 +216,7 @@ def friction_lcp_size(p: int, p_f: int) -> int:
     return p + 3 * p_f
 
 
-@kernel
+@callee
 def _guess_answer(mu, idx, A, b, z, G, x, perm, cols, mode, contact_of, scale, state):
     """The LCP answer ``z`` of the contact modes in ``mode`` (sizes in ``state``).
 
@@ -342,7 +342,7 @@ def _guess_answer(mu, idx, A, b, z, G, x, perm, cols, mode, contact_of, scale, s
         z[p + 2 * nf + c] = abs(vt) / scale[c]
 
 
-@kernel
+@callee
 def _correct_modes(mu, idx, A, b, z, mode, contact_of, state):
     """Change the modes in ``mode`` that the guessed answer ``z`` violates (as an
     active-set method does): a wall in contact with ``P_n < 0`` opens; an open wall with
@@ -421,7 +421,7 @@ def _single_contact(md, A, b, z, mu0, s_c):
     return True
 
 
-@kernel
+@callee
 def friction_impulses(fb, ib, offsets, theta_method):
     """The impulses of a step whose index set holds a wall with ``mu > 0``.
 

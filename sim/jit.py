@@ -1,58 +1,92 @@
-"""How the project's compiled code is compiled: three kinds of numba function.
+"""How the project's compiled code is compiled: four kinds of numba function.
 
 A cold numba compile is paid by every new user, CI run and fresh worker, so the kind of
 each function is chosen for compile time as much as for run time (measured by
 ``benchmarks/bench_compile.py``):
 
 * :func:`kernel`: an ordinary compiled function with its own machine code. Entry points
-  called from Python, and big, rarely taken paths (Lemke, Murty, the planning of a
-  take-off) called from the hot loop. (An optional path that most configurations never
-  take, such as the θ-method, is a :class:`sim.entries.PointerEntry` instead.)
+  called from Python (the env's step, the simulator's loops, the LCP's residual). (An
+  optional path that most configurations never take, such as the θ-method, is a
+  :class:`sim.entries.PointerEntry` instead.)
 * :func:`inlined`: typed once by numba, then inlined by LLVM at every call site
-  (``forceinline``, LLVM's ``alwaysinline``) and optimised there, in the caller's module
-  (its own library skips LLVM's module passes: :class:`_InlinedCompiler`). The hot
-  leaves and the control law: the call costs nothing at run time, and, unlike numba-IR
-  inlining, the function is not re-typed in each caller.
+  (``forceinline``, LLVM's ``alwaysinline``) and optimised there, in the caller's module.
+  The hot leaves and the control law: the call costs nothing at run time, and, unlike
+  numba-IR inlining, the function is not re-typed in each caller.
+* :func:`callee`: a big, rarely taken path that compiled code calls (Lemke, Murty, the
+  planning of a take-off): a real call, so that its code is not copied into every caller.
 * :func:`expanded`: numba-IR inlining (``inline="always"``): the body is re-typed in its
   caller. Only for code that must be typed in the caller, such as the unpacking of the
   packed buffers into views, and for thin orchestration with a single call site.
 
+An :func:`inlined` function and a :func:`callee` are compiled for compiled code only: their
+callers link their LLVM IR and optimise it in their own module, so their own library skips
+LLVM's module passes, has no Python or C wrapper and no machine code, and numba's cache
+keeps their IR (:class:`_CompiledCodeOnly`; docs/compile.md measures what this saves). A
+call from Python (the tests, interactive use) goes to a twin compiled with numba's Python
+wrapper on first use.
+
 Every kind sets its flags explicitly, since numba otherwise inherits them from whichever
 caller compiles a function first. Every kind is compiled without numba's reference-counting
-runtime (``_nrt=False``): the
-hot loop allocates nothing, and its array views (:func:`sim.layout.buf_view`) carry no
-reference count (a reference-counted hot loop was measured 5-10x slower). Only
-``parallel=True`` kernels (numba's thread pool) keep the runtime.
+runtime (``_nrt=False``): the hot loop allocates nothing, and its array views
+(:func:`sim.layout.buf_view`) carry no reference count (a reference-counted hot loop was
+measured 5-10x slower). Only ``parallel=True`` kernels (numba's thread pool) keep the
+runtime.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import threading
 
+import types as _types
+
 from numba import njit
 from numba.core import codegen as _codegen
+from numba.core import config as _numba_config
 from numba.core import compiler as _compiler
 from numba.core import typed_passes as _typed_passes
 from numba.core.compiler_machinery import LoweringPass as _LoweringPass
 from numba.core.compiler_machinery import register_pass as _register_pass
+from numba.core.registry import CPUDispatcher as _CPUDispatcher
 
-__all__ = ["kernel", "inlined", "expanded", "compile_notice", "compile_in_background",
+__all__ = ["kernel", "inlined", "callee", "expanded", "compile_notice", "compile_in_background",
            "compile_callees"]
 
 
 def kernel(fn):
-    """A compiled function with its own machine code (cached on disk). ``forceinline`` is
-    off explicitly: numba would otherwise inherit it from an :func:`inlined` caller and
-    inline, for instance, Lemke's method into every step."""
+    """A compiled function with its own machine code, called from Python (cached on disk).
+    ``forceinline`` is off explicitly: numba would otherwise inherit it from an
+    :func:`inlined` caller."""
     return njit(cache=True, _nrt=False, forceinline=False)(fn)
 
 
 def inlined(fn):
     """A compiled function that LLVM inlines at every call site (typed once). Its own
-    library skips LLVM's module passes (:class:`_InlinedCompiler`)."""
-    return njit(cache=True, _nrt=False, forceinline=True, pipeline_class=_InlinedCompiler)(fn)
+    library skips LLVM's module passes (:class:`_InlinedCompiler`), has no Python or C
+    wrapper and no machine code: a call from Python goes to a twin compiled with the
+    wrapper on first use (:class:`_CompiledCodeOnly`)."""
+    return _compiled_code_only(fn, forceinline=True)
+
+
+def callee(fn):
+    """A big, rarely taken path called from compiled code (a real call, not inlined: the
+    planning of a take-off, Murty's and Lemke's methods). Like :func:`inlined`, it has no
+    wrapper and no machine code of its own: its callers link its LLVM IR and optimise it
+    in their module. A call from Python goes to a twin (:class:`_CompiledCodeOnly`)."""
+    return _compiled_code_only(fn, forceinline=False)
+
+
+def _compiled_code_only(fn, forceinline: bool, cache: bool = True):
+    if _numba_config.DISABLE_JIT:
+        return fn
+    dispatcher = _CompiledCodeOnly(py_func=fn, locals={}, targetoptions=dict(
+        nopython=True, _nrt=False, forceinline=forceinline, no_cpython_wrapper=True,
+        no_cfunc_wrapper=True), pipeline_class=_InlinedCompiler)
+    if cache:
+        dispatcher.enable_caching()
+    return dispatcher
 
 
 def expanded(fn):
@@ -66,10 +100,11 @@ def expanded(fn):
 # on the whole, then emits machine code. Every caller links that library in and runs the
 # module passes again, on everything. Since every call of an inlined function from
 # compiled code is inlined, and so optimised in the caller, the passes on its own library
-# are work done twice over, at every level of the call tree. They are skipped there: the
-# library still gets numba's function passes and its machine code (called only from
-# Python, e.g. by the tests, where the call's overhead dominates), and the callers' module
-# passes, with the callee inlined, are what make the fast code (docs/compile.md, measured).
+# are work done twice over, at every level of the call tree. They are skipped there (and so
+# for a callee, whose caller optimises the linked copy too): the library still gets numba's
+# function passes, and the callers' module passes, with the callee inlined, are what make
+# the fast code (docs/compile.md, measured). A Python twin (below) uses the same pipeline:
+# it keeps its machine code, unoptimised at module level; Python's call overhead dominates.
 
 _DEFER = "_cgym_defer_module_passes"
 
@@ -77,7 +112,8 @@ _DEFER = "_cgym_defer_module_passes"
 @_register_pass(mutates_CFG=False, analysis_only=True)
 class _DeferModulePasses(_LoweringPass):
     """Before lowering: create the function's library (as numba's lowering would) and mark
-    it, so that its finalisation skips the module passes."""
+    it, so that its finalisation skips the module passes, and, for a function compiled
+    without its Python wrapper, the machine code."""
 
     _name = "cgym_defer_module_passes"
 
@@ -90,6 +126,8 @@ class _DeferModulePasses(_LoweringPass):
                 state.func_id.func_qualname)
             state.library.enable_object_caching()
         setattr(state.library, _DEFER, True)
+        if state.flags.no_cpython_wrapper:
+            setattr(state.library, _IR_ONLY, True)
         return False
 
 
@@ -108,9 +146,117 @@ def _optimize_final_module(self, _numba_passes=_codegen.CPUCodeLibrary._optimize
         _numba_passes(self)
 
 
+# -- no machine code for a library that only compiled code uses --------------------------
+# A function compiled without a Python wrapper (:func:`inlined`, :func:`callee`) is only
+# ever called from compiled code, whose library links its LLVM IR into its own module. Its
+# own machine code (which, since its module passes are skipped, holds every callee it links,
+# unoptimised) would never run, so it is not emitted: the library is finalised as IR only,
+# and numba's cache stores that IR (the kind "cgym-ir") instead of machine code plus IR.
+
+_IR_ONLY = "_cgym_ir_only"
+_IR_KIND = "cgym-ir"
+
+
+def _finalize_final_module(self, _numba_finalize=_codegen.CPUCodeLibrary._finalize_final_module):
+    if not getattr(self, _IR_ONLY, False):
+        _numba_finalize(self)
+        return
+    self._finalize_dynamic_globals()
+    self._verify_declare_only_symbols()
+    self._finalized = True
+
+
+def _serialize_using_object_code(
+        self, _numba_serialize=_codegen.CPUCodeLibrary.serialize_using_object_code):
+    if not getattr(self, _IR_ONLY, False):
+        return _numba_serialize(self)
+    return (self.name, _IR_KIND, self._get_module_for_linking().as_bitcode())
+
+
+def _unserialize(cls, codegen, state,
+                 _numba_unserialize=_codegen.CPUCodeLibrary._unserialize.__func__):
+    name, kind, data = state
+    if kind != _IR_KIND:
+        return _numba_unserialize(cls, codegen, state)
+    from llvmlite import binding as _ll
+
+    self = codegen.create_library(name)
+    self._final_module = self._shared_module = _ll.parse_bitcode(data)
+    setattr(self, _DEFER, True)
+    setattr(self, _IR_ONLY, True)
+    self._finalized = True
+    return self
+
+
+def _get_executable(self, library, fndesc, env, _numba_get_executable=None):
+    if not getattr(library, _IR_ONLY, False):
+        return _numba_get_executable(self, library, fndesc, env)
+    # No machine code, so no entry point and no environment global to set: the function
+    # object numba keeps is never called (Python calls go to the twin).
+    from numba import _dynfunc
+
+    return _dynfunc.make_function(fndesc.lookup_module(), fndesc.qualname.split(".")[-1],
+                                  f"compiled IR of {fndesc.qualname!r}", 0, env, (library,))
+
+
+def _find_referenced_environments(self, _numba_find=None):
+    # An IR-only library has no environment globals in the engine to set when it is
+    # loaded from the cache (its callers have their own).
+    if getattr(self.library, _IR_ONLY, False):
+        return []
+    return _numba_find(self)
+
+
 if not getattr(_codegen.CPUCodeLibrary._optimize_final_module, "_cgym", False):
+    from numba.core import cpu as _cpu
+
+    _compiler.CompileResult._find_referenced_environments = functools.partialmethod(
+        _find_referenced_environments,
+        _numba_find=_compiler.CompileResult._find_referenced_environments)
+
+    _cpu.CPUContext.get_executable = functools.partialmethod(
+        _get_executable, _numba_get_executable=_cpu.CPUContext.get_executable)
     _optimize_final_module._cgym = True
     _codegen.CPUCodeLibrary._optimize_final_module = _optimize_final_module
+    _codegen.CPUCodeLibrary._finalize_final_module = _finalize_final_module
+    _codegen.CPUCodeLibrary.serialize_using_object_code = _serialize_using_object_code
+    _codegen.CPUCodeLibrary._unserialize = classmethod(_unserialize)
+
+
+# -- compiled code only: no wrappers, no machine code -------------------------------------
+# numba gives every compiled function a CPython wrapper (it unboxes each argument: for a
+# namedtuple of 40 arrays, a large function) and a C wrapper, lowers them, runs LLVM's
+# function passes on them and emits their machine code, and every caller links them in
+# again with the callee's library. An inlined function or a callee is called from compiled
+# code only, where neither wrapper is used, so it is compiled without them, and without
+# machine code (above). A call from Python goes to a twin: the same Python function under
+# another qualified name, so that numba caches it apart, compiled with its wrapper when it
+# is first called from Python.
+
+class _CompiledCodeOnly(_CPUDispatcher):
+    """The dispatcher of an :func:`inlined` function or a :func:`callee`: compiled code
+    calls it (IR only, no wrappers); Python calls go to :meth:`python_twin`."""
+
+    def python_twin(self):
+        """The same function compiled with numba's Python wrapper (created on first use;
+        cached on disk under ``<qualname>.python``)."""
+        twin = self.__dict__.get("_python_twin")
+        if twin is None:
+            fn = self.py_func
+            copy = _types.FunctionType(fn.__code__, fn.__globals__, fn.__name__,
+                                       fn.__defaults__, fn.__closure__)
+            copy.__qualname__ = f"{fn.__qualname__}.python"
+            copy.__module__ = fn.__module__
+            copy.__doc__ = fn.__doc__
+            from numba.core.caching import NullCache
+
+            twin = njit(cache=not isinstance(self._cache, NullCache), _nrt=False,
+                        forceinline=False, pipeline_class=_InlinedCompiler)(copy)
+            self.__dict__["_python_twin"] = twin
+        return twin
+
+    def __call__(self, *args, **kwargs):
+        return self.python_twin()(*args, **kwargs)
 
 
 class compile_notice:

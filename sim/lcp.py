@@ -48,7 +48,7 @@ from numba import types
 
 from sim.entries import BackgroundCompile, PointerEntry, flat_signature, pointer_view
 from sim.errors import LCPError, NonFiniteError, ShapeError
-from sim.jit import inlined, kernel
+from sim.jit import callee, inlined, kernel
 
 __all__ = [
     "load_lcp_entries",
@@ -396,7 +396,7 @@ def _murty_core(A, b, m, z, w, work, moff, roff, flag, foff, max_iter):
         it += 1
 
 
-@kernel
+@callee
 def _enumerate_best(A, b, m, z, w, work, moff, roff, foff):
     """Least infeasible complementary index set over all ``2**m`` of them (``m <= 4``).
 
@@ -437,7 +437,7 @@ def _enumerate_best(A, b, m, z, w, work, moff, roff, foff):
 # Public compiled kernels
 # ----------------------------------------------------------------------------------------
 
-@kernel
+@callee
 def _lcp_small_general(A, b, m, z, w, scratch):
     """Non-closed-form part of :func:`lcp_small`: ``m = 3, 4`` and the ``m = 2`` fallback.
 
@@ -565,7 +565,7 @@ def lcp_closed_form(A, b, m, z, w):
     return STATUS_GENERAL
 
 
-@kernel
+@callee
 def lcp_murty(A, b, m, z, w, scratch, iwork, max_iter):
     """Murty's least-index principal pivoting method, any ``m`` [MB08, eq. (2)-(3)].
 
@@ -620,7 +620,7 @@ def _lemke_lex_less(T, m, i, di, r, dr):
     return False
 
 
-@kernel
+@callee
 def _lemke_polish(A, b, m, z, w, T, basis, a_norm, b_norm):
     """Re-solve the final complementary basis directly and keep the better solution.
 
@@ -696,7 +696,7 @@ def _lemke_polish(A, b, m, z, w, T, basis, a_norm, b_norm):
         _clip_and_eval(A, b, m, z, w)
 
 
-@kernel
+@callee
 def lcp_lemke(A, b, m, z, w, tableau, basis, max_iter):
     """Lemke's complementary pivoting method, any ``m`` [MB08, eq. (2)-(3)].
 

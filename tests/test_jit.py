@@ -98,6 +98,102 @@ def test_the_module_passes_run_in_the_caller_only_and_the_leaf_is_inlined(monkey
     assert calls == [], f"the leaf was not inlined into its caller: {calls[:2]}"
 
 
+def _small_leaf_py(x, y):
+    return x * y - 1.0 / (x + 2.0)
+
+
+def _big_callee_py(x, k):
+    s = 0.0
+    for j in range(k):
+        s += (x + j) ** 2
+    return s
+
+
+def _compiled_only_caller_py(x):
+    s = 0.0
+    for k in range(3):
+        s += _small_leaf(x + k, 0.5) + _big_callee(x, k + 1)
+    return s
+
+
+_small_leaf = sim.jit._compiled_code_only(_small_leaf_py, forceinline=True, cache=False)
+_big_callee = sim.jit._compiled_code_only(_big_callee_py, forceinline=False, cache=False)
+_compiled_only_caller = njit(cache=False, _nrt=False, forceinline=False)(
+    _compiled_only_caller_py)
+
+
+def test_a_compiled_code_only_function_has_no_wrapper_no_machine_code_and_a_python_twin():
+    """sim.jit's inlined and callee kinds are compiled for compiled code only (no Python
+    wrapper, no machine code, cached as LLVM IR); their callers link the IR and get
+    Python's result bit for bit, and a call from Python goes to a twin with a wrapper."""
+    expected = sum(_small_leaf_py(0.25 + k, 0.5) + _big_callee_py(0.25, k + 1)
+                   for k in range(3))
+    assert _compiled_only_caller(0.25) == expected
+    for d, name in ((_small_leaf, "_small_leaf_py"), (_big_callee, "_big_callee_py")):
+        (cres,) = d.overloads.values()
+        library = cres.library
+        assert getattr(library, sim.jit._IR_ONLY, False), name
+        # no machine code: the execution engine does not know the function
+        assert library.get_pointer_to_function(cres.fndesc.llvm_func_name) == 0, name
+        fn = library._get_module_for_linking().get_function(cres.fndesc.mangled_name)
+        assert not fn.is_declaration, name
+        # numba's cache stores the IR, and reads it back as a library to link
+        state = library.serialize_using_object_code()
+        assert state[1] == sim.jit._IR_KIND
+        again = library.codegen.unserialize_library(state)
+        assert getattr(again, sim.jit._IR_ONLY, False)
+        assert str(again._get_module_for_linking().get_function(cres.fndesc.mangled_name)) \
+            == str(fn)
+        assert d.targetoptions["no_cpython_wrapper"] is True
+    # Python calls: the twin, with numba's wrapper, compiled on the first call
+    assert _small_leaf(1.5, 0.5) == _small_leaf_py(1.5, 0.5)
+    assert _big_callee(1.5, 4) == _big_callee_py(1.5, 4)
+    twin = _small_leaf.python_twin()
+    assert twin is _small_leaf.python_twin()
+    assert "no_cpython_wrapper" not in twin.targetoptions
+    assert twin.py_func.__qualname__ == "_small_leaf_py.python"
+    (twin_cres,) = twin.overloads.values()
+    assert not getattr(twin_cres.library, sim.jit._IR_ONLY, False)
+
+
+def test_every_inlined_function_and_callee_is_compiled_for_compiled_code_only():
+    """Every forceinline function of the packages, and the callees (Lemke, Murty, the
+    take-off's planning), are sim.jit's compiled-code-only kind: numba's Python wrapper and
+    the machine code of each would be compiled for nothing (docs/compile.md)."""
+    found = _dispatchers()
+    inlined = [name for name, d in found if d.targetoptions.get("forceinline")]
+    assert len(inlined) > 40, "the scan found too few inlined functions"
+    bad = [name for name, d in found if d.targetoptions.get("forceinline")
+           and not isinstance(d, sim.jit._CompiledCodeOnly)]
+    assert bad == [], f"inlined functions compiled with numba's wrappers: {bad}"
+    callees = {name.rsplit(".", 1)[1] for name, d in found
+               if isinstance(d, sim.jit._CompiledCodeOnly)
+               and not d.targetoptions.get("forceinline")}
+    assert {"lcp_lemke", "lcp_murty", "plan_release", "takeoff_coefficients"} <= callees
+
+
+def test_no_compiled_code_only_library_uses_its_environment():
+    """A compiled-code-only library has no environment global in the execution engine
+    (sim.jit skips numba's set_env for it), so no function of that kind may read it: the
+    closed loop's callees, as compiled (or loaded from the cache), never name it except in
+    its definition."""
+    from controllers.entries import compile_law_half, compile_plant_half
+
+    compile_law_half()
+    compile_plant_half()
+    checked, bad = 0, []
+    for name, d in _dispatchers():
+        if not isinstance(d, sim.jit._CompiledCodeOnly):
+            continue
+        for cres in d.overloads.values():
+            checked += 1
+            for line in str(cres.library._get_module_for_linking()).splitlines():
+                if "NumbaEnv" in line and not line.lstrip().startswith("@_ZN08NumbaEnv"):
+                    bad.append((name, line.strip()[:100]))
+    assert checked > 30, f"only {checked} compiled functions were checked"
+    assert bad == []
+
+
 def test_closed_loop_body_is_expanded_not_compiled_on_its_own():
     """One compiled closed-loop body: it is numba-inlined into the C functions of
     controllers.entries only, so it has no machine code of its own to compile."""
