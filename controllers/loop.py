@@ -3,8 +3,10 @@
 Every driver of the closed loop runs the same compiled body, :func:`closed_loop_steps`:
 :func:`controllers.closed_loop.run_closed_loop` (``run_scenario``, the §8 reproduction,
 the evaluation CLI) and the environments' step (:mod:`envs.kernels`, single and vector).
-It is expanded into one C function per expert law (:mod:`controllers.entries`), compiled
-once and called by address by every driver, so that no driver compiles the loop again.
+It is typed once (an ``inlined`` function: numba compiles it to LLVM IR only) and inlined
+by LLVM into one C function per expert law and arm size (:mod:`controllers.entries`),
+compiled once and called by address by every driver, so that no driver compiles the loop
+again.
 
 At every step the [MB08] controller computes ``u_expert`` from its own model of the arm; the
 plant (the simulator's, possibly different, true model) receives
@@ -154,7 +156,7 @@ def no_baseline(cf, ci, switching_arr, theta, dtheta, contact, h, t, u):
     return
 
 
-@expanded
+@inlined
 def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, trace,
                       expert_law, n_links):
     """``n_sub`` steps of controller + plant. Returns ``(status, steps done, trace rows)``.

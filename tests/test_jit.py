@@ -194,12 +194,14 @@ def test_no_compiled_code_only_library_uses_its_environment():
     assert bad == []
 
 
-def test_closed_loop_body_is_expanded_not_compiled_on_its_own():
-    """One compiled closed-loop body: it is numba-inlined into the C functions of
-    controllers.entries only, so it has no machine code of its own to compile."""
+def test_closed_loop_body_is_typed_once_and_has_no_machine_code_of_its_own():
+    """One compiled closed-loop body: typed once, compiled to LLVM IR only, and inlined by
+    LLVM into the C functions of controllers.entries, so it has no machine code of its own
+    to compile (and numba does not re-type it in each C function)."""
     from controllers import loop
 
-    assert loop.closed_loop_steps.targetoptions.get("inline") == "always"
+    assert isinstance(loop.closed_loop_steps, sim.jit._CompiledCodeOnly)
+    assert loop.closed_loop_steps.targetoptions.get("forceinline") is True
     for name in ("control_law", "desired", "apply_events", "detect_events"):
         d = getattr(importlib.import_module("controllers.law"), name)
         assert d.targetoptions.get("forceinline") is True, name
