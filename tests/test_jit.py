@@ -174,23 +174,27 @@ def test_every_inlined_function_and_callee_is_compiled_for_compiled_code_only():
 
 def test_no_compiled_code_only_library_uses_its_environment():
     """A compiled-code-only library has no environment global in the execution engine
-    (sim.jit skips numba's set_env for it), so no function of that kind may read it: the
-    closed loop's callees, as compiled (or loaded from the cache), never name it except in
-    its definition."""
+    (sim.jit skips numba's set_env for it), so no function of that kind may read it: no
+    function in the IR of the closed loop's callees, as compiled or loaded from the cache,
+    names an environment (a Python wrapper does: envs.kernels.observe_row's, for one)."""
     from controllers.entries import compile_law_half, compile_plant_half
 
     compile_law_half()
     compile_plant_half()
-    checked, bad = 0, []
+    # each library's IR holds every function it links (its callees' too), so the libraries
+    # loaded here cover the closed loop's whole call tree, from a cold or a warm cache
+    checked, bad = set(), []
     for name, d in _dispatchers():
         if not isinstance(d, sim.jit._CompiledCodeOnly):
             continue
         for cres in d.overloads.values():
-            checked += 1
-            for line in str(cres.library._get_module_for_linking()).splitlines():
-                if "NumbaEnv" in line and not line.lstrip().startswith("@_ZN08NumbaEnv"):
-                    bad.append((name, line.strip()[:100]))
-    assert checked > 30, f"only {checked} compiled functions were checked"
+            for fn in cres.library._get_module_for_linking().functions:
+                if fn.is_declaration or fn.name in checked:
+                    continue
+                checked.add(fn.name)
+                if "NumbaEnv" in str(fn):
+                    bad.append((name, fn.name[:80]))
+    assert len(checked) > 30, f"only {len(checked)} compiled functions were checked"
     assert bad == []
 
 
