@@ -13,7 +13,7 @@ each function is chosen for compile time as much as for run time (measured by
   The hot leaves and the control law: the call costs nothing at run time, and, unlike
   numba-IR inlining, the function is not re-typed in each caller.
 * :func:`callee`: a big, rarely taken path that compiled code calls (Lemke, Murty, the
-  planning of a take-off): a real call, so that its code is not copied into every caller.
+  planning of a take-off): a real call, so that its code is not inlined at each call site.
 * :func:`expanded`: numba-IR inlining (``inline="always"``): the body is re-typed in its
   caller. Only for code that must be typed in the caller, such as the unpacking of the
   packed buffers into views, and for thin orchestration with a single call site.
@@ -39,7 +39,6 @@ import contextlib
 import functools
 import os
 import threading
-
 import types as _types
 
 from numba import njit
