@@ -55,7 +55,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from controllers.law import _force_control, control_law
+from controllers.law import _force_control, control_law, forget_reference
 from controllers.packing import unpack_controller
 from controllers.phases import Phase
 from controllers.reference import reference_q
@@ -651,6 +651,7 @@ def _torque_at(fb, ib, cf, ci, switching_arr, u):
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      _u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, _acc, _v_scratch,
      _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
+    forget_reference(ctrl_work)
     control_law(ctrl_model, ref, R, c, ctrl_params, scalars[3], theta, dtheta,
                 switching_arr[0], ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G, u)
     if ci[3] != LAW_MB08:

@@ -38,7 +38,7 @@ from numba import from_dtype, types
 
 from controllers.baselines import LAW_MB08, baseline_torque
 from controllers.coordinates import paper_coordinates
-from controllers.law import desired
+from controllers.law import desired, forget_reference
 from controllers.loop import (Trace, advance_substep, closed_loop_steps, control_substep,
                               no_baseline, plant_lyapunov)
 from controllers.packing import unpack_controller
@@ -111,6 +111,7 @@ def prime_row(fb, ib, cf, ci, switching_arr):
      _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
     n = ctrl_model.n
     gamma2 = ctrl_params.gamma2
+    forget_reference(ctrl_work)
     kinematics(ctrl_model, theta, ctrl_model_work)
     paper_coordinates(ctrl_model, ctrl_model_work, theta, dtheta, R, c, ctrl_work.q,
                       ctrl_work.dq, ctrl_work.Jq, ctrl_work.dJq, ctrl_work.Jd)

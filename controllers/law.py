@@ -59,6 +59,7 @@ CtrlWork = namedtuple("CtrlWork", [
     "dq_d_star", "ddq_d_star", "qnc", "dqnc", "ddqnc", "qt", "s", "s_bar", "dqr", "ddqr",
     "vr", "ar", "tmp", "tmp2", "Cvr", "Cv", "unc", "q_frozen", "q_blend0", "coef", "lam",
     "lam_d", "lambda_target", "b", "A0", "MinvH", "a_takeoff", "lam_ok", "wall_row",
+    "t_nc",
 ])
 # q_d_star, s_bar: q_d* and s-bar of (12)-(16). Cvr: C(theta, dtheta) v_r only (q^nc and
 # its derivatives live in qnc, dqnc, ddqnc). q_frozen: the frozen values of (16) at tau0;
@@ -66,7 +67,8 @@ CtrlWork = namedtuple("CtrlWork", [
 # lam_d: lambda_d of (19)/(22)/(23), the whole desired force (model feed-forward A^{-1} b
 # included); lambda_target: the contact force the design makes the closed loop exert, its
 # designed level alone (beta of (22), C2 and C1 (t_d - t) of (23); Remark 6: lambda_p =
-# beta). The decimated trace keeps it as ``lam_design``.
+# beta). The decimated trace keeps it as ``lam_design``. t_nc (1,): the instant whose
+# q^nc qnc, dqnc, ddqnc hold (NaN: none; see reference_nc).
 
 
 def make_ctrl_work(n: int, m: int) -> CtrlWork:
@@ -77,6 +79,7 @@ def make_ctrl_work(n: int, m: int) -> CtrlWork:
         z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(n),
         z(n), z(n), z(n), z(n), z(n), z(n), z(n), z((n, 4)), z(mm), z(mm), z(mm), z(mm),
         z((mm, mm)), z((n, mm)), z(mm), z(mm, np.int64), np.full(mm, -1, np.int64),
+        np.full(1, np.nan),
     )
 
 
@@ -96,14 +99,41 @@ def _quintic_blend(x):
 
 
 @inlined
-def base_reference(ref, R, c, n, t, active, t_blend, blend_time, q_blend0, q, dq, ddq):
+def reference_nc(ref, R, c, n, t, ctrl_work):
+    """q^nc(t), dq^nc(t), ddq^nc(t) into ``ctrl_work.qnc``, ``.dqnc``, ``.ddqnc``, computed
+    once per instant: ``ctrl_work.t_nc[0]`` is the instant they hold (NaN: none).
+
+    In the free and constrained phases the reference at t_{k+1} is read twice: by the
+    events of step k (17) and by the law of step k + 1 (its q_d). The second read is a copy
+    of the first (the same values: the same kernel on the same arguments). The instant is
+    forgotten at the start of every compiled call (:func:`forget_reference`), so that a
+    reference changed between calls (an environment's reset) is never read stale."""
+    if ctrl_work.t_nc[0] != t:
+        reference_q(ref, R, c, n, t, ctrl_work.qnc, ctrl_work.dqnc, ctrl_work.ddqnc)
+        ctrl_work.t_nc[0] = t
+
+
+@inlined
+def forget_reference(ctrl_work):
+    """Forget the instant of :func:`reference_nc` (the start of a compiled call)."""
+    ctrl_work.t_nc[0] = np.nan
+
+
+@inlined
+def base_reference(ref, R, c, n, t, active, t_blend, blend_time, ctrl_work, q, dq, ddq):
     """The reference tracked outside transitions: q^nc projected on the active walls
     ([MB08, §4, item (ii)]), with the tangential coordinates blended (C²) from their values
-    ``q_blend0`` at t_blend (the frozen values of the transition that ended there) into the
-    projection over ``blend_time``. The same blended reference is re-timed by the
+    ``ctrl_work.q_blend0`` at t_blend (the frozen values of the transition that ended there)
+    into the projection over ``blend_time``. The same blended reference is re-timed by the
     deceleration of the next transition, so that q_d* is continuous at its tau0 and
-    tau0 + delta even when it starts inside the blend."""
-    reference_q(ref, R, c, n, t, q, dq, ddq)
+    tau0 + delta even when it starts inside the blend. q^nc(t) comes from
+    :func:`reference_nc` (``ctrl_work.qnc`` then holds it)."""
+    reference_nc(ref, R, c, n, t, ctrl_work)
+    q_blend0 = ctrl_work.q_blend0
+    for i in range(n):
+        q[i] = ctrl_work.qnc[i]
+        dq[i] = ctrl_work.dqnc[i]
+        ddq[i] = ctrl_work.ddqnc[i]
     sg, dsg, ddsg = _quintic_blend((t - t_blend) / blend_time)
     dsg /= blend_time
     ddsg /= blend_time * blend_time
@@ -133,7 +163,7 @@ def approach_trajectory(ref, R, c, n, t, switching, ctrl_params, ctrl_work):
         dsig = (u - delta) * (3.0 * u - delta) / (delta * delta)
         ddsig = (6.0 * u - 4.0 * delta) / (delta * delta)
         base_reference(ref, R, c, n, switching.tau0 + sig, switching.active,
-                       switching.t_blend, ctrl_params.blend_time, ctrl_work.q_blend0,
+                       switching.t_blend, ctrl_params.blend_time, ctrl_work,
                        ctrl_work.q_d_star, ctrl_work.dq_d_star, ctrl_work.ddq_d_star)
         for i in range(n):
             ctrl_work.ddq_d_star[i] = (ctrl_work.ddq_d_star[i] * dsig * dsig
@@ -171,7 +201,7 @@ def desired(ref, R, c, n, t, switching, ctrl_params, ctrl_work):
     m = ref.t_exit.shape[0]
     if ph == Phase.FREE or ph == Phase.CONSTRAINED:  # FREE / CONSTRAINED: the (projected) reference
         base_reference(ref, R, c, n, t, switching.active, switching.t_blend,
-                       ctrl_params.blend_time, ctrl_work.q_blend0,
+                       ctrl_params.blend_time, ctrl_work,
                        ctrl_work.qd, ctrl_work.dqd, ctrl_work.ddqd)
         for i in range(n):
             ctrl_work.q_d_star[i] = ctrl_work.qd[i]
@@ -198,7 +228,7 @@ def desired(ref, R, c, n, t, switching, ctrl_params, ctrl_work):
     else:  # TAKEOFF: q_r* of (26) on the released walls, projection elsewhere
         base_reference(ref, R, c, n, t, switching.active & ~switching.release, switching.t_blend,
                        ctrl_params.blend_time,
-                       ctrl_work.q_blend0, ctrl_work.qd, ctrl_work.dqd, ctrl_work.ddqd)
+                       ctrl_work, ctrl_work.qd, ctrl_work.dqd, ctrl_work.ddqd)
         x = (t - switching.t_d) / ctrl_params.epsilon
         eps = ctrl_params.epsilon
         for i in range(min(n, m)):
@@ -225,7 +255,7 @@ def takeoff_coefficients(ref, R, c, n, t_d, ctrl_params, ctrl_work):
     velocity at t_d, acceleration ``a`` (cw.a_takeoff), and q^nc's value, velocity and
     acceleration at t_d + eps (so that q_d is C² where it rejoins the reference)."""
     eps = ctrl_params.epsilon
-    reference_q(ref, R, c, n, t_d + eps, ctrl_work.qnc, ctrl_work.dqnc, ctrl_work.ddqnc)
+    reference_nc(ref, R, c, n, t_d + eps, ctrl_work)
     m = ref.t_exit.shape[0]
     for i in range(min(n, m)):
         a = ctrl_work.a_takeoff[i]
@@ -444,7 +474,7 @@ def detect_events(ref, R, c, n, t, switching, ctrl_params, ctrl_work, report):
     if ph == Phase.FREE or ph == Phase.CONSTRAINED:
         # (17): walls not active whose reference gap is <= psi and decreasing, and that the
         # circle does cross
-        reference_q(ref, R, c, n, t, ctrl_work.qnc, ctrl_work.dqnc, ctrl_work.ddqnc)
+        reference_nc(ref, R, c, n, t, ctrl_work)
         nrm = 0.0
         for i in range(m):
             if (switching.active >> i) & 1:
@@ -504,7 +534,7 @@ def plan_release(ref, R, c, n, t, switching, ctrl_work):
     already back inside w.r.t. an active wall (a transition that outlasted the re-entry),
     that wall is released at once: t_d = t."""
     m = ref.t_exit.shape[0]
-    reference_q(ref, R, c, n, t, ctrl_work.qnc, ctrl_work.dqnc, ctrl_work.ddqnc)
+    reference_nc(ref, R, c, n, t, ctrl_work)
     td = np.inf
     for i in range(m):
         if (switching.active >> i) & 1:
@@ -606,7 +636,7 @@ def apply_events(ref, R, c, n, t, switching, stats, ctrl_params, ctrl_work, repo
         # frozen values of (16): the reference at tau0, blended if a blend is running (the
         # blend goes on under the deceleration of the approach: q_d* stays continuous)
         base_reference(ref, R, c, n, t, switching.active, switching.t_blend,
-                       ctrl_params.blend_time, ctrl_work.q_blend0,
+                       ctrl_params.blend_time, ctrl_work,
                        ctrl_work.q_frozen, ctrl_work.tmp, ctrl_work.tmp2)
         stats[row].cycle = switching.cycle
         stats[row].walls = ready

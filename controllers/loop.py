@@ -45,6 +45,7 @@ from controllers.law import (
     control_law,
     desired,
     detect_events,
+    forget_reference,
     set_depth,
 )
 from controllers.packing import unpack_controller
@@ -186,6 +187,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     n = plant.n
     m = walls.offset.shape[0]
     switching = switching_arr[0]
+    forget_reference(ctrl_work)
     g1g2 = ctrl_params.gamma1 * ctrl_params.gamma2
     singular_scale = env_scalars[0]
     singular_tol = env_scalars[1]

@@ -129,6 +129,9 @@ CTRL_FLOAT_FIELDS = (
     # appended in issue 13: cos and sin of the absolute link angles (the ModelWork)
     ("cphi", lambda n, m, mm, ne: (n,)),
     ("sphi", lambda n, m, mm, ne: (n,)),
+    # appended in issue 13: the instant whose q^nc the work's qnc, dqnc, ddqnc hold
+    # (controllers.law.reference_nc; NaN: none)
+    ("t_nc", lambda n, m, mm, ne: (1,)),
 )
 CTRL_INT_FIELDS = (
     ("piv", lambda n, m, mm, ne: (n,)),
@@ -242,6 +245,7 @@ def reset_work(pc: PackedController, row: int | None = None):
         for name, _ in CTRL_FLOAT_FIELDS[first_work:]:
             if name != "env_scalars":
                 pc.view(name, r)[...] = 0.0
+        pc.view("t_nc", r)[0] = np.nan  # no instant (controllers.law.reference_nc)
         pc.view("piv", r)[:] = 0
         pc.view("lam_ok", r)[:] = 0
         pc.view("wall_row", r)[:] = -1
@@ -373,10 +377,6 @@ def unpack_controller(cf, ci):
     lam_ok = buf_view(ci, oi, (mm,))
     oi += mm
     wall_row = buf_view(ci, oi, (mm,))
-    cw = CtrlWork(q, dq, Jq, dJq, Jd, LU, piv, qd, dqd, ddqd, q_d_star, dq_d_star,
-                  ddq_d_star, qnc, dqnc, ddqnc, qt, s, s_bar, dqr, ddqr, vr, ar, tmp, tmp2,
-                  Cvr, Cv, unc, q_frozen, q_blend0, coef, lam, lam_d, lambda_target, b, A0,
-                  MinvH, a_takeoff, lam_ok, wall_row)
     jo = buf_view(cf, o, (n + 1, 2))
     o += 2 * (n + 1)
     jc = buf_view(cf, o, (n, 2))
@@ -410,6 +410,11 @@ def unpack_controller(cf, ci):
     impulse_t_sum = buf_view(cf, o, (mm,))
     o += mm
     mw = ModelWork(jo, jc, phi_abs, dM, buf_view(cf, o, (n,)), buf_view(cf, o + n, (n,)))
+    o += 2 * n
+    cw = CtrlWork(q, dq, Jq, dJq, Jd, LU, piv, qd, dqd, ddqd, q_d_star, dq_d_star,
+                  ddq_d_star, qnc, dqnc, ddqnc, qt, s, s_bar, dqr, ddqr, vr, ar, tmp, tmp2,
+                  Cvr, Cv, unc, q_frozen, q_blend0, coef, lam, lam_d, lambda_target, b, A0,
+                  MinvH, a_takeoff, lam_ok, wall_row, buf_view(cf, o, (1,)))
     return (model, rp, R, c, cp, cw, mw, M, L, G, u_expert, u_apply, u_external,
             u_expert_mean, impulse_sum, acc, v_scratch, env_scalars, impulse_t_sum)
 
