@@ -135,8 +135,9 @@ def base_reference(ref, R, c, n, t, active, t_blend, blend_time, ctrl_work, q, d
         dq[i] = ctrl_work.dqnc[i]
         ddq[i] = ctrl_work.ddqnc[i]
     sg, dsg, ddsg = _quintic_blend((t - t_blend) / blend_time)
-    dsg /= blend_time
-    ddsg /= blend_time * blend_time
+    if sg < 1.0:  # a blend under way (the rates are read only then)
+        dsg /= blend_time
+        ddsg /= blend_time * blend_time
     m = ref.t_exit.shape[0]
     for i in range(n):
         if i < m and (active >> i) & 1:

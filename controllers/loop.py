@@ -104,7 +104,8 @@ def control_substep(ctrl_model, ref, R, c, ctrl_params, h, t, theta, dtheta, swi
     the jump of V and the depth of q_d* ([MB08, (13), (14)]). Returns ``(V, V1)``."""
     m = ref.t_exit.shape[0]
     for i in range(m):
-        ctrl_work.lam[i] = report.P[i] / h
+        # no impulse (free motion): no division (0 / h is 0, the sign kept)
+        ctrl_work.lam[i] = report.P[i] / h if report.P[i] != 0.0 else report.P[i]
         ctrl_work.lam_ok[i] = 1 if (report.contact[i] != 0 and report.impact[i] == 0) else 0
     V, V1 = control_law(ctrl_model, ref, R, c, ctrl_params, t, theta, dtheta, switching,
                         ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G, u)
@@ -256,8 +257,12 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
         if status != STEP_OK:
             return status, k, r
         # V (13) with the plant's mass matrix, at the state the law saw: step_work.M holds
-        # M(theta_k) of the true model (mj_step computed it), ctrl_work.s and .LU the law's
-        V_plant = plant_lyapunov(ctrl_work, step_work.M, v_scratch, n, g1g2)
+        # M(theta_k) of the true model (mj_step computed it), ctrl_work.s and .LU the law's.
+        # With the models shared it is the law's V: the same M, s, LU and arithmetic.
+        if shared:
+            V_plant = V
+        else:
+            V_plant = plant_lyapunov(ctrl_work, step_work.M, v_scratch, n, g1g2)
         acc[0] += V_plant * h
         acc[1] += V * h
         if V_plant > acc[2]:
