@@ -206,8 +206,29 @@ def _find_referenced_environments(self, _numba_find=None):
     return _numba_find(self)
 
 
+def _load_overload(self, sig, target_context):
+    """numba's ``Cache.load_overload`` without its refresh of the target context.
+
+    numba refreshes the target context before every load from its cache. The first
+    refresh imports and installs every lowering and typing registry of numba (its linear
+    algebra imports SciPy to find BLAS): 0.5-1.5 s measured, most of a warm start
+    (docs/compile.md), which a function loaded from the cache never uses: its machine
+    code is linked already. Only the runtime that the loaded code may call into (NRT,
+    what the refresh initialises first) is initialised here; the registries are loaded
+    on the first compile (numba's compiler refreshes both contexts when it starts) or on
+    the first look-up of a lowering, as before."""
+    from numba.core.runtime import rtsys
+
+    rtsys.initialize(target_context)
+    with self._guard_against_spurious_io_errors():
+        return self._load_overload(sig, target_context)
+
+
 if not getattr(_codegen.CPUCodeLibrary._optimize_final_module, "_cgym", False):
+    from numba.core import caching as _caching
     from numba.core import cpu as _cpu
+
+    _caching.Cache.load_overload = _load_overload
 
     _compiler.CompileResult._find_referenced_environments = functools.partialmethod(
         _find_referenced_environments,
