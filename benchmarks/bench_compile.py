@@ -88,16 +88,21 @@ ENTRY_POINTS = {
     """,
 }
 
-#: warm steady-state rates, measured after the entry points (cache filled)
+#: warm steady-state rates, measured after the entry points (cache filled): short windows
+#: (one 5-s cycle of the closed loop, ``{steps}`` env steps) repeated for ``{seconds}`` s
+#: each; the best window and the median are kept. This machine's speed comes in bursts (a
+#: third from one second to the next), which slow a window and never speed it up, so the
+#: best of many short windows is the figure that repeats.
 RATES = """
-    import json, time
+    import json, statistics, time
     import numpy as np
     from controllers.scenarios import run_scenario
-    best = 0.0
     run_scenario("floor", cycles=1, log_every=0)
-    for _ in range({repeats}):
-        res = run_scenario("floor", cycles=2, log_every=0)
-        best = max(best, res.steps / res.wall_time)
+    loop = []
+    t_end = time.perf_counter() + {seconds}
+    while time.perf_counter() < t_end or len(loop) < 3:
+        res = run_scenario("floor", cycles=1, log_every=0)
+        loop.append(res.steps / res.wall_time)
     import gymnasium as gym
     import envs
     env = gym.make("Complementarity/TwoLinkFloor-v0")
@@ -108,17 +113,21 @@ RATES = """
         *_, te, tr, _ = env.step(a)
         if te or tr:
             env.reset()
-    env_best = 0.0
-    for _ in range({repeats}):
+    windows = []
+    t_end = time.perf_counter() + {seconds}
+    while time.perf_counter() < t_end or len(windows) < 3:
         env.reset(seed=0)
         t = time.perf_counter()
         for a in acts:
             *_, te, tr, _ = env.step(a)
             if te or tr:
                 env.reset()
-        env_best = max(env_best, len(acts) / (time.perf_counter() - t))
-    print("RESULT", json.dumps({{"closed_loop_steps_per_s": best,
-                                 "env_steps_per_s": env_best}}))
+        windows.append(len(acts) / (time.perf_counter() - t))
+    print("RESULT", json.dumps({{"closed_loop_steps_per_s": max(loop),
+                                 "closed_loop_median": statistics.median(loop),
+                                 "env_steps_per_s": max(windows),
+                                 "env_median": statistics.median(windows),
+                                 "windows": [len(loop), len(windows)]}}))
 """
 
 
@@ -152,13 +161,14 @@ def bench_entry(name: str, repo: str, timeout: float) -> dict:
             "cache_mb": round(size / 2**20, 2)}
 
 
-def bench_rates(repos: list[str], steps: int, repeats: int, rounds: int,
+def bench_rates(repos: list[str], steps: int, seconds: float, rounds: int,
                 timeout: float) -> list[dict]:
-    """Warm steps/s of each checkout in ``repos``; with several, the measurements are
-    interleaved (``rounds`` rounds, best kept) so that they share the machine's load."""
-    code = textwrap.dedent(RATES.format(steps=steps, repeats=repeats))
-    best = [{"repo": r, "closed_loop_steps_per_s": 0.0, "env_steps_per_s": 0.0}
-            for r in repos]
+    """Warm steps/s of each checkout in ``repos`` (the best window of :data:`RATES`, and
+    the median of every round's windows); with several, the measurements are interleaved
+    (``rounds`` rounds, best kept) so that they share the machine's load."""
+    code = textwrap.dedent(RATES.format(steps=steps, seconds=seconds))
+    best = [{"repo": r, "closed_loop_steps_per_s": 0.0, "env_steps_per_s": 0.0,
+             "closed_loop_medians": [], "env_medians": []} for r in repos]
     with tempfile.TemporaryDirectory(prefix="numba-rates-") as tmp:
         caches = [os.path.join(tmp, str(i)) for i in range(len(repos))]
         for repo, cache in zip(repos, caches):  # fill each cache once
@@ -169,6 +179,8 @@ def bench_rates(repos: list[str], steps: int, repeats: int, rounds: int,
                 out = _run(code, cache, repo, timeout)
                 for key in ("closed_loop_steps_per_s", "env_steps_per_s"):
                     row[key] = round(max(row[key], out[key]), 1)
+                row["closed_loop_medians"].append(round(out["closed_loop_median"], 1))
+                row["env_medians"].append(round(out["env_median"], 1))
     return best
 
 
@@ -190,8 +202,9 @@ def main(argv=None) -> int:
                     "interleaved with --repo's")
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of the rates")
     ap.add_argument("--no-rates", action="store_true", help="skip the warm steps/s")
-    ap.add_argument("--steps", type=int, default=3000, help="env steps per timed repeat")
-    ap.add_argument("--repeats", type=int, default=3, help="timed repeats of the rates")
+    ap.add_argument("--steps", type=int, default=500, help="env steps per timed window")
+    ap.add_argument("--seconds", type=float, default=4.0,
+                    help="seconds of timed windows per rate and round")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per subprocess [s]")
     args = ap.parse_args(argv)
     names = [s.strip() for s in args.only.split(",") if s.strip()] or list(ENTRY_POINTS)
@@ -212,13 +225,15 @@ def main(argv=None) -> int:
                   flush=True)
     if not args.no_rates:
         repos = [repo] + ([os.path.abspath(args.compare)] if args.compare else [])
-        report["rates"] = bench_rates(repos, args.steps, args.repeats, args.rounds,
+        report["rates"] = bench_rates(repos, args.steps, args.seconds, args.rounds,
                                       args.timeout)
         if not args.json:
             for r in report["rates"]:
                 print(f"{r['repo']}: closed loop floor "
-                      f"{r['closed_loop_steps_per_s'] / 1e6:.3f} M steps/s; env "
-                      f"TwoLinkFloor-v0 {r['env_steps_per_s']:.0f} steps/s")
+                      f"{r['closed_loop_steps_per_s'] / 1e6:.3f} M steps/s (medians "
+                      f"{', '.join(f'{v / 1e6:.2f}' for v in r['closed_loop_medians'])}); "
+                      f"env TwoLinkFloor-v0 {r['env_steps_per_s']:.0f} steps/s (medians "
+                      f"{', '.join(f'{v:.0f}' for v in r['env_medians'])})")
     report["load_after"] = _load()
     if args.json:
         print(json.dumps(report))

@@ -432,3 +432,41 @@ def test_background_compiles_can_be_turned_off(monkeypatch):
     assert job.start() is None and not job.running and job.wait() is None
     assert compile_in_background([(_triple, (np.ones(3),))]) is None
     assert _triple(np.ones(3)) == 3.0
+
+
+def test_a_warm_start_loads_the_cache_without_numbas_registries():
+    """A load from numba's cache does not refresh the target context (sim.jit's
+    ``_load_overload``): a fresh interpreter with a warm cache makes an env, resets and
+    steps it without importing numba's lowering registries or SciPy's linear algebra
+    (numba's BLAS check), and the registries still load on the first compile after it."""
+    import json
+    import subprocess
+    import sys
+
+    import gymnasium as gym
+
+    env = gym.make("Complementarity/TwoLinkFloor-v0")  # fills the cache of this run
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    code = (
+        "import json, sys\n"
+        "import gymnasium as gym, numpy as np, envs\n"
+        "env = gym.make('Complementarity/TwoLinkFloor-v0')\n"
+        "env.reset(seed=0)\n"
+        "obs, r, *_ = env.step(env.action_space.sample())\n"
+        "loaded = {m: m in sys.modules for m in ('numba.np.arraymath', 'scipy.linalg')}\n"
+        "from numba import njit\n"
+        "twice = njit(lambda x: np.cos(x) * 2.0)(0.0)\n"
+        "print(json.dumps({'loaded': loaded, 'finite': bool(np.isfinite(obs).all()),\n"
+        "                  'reward': float(r), 'twice': twice,\n"
+        "                  'after': 'numba.np.arraymath' in sys.modules}))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, cwd=Path(__file__).resolve().parents[1],
+                         env=dict(os.environ, CGYM_QUIET_COMPILE="1"))
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["loaded"] == {"numba.np.arraymath": False, "scipy.linalg": False}, (
+        f"a warm start imported {got['loaded']}: something refreshes numba's target "
+        "context on a cache load (0.5-1.5 s of a warm start, docs/compile.md)")
+    assert got["finite"] and np.isfinite(got["reward"])
+    assert got["twice"] == 2.0 and got["after"]  # a compile after it still works
