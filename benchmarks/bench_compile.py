@@ -6,7 +6,9 @@ fresh Dask worker pays); its CPU seconds are given too, which depend less on wha
 runs on the machine, and the CPU seconds of its background compiles (child processes that
 compile into the same cache while it compiles the closed loop, docs/compile.md) are
 given apart. *Warm*: the same command again with that directory, now filled
-(every later start). The time runs from before the first import to the first result.
+(every later start). Python's bytecode cache is new with numba's (``PYTHONPYCACHEPREFIX``):
+compiled by the cold run, read by the warm one. The time runs from before the first import
+to the first result.
 In the same run, with a warm cache, the script also measures the closed loop's steps/s
 (``run_scenario("floor")``) and the single env's steps/s (``TwoLinkFloor-v0``).
 
@@ -26,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -132,8 +135,12 @@ RATES = """
 
 
 def _run(code: str, cache_dir: str, repo: str, timeout: float) -> dict:
+    # Python's bytecode goes to a directory beside numba's cache, new with it: the cold run
+    # compiles the sources as a new user's first start does, the warm run reads the .pyc
+    # files as every later start does (and the checkout is left as it was)
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, PYTHONPATH=repo,
-               PYTHONDONTWRITEBYTECODE="1")
+               PYTHONPYCACHEPREFIX=cache_dir.rstrip(os.sep) + "-pyc")
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     t = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", code], cwd=repo, env=env,
                           capture_output=True, text=True, timeout=timeout)
@@ -150,10 +157,13 @@ def _run(code: str, cache_dir: str, repo: str, timeout: float) -> dict:
 def bench_entry(name: str, repo: str, timeout: float) -> dict:
     code = _T0 + textwrap.dedent(ENTRY_POINTS[name]) + _DONE
     with tempfile.TemporaryDirectory(prefix="numba-cold-") as cache:
-        cold = _run(code, cache, repo, timeout)
-        warm = _run(code, cache, repo, timeout)
-        size = sum(os.path.getsize(os.path.join(d, f))
-                   for d, _, fs in os.walk(cache) for f in fs)
+        try:
+            cold = _run(code, cache, repo, timeout)
+            warm = _run(code, cache, repo, timeout)
+            size = sum(os.path.getsize(os.path.join(d, f))
+                       for d, _, fs in os.walk(cache) for f in fs)
+        finally:
+            shutil.rmtree(cache.rstrip(os.sep) + "-pyc", ignore_errors=True)
     return {"entry": name, "cold_s": round(cold["seconds"], 2),
             "cold_cpu_s": round(cold["cpu_seconds"], 2),
             "cold_child_cpu_s": round(cold.get("child_cpu_seconds", 0.0), 2),
@@ -170,7 +180,7 @@ def bench_rates(repos: list[str], steps: int, seconds: float, rounds: int,
     best = [{"repo": r, "closed_loop_steps_per_s": 0.0, "env_steps_per_s": 0.0,
              "closed_loop_medians": [], "env_medians": []} for r in repos]
     with tempfile.TemporaryDirectory(prefix="numba-rates-") as tmp:
-        caches = [os.path.join(tmp, str(i)) for i in range(len(repos))]
+        caches = [os.path.join(tmp, str(i)) for i in range(len(repos))]  # pyc: tmp/i-pyc
         for repo, cache in zip(repos, caches):  # fill each cache once
             _run(_T0 + textwrap.dedent(ENTRY_POINTS["env_first_step"]) + _DONE, cache, repo,
                  timeout)
