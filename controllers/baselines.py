@@ -55,15 +55,15 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from controllers.law import _force_control, control_law, forget_reference
+from controllers.law import _force_control
 from controllers.packing import unpack_controller
 from controllers.phases import Phase
 from controllers.reference import reference_q
 from controllers.regressor import ParameterBounds, joint_regressor, link_parameters, \
     project_parameters_into
 from sim.errors import ConfigError
-from sim.jit import callee, expanded, inlined, kernel
-from sim.layout import buf_view, unpack
+from sim.jit import callee, expanded, inlined
+from sim.layout import buf_view
 from sim.linalg import cholesky, lu_solve
 from sim.model import KIND_ARM, ModelParams, ModelWork, coriolis_vector, gravity_vector, \
     kinematics, mass_matrix
@@ -643,38 +643,37 @@ def _hybrid_law(ctrl_model, ctrl_model_work, m, ctrl_work, ctrl_M, ctrl_G, bw, c
             bw.force_int[i] = 0.0
 
 
-@kernel
-def _torque_at(fb, ib, cf, ci, switching_arr, u):
-    """The expert's torque at the simulator's state without stepping: the shadow [MB08]
-    law, then the baseline's (the previous step's contacts as the report holds them)."""
-    plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
-    (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
-     _u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, _acc, _v_scratch,
-     _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
-    forget_reference(ctrl_work)
-    control_law(ctrl_model, ref, R, c, ctrl_params, scalars[3], theta, dtheta,
-                switching_arr[0], ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G, u)
-    if ci[3] != LAW_MB08:
-        baseline_torque(cf, ci, switching_arr, theta, dtheta, report.contact, scalars[1],
-                        scalars[3], u)
-
-
 def expert_torque(controller, theta, dtheta=None, *, expert: str = "mb08",
                   expert_config=None, sim_config=None) -> np.ndarray:
     """The torque (n,) [N m] of ``expert`` at rest-or-moving state (theta, dtheta), t = 0,
-    a fresh controller memory, no contact: the law as the closed loop's first substep
-    computes it (for unit tests against closed forms)."""
+    a fresh controller memory, no contact: the torque that the closed loop's first substep
+    applies (for unit tests against closed forms). It runs that substep, by the closed
+    loop's own compiled code, and reads the torque from its trace (recorded before the
+    plant's step); the substep's result is dropped. A non-finite torque raises
+    :class:`sim.errors.NonFiniteError`."""
+    from controllers.entries import run_loop, trace_addresses
+    from controllers.loop import STATUS_BAD_TORQUE, TorqueMode, new_trace
     from controllers.stepper import ClosedLoopBatch
     from sim.config import SimConfig
+    from sim.errors import NonFiniteError
 
     loop = ClosedLoopBatch(controller, sim_config or SimConfig(h=1e-4), n_sub=1,
                            singular_tol=0.0, expert=check_expert(expert),
                            expert_config=expert_config)
     loop.reset(0, np.asarray(theta, float), None if dtheta is None else
                np.asarray(dtheta, float))
-    u = np.zeros(controller.n)
-    _torque_at(loop.FB[0], loop.IB[0], loop.pc.cf[0], loop.pc.ci[0], loop.ST[0:1], u)
-    return u
+    trace = new_trace(1, controller.n, controller.m)
+    out = np.zeros(2, np.int64)
+    status = run_loop(loop.FB[0], loop.IB[0], loop.pc.cf[0], loop.pc.ci[0], loop.ST[0:1],
+                      loop.STATS[0], int(TorqueMode.EXPERT), 1, 1, 1,
+                      trace_addresses(trace), out)
+    if status == STATUS_BAD_TORQUE:
+        raise NonFiniteError(
+            f"the expert {expert!r} produced a non-finite torque at theta = "
+            f"{np.asarray(theta).tolist()}, dtheta = "
+            f"{None if dtheta is None else np.asarray(dtheta).tolist()}; check the gains "
+            f"and the state.")
+    return trace.u[0].copy()
 
 
 __all__ = ["EXPERTS", "AdaptiveConfig", "ImpedanceConfig", "HybridConfig", "check_expert",
