@@ -144,6 +144,25 @@ def _static_controller():
     return TrackingController(sc.arm, sc.walls, ref, sc.controller)
 
 
+def test_expert_torque_is_the_closed_loops_first_torque_and_refuses_a_non_finite_one():
+    """expert_torque is the torque that the closed loop applies at its first substep (the
+    trace of a run from the same state), and an overflowing torque raises."""
+    from sim.config import SimConfig
+    from sim.errors import NonFiniteError
+
+    ctl = _floor_controller()
+    theta0 = ctl.initial_state_on_reference()
+    dtheta0 = np.array([0.2, -0.1])
+    for expert in ("mb08", "impedance"):
+        res = run_closed_loop(ctl, SimConfig(h=1e-4), theta0, dtheta0, duration=1e-3,
+                              log_every=1, expert=expert)
+        u = expert_torque(ctl, theta0, dtheta0, expert=expert)
+        np.testing.assert_array_equal(u, res.trace.u[0])
+        assert np.all(np.isfinite(u)) and np.any(u != 0.0)
+    with pytest.raises(NonFiniteError, match="non-finite torque"):
+        expert_torque(ctl, theta0, np.array([1e308, 1e308]))
+
+
 def test_impedance_stiffness_at_rest_is_jq_t_k_jq():
     """At rest on the reference (q = q_ref, dq = 0), Hogan's law u = Jq^T (K (q_ref - q) +
     D (dq_ref - dq)) + G has the joint stiffness -d(u - G)/dtheta = K Jq^T Jq and the
