@@ -38,11 +38,11 @@ from numba import from_dtype, types
 
 from controllers.baselines import LAW_MB08, baseline_torque
 from controllers.coordinates import paper_coordinates
-from controllers.law import desired, forget_reference
+from controllers.law import desired_outside_transitions, forget_reference
 from controllers.loop import (Trace, advance_substep, closed_loop_steps, control_substep,
                               no_baseline, plant_lyapunov)
 from controllers.packing import unpack_controller
-from controllers.phases import STATE_DTYPE, STATS_DTYPE
+from controllers.phases import STATE_DTYPE, STATS_DTYPE, Phase
 from sim.entries import (BackgroundCompile, PointerEntry, flat_signature, pointer_at,
                          pointer_view)
 from sim.jit import expanded, inlined, kernel
@@ -100,23 +100,29 @@ def _trace_views(trace_at, rows, n, m, fb, ib):
 def prime_row(fb, ib, cf, ci, switching_arr):
     """The controller's view of a freshly reset state without stepping: q, q̇, q_d, q̇_d
     and V (13) with the plant's mass matrix into ``acc[3]``, as the first period sees them
-    (the first observation of an environment).
+    (the first observation of an environment). Returns ``False``, and computes nothing,
+    if the switching state is in a transition (a reset's is in free motion).
 
     Only what V (13) needs, computed as the law computes it (the paper coordinates and the
     LU factors of Jq, q_d, q̃ = q - q_d, s = q̇ - q̇_d + γ2 q̃ [MB08, (12), (13)]), not the
-    law: the first period recomputes everything from the state."""
+    law: the first period recomputes everything from the state. q_d is the free and
+    constrained phases' (:func:`controllers.law.desired_outside_transitions`): the
+    transitions' trajectories are not compiled into this kernel."""
     plant, walls, theta, dtheta, scalars, step_work, report = unpack(fb, ib)
     (ctrl_model, ref, R, c, ctrl_params, ctrl_work, ctrl_model_work, ctrl_M, ctrl_L, ctrl_G,
      u_expert, _u_apply, _u_external, _u_expert_mean, _impulse_sum, acc, v_scratch,
      _env_scalars, _impulse_t_sum) = unpack_controller(cf, ci)
     n = ctrl_model.n
     gamma2 = ctrl_params.gamma2
+    switching = switching_arr[0]
+    if switching.phase != Phase.FREE and switching.phase != Phase.CONSTRAINED:
+        return False
     forget_reference(ctrl_work)
     kinematics(ctrl_model, theta, ctrl_model_work)
     paper_coordinates(ctrl_model, ctrl_model_work, theta, dtheta, R, c, ctrl_work.q,
                       ctrl_work.dq, ctrl_work.Jq, ctrl_work.dJq, ctrl_work.Jd)
     lu_factor(ctrl_work.Jq, ctrl_work.LU, ctrl_work.piv, n)
-    desired(ref, R, c, n, scalars[3], switching_arr[0], ctrl_params, ctrl_work)
+    desired_outside_transitions(ref, R, c, n, scalars[3], switching, ctrl_params, ctrl_work)
     for i in range(n):
         ctrl_work.qt[i] = ctrl_work.q[i] - ctrl_work.qd[i]
         ctrl_work.s[i] = ctrl_work.dq[i] - ctrl_work.dqd[i] + gamma2 * ctrl_work.qt[i]
@@ -124,6 +130,7 @@ def prime_row(fb, ib, cf, ci, switching_arr):
     mass_matrix(plant, step_work.mw, step_work.M)
     acc[3] = plant_lyapunov(ctrl_work, step_work.M, v_scratch, plant.n,
                             ctrl_params.gamma1 * ctrl_params.gamma2)
+    return True
 
 
 @expanded

@@ -196,18 +196,25 @@ def approach_trajectory(ref, R, c, n, t, switching, ctrl_params, ctrl_work):
 
 
 @inlined
+def desired_outside_transitions(ref, R, c, n, t, switching, ctrl_params, ctrl_work):
+    """q_d = q_d* of the free and constrained phases, with derivatives: the reference
+    projected on the active walls (:func:`base_reference`)."""
+    base_reference(ref, R, c, n, t, switching.active, switching.t_blend,
+                   ctrl_params.blend_time, ctrl_work,
+                   ctrl_work.qd, ctrl_work.dqd, ctrl_work.ddqd)
+    for i in range(n):
+        ctrl_work.q_d_star[i] = ctrl_work.qd[i]
+        ctrl_work.dq_d_star[i] = ctrl_work.dqd[i]
+        ctrl_work.ddq_d_star[i] = ctrl_work.ddqd[i]
+
+
+@inlined
 def desired(ref, R, c, n, t, switching, ctrl_params, ctrl_work):
     """q_d (Lyapunov function) and q_d* (input) of the phase in force, with derivatives."""
     ph = switching.phase
     m = ref.t_exit.shape[0]
     if ph == Phase.FREE or ph == Phase.CONSTRAINED:  # FREE / CONSTRAINED: the (projected) reference
-        base_reference(ref, R, c, n, t, switching.active, switching.t_blend,
-                       ctrl_params.blend_time, ctrl_work,
-                       ctrl_work.qd, ctrl_work.dqd, ctrl_work.ddqd)
-        for i in range(n):
-            ctrl_work.q_d_star[i] = ctrl_work.qd[i]
-            ctrl_work.dq_d_star[i] = ctrl_work.dqd[i]
-            ctrl_work.ddq_d_star[i] = ctrl_work.ddqd[i]
+        desired_outside_transitions(ref, R, c, n, t, switching, ctrl_params, ctrl_work)
     elif ph == Phase.APPROACH:  # APPROACH: q_d = q_d*
         approach_trajectory(ref, R, c, n, t, switching, ctrl_params, ctrl_work)
         for i in range(n):

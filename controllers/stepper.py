@@ -200,7 +200,10 @@ class ClosedLoopBatch:
         # the controller's view of the reset state (q, dq, q_d, dq_d, V), for the first
         # observation
         with compile_notice(prime_row, "the controller's view of the reset state"):
-            prime_row(*self.prime_args(row))
+            primed = prime_row(*self.prime_args(row))
+        if not primed:  # the switching state was set to a fresh one above
+            raise RuntimeError(f"loop {row}: the reset's switching state is in phase "
+                               f"{self.phase(row).name}, not free motion; this is a bug.")
 
     def advance(self, row: int, n_steps: int | None = None,
                 mode: TorqueMode = TorqueMode.EXPERT) -> int:
