@@ -42,8 +42,9 @@ def test_adapter_refuses_next_step_autoreset():
 
 
 @pytest.mark.parametrize("algo", ["PPO", "SAC"])
-def test_sb3_learns_on_the_adapter(algo):
+def test_sb3_learns_on_the_adapter(algo, tmp_path):
     import torch
+    from stable_baselines3.common.logger import configure
 
     torch.set_num_threads(1)
     vec = make_sb3_vec_env(FLOOR, n_envs=2, seed=0)
@@ -51,6 +52,9 @@ def test_sb3_learns_on_the_adapter(algo):
     kw = {"n_steps": 32, "batch_size": 32} if algo == "PPO" else {"learning_starts": 16,
                                                                   "batch_size": 16}
     model = cls("MlpPolicy", vec, seed=0, device="cpu", **kw)
+    # a logger of its own: without one, SB3 makes an SB3-<date> folder in the temp dir
+    model.set_logger(configure(str(tmp_path / "logs"), ["csv"]))
     model.learn(total_timesteps=64)
+    assert (tmp_path / "logs" / "progress.csv").exists()
     action, _ = model.predict(vec.reset(), deterministic=True)
     assert action.shape == (2, 2)
