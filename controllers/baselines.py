@@ -55,10 +55,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from controllers.law import _force_control
+from controllers.law import _force_control, reference_at
 from controllers.packing import unpack_controller
 from controllers.phases import Phase
-from controllers.reference import reference_q
 from controllers.regressor import ParameterBounds, joint_regressor, link_parameters, \
     project_parameters_into
 from sim.errors import ConfigError
@@ -470,10 +469,11 @@ def baseline_torque(cf, ci, switching_arr, theta, dtheta, contact, h, t, u):
         _adaptive_law(ctrl_model, ref, ctrl_params, switching, ctrl_work, bw, theta, dtheta,
                       h, t, u)
     elif law == LAW_IMPEDANCE:
-        _projected_reference(ref, R, c, ctrl_model.n, t, bw)
+        _projected_reference(ref, R, c, ctrl_model.n, t, ctrl_work, bw)
         _impedance_law(ctrl_model.n, ref.t_exit.shape[0], ctrl_work, ctrl_G, bw, contact, u)
     elif law == LAW_HYBRID:
-        reference_q(ref, R, c, ctrl_model.n, t, bw.q_ref, bw.dq_ref, bw.ddq_ref)
+        # q^nc(t): the shadow law's, when it read the reference at t
+        reference_at(ref, R, c, ctrl_model.n, t, ctrl_work, bw.q_ref, bw.dq_ref, bw.ddq_ref)
         _hybrid_law(ctrl_model, ctrl_model_work, ref.t_exit.shape[0], ctrl_work, ctrl_M,
                     ctrl_G, bw, contact, dtheta, h, u)
 
@@ -554,10 +554,12 @@ def _adaptive_law(ctrl_model, ref, ctrl_params, switching, ctrl_work, bw, theta,
 
 
 @inlined
-def _projected_reference(ref, R, c, n, t, bw):
+def _projected_reference(ref, R, c, n, t, ctrl_work, bw):
     """q^nc(t) projected onto the admissible set: the gap coordinates of the walls the
-    circle is outside of set to 0 (with zero rates), into bw.q_ref, dq_ref, ddq_ref."""
-    reference_q(ref, R, c, n, t, bw.q_ref, bw.dq_ref, bw.ddq_ref)
+    circle is outside of set to 0 (with zero rates), into bw.q_ref, dq_ref, ddq_ref (q^nc
+    through :func:`controllers.law.reference_at`: the shadow law's, when it read the
+    reference at t)."""
+    reference_at(ref, R, c, n, t, ctrl_work, bw.q_ref, bw.dq_ref, bw.ddq_ref)
     m = ref.t_exit.shape[0]
     for i in range(m):
         if bw.q_ref[i] < 0.0:
@@ -651,11 +653,11 @@ def expert_torque(controller, theta, dtheta=None, *, expert: str = "mb08",
     loop's own compiled code, and reads the torque from its trace (recorded before the
     plant's step); the substep's result is dropped. A non-finite torque raises
     :class:`sim.errors.NonFiniteError`."""
-    from controllers.entries import run_loop, trace_addresses
-    from controllers.loop import STATUS_BAD_TORQUE, TorqueMode, new_trace
-    from controllers.stepper import ClosedLoopBatch
+    from controllers.entries import STATUS_LOOP_UNAVAILABLE, run_loop, trace_addresses
+    from controllers.loop import STATUS_BAD_TORQUE, STATUS_SINGULAR, TorqueMode, new_trace
+    from controllers.stepper import STATUS_TEXT, ClosedLoopBatch
     from sim.config import SimConfig
-    from sim.errors import NonFiniteError
+    from sim.errors import NonFiniteError, SimulationError
 
     loop = ClosedLoopBatch(controller, sim_config or SimConfig(h=1e-4), n_sub=1,
                            singular_tol=0.0, expert=check_expert(expert),
@@ -673,6 +675,8 @@ def expert_torque(controller, theta, dtheta=None, *, expert: str = "mb08",
             f"{np.asarray(theta).tolist()}, dtheta = "
             f"{None if dtheta is None else np.asarray(dtheta).tolist()}; check the gains "
             f"and the state.")
+    if status in (STATUS_SINGULAR, STATUS_LOOP_UNAVAILABLE):  # returned before the record
+        raise SimulationError(f"expert_torque: {STATUS_TEXT[status]}.")
     return trace.u[0].copy()
 
 

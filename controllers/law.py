@@ -114,6 +114,17 @@ def reference_nc(ref, R, c, n, t, ctrl_work):
 
 
 @inlined
+def reference_at(ref, R, c, n, t, ctrl_work, q, dq, ddq):
+    """q^nc(t), dq^nc(t), ddq^nc(t) into ``q``, ``dq``, ``ddq``, through
+    :func:`reference_nc` (computed once per instant; ``ctrl_work.qnc`` then holds it)."""
+    reference_nc(ref, R, c, n, t, ctrl_work)
+    for i in range(n):
+        q[i] = ctrl_work.qnc[i]
+        dq[i] = ctrl_work.dqnc[i]
+        ddq[i] = ctrl_work.ddqnc[i]
+
+
+@inlined
 def forget_reference(ctrl_work):
     """Forget the instant of :func:`reference_nc` (the start of a compiled call)."""
     ctrl_work.t_nc[0] = np.nan
@@ -127,13 +138,9 @@ def base_reference(ref, R, c, n, t, active, t_blend, blend_time, ctrl_work, q, d
     into the projection over ``blend_time``. The same blended reference is re-timed by the
     deceleration of the next transition, so that q_d* is continuous at its tau0 and
     tau0 + delta even when it starts inside the blend. q^nc(t) comes from
-    :func:`reference_nc` (``ctrl_work.qnc`` then holds it)."""
-    reference_nc(ref, R, c, n, t, ctrl_work)
+    :func:`reference_at`."""
+    reference_at(ref, R, c, n, t, ctrl_work, q, dq, ddq)
     q_blend0 = ctrl_work.q_blend0
-    for i in range(n):
-        q[i] = ctrl_work.qnc[i]
-        dq[i] = ctrl_work.dqnc[i]
-        ddq[i] = ctrl_work.ddqnc[i]
     sg, dsg, ddsg = _quintic_blend((t - t_blend) / blend_time)
     if sg < 1.0:  # a blend under way (the rates are read only then)
         dsg /= blend_time
