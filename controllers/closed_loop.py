@@ -22,6 +22,7 @@ from controllers.entries import (load_closed_loop, prepare_closed_loop, run_loop
                                  trace_addresses)
 from controllers.loop import (
     STATUS_BAD_TORQUE,
+    STATUS_TRANSITION_TIMEOUT,
     Trace,
     TorqueMode,
     advance_substep,
@@ -41,6 +42,20 @@ from sim.simulator import Simulator
 from sim.jit import compile_in_background, compile_notice
 
 
+class TransitionTimeoutError(SimulationError):
+    """A transition I_k was still open (APPROACH or IMPACTS) at its deadline
+    (:func:`controllers.law.transition_deadline`): the failure ``transition_timeout``.
+
+    ``result`` is the :class:`ClosedLoopResult` of the run up to the failure (its trace,
+    its transition table, whose last row is the open transition), for inspection."""
+
+    failure = "transition_timeout"
+
+    def __init__(self, message: str, *, result=None, **kwargs):
+        super().__init__(message, reason="transition_timeout", **kwargs)
+        self.result = result
+
+
 def _ctrl_params(cfg: ControllerConfig) -> CtrlParams:
     return CtrlParams(
         float(cfg.gamma1), float(cfg.gamma2), float(cfg.k_f), float(cfg.phi), float(cfg.psi),
@@ -48,6 +63,7 @@ def _ctrl_params(cfg: ControllerConfig) -> CtrlParams:
         int(DEPTH_LAWS.index(cfg.depth_law)), float(cfg.alpha), float(cfg.beta),
         float(cfg.c1), float(cfg.c2), float(cfg.epsilon), float(cfg.takeoff_margin),
         float(cfg.settle_time), float(cfg.blend_time), int(T_F_RULES.index(cfg.t_f_rule)),
+        cfg.transition_budget_s,
     )
 
 
@@ -354,7 +370,7 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
         status = run_loop(*args)
     done = int(out[0])
     wall = time.perf_counter() - t0
-    if status != STEP_OK:
+    if status != STEP_OK and status != STATUS_TRANSITION_TIMEOUT:
         t_fail = sim.t
         if status == STATUS_BAD_TORQUE:
             raise NonFiniteError(
@@ -376,10 +392,30 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     n_tr = min((int(done) + log_every - 1) // log_every, K) if log_every > 0 else 0
     trace = Trace(*(a[:n_tr] for a in tr))
     names = tuple(w.name or f"wall{i}" for i, w in enumerate(ctl.walls))
-    return ClosedLoopResult(ctl, sim_config, sim.t, int(done), wall, stats[:rows].copy(),
-                            trace, st.copy(), names, pc)
+    result = ClosedLoopResult(ctl, sim_config, sim.t, int(done), wall, stats[:rows].copy(),
+                              trace, st.copy(), names, pc)
+    if status == STATUS_TRANSITION_TIMEOUT:
+        raise TransitionTimeoutError(timeout_message(st, names, sim.t), result=result,
+                                     t=sim.t, step=int(done),
+                                     walls=tuple(names[i] for i in mask_to_walls(
+                                         int(st["target"][0]), len(names))))
+    return result
+
+
+def timeout_message(st, wall_names, t: float) -> str:
+    """The sentence of a ``transition_timeout`` (``st``: the switching state record)."""
+    r = st[0]
+    walls = [wall_names[i] for i in mask_to_walls(int(r["target"]), len(wall_names))]
+    return (f"transition_timeout at t = {t:.6g} s: the transition onto "
+            f"{' and '.join(walls) or 'the walls'} that began at tau0 = {float(r['tau0']):.6g} s "
+            f"was still in phase {Phase(int(r['phase'])).name} at its deadline "
+            f"{float(r['t_deadline']):.6g} s (min(tau0 + transition_budget, planned "
+            f"detachment - epsilon)): the arm did not settle on the wall in time for the "
+            f"scheduled constrained phase. Check the torque applied during the transition, "
+            f"or raise ControllerConfig.transition_budget.")
 
 
 __all__ = ["TrackingController", "ClosedLoopResult", "run_closed_loop", "check_plant",
+           "TransitionTimeoutError", "timeout_message",
            "check_settle_time", "MIN_SETTLE_STEPS",
            "transition_row", "Trace", "Wall", "control_substep", "advance_substep"]

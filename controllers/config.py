@@ -134,6 +134,15 @@ class ControllerConfig:
         :func:`controllers.closed_loop.run_closed_loop`].
     t_f_rule: "settle" (default) or "two_steps" (the authors' code: t_f is the second of two
         consecutive steps with an impulse on the approached walls; settle_time unused).
+    transition_budget: the longest a transition I_k = [tau0, t_f] may last [s, > 0, or
+        ``None``: ``2 (delta + descent)``]. Its deadline, set at tau0 from the design and the
+        reference's schedule alone, is ``min(tau0 + transition_budget, t_d_plan - epsilon)``
+        with t_d_plan the planned detachment (the next re-entry of q^nc through an
+        approached wall, [MB08, §4 (iii)]). A transition still open then ends the run with
+        the failure ``transition_timeout`` (see docs/transition_deadline.md for the
+        derivation: Prop. 1 a) asks lambda[I_k] < inf; the design schedules q_d* to reach
+        the wall by tau1 = tau0 + delta + descent and allows the same again for the impacts
+        to accumulate and settle).
     blend_time: on a constrained phase the tangential part of q_d moves from its frozen
         value to the projection of q^nc with a C² (quintic) blend of this duration [s, > 0]
         (our choice: the paper's q_d would otherwise jump at t_f).
@@ -158,11 +167,22 @@ class ControllerConfig:
     settle_time: float = 0.01
     blend_time: float = 0.5
     t_f_rule: str = "settle"
+    transition_budget: float | None = None
+
+    @property
+    def transition_budget_s(self) -> float:
+        """The transition budget in force [s]: ``transition_budget``, or by default
+        ``2 (delta + descent)``, twice the designed length of the approach (14)."""
+        if self.transition_budget is not None:
+            return float(self.transition_budget)
+        return 2.0 * (float(self.delta) + float(self.descent))
 
     def __post_init__(self):
         for name in ("gamma1", "gamma2", "phi", "psi", "delta", "descent", "alpha", "beta",
                      "c1", "c2", "epsilon", "takeoff_margin", "settle_time", "blend_time"):
             _pos(name, getattr(self, name))
+        if self.transition_budget is not None:
+            _pos("transition_budget", self.transition_budget)
         _pos("depth_min", self.depth_min, allow_zero=True)
         _pos("depth_max", self.depth_max)
         real_number("ControllerConfig", "k_f", self.k_f, 0.5)

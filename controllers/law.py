@@ -42,7 +42,7 @@ from sim.model import (
 CtrlParams = namedtuple("CtrlParams", [
     "gamma1", "gamma2", "k_f", "phi", "psi", "delta", "descent", "depth_min", "depth_max",
     "depth_law", "alpha", "beta", "c1", "c2", "epsilon", "takeoff_margin", "settle_time",
-    "blend_time", "t_f_rule",
+    "blend_time", "t_f_rule", "transition_budget",
 ])
 
 #: Values of ``CtrlParams.depth_law`` (order of :data:`controllers.config.DEPTH_LAWS`).
@@ -573,6 +573,27 @@ def plan_release(ref, R, c, n, t, switching, ctrl_work):
 
 
 @inlined
+def transition_deadline(ref, tau0, target, ctrl_params):
+    """The deadline of the transition I_k that starts at ``tau0`` on the walls of
+    ``target`` (bit mask): ``min(tau0 + transition_budget, t_d_plan - epsilon)``.
+
+    Both terms come from the design and the reference's schedule, never from the state,
+    so that no torque can move them. ``transition_budget`` (default ``2 (delta +
+    descent)``) bounds lambda[I_k] (Prop. 1 a)); t_d_plan is the planned detachment from
+    the approached walls, the next re-entry of q^nc through one of them ([MB08, §4 (iii)]),
+    and the transition must end an ``epsilon`` (the take-off of Prop. 4) before it, so
+    that a constrained phase [t_f, t_d] exists at all (docs/transition_deadline.md)."""
+    m = ref.t_exit.shape[0]
+    deadline = tau0 + ctrl_params.transition_budget
+    for i in range(m):
+        if (target >> i) & 1:
+            te = next_time_after(ref.t_entry[i], ref.period, tau0)
+            if np.isfinite(te) and te - ctrl_params.epsilon < deadline:
+                deadline = te - ctrl_params.epsilon
+    return deadline
+
+
+@inlined
 def apply_events(ref, R, c, n, t, switching, stats, ctrl_params, ctrl_work, report, events, ready,
                  V, V1):
     """Move the phase machine after a step and record the statistics of Prop. 1/Thm. 1.
@@ -648,6 +669,7 @@ def apply_events(ref, R, c, n, t, switching, stats, ctrl_params, ctrl_work, repo
         switching.t_contact = np.nan
         switching.depth = np.nan  # set from V(tau0) by the first APPROACH step
         switching.release = 0
+        switching.t_deadline = transition_deadline(ref, t, ready, ctrl_params)
         # frozen values of (16): the reference at tau0, blended if a blend is running (the
         # blend goes on under the deceleration of the approach: q_d* stays continuous)
         base_reference(ref, R, c, n, t, switching.active, switching.t_blend,
@@ -663,6 +685,7 @@ def apply_events(ref, R, c, n, t, switching, stats, ctrl_params, ctrl_work, repo
         stats[row].q_nc_tau0 = np.sqrt(nrm)
         stats[row].tau0 = t
         stats[row].tau1 = switching.tau1
+        stats[row].t_deadline = switching.t_deadline
         stats[row].n_impacts = 0
     elif new == Phase.IMPACTS:  # first impact t0
         switching.t0 = t

@@ -39,6 +39,7 @@ import numpy as np
 from controllers.baselines import LAW_MB08
 from controllers.coordinates import paper_coordinates
 from controllers.law import (
+    reference_nc,
     account_flow,
     account_jump,
     apply_events,
@@ -49,7 +50,7 @@ from controllers.law import (
     set_depth,
 )
 from controllers.packing import unpack_controller
-from controllers.phases import Phase
+from controllers.phases import Phase, transition_overdue
 from sim.integrator import STEP_OK, mj_step
 from sim.layout import buf_view, unpack
 from sim.linalg import lu_solve
@@ -66,6 +67,9 @@ STATUS_BAD_TORQUE = 100
 STATUS_SINGULAR = 101
 #: V (plant's mass matrix) exceeded the divergence bound at the end of a call.
 STATUS_DIVERGED = 102
+#: A transition I_k was still open at its deadline (controllers.law.transition_deadline).
+#: (103 is controllers.entries.STATUS_LOOP_UNAVAILABLE.)
+STATUS_TRANSITION_TIMEOUT = 104
 
 
 class TorqueMode(IntEnum):
@@ -153,6 +157,41 @@ def plant_lyapunov(ctrl_work, M, v, n, g1g2):
 
 
 @inlined
+def task_velocity_error(ctrl_work, ref, R, c, n, m, t, g2, v):
+    """The tracking error against the task's schedule at ``t`` (the law's state q, q̇):
+    e = q − q_task, s_task = ė + γ2 e, with q_task = q^nc(t) projected on the admissible
+    set, the wall coordinates (the first m) clamped at 0 with their velocity ([MB08, §4
+    (i)-(ii)]: the desired path is X^nc inside and its projection on the walls outside).
+    Writes ``v = Jq^{-1} s_task`` (n,) (for ½ s_taskᵀ M_q s_task = ½ vᵀ M v, as
+    :func:`plant_lyapunov`) and returns eᵀe. Reads nothing of the controller's state
+    (phase, q_d, q_d*): no torque can freeze it."""
+    reference_nc(ref, R, c, n, t, ctrl_work)
+    e_sq = 0.0
+    for i in range(n):
+        q_task = ctrl_work.qnc[i]
+        dq_task = ctrl_work.dqnc[i]
+        if i < m and q_task < 0.0:
+            q_task = 0.0
+            dq_task = 0.0
+        e = ctrl_work.q[i] - q_task
+        e_sq += e * e
+        ctrl_work.tmp[i] = (ctrl_work.dq[i] - dq_task) + g2 * e  # s_task (tmp: scratch)
+    lu_solve(ctrl_work.LU, ctrl_work.piv, ctrl_work.tmp, v, n)
+    return e_sq
+
+
+@inlined
+def task_lyapunov(v, M, n, e_sq, g1g2):
+    """V_task = ½ vᵀ M v + γ1 γ2 eᵀe, V (13) against the schedule (``v = Jq^{-1} s_task``
+    from :func:`task_velocity_error`, ``M`` the plant's mass matrix) [J]."""
+    V1 = 0.0
+    for i in range(n):
+        for j in range(n):
+            V1 += 0.5 * v[i] * M[i, j] * v[j]
+    return V1 + g1g2 * e_sq
+
+
+@inlined
 def no_baseline(cf, ci, switching_arr, theta, dtheta, contact, h, t, u):
     """The ``expert_law`` of the [MB08]-only drivers: nothing (the [MB08] torque stays)."""
     return
@@ -196,6 +235,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     for j in range(7):
         acc[j] = 0.0
     acc[7] = np.inf
+    acc[8] = 0.0
     for i in range(n):
         u_expert_mean[i] = 0.0
     for i in range(m):
@@ -232,6 +272,10 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
             acc[7] = ratio
         if ratio < singular_tol:
             return STATUS_SINGULAR, k, r
+        # the error against the schedule at the state the law saw (before the step moves
+        # the reference's instant on): V_task of the reward, completed with the plant's M
+        task_e_sq = task_velocity_error(ctrl_work, ref, R, c, n, m, t, ctrl_params.gamma2,
+                                        v_scratch)
         for i in range(n):
             if mode == TorqueMode.RESIDUAL:
                 u_apply[i] = u_expert[i] + u_external[i]
@@ -259,6 +303,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
         # V (13) with the plant's mass matrix, at the state the law saw: step_work.M holds
         # M(theta_k) of the true model (mj_step computed it), ctrl_work.s and .LU the law's.
         # With the models shared it is the law's V: the same M, s, LU and arithmetic.
+        acc[8] += task_lyapunov(v_scratch, step_work.M, n, task_e_sq, g1g2) * h
         if shared:
             V_plant = V
         else:
@@ -292,6 +337,9 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
             for i in range(m):  # keep impacts visible in a decimated trace
                 if report.impact[i] != 0:
                     trace.impact[r - 1, i] = 1
+        # a transition held open past its deadline: the step is done and accounted
+        if transition_overdue(switching.phase, scalars[3], switching.t_deadline):
+            return STATUS_TRANSITION_TIMEOUT, k + 1, r
     acc[3] = V_plant
     if n_sub > 0:
         for i in range(n):
@@ -309,4 +357,5 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
 
 __all__ = ["Trace", "TorqueMode", "new_trace", "empty_trace", "closed_loop_steps",
            "control_substep", "advance_substep", "plant_lyapunov", "no_baseline",
-           "STATUS_BAD_TORQUE", "STATUS_SINGULAR", "STATUS_DIVERGED"]
+           "STATUS_BAD_TORQUE", "STATUS_SINGULAR", "STATUS_DIVERGED",
+           "STATUS_TRANSITION_TIMEOUT"]

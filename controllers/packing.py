@@ -42,6 +42,7 @@ ACC_FIELDS = (
     "max_penetration",  # max over walls and substeps of -gap [m]
     "force_excess",     # ∫ sum_i max(0, lambda_i - lambda_design_i) dt on persistent contacts [N s]
     "det_ratio_min",    # min over the period of |det Jq| / singular scale
+    "int_V_task",       # ∫ V_task dt: V (13) against the schedule, q^nc projected [J s]
 )
 N_ACC = len(ACC_FIELDS)
 ACC = {name: j for j, name in enumerate(ACC_FIELDS)}
@@ -293,10 +294,10 @@ def unpack_controller(cf, ci):
     o += 4
     c = buf_view(cf, o, (2,))
     o += 2
-    k = buf_view(cf, o, (19,))
-    o += 19
+    k = buf_view(cf, o, (20,))
+    o += 20
     cp = CtrlParams(k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], int(k[9]), k[10],
-                    k[11], k[12], k[13], k[14], k[15], k[16], k[17], int(k[18]))
+                    k[11], k[12], k[13], k[14], k[15], k[16], k[17], int(k[18]), k[19])
     q = buf_view(cf, o, (n,))
     o += n
     dq = buf_view(cf, o, (n,))
@@ -401,8 +402,8 @@ def unpack_controller(cf, ci):
     o += n
     impulse_sum = buf_view(cf, o, (mm,))
     o += mm
-    acc = buf_view(cf, o, (8,))
-    o += 8
+    acc = buf_view(cf, o, (9,))
+    o += 9
     v_scratch = buf_view(cf, o, (n,))
     o += n
     env_scalars = buf_view(cf, o, (3,))
@@ -419,8 +420,8 @@ def unpack_controller(cf, ci):
             u_expert_mean, impulse_sum, acc, v_scratch, env_scalars, impulse_t_sum)
 
 
-assert N_CTRL_PARAMS == 19, "update the slice of ctrl_params in unpack_controller"
-assert N_ACC == 8, "update the slice of acc in unpack_controller"
+assert N_CTRL_PARAMS == 20, "update the slice of ctrl_params in unpack_controller"
+assert N_ACC == 9, "update the slice of acc in unpack_controller"
 assert N_ENV_SCALARS == 3, "update the slice of env_scalars in unpack_controller"
 assert CtrlWork._fields[7:30] == tuple(name for name, _ in CTRL_FLOAT_FIELDS[19:42]), \
     "the (n,) vectors of CtrlWork and CTRL_FLOAT_FIELDS must be in the same order"

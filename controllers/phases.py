@@ -74,6 +74,18 @@ def next_phase(phase, events, walls_remain):
     return phase
 
 
+@callee
+def transition_overdue(phase, t, t_deadline):
+    """Whether a transition I_k = [tau0, t_f] is still open at ``t`` past its deadline
+    (see :func:`controllers.law.transition_deadline`): the phase is APPROACH or IMPACTS and
+    ``t >= t_deadline``. The other phases end on the reference's schedule (tau0 from (17),
+    t_d, t_d + eps), so only a transition, whose end t0 / t_f depends on the state, can be
+    held open by the torque applied."""
+    if phase != Phase.APPROACH and phase != Phase.IMPACTS:
+        return False
+    return t >= t_deadline - 1e-12
+
+
 #: Record layout of the controller memory (one record) used by the compiled loop.
 STATE_DTYPE = np.dtype([
     ("phase", np.int64),        # Phase
@@ -93,6 +105,7 @@ STATE_DTYPE = np.dtype([
     ("rebound_open", np.int64),  # 1: between t0 and the second impact (height H)
     ("n_rows", np.int64),
     ("flow_pending", np.int64),  # 1: the step just taken was a flow step of [t0, t_f]
+    ("t_deadline", np.float64),  # the current transition must have reached t_f by then
 ])
 
 #: Per-transition statistics (Prop. 1 / Theorem 1 quantities), one row per I_k.
@@ -118,6 +131,7 @@ STATS_DTYPE = np.dtype([
                                     # an impact (condition (c) of Prop. 1, [t_inf, t_f] incl.)
     ("eps_t0", np.float64),         # ||q_p(t0)||, the epsilon of the p_eps-impact t0
     ("q_nc_tau0", np.float64),      # ||q_p^nc(tau0)|| (<= psi by (17))
+    ("t_deadline", np.float64),     # deadline of t_f, set at tau0 (transition_deadline)
 ])
 
 
@@ -125,7 +139,7 @@ def new_state() -> np.ndarray:
     """A fresh controller memory (1-element record array)."""
     st = np.zeros(1, dtype=STATE_DTYPE)
     for f in ("tau0", "tau1", "t0", "t_f", "t_d", "t_contact", "V_tau0", "V1_tau0", "depth",
-              "V_prev"):
+              "V_prev", "t_deadline"):
         st[f] = np.nan
     st["t_blend"] = -np.inf
     st["cycle"] = -1
@@ -168,6 +182,7 @@ class SwitchingState:
     t_d: float
     V_tau0: float
     depth: float
+    t_deadline: float = float("nan")
 
     @classmethod
     def from_record(cls, rec: np.ndarray, m: int) -> SwitchingState:
@@ -175,4 +190,5 @@ class SwitchingState:
         return cls(Phase(int(r["phase"])), int(r["cycle"]), mask_to_walls(r["active"], m),
                    mask_to_walls(r["target"], m), mask_to_walls(r["release"], m),
                    float(r["tau0"]), float(r["tau1"]), float(r["t0"]), float(r["t_f"]),
-                   float(r["t_d"]), float(r["V_tau0"]), float(r["depth"]))
+                   float(r["t_d"]), float(r["V_tau0"]), float(r["depth"]),
+                   float(r["t_deadline"]))

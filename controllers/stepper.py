@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.closed_loop import TrackingController, check_plant
+from controllers.closed_loop import TrackingController, check_plant, timeout_message
 from controllers.entries import (STATUS_LOOP_UNAVAILABLE, load_closed_loop, prepare_closed_loop,
                                  prime_row, run_loop)
 from controllers.loop import (
     STATUS_BAD_TORQUE,
     STATUS_DIVERGED,
     STATUS_SINGULAR,
+    STATUS_TRANSITION_TIMEOUT,
     TorqueMode,
 )
 from controllers.packing import (
@@ -47,6 +48,7 @@ FAILURE_NAMES = {
     STATUS_BAD_TORQUE: "non_finite_torque",
     STATUS_SINGULAR: "singularity",
     STATUS_DIVERGED: "divergence",
+    STATUS_TRANSITION_TIMEOUT: "transition_timeout",
 }
 STATUS_TEXT = dict(STEP_STATUS_TEXT)
 STATUS_TEXT.update({
@@ -54,6 +56,9 @@ STATUS_TEXT.update({
     STATUS_SINGULAR: "the arm reached a kinematic singularity or its reach limit "
                      "(|det Jq| below the singular tolerance)",
     STATUS_DIVERGED: "the Lyapunov function V exceeded the divergence bound",
+    STATUS_TRANSITION_TIMEOUT: "a transition (approach and impacts) was still open at its "
+                               "deadline: the arm did not settle on the approached walls "
+                               "in time for the scheduled constrained phase",
     STATUS_LOOP_UNAVAILABLE: "the compiled closed loop of this expert is not loaded in this "
                              "process (controllers.entries.load_closed_loop)",
 })
@@ -229,6 +234,9 @@ class ClosedLoopBatch:
         s = int(self.status[row])
         if s == STEP_OK:
             return None
+        if s == STATUS_TRANSITION_TIMEOUT:
+            names = tuple(w.name or f"wall{i}" for i, w in enumerate(self.controller.walls))
+            return timeout_message(self.ST[row:row + 1], names, float(self.t[row]))
         return (f"{STATUS_TEXT.get(s, f'status {s}')} at t = {self.t[row]:.6g} s "
                 f"(substep {int(self.done[row])} of the period, phase "
                 f"{self.phase(row).name})")

@@ -82,25 +82,37 @@ class ComplementarityArmEnv(gym.Env):
 
     | term | value per step | default weight |
     |---|---|---|
-    | lyapunov | −w_lyapunov · (T_c / reward_time) · log1p(V̄ / V_ref) | 1.0 |
+    | lyapunov | −w_lyapunov · (T_c / reward_time) · log1p(V̄_task / V_ref) | 1.0 |
     | effort | −w_effort · mean(a²) | 0.0 |
     | impacts | −w_impacts · (impacts in the period) | 0.0 |
     | penetration | −w_penetration · (max penetration in the period, mm) | 0.0 |
     | force | −w_force · mean excess of the contact force over its design [N] | 0.0 |
     | failure | on failure: the lyapunov term at V̄ = divergence_V, times the steps left | — |
 
-    V̄ is the mean over the control period T_c of the Lyapunov function (13) of [MB08],
-    V = ½ sᵀ M_q s + γ1 γ2 q̃ᵀq̃, computed with the *plant's* (true) mass matrix: the
-    reward must rank policies on one yardstick whatever model the controller holds (the
-    controller's own V, with its nominal mass matrix, is in `info["int_V_controller"]`).
-    V spans eight decades (about 1 J at a poor start, 1e-9 J in converged tracking), so
-    the term is logarithmic: log1p(x) ≈ x below V_ref (linear in V near the target, so any
-    decrease of V is rewarded) and ≈ log x above it (start-up and failures do not swamp
-    the rest). Dividing by reward_time = 0.1 s makes the return independent of T_c. With
-    V_ref = 1e-3 J an expert episode returns about −6 to −23 on TwoLinkFloor, −28 to −44 on
-    TwoLinkCorner and −90 to −104 on ThreeLinkCorner (three seeds each, measured). The
-    failure term charges the rest of the episode at the divergence bound, so that failing
-    early never pays.
+    V̄_task is the mean over the control period T_c of the Lyapunov function (13) of [MB08],
+    V = ½ sᵀ M_q s + γ1 γ2 q̃ᵀq̃, measured against the *task's schedule*: q̃ = q − q_task(t)
+    and s = q̃̇ + γ2 q̃, with q_task(t) the reference q^nc(t) projected on the walls (its
+    wall coordinates clamped at 0, with their velocity), the path that [MB08, §4 (i)-(ii)]
+    asks the arm to follow. q_task depends on t alone, never on the controller's state,
+    so no policy can move it. (The [MB08] controller's own V is measured against its
+    designed q_d, which a policy can freeze: a tip held just off the wall keeps the
+    transition open, q_d stays at the wall, and that V stays near 1e-4 J while the tip
+    is 10 cm off the circle. `V_reference="controller"` restores that reward, for
+    comparison only.) M_q is the *plant's* (true) mass matrix, so the reward ranks every
+    policy on one yardstick whatever model the controller holds. The per-period
+    integrals are in `info`: `int_V_task` (the reward's), `int_V` (V (13) against the
+    controller's q_d with the plant's mass matrix, the paper's yardstick) and
+    `int_V_controller` (the same with the controller's nominal mass matrix).
+    V spans eight decades, so the term is logarithmic: log1p(x) ≈ x below V_ref (linear
+    in V near the target, so any decrease of V is rewarded) and ≈ log x above it
+    (start-up and failures do not swamp the rest). Dividing by reward_time = 0.1 s makes
+    the return independent of T_c. The expert pays mostly during its transitions, where
+    its designed approach (14)-(16) leaves the projected circle by design: with
+    V_ref = 1e-3 J an expert episode (seed 3000) returns −105 on TwoLinkFloor, −211 on
+    TwoLinkCorner and −238 on ThreeLinkCorner (−10, −26, −87 with
+    `V_reference="controller"`). The failure term charges the rest of the episode at the
+    divergence bound, so that failing early never pays, and a transition held open ends
+    in the failure `transition_timeout`.
 
     ## Starting State
     At reset (from `self.np_random`): with `randomize`, the true model's parameters are
@@ -125,8 +137,11 @@ class ComplementarityArmEnv(gym.Env):
       failure term always counts the steps left to the env's own end.
     * Termination on failure, with `info["failure"]` naming it: `singularity` (|det Jq|
       below `singular_tol`, which includes the reach limit), `divergence` (V above
-      `divergence_V`), `lcp_failure`, `non_finite_state`, `non_finite_torque`,
-      `mass_matrix_not_pd`. The state stays at its last finite value and the observation
+      `divergence_V`), `transition_timeout` (a transition, approach and impacts, still
+      open at its deadline min(τ0 + transition_budget, planned detachment − ε), set at τ0
+      from the design and the schedule: `ControllerConfig.transition_budget`, default
+      2 (δ + descent) = 2.8 s; the [MB08] expert's transitions last 0.95–1.29 s),
+      `lcp_failure`, `non_finite_state`, `non_finite_torque`, `mass_matrix_not_pd`. The state stays at its last finite value and the observation
       finite; no exception escapes `step` for a state the agent caused. A step after the
       end without `reset` raises `RuntimeError`.
 
@@ -155,6 +170,7 @@ class ComplementarityArmEnv(gym.Env):
     | init | "random" | "random" or "scenario" |
     | init_offset | 0.01 | radius of the random initial offset [m] |
     | V_ref | 0.001 | reference V of the lyapunov term [J] |
+    | V_reference | "schedule" | V of the lyapunov term against "schedule" (q^nc projected) or "controller" (its q_d) |
     | reward_time | 0.1 | the lyapunov term is charged per reward_time seconds [s] |
     | w_lyapunov | 1.0 | weight of the lyapunov term |
     | w_effort | 0.0 | weight of the effort term |
@@ -167,7 +183,11 @@ class ComplementarityArmEnv(gym.Env):
     | render_size | 480 | width and height of rendered frames [px] |
 
     ## Version History
-    * v0: initial release.
+    * v0: initial release. 2026-12-24 (issue 29): the lyapunov term measures V against
+      the task's schedule (`V_reference="schedule"`; before, against the controller's
+      q_d, which a stalled transition froze) and a transition held open past its
+      deadline ends the episode (`transition_timeout`). Returns of earlier versions are
+      not comparable.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}

@@ -19,6 +19,9 @@ from sim.errors import ConfigError
 MODES = ("residual", "torque", "expert")
 INITS = ("random", "scenario")
 RENDER_MODES = (None, "rgb_array", "human")
+#: What the reward's V (13) is measured against (the ``V_reference=`` keyword): the task's
+#: schedule (q^nc projected on the walls, default) or the controller's own q_d.
+V_REFERENCES = ("schedule", "controller")
 
 #: Action scales [N m] per scenario and joint: ``residual`` and ``torque`` modes map the
 #: action a in [-1, 1]^n to ``scale * a``. From expert episodes of the default env (three
@@ -214,6 +217,7 @@ class EnvConfig:
     init: str = "random"
     init_offset: float = 0.01
     V_ref: float = 1e-3
+    V_reference: str = "schedule"
     reward_time: float = 0.1
     w_lyapunov: float = 1.0
     w_effort: float = 0.0
@@ -274,6 +278,7 @@ class EnvConfig:
         _check_choice("init", self.init, INITS)
         _check_number("init_offset", self.init_offset, lo=0.0, hi=0.05)
         _check_number("V_ref", self.V_ref, lo=0.0, lo_open=True)
+        _check_choice("V_reference", self.V_reference, V_REFERENCES)
         _check_number("reward_time", self.reward_time, lo=0.0, lo_open=True)
         for name in ("w_lyapunov", "w_effort", "w_impacts", "w_penetration", "w_force"):
             _check_number(name, getattr(self, name), lo=0.0)

@@ -169,6 +169,7 @@ class EnvCore:
         env_i[K.I_OBS_INTEGRAL] = int(cfg.observe_integral)
         env_i[K.I_OBS_PARAMS] = int(cfg.observe_params)
         env_i[K.I_MAX_STEPS] = self.max_steps
+        env_i[K.I_V_SCHEDULE] = int(cfg.V_reference == "schedule")
         self.env_i = env_i
         self.obs = np.zeros((self.B, self.obs_dim))
         # observe_history: (B, k, 2n), newest period first; the kernels write the columns
@@ -460,7 +461,7 @@ class EnvCore:
     #: ``info`` keys read from the period's accumulators (:data:`controllers.packing.ACC`):
     #: (key, index in ``acc``, type)
     _ACC_INFO = (("V", 3, float), ("int_V", 0, float), ("int_V_controller", 1, float),
-                 ("impacts", 4, int), ("max_penetration", 5, float))
+                 ("int_V_task", 8, float), ("impacts", 4, int), ("max_penetration", 5, float))
 
     def info(self, b: int | None = None, live=None) -> dict:
         """The info of the last step: of row ``b`` (an int: Python scalars and (n,) arrays,

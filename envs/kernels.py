@@ -31,8 +31,9 @@ P_T, P_TIME_WEIGHT, P_V_REF_T, P_W_EFFORT, P_W_IMPACTS, P_W_PEN, P_W_FORCE, P_FA
     P_PERIOD, P_FORCE_OBS, P_V_FLOOR, P_DECAY = range(12)
 N_ENV_P = 12
 # layout of the integer parameters ``env_i``
-I_MODE, I_N_SUB, I_EXPERT_OBS, I_OBS_INTEGRAL, I_OBS_PARAMS, I_MAX_STEPS = range(6)
-N_ENV_I = 6
+I_MODE, I_N_SUB, I_EXPERT_OBS, I_OBS_INTEGRAL, I_OBS_PARAMS, I_MAX_STEPS, \
+    I_V_SCHEDULE = range(7)
+N_ENV_I = 7
 # reward terms, in the order of envs.core.REWARD_TERMS
 N_TERMS = 6
 # layout of a row's step outputs ``step_out`` (then u_residual (n), the mean normal and
@@ -92,7 +93,10 @@ def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, ste
     write_observation(theta, dtheta, ctrl_work, impulse_sum, switching_arr[0].phase,
                       scalars[3], acc[3], int_error, params_obs, env_p, env_i, n, m, obs)
     # reward terms: lyapunov, effort, impacts, penetration, force, failure
-    terms[0] = -env_p[P_TIME_WEIGHT] * np.log1p(acc[0] / env_p[P_V_REF_T])
+    # V_reference "schedule": V (13) against q^nc projected (acc[8]); "controller": against
+    # the controller's q_d (acc[0]), which a policy that stalls a transition can freeze
+    int_V = acc[8] if env_i[I_V_SCHEDULE] != 0 else acc[0]
+    terms[0] = -env_p[P_TIME_WEIGHT] * np.log1p(int_V / env_p[P_V_REF_T])
     terms[1] = -env_p[P_W_EFFORT] * (effort / n)
     terms[2] = -env_p[P_W_IMPACTS] * acc[4]
     terms[3] = -env_p[P_W_PEN] * acc[5]

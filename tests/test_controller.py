@@ -836,5 +836,15 @@ def test_depth_min_keeps_transitions_finite_as_V_tau0_vanishes():
     assert np.all(np.isfinite(lam))
     assert np.all(tr["t0"] - tr["tau0"] <= slowest + H_FINE + 1e-3)
     assert np.all(tr["t_f"] - tr["t0"] >= cfg.settle_time - 1e-9)
-    lam0 = _on_reference_run(0.0).transitions
-    assert lam0["t0"][0] - lam0["tau0"][0] > cfg.delta + cfg.descent  # q_d* never dives
+    # depth_min = 0: q_d* never dives, the arm has not reached the wall when the
+    # transition's deadline comes (tau0 + 2 (delta + descent)), and the run ends there
+    from controllers.closed_loop import TransitionTimeoutError
+
+    with pytest.raises(TransitionTimeoutError, match="transition_timeout .* still in phase "
+                                                     "APPROACH at its deadline") as info:
+        _on_reference_run(0.0)
+    lam0 = info.value.result.transitions
+    assert not np.isfinite(lam0["t0"][-1])  # never reached the wall
+    assert lam0["t_deadline"][-1] == pytest.approx(
+        lam0["tau0"][-1] + 2 * (cfg.delta + cfg.descent))
+    assert info.value.failure == "transition_timeout"

@@ -286,7 +286,7 @@ def test_reward_terms_sum_to_reward():
 
 
 def test_lyapunov_term_is_log_of_period_mean_V():
-    env = gym.make(FLOOR, mode="expert")
+    env = gym.make(FLOOR, mode="expert", V_reference="controller")
     _, _, infos = _rollout(env, 5)
     cfg = env.unwrapped.config
     for info in infos:
@@ -300,7 +300,7 @@ def test_lyapunov_term_uses_the_plants_V_under_mismatch():
     semidefinite term, so the plant's ∫V is at least the controller's, step by step; the
     reward is the documented formula of the plant's ∫V (the controller's ∫V is about 6 %
     lower, and a reward taken from it measurably different)."""
-    env = gym.make(FLOOR, mode="expert", mismatch="payload")
+    env = gym.make(FLOOR, mode="expert", mismatch="payload", V_reference="controller")
     _, rewards, infos = _rollout(env, 800)
     cfg = env.unwrapped.config
     k = cfg.control_period / cfg.reward_time
