@@ -56,12 +56,9 @@ def _make_env(env_id: str, env_kwargs: dict):
 
 def _projected_reference(ctl, t: float) -> np.ndarray:
     """X^nc(t) projected onto the admissible set (walls met at right angles or alone)."""
-    p = np.array(ctl.reference.point(t))
-    for w in ctl.walls:
-        g = w.gap_of_point(p)
-        if g < 0:
-            p = p - g * np.array(w.normal)
-    return p
+    from controllers.task import project
+
+    return project(ctl.reference.point(t), ctl.walls)
 
 
 def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
@@ -82,6 +79,8 @@ def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
     impacts, max_force = 0, 0.0
     lams, failure = [], None
     V_t, xy, t_list = [], [], []
+    ts, tips, forces = [], [], []
+    int_V_task = 0.0
     done = False
     while not done:
         a = zero if policy is None else policy(obs)
@@ -92,6 +91,7 @@ def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
             if k.startswith("reward_"):
                 terms[k] = terms.get(k, 0.0) + v
         int_V += info["int_V"]
+        int_V_task += info["int_V_task"]
         impacts += info["impacts"]
         force = core.loop.impulse_sum[0, :core.m] / core.T
         max_force = max(max_force, float(np.max(force)))
@@ -99,6 +99,9 @@ def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
         e = p - _projected_reference(ctl, info["t"])
         sq_err += float(e @ e)
         n += 1
+        ts.append(info["t"])
+        tips.append(p)
+        forces.append(np.array(info["force"], float))
         if info["transition"] is not None:
             lams.append(info["transition"]["lambda_I"])
         if term:
@@ -108,10 +111,20 @@ def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
             xy.append(p)
             t_list.append(info["t"])
     cycles = max(info["t"] / core.period, 1e-9)
-    out = {"seed": seed, "return": ret, "v_cost": int_V, "rms_tracking_error":
-           math.sqrt(sq_err / max(n, 1)), "impacts_per_cycle": impacts / cycles,
+    from controllers.task import TaskSchedule, task_metrics
+
+    task = task_metrics(TaskSchedule(ctl), ts, tips, forces,
+                        t_end=core.max_steps * core.T, failure=failure)
+    out = {"seed": seed, "return": ret, "v_cost": int_V, "v_task_cost": int_V_task,
+           "rms_tracking_error": math.sqrt(sq_err / max(n, 1)),
+           "impacts_per_cycle": impacts / cycles,
            "lambda_I": lams, "max_contact_force": max_force, "failed": failure is not None,
-           "failure": failure, "steps": n, "params": info["params"], **terms}
+           "failure": failure, "steps": n, "params": info["params"], **terms,
+           "task_cost": task["task_cost"], "task_cost_measured": task["task_cost_measured"],
+           "tracking_max": max((x for x in task["tracking_max_per_cycle"] if x is not None),
+                               default=None),
+           "force_error": task["force_error"], "cycles_complete": task["cycles_complete"],
+           "complete": task["complete"], "crossings": task["crossings"]}
     if record:
         out["trace"] = {"t": t_list, "V": V_t, "xy": np.array(xy).tolist()}
     env.close()
