@@ -25,8 +25,8 @@ the circle crosses, with the window [t_exit, t_entry] of that crossing:
   [t_entry, t_entry + epsilon + ``detach_slack``].
 
 A cycle is complete when every crossing that starts in it makes contact, holds and
-detaches; crossings whose window (and detachment slack) is not over at the end of the
-episode are not scored.
+detaches. A crossing whose contact deadline is after the episode's end is not scored; one
+whose detachment window runs past the end is scored on contact and hold only.
 """
 
 from __future__ import annotations
@@ -240,12 +240,13 @@ def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
     cycles_ok = [True] * n_cycles
     for c in schedule.crossings(t_end):
         horizon = c.t_entry + schedule.epsilon + tol.detach_slack
-        if horizon > t_end + 1e-9:
-            continue  # not over within the episode: not scored
+        if c.t_contact > t_end + 1e-9:
+            continue  # its contact deadline is after the episode: not scored
+        detach_scored = horizon <= t_end + 1e-9
         i = c.wall
         row = {"wall": walls[i].name or f"wall{i}", "cycle": c.cycle, "tau0": c.tau0,
                "t_exit": c.t_exit, "t_entry": c.t_entry, "t_contact_deadline": c.t_contact}
-        ran = t_last >= horizon - 1e-9
+        ran = t_last >= min(horizon, t_end) - 1e-9
         sel = (t >= c.t_exit - tol.early_contact) & (t <= c.t_contact)
         hit = np.flatnonzero(sel & on[:, i])
         row["contact"] = bool(hit.size)
@@ -256,13 +257,15 @@ def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
         row["held"] = bool(np.any(hold)) and frac >= tol.hold_fraction
         left = (t >= c.t_entry) & (t <= horizon) & ~on[:, i]
         off = np.flatnonzero(left)
-        row["detached"] = bool(off.size)
+        # None: the detachment's window runs past the episode's end (not scored)
+        row["detached"] = bool(off.size) if detach_scored else None
         row["t_detach"] = float(t[off[0]]) if off.size else None
         for k in np.flatnonzero(hold):
             fp = schedule.prescribed_force(float(t[k]))[i]
             f_err.append(abs(force[k, i] - fp))
             f_ref.append(abs(fp))
-        row["complete"] = ran and row["contact"] and row["held"] and row["detached"]
+        row["complete"] = (ran and row["contact"] and row["held"]
+                           and row["detached"] is not False)
         if not row["complete"]:
             cycles_ok[min(c.cycle, n_cycles - 1)] = False
         crossings.append(row)
