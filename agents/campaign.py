@@ -331,7 +331,10 @@ def train_stage(c: Campaign, runs, *, backend="loky", n_jobs=1, scheduler=None,
 
 # -- evaluation -----------------------------------------------------------------------------
 EPISODE_KEYS = ("seed", "payload", "v_cost", "return", "impacts_per_cycle",
-                "rms_tracking_error", "failed", "failure", "steps")
+                "rms_tracking_error", "failed", "failure", "steps",
+                # issue 29's task metrics (controllers.task), from the plant and the schedule
+                "v_task_cost", "task_cost", "task_cost_measured", "tracking_max",
+                "force_error", "complete")
 
 
 def _episode_row(e: dict) -> dict:

@@ -36,7 +36,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from controllers.baselines import LAW_MB08
+from controllers.baselines import LAW_ADAPTIVE, LAW_MB08
 from controllers.coordinates import paper_coordinates
 from controllers.law import (
     reference_nc,
@@ -249,6 +249,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     # of the state into the plant's work arrays, and the step does not compute them again
     # (bitwise the same: the same kernels on the same values). Otherwise each has its own.
     shared = ci[3] == LAW_MB08 and same_model(plant, ctrl_model)
+    deadline_applies = ci[3] == LAW_MB08 or ci[3] == LAW_ADAPTIVE
     law_model_work = step_work.mw if shared else ctrl_model_work
     law_M = step_work.M if shared else ctrl_M
     law_G = step_work.G if shared else ctrl_G
@@ -337,8 +338,12 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
             for i in range(m):  # keep impacts visible in a decimated trace
                 if report.impact[i] != 0:
                     trace.impact[r - 1, i] = 1
-        # a transition held open past its deadline: the step is done and accounted
-        if transition_overdue(switching.phase, scalars[3], switching.t_deadline):
+        # a transition held open past its deadline: the step is done and accounted. Only
+        # where the [MB08] phase machine is the acting law's own (the [MB08] law, or the
+        # adaptive one): a baseline (impedance, hybrid) runs its own contact logic, and the
+        # shadow's phases only observe it (its episodes are judged by controllers.task)
+        if deadline_applies and transition_overdue(switching.phase, scalars[3],
+                                                   switching.t_deadline):
             return STATUS_TRANSITION_TIMEOUT, k + 1, r
     acc[3] = V_plant
     if n_sub > 0:

@@ -59,7 +59,7 @@ class TaskTolerances:
     """
 
     contact_gap: float = 1e-3
-    hold_fraction: float = 0.9
+    hold_fraction: float = 0.8
     detach_slack: float = 0.5
     early_contact: float = 1.0
     tracking_multiple: float = 1.5

@@ -151,6 +151,83 @@ def statistics(report: dict) -> dict:
             row["payload_zero_over_expert"] = _triple(rl_stats.ratio_of_iqms_interval(
                 m0[name], m0["expert"], **kw))
         out["policies"][name] = row
+    task = task_statistics(report)
+    if task is not None:
+        out["task"] = task
+    return out
+
+
+#: An episode whose RMS tracking error exceeds this multiple of the oracle's on the same
+#: seed fails the task (controllers.task.TaskTolerances.tracking_multiple; issue 29).
+TRACKING_MULTIPLE = 1.5
+
+
+def _task_episodes(report: dict):
+    """``{policy: [per run: [per episode: (task cost, failure reason or None, rms)]]}``
+    on the held-out seeds, ``None`` if the episodes carry no task metrics (a report
+    made before issue 29). A failure, an incomplete cycle or a tracking error above
+    :data:`TRACKING_MULTIPLE` x the oracle's on the same seed fails the episode, at
+    :data:`controllers.task.FAILED_TASK_COST`."""
+    from controllers.task import FAILED_TASK_COST
+
+    seeds = report["eval_seeds"]
+    oracle = report["baselines"]["oracle"]["episodes"]
+    if not oracle or "task_cost" not in oracle[0]:
+        return None
+    ref = {e["seed"]: e["rms_tracking_error"] for e in oracle}
+
+    def judge(episodes):
+        _costs(episodes, seeds)  # refuses stale or incomplete evaluations
+        out = []
+        for e in episodes:
+            reason = e["failure"] or (None if e["complete"] else "incomplete")
+            if reason is None and e["rms_tracking_error"] > TRACKING_MULTIPLE * ref[e["seed"]]:
+                reason = "tracking"
+            cost = FAILED_TASK_COST if reason else float(e["task_cost"])
+            out.append((cost, reason, float(e["rms_tracking_error"])))
+        return out
+
+    res = {k: [judge(report["baselines"][k]["episodes"])] for k in BASELINES}
+    for g in report["groups"]:
+        rows = sorted((r for r in report["runs"] if r["group"] == g["name"]),
+                      key=lambda r: r["seed"])
+        if rows:
+            res[g["name"]] = [judge(r["episodes"]) for r in rows]
+    return res
+
+
+def task_statistics(report: dict) -> dict | None:
+    """The task-metric statistics (issue 29): per policy the IQM of the task cost with
+    its interval, the geometric mean of task cost / oracle's, the probability of
+    improvement against the expert and the adaptive controller, the failed episodes by
+    reason (counted, never averaged away) and the per-seed RMS tracking error."""
+    ep = _task_episodes(report)
+    if ep is None:
+        return None
+    kw = {"reps": report["report"]["reps"], "confidence": report["report"]["confidence"],
+          "seed": report["report"]["seed"]}
+    cost = {k: np.array([[c for c, _, _ in run] for run in v]) for k, v in ep.items()}
+    out = {}
+    for name, runs in ep.items():
+        x = cost[name]
+        reasons: dict[str, int] = {}
+        for run in runs:
+            for _, why, _ in run:
+                if why:
+                    reasons[why] = reasons.get(why, 0) + 1
+        row = {"runs": int(x.shape[0]), "episodes": int(x.shape[1]),
+               "iqm_task_cost": _triple(rl_stats.iqm_interval(x, **kw)),
+               "geomean_task_cost_over_oracle": _triple(
+                   rl_stats.geometric_mean_ratio_interval(x, cost["oracle"], **kw)),
+               "failed_episodes": int(sum(reasons.values())), "failed_by_reason": reasons,
+               "failed_per_run": [sum(1 for _, why, _ in run if why) for run in runs],
+               "rms_tracking_error_per_run": [float(np.median([r for _, _, r in run]))
+                                              for run in runs]}
+        for ref in ("expert", "mb08_adaptive"):
+            if name != ref:
+                row[f"poi_task_vs_{ref}"] = _triple(rl_stats.probability_of_improvement(
+                    x, cost[ref], **kw))
+        out[name] = row
     return out
 
 
@@ -222,6 +299,30 @@ def markdown(report: dict) -> str:
                      "before it (see the failed-episodes column).")
     if notes:
         lines += [""] + [f"Note: {n}" for n in notes]
+    if s.get("task"):
+        labels = dict(BASELINE_LABELS, **{g["name"]: g["label"] for g in report["groups"]})
+        lines += ["", "## Task metrics (issue 29)", "",
+                  "Task cost = RMS tracking error against X^nc projected [mm] + mean "
+                  "contact-force error on the scheduled constrained phases [N] "
+                  "(controllers.task). An episode fails on a failure (e.g. "
+                  "transition_timeout), an incomplete cycle (contact, hold, detachment on "
+                  f"schedule) or an RMS tracking error above {TRACKING_MULTIPLE}× the "
+                  "oracle's on the same seed; it then costs 1000 and is counted below.", "",
+                  "| policy | runs × episodes | IQM task cost [95 % CI] | geo. mean / "
+                  "oracle | P(better than expert) | P(better than adaptive) | failed "
+                  "episodes (by reason) | failed per run | median RMS error per run [mm] |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for name, t in s["task"].items():
+            why = ", ".join(f"{k} {v}" for k, v in sorted(t["failed_by_reason"].items()))
+            lines.append(
+                f"| {labels.get(name, name)} | {t['runs']} × {t['episodes']} | "
+                f"{fmt_ci(t['iqm_task_cost'])} | "
+                f"{fmt_ci(t['geomean_task_cost_over_oracle'], 3)} | "
+                f"{fmt_ci(t.get('poi_task_vs_expert'), 3)} | "
+                f"{fmt_ci(t.get('poi_task_vs_mb08_adaptive'), 3)} | "
+                f"{t['failed_episodes']}{f' ({why})' if why else ''} | "
+                f"{', '.join(str(k) for k in t['failed_per_run'])} | "
+                f"{', '.join(f'{1e3 * r:.1f}' for r in t['rms_tracking_error_per_run'])} |")
     lines += ["", "## Runs", "",
               "| run | seed | status | steps | wall [s] | sessions | steps/s | "
               "last session: rollouts / updates [s] | IQM ∫V dt [J s] | failed |",

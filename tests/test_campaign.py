@@ -397,3 +397,34 @@ def test_export_agents_copies_verified_checkpoints_and_never_overwrites(tmp_path
     with pytest.raises(CampaignError, match="never overwritten"):   # another run, same name
         export_agents([(None, None, b)], dest, log=logs.append)
     assert ck.verify(ck.latest(got))["files"] == meta["files"]
+
+
+def test_task_statistics_count_failed_episodes_and_cost_them_as_failed():
+    """Issue 29: an episode with a failure, an incomplete cycle, or an RMS tracking error
+    above 1.5x the oracle's on its seed fails, costs FAILED_TASK_COST in the IQM and is
+    counted by reason; a report without task metrics has no task table."""
+    from controllers.task import FAILED_TASK_COST
+
+    report = _synthetic_report()
+    assert "task" not in report["statistics"]
+    for where in ([report["baselines"][k] for k in report["baselines"]] + report["runs"]):
+        for e in where["episodes"]:
+            e.update(task_cost=10.0, complete=True, rms_tracking_error=0.010)
+    run0 = report["runs"][0]["episodes"]
+    run0[0].update(failure="transition_timeout", failed=True)
+    run0[1].update(complete=False)
+    run0[2].update(rms_tracking_error=0.0151)   # 1.51x the oracle's 10 mm: fails
+    run0[3].update(rms_tracking_error=0.0149, task_cost=12.0)   # 1.49x: does not
+    t = cr.task_statistics(report)
+    r = t["residual"]
+    assert r["failed_by_reason"] == {"transition_timeout": 1, "incomplete": 1, "tracking": 1}
+    assert r["failed_episodes"] == 3 and r["failed_per_run"] == [3, 0, 0]
+    x = np.array([[FAILED_TASK_COST] * 3 + [12.0] + [10.0] * 4] + [[10.0] * 8] * 2)
+    assert r["iqm_task_cost"]["value"] == pytest.approx(rl_stats.iqm(x))
+    assert t["oracle"]["failed_episodes"] == 0
+    assert t["oracle"]["iqm_task_cost"]["value"] == 10.0
+    assert t["torque"]["geomean_task_cost_over_oracle"]["value"] == pytest.approx(1.0)
+    report["statistics"] = cr.statistics(report)
+    md = cr.markdown(report)
+    assert "## Task metrics (issue 29)" in md
+    assert "3 (incomplete 1, tracking 1, transition_timeout 1)" in md

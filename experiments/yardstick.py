@@ -1,0 +1,188 @@
+"""Issue 29's two studies on the task metrics (controllers.task), one function each.
+
+``python -m experiments.yardstick deadline`` checks that no expert reaches the transition
+deadline: every id, every mismatch preset (randomised), every ``expert=`` and the oracle,
+``--cycles`` periods per episode (20 by default), prints one line per case and exits 1 if
+any episode failed.
+
+``python -m experiments.yardstick agents`` re-evaluates the committed campaign agents
+(``results/campaign-agents/``) and the baselines on the campaign's held-out seeds under
+the new metrics, and writes ``results/yardstick-<id>.json`` and ``.md``: per run the
+failed episodes (a failure, an incomplete cycle, or an RMS tracking error above 1.5x the
+oracle's on the same seed), the task cost's IQM and the tracking error per seed. No
+training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+IDS = ("Complementarity/TwoLinkFloor-v0", "Complementarity/TwoLinkCorner-v0",
+       "Complementarity/ThreeLinkCorner-v0")
+EXPERTS = ("mb08", "mb08_adaptive", "impedance", "hybrid")
+
+
+def _episode(env_id, kw, seed, run=None):
+    import torch
+
+    torch.set_num_threads(1)
+    from agents.evaluate import AgentPolicy, run_episode
+
+    if run is None:
+        out = run_episode(env_id, kw, seed, None)
+    else:
+        pol = AgentPolicy(run)
+        out = run_episode(env_id, dict(pol.env_kwargs(), **kw), seed, pol)
+    out.pop("crossings", None)
+    return out
+
+
+def deadline_sweep(cycles=20, seeds=(3000, 3001), n_jobs=2, ids=IDS, experts=EXPERTS):
+    """Every (id, preset, expert or oracle, seed): the failure of the expert's episode."""
+    import joblib
+
+    from envs.config import MISMATCH_PRESETS
+
+    cases = []
+    for env_id in ids:
+        for preset in (None, *MISMATCH_PRESETS):
+            kws = [dict(mode="expert", expert=e) for e in experts]
+            if preset is not None:
+                kws.append(dict(mode="expert", oracle=True))
+            for kw in kws:
+                kw = dict(kw, cycles=cycles)
+                if preset is not None:
+                    kw.update(mismatch=preset, randomize=True)
+                for seed in seeds:
+                    cases.append((env_id, kw, seed))
+    res = joblib.Parallel(n_jobs=n_jobs)(joblib.delayed(_episode)(e, kw, s)
+                                         for e, kw, s in cases)
+    return [(e, kw, s, r["failure"], r["complete"], r["rms_tracking_error"])
+            for (e, kw, s), r in zip(cases, res)]
+
+
+def _iqm(x):
+    x = np.sort(np.asarray(x, float))
+    k = len(x) // 4
+    return float(np.mean(x[k:len(x) - k])) if len(x) else float("nan")
+
+
+def reevaluate_agents(agents_dir="results/campaign-agents", seeds=range(1000, 1020),
+                      n_jobs=2, ids=IDS, multiple=1.5, out_dir="results"):
+    """The committed agents and the baselines under the task metrics (see the module)."""
+    import joblib
+
+    kw = {"mismatch": "payload", "randomize": True}
+    reports = {}
+    for env_id in ids:
+        short = env_id.split("/")[1].split("-")[0]
+        runs = sorted(p for p in Path(agents_dir).glob(f"{short}-*") if p.is_dir())
+        policies = {"expert (mb08)": (dict(kw, mode="expert"), None),
+                    "oracle": (dict(kw, mode="expert", oracle=True), None),
+                    "adaptive [MB08]": (dict(kw, mode="expert", expert="mb08_adaptive"), None)}
+        for r in runs:
+            policies[r.name] = (kw, str(r))
+        jobs = [(name, s) for name in policies for s in seeds]
+        t = time.perf_counter()
+        res = joblib.Parallel(n_jobs=n_jobs)(
+            joblib.delayed(_episode)(env_id, policies[name][0], s, policies[name][1])
+            for name, s in jobs)
+        by = {}
+        for (name, s), r in zip(jobs, res):
+            by.setdefault(name, {})[s] = r
+        oracle = by["oracle"]
+        rows = {}
+        for name, eps in by.items():
+            per = []
+            for s in seeds:
+                e = eps[s]
+                ratio = e["rms_tracking_error"] / oracle[s]["rms_tracking_error"]
+                reason = (e["failure"] or ("incomplete" if not e["complete"] else None)
+                          or ("tracking" if ratio > multiple else None))
+                cost = e["task_cost"] if reason is None else \
+                    max(e["task_cost"], e["task_cost_measured"])
+                per.append({"seed": s, "failed": reason, "task_cost": e["task_cost"],
+                            "task_cost_measured": e["task_cost_measured"],
+                            "rms_tracking_error": e["rms_tracking_error"],
+                            "tracking_ratio_to_oracle": ratio, "v_cost": e["v_cost"],
+                            "v_task_cost": e["v_task_cost"], "return": e["return"],
+                            "force_error": e["force_error"], "cost_ranked": cost})
+            rows[name] = per
+        reports[env_id] = {"seeds": list(seeds), "tracking_multiple": multiple,
+                           "wall_s": round(time.perf_counter() - t, 1), "policies": rows}
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        (Path(out_dir) / f"yardstick-{short}.json").write_text(
+            json.dumps(reports[env_id], indent=1, allow_nan=False))
+        (Path(out_dir) / f"yardstick-{short}.md").write_text(markdown(env_id,
+                                                                      reports[env_id]))
+    return reports
+
+
+def _fmt(x, spec=".3g"):
+    return "—" if x is None else format(x, spec)
+
+
+def markdown(env_id: str, rep: dict) -> str:
+    """The table of one id: per policy, failed episodes by reason, task-cost IQM (failed
+    episodes at the failed cost), IQM of ∫V dt, the median tracking error and its ratio
+    to the oracle's."""
+    lines = [f"# {env_id}: committed agents under the task metrics (issue 29)", "",
+             f"Held-out seeds {rep['seeds'][0]}–{rep['seeds'][-1]} (payload in [0, 60 %], "
+             f"hidden). An episode fails on a failure (e.g. transition_timeout), an "
+             f"incomplete cycle, or an RMS tracking error above "
+             f"{rep['tracking_multiple']}× the oracle's on the same seed. Task cost = RMS "
+             f"tracking error [mm] + mean force error [N] on the scheduled constrained "
+             f"phases; a failed episode costs 1000.", "",
+             "| policy | failed / episodes | reasons | IQM task cost | IQM ∫V dt [J s] | "
+             "median RMS error [mm] | median error / oracle's | median return |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, per in rep["policies"].items():
+        reasons = {}
+        for e in per:
+            if e["failed"]:
+                reasons[e["failed"]] = reasons.get(e["failed"], 0) + 1
+        rs = ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) or "—"
+        n_f = sum(1 for e in per if e["failed"])
+        lines.append(
+            f"| {name} | {n_f} / {len(per)} | {rs} | "
+            f"{_fmt(_iqm([e['task_cost'] for e in per]))} | "
+            f"{_fmt(_iqm([e['v_cost'] for e in per]))} | "
+            f"{_fmt(1e3 * float(np.median([e['rms_tracking_error'] for e in per])), '.1f')} | "
+            f"{_fmt(float(np.median([e['tracking_ratio_to_oracle'] for e in per])), '.2f')} | "
+            f"{_fmt(float(np.median([e['return'] for e in per])), '.0f')} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.yardstick", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("study", choices=("deadline", "agents"))
+    p.add_argument("--cycles", type=int, default=20, help="periods per episode (deadline)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="episode seeds")
+    p.add_argument("--n-jobs", type=int, default=2, help="parallel episodes")
+    p.add_argument("--ids", nargs="+", default=list(IDS), help="env ids")
+    a = p.parse_args(argv)
+    if a.study == "deadline":
+        rows = deadline_sweep(a.cycles, tuple(a.seeds or (3000, 3001)), a.n_jobs, a.ids)
+        bad = 0
+        for env_id, kw, seed, failure, complete, rms in rows:
+            bad += failure is not None
+            print(f"{env_id.split('/')[1]:20s} {str(kw.get('mismatch')):12s} "
+                  f"{'oracle' if kw.get('oracle') else kw.get('expert'):14s} {seed} "
+                  f"failure={failure} complete={complete} rms={1e3 * rms:.1f} mm")
+        print(f"{len(rows)} episodes, {bad} failed")
+        return 1 if bad else 0
+    reevaluate_agents(seeds=tuple(a.seeds or range(1000, 1020)), n_jobs=a.n_jobs,
+                      ids=a.ids)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
