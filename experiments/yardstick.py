@@ -6,7 +6,8 @@ deadline: every id, every mismatch preset (randomised), every ``expert=`` and th
 any episode failed.
 
 ``python -m experiments.yardstick agents`` re-evaluates the committed campaign agents
-(``results/campaign-agents/``) and the baselines on the campaign's held-out seeds under
+(``results/superseded-issue29/campaign-agents/``, the payload campaign of
+issue 14, trained under the old reward) and the baselines on the campaign's held-out seeds under
 the new metrics, and writes ``results/yardstick-<id>.json`` and ``.md``: per run the
 failed episodes (a failure, an incomplete cycle, or an RMS tracking error above 1.5x the
 oracle's on the same seed), the task cost's IQM and the tracking error per seed. No
@@ -73,7 +74,7 @@ def _iqm(x):
     return float(np.mean(x[k:len(x) - k])) if len(x) else float("nan")
 
 
-def reevaluate_agents(agents_dir="results/campaign-agents", seeds=range(1000, 1020),
+def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents", seeds=range(1000, 1020),
                       n_jobs=2, ids=IDS, multiple=1.5, out_dir="results"):
     """The committed agents and the baselines under the task metrics (see the module)."""
     import joblib

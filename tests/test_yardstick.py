@@ -238,7 +238,7 @@ def test_committed_parked_agents_score_below_their_expert(env_id, run, expert):
     pytest.importorskip("stable_baselines3")
     from agents.evaluate import AgentPolicy, run_episode
 
-    path = ROOT / "results" / "campaign-agents" / run
+    path = ROOT / "results" / "superseded-issue29" / "campaign-agents" / run
     if not path.exists():
         pytest.skip(f"{path} is not in this checkout")
     kw = {"mismatch": "payload", "randomize": True}
