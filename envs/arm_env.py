@@ -141,7 +141,8 @@ class ComplementarityArmEnv(gym.Env):
       open at its deadline min(τ0 + transition_budget, planned detachment − ε), set at τ0
       from the design and the schedule: `ControllerConfig.transition_budget`, default
       2 (δ + descent) = 2.8 s; the [MB08] expert's transitions last 0.95–1.29 s),
-      `lcp_failure`, `non_finite_state`, `non_finite_torque`, `mass_matrix_not_pd`. The state stays at its last finite value and the observation
+      `lcp_failure`, `non_finite_state`, `non_finite_torque`, `mass_matrix_not_pd`.
+      The state stays at its last finite value and the observation
       finite; no exception escapes `step` for a state the agent caused. A step after the
       end without `reset` raises `RuntimeError`.
 
@@ -170,7 +171,7 @@ class ComplementarityArmEnv(gym.Env):
     | init | "random" | "random" or "scenario" |
     | init_offset | 0.01 | radius of the random initial offset [m] |
     | V_ref | 0.001 | reference V of the lyapunov term [J] |
-    | V_reference | "schedule" | V of the lyapunov term against "schedule" (q^nc projected) or "controller" (its q_d) |
+    | V_reference | "schedule" | V (13) of the reward against "schedule" or "controller" |
     | reward_time | 0.1 | the lyapunov term is charged per reward_time seconds [s] |
     | w_lyapunov | 1.0 | weight of the lyapunov term |
     | w_effort | 0.0 | weight of the effort term |

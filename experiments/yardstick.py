@@ -74,10 +74,13 @@ def _iqm(x):
     return float(np.mean(x[k:len(x) - k])) if len(x) else float("nan")
 
 
-def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents", seeds=range(1000, 1020),
+def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents",
+                      seeds=range(1000, 1020),
                       n_jobs=2, ids=IDS, multiple=1.5, out_dir="results"):
     """The committed agents and the baselines under the task metrics (see the module)."""
     import joblib
+
+    from controllers.task import FAILED_TASK_COST
 
     kw = {"mismatch": "payload", "randomize": True}
     reports = {}
@@ -106,8 +109,7 @@ def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents", s
                 ratio = e["rms_tracking_error"] / oracle[s]["rms_tracking_error"]
                 reason = (e["failure"] or ("incomplete" if not e["complete"] else None)
                           or ("tracking" if ratio > multiple else None))
-                cost = e["task_cost"] if reason is None else \
-                    max(e["task_cost"], e["task_cost_measured"])
+                cost = FAILED_TASK_COST if reason else e["task_cost"]
                 per.append({"seed": s, "failed": reason, "task_cost": e["task_cost"],
                             "task_cost_measured": e["task_cost_measured"],
                             "rms_tracking_error": e["rms_tracking_error"],
@@ -130,6 +132,8 @@ def _fmt(x, spec=".3g"):
 
 
 def markdown(env_id: str, rep: dict) -> str:
+    from controllers.task import FAILED_TASK_COST
+
     """The table of one id: per policy, failed episodes by reason, task-cost IQM (failed
     episodes at the failed cost), IQM of ∫V dt, the median tracking error and its ratio
     to the oracle's."""
@@ -152,7 +156,7 @@ def markdown(env_id: str, rep: dict) -> str:
         n_f = sum(1 for e in per if e["failed"])
         lines.append(
             f"| {name} | {n_f} / {len(per)} | {rs} | "
-            f"{_fmt(_iqm([e['task_cost'] for e in per]))} | "
+            f"{_fmt(_iqm([FAILED_TASK_COST if e['failed'] else e['task_cost'] for e in per]))} | "
             f"{_fmt(_iqm([e['v_cost'] for e in per]))} | "
             f"{_fmt(1e3 * float(np.median([e['rms_tracking_error'] for e in per])), '.1f')} | "
             f"{_fmt(float(np.median([e['tracking_ratio_to_oracle'] for e in per])), '.2f')} | "
@@ -183,6 +187,16 @@ def main(argv=None) -> int:
     reevaluate_agents(seeds=tuple(a.seeds or range(1000, 1020)), n_jobs=a.n_jobs,
                       ids=a.ids)
     return 0
+
+
+def rewrite_markdown(path) -> Path:
+    """``results/yardstick-<id>.md`` again from its ``.json`` (no episode rerun)."""
+    path = Path(path)
+    rep = json.loads(path.read_text())
+    env_id = f"Complementarity/{path.stem.split('-', 1)[1]}-v0"
+    out = path.with_suffix(".md")
+    out.write_text(markdown(env_id, rep))
+    return out
 
 
 if __name__ == "__main__":

@@ -95,7 +95,7 @@ def test_reward_V_is_13_against_the_projected_reference_closed_form():
     pc = ctl.coords
     ref = ctl.reference
     checked = 0
-    for k in range(60):
+    for _ in range(60):
         theta = np.array(core.loop.theta[0])
         dtheta = np.array(core.loop.dtheta[0])
         t = float(core.loop.t[0])
