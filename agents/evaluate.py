@@ -222,6 +222,23 @@ def _summarise(episodes: list[dict]) -> dict:
     out["lambda_I_mean"] = float(np.mean(lam)) if lam else None
     out["lambda_I_std"] = float(np.std(lam)) if lam else None
     out["failure_rate"] = float(np.mean([e["failed"] for e in episodes]))
+    # issue 29's task metrics: failed episodes (a failure, an incomplete cycle, or, once
+    # judge_against_oracle has run, a tracking error above the multiple of the oracle's)
+    # are counted and cost FAILED_TASK_COST in the median, never averaged away
+    from controllers.task import FAILED_TASK_COST
+
+    task_failed = [e.get("task_failed", e["failure"] or (None if e["complete"] else
+                                                          "incomplete")) for e in episodes]
+    costs = [FAILED_TASK_COST if f else e["task_cost"] for e, f in zip(episodes, task_failed)]
+    out["task_cost_median"] = float(np.median(costs))
+    out["task_failed_episodes"] = int(sum(1 for f in task_failed if f))
+    reasons: dict[str, int] = {}
+    for f in task_failed:
+        if f:
+            reasons[f] = reasons.get(f, 0) + 1
+    out["task_failed_by_reason"] = reasons
+    fe = [e["force_error"] for e in episodes if e.get("force_error") is not None]
+    out["force_error"] = float(np.mean(fe)) if fe else None
     out["episodes"] = len(episodes)
     out["per_seed_v_cost"] = [e["v_cost"] for e in episodes]
     return out
@@ -291,8 +308,11 @@ def evaluate(env_id: str, env_kwargs: dict, seeds, *, residual=None, torque=None
             joblib.delayed(_episode_job)(env_id, kw, seed, k, arg, seed == seeds[0])
             for name, seed, k, arg, kw in tasks)
     out, traces = {}, {}
+    episodes = {name: [r for (nm, *_), r in zip(tasks, results) if nm == name]
+                for name in jobs}
+    judge_against_oracle(episodes)
     for name in jobs:
-        eps = [r for (nm, *_), r in zip(tasks, results) if nm == name]
+        eps = episodes[name]
         traces[name] = eps[0].pop("trace", None)
         for e in eps[1:]:
             e.pop("trace", None)
@@ -309,13 +329,33 @@ def evaluate(env_id: str, env_kwargs: dict, seeds, *, residual=None, torque=None
     return out
 
 
+def judge_against_oracle(episodes: dict, multiple: float | None = None) -> None:
+    """Mark each episode's ``task_failed`` (``None``: it did the task): its failure, an
+    incomplete cycle, or an RMS tracking error above ``multiple`` (default
+    :class:`controllers.task.TaskTolerances`'s, 1.5) times the oracle's on the same seed
+    (when the oracle was evaluated)."""
+    from controllers.task import TaskTolerances
+
+    k = TaskTolerances().tracking_multiple if multiple is None else multiple
+    ref = {e["seed"]: e["rms_tracking_error"] for e in episodes.get("oracle", [])}
+    for eps in episodes.values():
+        for e in eps:
+            why = e["failure"] or (None if e["complete"] else "incomplete")
+            if why is None and e["seed"] in ref and e["rms_tracking_error"] > k * ref[e["seed"]]:
+                why = "tracking"
+            e["task_failed"] = why
+
+
 # -- reporting -------------------------------------------------------------------------------
 def markdown(result: dict) -> str:
     cols = [("v_cost", "∫V dt [J s]", ".4g"), ("return", "return", ".2f"),
             ("rms_tracking_error", "RMS error [mm]", ".3f"),
             ("impacts_per_cycle", "impacts/cycle", ".1f"),
             ("lambda_I_mean", "λ[I_k] [s]", ".3f"),
-            ("max_contact_force", "max force [N]", ".1f"), ("failure_rate", "failures", ".0%")]
+            ("max_contact_force", "max force [N]", ".1f"), ("failure_rate", "failures", ".0%"),
+            ("task_cost_median", "median task cost", ".3g"),
+            ("force_error", "force error [N]", ".2f"),
+            ("task_failed_episodes", "failed the task", ".0f")]
     lines = ["| policy | " + " | ".join(c[1] for c in cols) + " |",
              "|---|" + "---|" * len(cols)]
     for name in POLICIES:

@@ -249,3 +249,19 @@ def test_committed_parked_agents_score_below_their_expert(env_id, run, expert):
     assert agent["failure"] == "transition_timeout" or agent["return"] < base["return"]
     assert not agent["complete"] and agent["task_cost"] == FAILED_TASK_COST
     assert base["complete"] and base["task_cost"] < FAILED_TASK_COST
+
+
+def test_evaluate_reports_the_task_metrics_and_judges_against_the_oracle():
+    """agents.evaluate on two held-out seeds (expert and oracle only): the oracle does the
+    task; the nominal expert under a hidden payload fails only by tracking, if at all; the
+    table shows the task columns."""
+    pytest.importorskip("joblib")
+    from agents.evaluate import evaluate, markdown
+
+    res = evaluate(IDS[0], {"mismatch": "payload", "randomize": True}, [1000, 1001],
+                   constant=False, n_jobs=1)
+    assert res["oracle"]["task_failed_episodes"] == 0
+    assert res["oracle"]["task_cost_median"] < FAILED_TASK_COST
+    assert set(res["expert"]["task_failed_by_reason"]) <= {"tracking"}
+    md = markdown(res)
+    assert "median task cost" in md and "failed the task" in md
