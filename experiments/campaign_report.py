@@ -294,6 +294,12 @@ def markdown(report: dict) -> str:
         lines.append("| " + " | ".join(row) + " |")
     notes = [f"{n}: {r['gap_closed']['note']}" for n, r in s["policies"].items()
              if r.get("gap_closed", {}).get("note")]
+    if any((r.get("gap_closed") or {}).get("value") is not None
+           and r["gap_closed"]["value"] > 1.0 for r in s["policies"].values()):
+        notes.append("a gap closed above 100 % is an IQM of ∫V dt below the oracle's: the "
+                     "oracle is the [MB08] law given the true model, not an optimum (the "
+                     "adaptive controller alone is below it too); the task table below "
+                     "compares against both.")
     if any(r["failed_episodes"] for r in s["policies"].values()):
         notes.append("a failed episode ends at the failure: its ∫V dt covers only the time "
                      "before it (see the failed-episodes column).")
