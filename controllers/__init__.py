@@ -11,10 +11,14 @@ from sim._cache import purge_stale as _purge_stale
 # our kernels inline sim's: a change in sim/ must invalidate our numba cache too
 _purge_stale(_Path(__file__).parent, depends_on=[_Path(__file__).parent.parent / "sim"])
 
-from controllers.closed_loop import ClosedLoopResult, TrackingController, run_closed_loop
+from controllers.closed_loop import (ClosedLoopResult, TrackingController,
+                                     TransitionTimeoutError, run_closed_loop)
 from controllers.config import CircleReference, ControllerConfig
 from controllers.coordinates import PaperCoordinates
-from controllers.phases import Phase, SwitchingState, next_phase
+from controllers.phases import Phase, SwitchingState, next_phase, transition_overdue
+from controllers.task import TaskSchedule, TaskTolerances, task_metrics
 
 __all__ = ["CircleReference", "ControllerConfig", "TrackingController", "ClosedLoopResult",
-           "run_closed_loop", "PaperCoordinates", "Phase", "SwitchingState", "next_phase"]
+           "run_closed_loop", "TransitionTimeoutError", "PaperCoordinates", "Phase",
+           "SwitchingState", "next_phase", "transition_overdue", "TaskSchedule",
+           "TaskTolerances", "task_metrics"]

@@ -207,7 +207,12 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     its model, the task, the gains, its work arrays, the torques, the accumulators ``acc``
     and ``env_scalars``: the singular scale [m²], the singular tolerance (0: no check) and
     the divergence bound on V [J]). ``switching_arr``: the switching state (one record),
-    ``stats``: the transition table. ``mode``: a :class:`TorqueMode`; the external torque
+    ``stats``: the transition table (a transition still open at its deadline,
+    :func:`controllers.law.transition_deadline`, returns :data:`STATUS_TRANSITION_TIMEOUT`
+    after the step that reached it, where the [MB08] phase machine is the acting law's:
+    ``ci[3]`` the [MB08] or the adaptive law; every step adds V (13) against the task's
+    schedule, :func:`task_lyapunov` with the plant's mass matrix, to ``acc[8]``).
+    ``mode``: a :class:`TorqueMode`; the external torque
     is the controller buffer's ``u_external``. ``every > 0`` records every ``every``-th
     step into ``trace`` (as many rows as it has); the impacts of the steps in between are
     kept on the last recorded row. ``expert_law``: :func:`no_baseline`, or
