@@ -30,6 +30,10 @@ from experiments.plan import (
     hkey,
 )
 
+#: The trapezoidal rule ``(y, x) -> float``: ``np.trapezoid`` from numpy 2.0, ``np.trapz``
+#: (the same rule under its former name) on numpy 1.x, which the project supports.
+_trapezoid = getattr(np, "trapezoid", None) or np.trapz
+
 
 class CellFailure(Exception):
     """A table cell has no value (its run failed, or the quantity is missing)."""
@@ -414,7 +418,7 @@ def tracking_error_metric(res: dict) -> float | None:
     t = tr["t"]
     err = np.linalg.norm(tr["q_xy"] - tr["qd_xy"], axis=1)
     sel = t < res["transitions"][0]["tau0"]
-    return float(np.trapezoid(err[sel], t[sel]))
+    return float(_trapezoid(err[sel], t[sel]))
 
 
 def verdicts(tables: dict, sweep, plan) -> list[dict]:

@@ -237,6 +237,9 @@ def test_every_expert_runs_in_the_env_and_is_scored_by_the_shadow(expert):
 
 
 def test_baselines_are_policies_of_agents_evaluate():
+    # agents.evaluate runs its episodes with joblib and sets torch's threads in each job
+    pytest.importorskip("joblib", reason="agents.evaluate needs the 'sweep' extra")
+    pytest.importorskip("torch", reason="agents.evaluate needs the 'rl' extra")
     from agents.evaluate import evaluate, markdown
 
     with pytest.raises(ConfigError, match="unknown expert baseline 'hybird'.*Did you mean "

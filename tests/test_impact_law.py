@@ -61,7 +61,14 @@ def projection_slsqp(M, H, v):
                    constraints=[{"type": "ineq", "fun": lambda z: H.T @ z,
                                  "jac": lambda z: H.T}],
                    method="SLSQP", options={"ftol": 1e-15, "maxiter": 500})
-    assert res.success, res.message
+    # scipy < 1.16 (its Fortran SLSQP) can stop with status 8, "Positive directional
+    # derivative for linesearch", at a point it cannot improve in float64 at this ftol: on
+    # the sliding ball, x = (0.4, -1.3e-14) for the optimum (0.4, 0), on the wall. Its
+    # iterate is then still the oracle's answer if it is feasible to rounding; the caller
+    # compares it with the enumeration as for a success (scipy 1.16's SLSQP converges).
+    # Any other failure of the oracle fails the test.
+    stalled = res.status == 8 and np.all(H.T @ res.x >= -1e-12 * (1.0 + np.abs(v).max()))
+    assert res.success or stalled, res.message
     return res.x
 
 

@@ -41,14 +41,55 @@ def test_tip_mass_refuses_bad_values():
         ArmConfig.two_link().with_tip_mass(math.nan)
 
 
+def pairwise_sum(values) -> float:
+    """The sum of ``values`` in the order of numpy's pairwise summation of a contiguous
+    float64 array: runs of 8 or more values of at most 128 go into 8 interleaved partial
+    sums, added as ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7)), then the tail one by
+    one; longer runs are split in two halves at a multiple of 8 below the middle; shorter
+    ones are added one by one.
+
+    The golden file's ``V_sum`` is ``np.sum(V)`` of the numpy that wrote it, and the
+    installed numpy's own ``np.sum`` can differ from it in the last bit (numpy 2.2 against
+    2.3; numpy 1.24 on the floor scenario: ``...b26p+8`` for ``...b24p+8``) since its
+    vectorised loops add in another order. The same order in plain Python makes the test
+    compare V bitwise, whatever numpy is installed (it gives ``np.sum`` of numpy 2.4
+    exactly, on these arrays and on random ones of every length up to 300)."""
+    values = [float(v) for v in values]
+
+    def add(lo: int, hi: int) -> float:
+        n = hi - lo
+        if n < 8:
+            total = -0.0
+            for v in values[lo:hi]:
+                total += v
+            return total
+        if n <= 128:
+            r = values[lo:lo + 8]
+            i = lo + 8
+            while i + 8 <= hi:
+                for j in range(8):
+                    r[j] += values[i + j]
+                i += 8
+            total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+            for v in values[i:hi]:
+                total += v
+            return total
+        half = n // 2
+        half -= half % 8
+        return add(lo, lo + half) + add(lo + half, hi)
+
+    return add(0, len(values))
+
+
 def test_matched_runs_are_bitwise_the_golden_file():
     """The golden file was written by the closed loop before the plant/controller split
-    (commit 31900f9): the matched case must stay bitwise identical."""
+    (commit 31900f9): the matched case must stay bitwise identical. V is compared through
+    its sum in a fixed order (:func:`pairwise_sum`), not through the installed numpy's."""
     golden = json.loads(GOLDEN.read_text())
     for name, ref in golden.items():
         res = run_scenario(name, cycles=1)
         assert [float(x).hex() for x in res.trace.theta[-1]] == ref["theta_last"], name
-        assert float(np.sum(res.trace.V)).hex() == ref["V_sum"], name
+        assert pairwise_sum(res.trace.V).hex() == ref["V_sum"], name
         assert [c["lambda_I"] for c in res.cycle_table()] == ref["lam"]
         assert [c["n_impacts"] for c in res.cycle_table()] == ref["n"]
 

@@ -31,7 +31,9 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 @pytest.fixture(scope="module")
 def warm():
-    """Compile (or load) the closed-loop kernels once in this process."""
+    """Compile (or load) the closed-loop kernels once in this process; skips the sweep's
+    tests without its joblib (the ``sweep`` extra)."""
+    pytest.importorskip("joblib", reason="the sweep needs the 'sweep' extra")
     sweep.warm_up()
 
 
@@ -201,6 +203,7 @@ def test_cell_keys_and_validation():
 
 
 def test_unknown_or_missing_backend_says_how_to_fix():
+    pytest.importorskip("joblib", reason="the sweep needs the 'sweep' extra")
     with pytest.raises(SweepError, match="Did you mean 'dask'"), \
             sweep.parallel_backend("dsk", 1):
         pass
@@ -297,3 +300,16 @@ def test_attribution_arithmetic():
     assert row["by_option"] == pytest.approx(dict(zip(plan.OPTIONS, (0.1, 0.0, 0.3),
                                                       strict=True)))
     assert row["interaction"] == pytest.approx(0.1)
+
+
+def test_tracking_error_metric_on_any_numpy():
+    """Fig. 11's metric ∫ ||q - q_d|| dt over [0, τ0), by the trapezoidal rule, on numpy 1.x
+    (np.trapz) and 2.x (np.trapezoid): errors 0, 1, 2 m at t = 0, 1, 2 s before τ0 = 2.5 s
+    give 0.5 + 1.5 = 2 m·s; the sample at t = 3 s (error 5 m) is after τ0."""
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    q_xy = np.array([[0.0, 0.0], [3.0, 4.0], [1.2, 1.6], [3.0, 4.0]])
+    qd_xy = np.array([[0.0, 0.0], [3.0, 3.0], [0.0, 0.0], [0.0, 0.0]])
+    res = {"ok": True, "_trace": {"t": t, "q_xy": q_xy, "qd_xy": qd_xy},
+           "transitions": [{"tau0": 2.5}]}
+    assert repro_tables.tracking_error_metric(res) == 2.0
+    assert repro_tables.tracking_error_metric({"ok": False}) is None

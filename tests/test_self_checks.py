@@ -361,6 +361,7 @@ def _has(module: str) -> bool:
 
 
 @pytest.mark.skipif(_has("ray"), reason="needs ray to be absent")
+@pytest.mark.skipif(not _has("joblib"), reason="the sweep needs the 'sweep' extra (joblib)")
 @pytest.mark.parametrize("cli", [
     ("controllers.reproduce", "--quick", "--backend", "ray", "--out", "{tmp}",
      "--no-progress"),
