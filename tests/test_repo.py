@@ -75,3 +75,25 @@ def test_ruff_is_clean():
     cmd = [ruff] if ruff else [sys.executable, "-m", "ruff"]
     out = subprocess.run([*cmd, "check", str(ROOT)], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_ci_tests_the_floors_that_pyproject_declares():
+    """.ci/run runs .ci/floors, which installs the lowest versions that pyproject.toml
+    allows, and the README's table of tested versions gives those floors."""
+    ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    assert "bash .ci/floors" in ci
+    floors = (ROOT / ".ci" / "floors").read_text()
+    assert "--resolution lowest-direct -e ." in floors
+    assert "python -m controllers.evaluate --cycles 1" in README
+    assert '"$py" -m controllers.evaluate --cycles 1' in floors
+    deps = re.findall(r'^\s*"([a-z]+)>=([0-9.]+)', (ROOT / "pyproject.toml").read_text()
+                      .split("dependencies = [", 1)[1].split("]", 1)[0], flags=re.M)
+    assert {name for name, _ in deps} == {"numpy", "scipy", "numba", "gymnasium",
+                                          "matplotlib"}
+    section = README.split("### Tested versions", 1)[1].split("\n#", 1)[0]
+    for name, floor in deps:
+        row = re.search(rf"^\| {name} \| ([0-9.]+)", section, flags=re.M)
+        assert row, f"README's 'Tested versions' table has no row for {name}"
+        tested = row.group(1).split(".")
+        assert tested[:2] == floor.split(".")[:2], (
+            f"{name}: pyproject.toml's floor is {floor}, the README's table says {row.group(1)}")
