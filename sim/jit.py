@@ -21,9 +21,9 @@ each function is chosen for compile time as much as for run time (measured by
 An :func:`inlined` function and a :func:`callee` are compiled for compiled code only: their
 callers link their LLVM IR and optimise it in their own module, so their own library skips
 LLVM's module passes, has no Python or C wrapper and no machine code, and numba's cache
-keeps their IR (:class:`_CompiledCodeOnly`; docs/compile.md measures what this saves). A
-call from Python (the tests, interactive use) goes to a twin compiled with numba's Python
-wrapper on first use.
+keeps their IR (:class:`sim._jit_patches._CompiledCodeOnly`; docs/compile.md measures what
+this saves). A call from Python (the tests, interactive use) goes to a twin compiled with
+numba's Python wrapper on first use.
 
 Every kind sets its flags explicitly, since numba otherwise inherits them from whichever
 caller compiles a function first. Every kind is compiled without numba's reference-counting
@@ -31,28 +31,169 @@ runtime (``_nrt=False``): the hot loop allocates nothing, and its array views
 (:func:`sim.layout.buf_view`) carry no reference count (a reference-counted hot loop was
 measured 5-10x slower). Only ``parallel=True`` kernels (numba's thread pool) keep the
 runtime.
+
+All of that is a patch of numba's internals (:mod:`sim._jit_patches`: seven private methods
+replaced at import, and more called), and it saves compile time only. It is used when every
+internal it needs exists (:data:`NUMBA_INTERNALS`) and numba's version lies in
+:data:`TESTED_NUMBA`. Otherwise, or with ``CGYM_NUMBA_FALLBACK=1``, :func:`inlined` and
+:func:`callee` are numba's own ``njit`` with the same flags, the background and split
+compiles are off, and a :class:`NumbaFallbackWarning` says once why: the results are
+bitwise the same, cold compiles take longer. The fallback's functions are cached under
+``<qualname>.stock``, apart from the patched ones (numba's own cache loader refuses their
+``"cgym-ir"`` entries). ``CGYM_NUMBA_FALLBACK=0`` uses the patches on a numba outside
+:data:`TESTED_NUMBA` (if its internals are all there). :data:`PATCHED` tells which is used.
 """
 
 from __future__ import annotations
 
-import contextlib
-import functools
+import importlib
 import os
+import re
 import threading
 import types as _types
+import warnings
 
+import numba
 from numba import njit
-from numba.core import codegen as _codegen
-from numba.core import config as _numba_config
-from numba.core import compiler as _compiler
-from numba.core import typed_passes as _typed_passes
-from numba.core.compiler_machinery import LoweringPass as _LoweringPass
-from numba.core.compiler_machinery import register_pass as _register_pass
-from numba.core.registry import CPUDispatcher as _CPUDispatcher
 
 __all__ = ["kernel", "inlined", "callee", "expanded", "compile_notice", "compile_in_background",
-           "compile_callees"]
+           "compile_callees", "PATCHED", "NumbaFallbackWarning"]
 
+
+# -- patched or stock: which numba this is ----------------------------------------------
+
+#: The numba versions (major, minor), first and last, on whose internals the patches were
+#: tested: 0.60.0 (the floor, by .ci/floors) and 0.68.1.
+TESTED_NUMBA = ((0, 60), (0, 68))
+
+#: Every numba internal that :mod:`sim._jit_patches` replaces (the first seven) or uses,
+#: as ``"module:attribute.path"``; ``"module:Class#attr"`` is an attribute that the
+#: ``__init__`` of the class (or of a base) sets on each instance.
+NUMBA_INTERNALS = (
+    # replaced
+    "numba.core.codegen:CPUCodeLibrary._optimize_final_module",
+    "numba.core.codegen:CPUCodeLibrary._finalize_final_module",
+    "numba.core.codegen:CPUCodeLibrary.serialize_using_object_code",
+    "numba.core.codegen:CPUCodeLibrary._unserialize",
+    "numba.core.caching:Cache.load_overload",
+    "numba.core.compiler:CompileResult._find_referenced_environments",
+    "numba.core.cpu:CPUContext.get_executable",
+    # used
+    "numba.core.codegen:CPUCodeLibrary._finalize_dynamic_globals",
+    "numba.core.codegen:CPUCodeLibrary._verify_declare_only_symbols",
+    "numba.core.codegen:CPUCodeLibrary._get_module_for_linking",
+    "numba.core.codegen:CPUCodeLibrary.enable_object_caching",
+    "numba.core.codegen:CPUCodeLibrary._finalized",
+    "numba.core.codegen:CPUCodeLibrary#_final_module",
+    "numba.core.codegen:CPUCodeLibrary#_shared_module",
+    "numba.core.codegen:JITCPUCodegen.create_library",
+    "numba.core.caching:Cache._load_overload",
+    "numba.core.caching:Cache._guard_against_spurious_io_errors",
+    "numba.core.caching:NullCache",
+    "numba.core.compiler:CompilerBase",
+    "numba.core.compiler:DefaultPassBuilder.define_nopython_pipeline",
+    "numba.core.compiler:DefaultPassBuilder.define_untyped_pipeline",
+    "numba.core.compiler:Flags.nrt",
+    "numba.core.compiler:Flags.no_cpython_wrapper",
+    "numba.core.compiler:Flags.no_cfunc_wrapper",
+    "numba.core.compiler:compile_extra",
+    "numba.core.compiler_machinery:LoweringPass",
+    "numba.core.compiler_machinery:FunctionPass",
+    "numba.core.compiler_machinery:register_pass",
+    "numba.core.compiler_machinery:PassManager.add_pass_after",
+    "numba.core.typed_passes:IRLegalization",
+    "numba.core.typed_passes:NopythonTypeInference",
+    "numba.core.funcdesc:FunctionDescriptor.lookup_module",
+    "numba.core.registry:CPUDispatcher",
+    "numba.core.registry:cpu_target",
+    "numba.core.dispatcher:Dispatcher.enable_caching",
+    "numba.core.dispatcher:Dispatcher.add_overload",
+    "numba.core.dispatcher:Dispatcher#_cache",
+    "numba.core.dispatcher:Dispatcher#targetctx",
+    "numba.core.runtime:rtsys.initialize",
+    "numba._dynfunc:make_function",
+    "llvmlite.binding:parse_bitcode",
+)
+
+
+class NumbaFallbackWarning(RuntimeWarning):
+    """The installed numba is not one that :mod:`sim.jit`'s compile-time patches can be
+    used on: its functions are compiled by numba's own pipeline (the same results, slower
+    cold compiles)."""
+
+
+def missing_numba_internals(names=NUMBA_INTERNALS) -> list[str]:
+    """The entries of ``names`` (in the form of :data:`NUMBA_INTERNALS`) that the
+    installed numba lacks."""
+    missing = []
+    for name in names:
+        module_name, path = name.split(":")
+        path, _, instance_attr = path.partition("#")
+        try:
+            obj = importlib.import_module(module_name)
+            for part in path.split("."):
+                obj = getattr(obj, part)
+        except (ImportError, AttributeError):
+            missing.append(name)
+            continue
+        if instance_attr:
+            inits = [vars(cls).get("__init__") for cls in getattr(obj, "__mro__", ())]
+            if not any(instance_attr in f.__code__.co_names for f in inits
+                       if hasattr(f, "__code__")):
+                missing.append(name)
+    return missing
+
+
+def _numba_version() -> tuple[int, int] | None:
+    m = re.match(r"(\d+)\.(\d+)", numba.__version__)
+    return (int(m.group(1)), int(m.group(2))) if m else None
+
+
+def _fallback_reason() -> str | None:
+    """Why the patches are not used (``None``: they are)."""
+    wanted = os.environ.get("CGYM_NUMBA_FALLBACK", "")
+    if wanted == "1":
+        return "CGYM_NUMBA_FALLBACK=1 is set"
+    missing = missing_numba_internals()
+    if missing:
+        return (f"numba {numba.__version__} lacks {len(missing)} of the internals that they "
+                f"replace or call: {', '.join(missing)}")
+    version, (first, last) = _numba_version(), TESTED_NUMBA
+    if wanted != "0" and not (version is not None and first <= version <= last):
+        return (f"numba {numba.__version__} is not one they were tested on "
+                f"({first[0]}.{first[1]} to {last[0]}.{last[1]}; CGYM_NUMBA_FALLBACK=0 "
+                f"uses them anyway)")
+    return None
+
+
+#: Why sim.jit does not patch numba, or ``None`` when it does.
+FALLBACK_REASON = _fallback_reason()
+#: Whether the compile-time patches of numba (:mod:`sim._jit_patches`) are used.
+PATCHED = FALLBACK_REASON is None
+
+if PATCHED:
+    from sim import _jit_patches
+else:
+    warnings.warn(
+        f"complementarity-gym: sim.jit compiles with numba's own pipeline, without its "
+        f"compile-time patches of numba's internals, since {FALLBACK_REASON}. The results "
+        f"are the same; only cold compiles take longer.", NumbaFallbackWarning, stacklevel=1)
+
+
+def _stock(fn, forceinline: bool):
+    """The fallback of :func:`inlined` and :func:`callee`: numba's ``njit`` with the same
+    flags, cached under ``<qualname>.stock``, apart from the patched kind's entries."""
+    if numba.config.DISABLE_JIT:
+        return fn
+    copy = _types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__,
+                               fn.__closure__)
+    copy.__qualname__ = f"{fn.__qualname__}.stock"
+    copy.__module__ = fn.__module__
+    copy.__doc__ = fn.__doc__
+    return njit(cache=True, _nrt=False, forceinline=forceinline)(copy)
+
+
+# -- the four kinds ----------------------------------------------------------------------
 
 def kernel(fn):
     """A compiled function with its own machine code, called from Python (cached on disk).
@@ -63,220 +204,28 @@ def kernel(fn):
 
 def inlined(fn):
     """A compiled function that LLVM inlines at every call site (typed once). Its own
-    library skips LLVM's module passes (:class:`_InlinedCompiler`), has no Python or C
-    wrapper and no machine code: a call from Python goes to a twin compiled with the
-    wrapper on first use (:class:`_CompiledCodeOnly`)."""
-    return _compiled_code_only(fn, forceinline=True)
+    library skips LLVM's module passes, has no Python or C wrapper and no machine code: a
+    call from Python goes to a twin compiled with the wrapper on first use
+    (:mod:`sim._jit_patches`; without :data:`PATCHED`, numba's ``njit(forceinline=True)``)."""
+    if PATCHED:
+        return _jit_patches.compiled_code_only(fn, forceinline=True)
+    return _stock(fn, forceinline=True)
 
 
 def callee(fn):
     """A big, rarely taken path called from compiled code (a real call, not inlined: the
     planning of a take-off, Murty's and Lemke's methods). Like :func:`inlined`, it has no
     wrapper and no machine code of its own: its callers link its LLVM IR and optimise it
-    in their module. A call from Python goes to a twin (:class:`_CompiledCodeOnly`)."""
-    return _compiled_code_only(fn, forceinline=False)
-
-
-def _compiled_code_only(fn, forceinline: bool, cache: bool = True):
-    if _numba_config.DISABLE_JIT:
-        return fn
-    dispatcher = _CompiledCodeOnly(py_func=fn, locals={}, targetoptions=dict(
-        nopython=True, _nrt=False, forceinline=forceinline, no_cpython_wrapper=True,
-        no_cfunc_wrapper=True), pipeline_class=_InlinedCompiler)
-    if cache:
-        dispatcher.enable_caching()
-    return dispatcher
+    in their module. A call from Python goes to a twin (without :data:`PATCHED`, numba's
+    ``njit``)."""
+    if PATCHED:
+        return _jit_patches.compiled_code_only(fn, forceinline=False)
+    return _stock(fn, forceinline=False)
 
 
 def expanded(fn):
     """A function whose numba IR is inlined into (and typed in) each caller."""
     return njit(cache=True, _nrt=False, inline="always")(fn)
-
-
-# -- the module passes of an inlined function's own library are deferred to its callers --
-# numba compiles an inlined function into a library of its own and finalises it: it links
-# in the callees' libraries and runs LLVM's module passes (a cheap and a full O3 pipeline)
-# on the whole, then emits machine code. Every caller links that library in and runs the
-# module passes again, on everything. Since every call of an inlined function from
-# compiled code is inlined, and so optimised in the caller, the passes on its own library
-# are work done twice over, at every level of the call tree. They are skipped there (and so
-# for a callee, whose caller optimises the linked copy too): the library still gets numba's
-# function passes, and the callers' module passes, with the callee inlined, are what make
-# the fast code (docs/compile.md, measured). A Python twin (below) uses the same pipeline:
-# it keeps its machine code, unoptimised at module level; Python's call overhead dominates.
-
-_DEFER = "_cgym_defer_module_passes"
-
-
-@_register_pass(mutates_CFG=False, analysis_only=True)
-class _DeferModulePasses(_LoweringPass):
-    """Before lowering: create the function's library (as numba's lowering would) and mark
-    it, so that its finalisation skips the module passes, and, for a function compiled
-    without its Python wrapper, the machine code."""
-
-    _name = "cgym_defer_module_passes"
-
-    def __init__(self):
-        _LoweringPass.__init__(self)
-
-    def run_pass(self, state):
-        if state.library is None:
-            state.library = state.targetctx.codegen().create_library(
-                state.func_id.func_qualname)
-            state.library.enable_object_caching()
-        setattr(state.library, _DEFER, True)
-        if state.flags.no_cpython_wrapper:
-            setattr(state.library, _IR_ONLY, True)
-        return False
-
-
-class _InlinedCompiler(_compiler.CompilerBase):
-    """numba's nopython pipeline with :class:`_DeferModulePasses` before the lowering."""
-
-    def define_pipelines(self):
-        pm = _compiler.DefaultPassBuilder.define_nopython_pipeline(self.state)
-        pm.add_pass_after(_DeferModulePasses, _typed_passes.IRLegalization)
-        pm.finalize()
-        return [pm]
-
-
-def _optimize_final_module(self, _numba_passes=_codegen.CPUCodeLibrary._optimize_final_module):
-    if not getattr(self, _DEFER, False):
-        _numba_passes(self)
-
-
-# -- no machine code for a library that only compiled code uses --------------------------
-# A function compiled without a Python wrapper (:func:`inlined`, :func:`callee`) is only
-# ever called from compiled code, whose library links its LLVM IR into its own module. Its
-# own machine code (which, since its module passes are skipped, holds every callee it links,
-# unoptimised) would never run, so it is not emitted: the library is finalised as IR only,
-# and numba's cache stores that IR (the kind "cgym-ir") instead of machine code plus IR.
-
-_IR_ONLY = "_cgym_ir_only"
-_IR_KIND = "cgym-ir"
-
-
-def _finalize_final_module(self, _numba_finalize=_codegen.CPUCodeLibrary._finalize_final_module):
-    if not getattr(self, _IR_ONLY, False):
-        _numba_finalize(self)
-        return
-    self._finalize_dynamic_globals()
-    self._verify_declare_only_symbols()
-    self._finalized = True
-
-
-def _serialize_using_object_code(
-        self, _numba_serialize=_codegen.CPUCodeLibrary.serialize_using_object_code):
-    if not getattr(self, _IR_ONLY, False):
-        return _numba_serialize(self)
-    return (self.name, _IR_KIND, self._get_module_for_linking().as_bitcode())
-
-
-def _unserialize(cls, codegen, state,
-                 _numba_unserialize=_codegen.CPUCodeLibrary._unserialize.__func__):
-    name, kind, data = state
-    if kind != _IR_KIND:
-        return _numba_unserialize(cls, codegen, state)
-    from llvmlite import binding as _ll
-
-    self = codegen.create_library(name)
-    self._final_module = self._shared_module = _ll.parse_bitcode(data)
-    setattr(self, _DEFER, True)
-    setattr(self, _IR_ONLY, True)
-    self._finalized = True
-    return self
-
-
-def _get_executable(self, library, fndesc, env, _numba_get_executable=None):
-    if not getattr(library, _IR_ONLY, False):
-        return _numba_get_executable(self, library, fndesc, env)
-    # No machine code, so no entry point and no environment global to set: the function
-    # object numba keeps is never called (Python calls go to the twin).
-    from numba import _dynfunc
-
-    return _dynfunc.make_function(fndesc.lookup_module(), fndesc.qualname.split(".")[-1],
-                                  f"compiled IR of {fndesc.qualname!r}", 0, env, (library,))
-
-
-def _find_referenced_environments(self, _numba_find=None):
-    # An IR-only library has no environment globals in the engine to set when it is
-    # loaded from the cache (its callers have their own).
-    if getattr(self.library, _IR_ONLY, False):
-        return []
-    return _numba_find(self)
-
-
-def _load_overload(self, sig, target_context):
-    """numba's ``Cache.load_overload`` without its refresh of the target context.
-
-    numba refreshes the target context before every load from its cache. The first
-    refresh imports and installs every lowering and typing registry of numba (its linear
-    algebra imports SciPy to find BLAS): 0.5-1.5 s measured, most of a warm start
-    (docs/compile.md), which a function loaded from the cache never uses: its machine
-    code is linked already. Only the runtime that the loaded code may call into (NRT,
-    what the refresh initialises first) is initialised here; the registries are loaded
-    on the first compile (numba's compiler refreshes both contexts when it starts) or on
-    the first look-up of a lowering, as before."""
-    from numba.core.runtime import rtsys
-
-    rtsys.initialize(target_context)
-    with self._guard_against_spurious_io_errors():
-        return self._load_overload(sig, target_context)
-
-
-if not getattr(_codegen.CPUCodeLibrary._optimize_final_module, "_cgym", False):
-    from numba.core import caching as _caching
-    from numba.core import cpu as _cpu
-
-    _caching.Cache.load_overload = _load_overload
-
-    _compiler.CompileResult._find_referenced_environments = functools.partialmethod(
-        _find_referenced_environments,
-        _numba_find=_compiler.CompileResult._find_referenced_environments)
-
-    _cpu.CPUContext.get_executable = functools.partialmethod(
-        _get_executable, _numba_get_executable=_cpu.CPUContext.get_executable)
-    _optimize_final_module._cgym = True
-    _codegen.CPUCodeLibrary._optimize_final_module = _optimize_final_module
-    _codegen.CPUCodeLibrary._finalize_final_module = _finalize_final_module
-    _codegen.CPUCodeLibrary.serialize_using_object_code = _serialize_using_object_code
-    _codegen.CPUCodeLibrary._unserialize = classmethod(_unserialize)
-
-
-# -- compiled code only: no wrappers, no machine code -------------------------------------
-# numba gives every compiled function a CPython wrapper (it unboxes each argument: for a
-# namedtuple of 40 arrays, a large function) and a C wrapper, lowers them, runs LLVM's
-# function passes on them and emits their machine code, and every caller links them in
-# again with the callee's library. An inlined function or a callee is called from compiled
-# code only, where neither wrapper is used, so it is compiled without them, and without
-# machine code (above). A call from Python goes to a twin: the same Python function under
-# another qualified name, so that numba caches it apart, compiled with its wrapper when it
-# is first called from Python.
-
-class _CompiledCodeOnly(_CPUDispatcher):
-    """The dispatcher of an :func:`inlined` function or a :func:`callee`: compiled code
-    calls it (IR only, no wrappers); Python calls go to :meth:`python_twin`."""
-
-    def python_twin(self):
-        """The same function compiled with numba's Python wrapper (created on first use;
-        cached on disk under ``<qualname>.python``)."""
-        twin = self.__dict__.get("_python_twin")
-        if twin is None:
-            fn = self.py_func
-            copy = _types.FunctionType(fn.__code__, fn.__globals__, fn.__name__,
-                                       fn.__defaults__, fn.__closure__)
-            copy.__qualname__ = f"{fn.__qualname__}.python"
-            copy.__module__ = fn.__module__
-            copy.__doc__ = fn.__doc__
-            from numba.core.caching import NullCache
-
-            twin = njit(cache=not isinstance(self._cache, NullCache), _nrt=False,
-                        forceinline=False, pipeline_class=_InlinedCompiler)(copy)
-            self.__dict__["_python_twin"] = twin
-        return twin
-
-    def __call__(self, *args, **kwargs):
-        return self.python_twin()(*args, **kwargs)
 
 
 class compile_notice:
@@ -319,25 +268,14 @@ class compile_notice:
         return False
 
 
-def _in_cache(dispatcher, sig) -> bool:
-    """Whether numba's on-disk cache holds ``dispatcher`` for the argument types ``sig``
-    (loaded into the dispatcher if so)."""
-    if sig in dispatcher.overloads:
-        return True
-    cres = dispatcher._cache.load_overload(sig, dispatcher.targetctx)
-    if cres is None:
-        return False
-    dispatcher.add_overload(cres)
-    return True
-
-
 def compile_in_background(calls):
     """Compile the kernels of ``calls`` (``(dispatcher, args)`` pairs: the arguments of a
     future call, typed now) into numba's on-disk cache in a child process, so that this
     process can compile something else meanwhile (on a cold cache: the closed loop). The
     call itself then loads the cached code. Returns the
     :class:`sim.entries.BackgroundCompile`, or ``None`` when every kernel is cached already
-    or background compiles are off (``CGYM_BACKGROUND_COMPILE=0``)."""
+    or background compiles are off (``CGYM_BACKGROUND_COMPILE=0``, or not :data:`PATCHED`:
+    the probe of the cache is one of the patched internals)."""
     import pickle
     import tempfile
 
@@ -345,12 +283,12 @@ def compile_in_background(calls):
 
     from sim.entries import BackgroundCompile
 
-    if not BackgroundCompile.enabled():
+    if not PATCHED or not BackgroundCompile.enabled():
         return None
     todo = []
     for dispatcher, args in calls:
         sig = tuple(typeof(a) for a in args)
-        if not _in_cache(dispatcher, sig):
+        if not _jit_patches.in_cache(dispatcher, sig):
             todo.append((dispatcher.py_func.__module__, dispatcher.py_func.__name__, sig))
     if not todo:
         return None
@@ -382,55 +320,12 @@ def compile_callees(py_func, argtypes) -> None:
     """Compile (into numba's cache) every compiled function that ``py_func`` calls, for
     the argument types ``argtypes`` (numba types), without compiling ``py_func`` itself:
     numba's front end up to type inference, which compiles each callee it types, then
-    stop (no lowering and no LLVM for ``py_func``).
+    stop (no lowering and no LLVM for ``py_func``). Without :data:`PATCHED`, nothing: the
+    callees are then compiled with ``py_func``'s caller.
 
     For splitting a big compile between processes: a child compiles the callees of one
     half of a body (:func:`controllers.entries.compile_law_half`) while the parent compiles
     those of the other half; the body's own compile then finds them compiled (in memory, or
     in the on-disk cache that the child filled)."""
-    from numba.core import compiler, typed_passes
-    from numba.core.compiler_machinery import FunctionPass, register_pass
-    from numba.core.registry import cpu_target
-
-    pipeline = _typing_only_pipeline(compiler, typed_passes, FunctionPass, register_pass)
-    flags = compiler.Flags()
-    flags.nrt = False
-    flags.no_cpython_wrapper = True
-    flags.no_cfunc_wrapper = True
-    with contextlib.suppress(_TypingDone):
-        compiler.compile_extra(cpu_target.typing_context, cpu_target.target_context, py_func,
-                               tuple(argtypes), None, flags, {}, pipeline_class=pipeline)
-
-
-class _TypingDone(Exception):
-    pass
-
-
-_PIPELINE = []
-
-
-def _typing_only_pipeline(compiler, typed_passes, FunctionPass, register_pass):
-    """numba's untyped pipeline and type inference, then a pass that stops the compile."""
-    if _PIPELINE:
-        return _PIPELINE[0]
-
-    @register_pass(mutates_CFG=False, analysis_only=True)
-    class _StopAfterTyping(FunctionPass):
-        _name = "cgym_stop_after_typing"
-
-        def __init__(self):
-            FunctionPass.__init__(self)
-
-        def run_pass(self, state):
-            raise _TypingDone()
-
-    class _TypingOnly(compiler.CompilerBase):
-        def define_pipelines(self):
-            pm = compiler.DefaultPassBuilder.define_untyped_pipeline(self.state)
-            pm.add_pass(typed_passes.NopythonTypeInference, "nopython frontend")
-            pm.add_pass(_StopAfterTyping, "stop after typing")
-            pm.finalize()
-            return [pm]
-
-    _PIPELINE.append(_TypingOnly)
-    return _TypingOnly
+    if PATCHED:
+        _jit_patches.compile_callees(py_func, argtypes)

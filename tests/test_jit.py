@@ -24,6 +24,15 @@ from sim import ArmConfig, SimConfig, Simulator, Wall
 from sim.jit import compile_notice, kernel
 from sim.layout import buf_view
 
+if sim.jit.PATCHED:
+    from sim import _jit_patches as patches
+
+#: The tests of the compile-time patches of numba (sim/_jit_patches.py), which a numba
+#: that sim.jit does not patch (its fallback: tests/test_jit_fallback.py) skips.
+needs_patches = pytest.mark.skipif(not sim.jit.PATCHED,
+                                   reason=f"sim.jit does not patch numba here: "
+                                          f"{sim.jit.FALLBACK_REASON}")
+
 
 def _dispatchers():
     out = []
@@ -59,11 +68,14 @@ def _caller_py(x):
     return s
 
 
-_INLINED_OPTIONS = dict(_nrt=False, forceinline=True, pipeline_class=sim.jit._InlinedCompiler)
-_leaf_uncached = njit(cache=False, **_INLINED_OPTIONS)(_leaf_py)
-_caller_uncached = njit(cache=False, _nrt=False, forceinline=False)(_caller_py)
+if sim.jit.PATCHED:
+    _INLINED_OPTIONS = dict(_nrt=False, forceinline=True,
+                            pipeline_class=patches._InlinedCompiler)
+    _leaf_uncached = njit(cache=False, **_INLINED_OPTIONS)(_leaf_py)
+    _caller_uncached = njit(cache=False, _nrt=False, forceinline=False)(_caller_py)
 
 
+@needs_patches
 def test_every_inlined_function_defers_its_module_passes():
     """sim.jit's inlined kind compiles with the pipeline that skips LLVM's module passes
     on the function's own library (docs/compile.md): every forceinline kernel must use
@@ -71,22 +83,23 @@ def test_every_inlined_function_defers_its_module_passes():
     found = [(name, d) for name, d in _dispatchers() if d.targetoptions.get("forceinline")]
     assert len(found) > 40, "the scan found too few inlined functions"
     bad = [name for name, d in found
-           if d._compiler.pipeline_class is not sim.jit._InlinedCompiler]
+           if d._compiler.pipeline_class is not patches._InlinedCompiler]
     assert bad == [], f"inlined functions compiled with numba's own pipeline: {bad}"
 
 
+@needs_patches
 def test_the_module_passes_run_in_the_caller_only_and_the_leaf_is_inlined(monkeypatch):
     """An inlined leaf's library skips the module passes; the caller's library runs them
     with the leaf linked in and inlines it (no call to it is left), and both give Python's
     result bit for bit."""
-    numba_passes = sim.jit._optimize_final_module.__defaults__[0]
+    numba_passes = patches._optimize_final_module.__defaults__[0]
     ran = []
 
     def recording(library):
         ran.append(library.name)
         numba_passes(library)
 
-    monkeypatch.setattr(sim.jit._optimize_final_module, "__defaults__", (recording,))
+    monkeypatch.setattr(patches._optimize_final_module, "__defaults__", (recording,))
     expected = sum(_leaf_py(0.25 + k, 0.5) for k in range(4))
     assert _caller_uncached(0.25) == expected
     assert _leaf_uncached(1.5, 0.5) == _leaf_py(1.5, 0.5)
@@ -116,12 +129,14 @@ def _compiled_only_caller_py(x):
     return s
 
 
-_small_leaf = sim.jit._compiled_code_only(_small_leaf_py, forceinline=True, cache=False)
-_big_callee = sim.jit._compiled_code_only(_big_callee_py, forceinline=False, cache=False)
-_compiled_only_caller = njit(cache=False, _nrt=False, forceinline=False)(
-    _compiled_only_caller_py)
+if sim.jit.PATCHED:
+    _small_leaf = patches.compiled_code_only(_small_leaf_py, forceinline=True, cache=False)
+    _big_callee = patches.compiled_code_only(_big_callee_py, forceinline=False, cache=False)
+    _compiled_only_caller = njit(cache=False, _nrt=False, forceinline=False)(
+        _compiled_only_caller_py)
 
 
+@needs_patches
 def test_a_compiled_code_only_function_has_no_wrapper_no_machine_code_and_a_python_twin():
     """sim.jit's inlined and callee kinds are compiled for compiled code only (no Python
     wrapper, no machine code, cached as LLVM IR); their callers link the IR and get
@@ -132,16 +147,16 @@ def test_a_compiled_code_only_function_has_no_wrapper_no_machine_code_and_a_pyth
     for d, name in ((_small_leaf, "_small_leaf_py"), (_big_callee, "_big_callee_py")):
         (cres,) = d.overloads.values()
         library = cres.library
-        assert getattr(library, sim.jit._IR_ONLY, False), name
+        assert getattr(library, patches._IR_ONLY, False), name
         # no machine code: the execution engine does not know the function
         assert library.get_pointer_to_function(cres.fndesc.llvm_func_name) == 0, name
         fn = library._get_module_for_linking().get_function(cres.fndesc.mangled_name)
         assert not fn.is_declaration, name
         # numba's cache stores the IR, and reads it back as a library to link
         state = library.serialize_using_object_code()
-        assert state[1] == sim.jit._IR_KIND
+        assert state[1] == patches._IR_KIND
         again = library.codegen.unserialize_library(state)
-        assert getattr(again, sim.jit._IR_ONLY, False)
+        assert getattr(again, patches._IR_ONLY, False)
         assert str(again._get_module_for_linking().get_function(cres.fndesc.mangled_name)) \
             == str(fn)
         assert d.targetoptions["no_cpython_wrapper"] is True
@@ -153,9 +168,10 @@ def test_a_compiled_code_only_function_has_no_wrapper_no_machine_code_and_a_pyth
     assert "no_cpython_wrapper" not in twin.targetoptions
     assert twin.py_func.__qualname__ == "_small_leaf_py.python"
     (twin_cres,) = twin.overloads.values()
-    assert not getattr(twin_cres.library, sim.jit._IR_ONLY, False)
+    assert not getattr(twin_cres.library, patches._IR_ONLY, False)
 
 
+@needs_patches
 def test_every_inlined_function_and_callee_is_compiled_for_compiled_code_only():
     """Every forceinline function of the packages, and the callees (Lemke, Murty, the
     take-off's planning), are sim.jit's compiled-code-only kind: numba's Python wrapper and
@@ -164,14 +180,15 @@ def test_every_inlined_function_and_callee_is_compiled_for_compiled_code_only():
     inlined = [name for name, d in found if d.targetoptions.get("forceinline")]
     assert len(inlined) > 40, "the scan found too few inlined functions"
     bad = [name for name, d in found if d.targetoptions.get("forceinline")
-           and not isinstance(d, sim.jit._CompiledCodeOnly)]
+           and not isinstance(d, patches._CompiledCodeOnly)]
     assert bad == [], f"inlined functions compiled with numba's wrappers: {bad}"
     callees = {name.rsplit(".", 1)[1] for name, d in found
-               if isinstance(d, sim.jit._CompiledCodeOnly)
+               if isinstance(d, patches._CompiledCodeOnly)
                and not d.targetoptions.get("forceinline")}
     assert {"lcp_lemke", "lcp_murty", "plan_release", "takeoff_coefficients"} <= callees
 
 
+@needs_patches
 def test_no_compiled_code_only_library_uses_its_environment():
     """A compiled-code-only library has no environment global in the execution engine
     (sim.jit skips numba's set_env for it), so no function of that kind may read it: no
@@ -185,7 +202,7 @@ def test_no_compiled_code_only_library_uses_its_environment():
     # loaded here cover the closed loop's whole call tree, from a cold or a warm cache
     checked, bad = set(), []
     for name, d in _dispatchers():
-        if not isinstance(d, sim.jit._CompiledCodeOnly):
+        if not isinstance(d, patches._CompiledCodeOnly):
             continue
         for cres in d.overloads.values():
             for fn in cres.library._get_module_for_linking().functions:
@@ -198,13 +215,14 @@ def test_no_compiled_code_only_library_uses_its_environment():
     assert bad == []
 
 
+@needs_patches
 def test_closed_loop_body_is_typed_once_and_has_no_machine_code_of_its_own():
     """One compiled closed-loop body: typed once, compiled to LLVM IR only, and inlined by
     LLVM into the C functions of controllers.entries, so it has no machine code of its own
     to compile (and numba does not re-type it in each C function)."""
     from controllers import loop
 
-    assert isinstance(loop.closed_loop_steps, sim.jit._CompiledCodeOnly)
+    assert isinstance(loop.closed_loop_steps, patches._CompiledCodeOnly)
     assert loop.closed_loop_steps.targetoptions.get("forceinline") is True
     for name in ("control_law", "desired", "apply_events", "detect_events"):
         d = getattr(importlib.import_module("controllers.law"), name)
@@ -333,6 +351,7 @@ def _triple(x):
     return 3.0 * x[0]
 
 
+@needs_patches
 def test_compile_in_background_fills_the_cache_that_the_first_call_then_loads(cold_python):
     """On an empty numba cache, compile_in_background() types the future call, compiles the
     kernel in a child process, and the call after wait() is a cache hit, not a compile; a
@@ -434,6 +453,7 @@ def test_background_compiles_can_be_turned_off(monkeypatch):
     assert _triple(np.ones(3)) == 3.0
 
 
+@needs_patches
 def test_a_warm_start_loads_the_cache_without_numbas_registries():
     """A load from numba's cache does not refresh the target context (sim.jit's
     ``_load_overload``): a fresh interpreter with a warm cache makes an env, resets and
