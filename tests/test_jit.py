@@ -428,9 +428,9 @@ def test_a_forked_child_does_not_wait_for_its_parents_background_jobs():
         "j = BackgroundCompile('time:sleep', (2,), priority=0); j.start()\n"
         "pid = os.fork()\n"
         "if pid == 0:\n"
-        "    t = time.time(); r = j.wait(); j2 = BackgroundCompile('time:sleep', (0.1,))\n"
-        "    j2.start(); r2 = j2.wait()\n"
-        "    print('child', r, r2, time.time() - t < 1.9, flush=True); os._exit(0)\n"
+        "    t = time.time(); r = j.wait(); dt = time.time() - t\n"
+        "    j2 = BackgroundCompile('time:sleep', (0.1,)); j2.start(); r2 = j2.wait()\n"
+        "    print('child', r, r2, dt < 1.9, flush=True); os._exit(0)\n"
         "os.waitpid(pid, 0)\n"
         "print('parent', j.wait(), flush=True)\n")
     env = dict(os.environ, CGYM_QUIET_COMPILE="1")
