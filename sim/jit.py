@@ -32,15 +32,16 @@ runtime (``_nrt=False``): the hot loop allocates nothing, and its array views
 measured 5-10x slower). Only ``parallel=True`` kernels (numba's thread pool) keep the
 runtime.
 
-All of that is a patch of numba's internals (:mod:`sim._jit_patches`: seven private methods
-replaced at import, and more called), and it saves compile time only. It is used when every
-internal it needs exists (:data:`NUMBA_INTERNALS`) and numba's version lies in
-:data:`TESTED_NUMBA`. Otherwise, or with ``CGYM_NUMBA_FALLBACK=1``, :func:`inlined` and
-:func:`callee` are numba's own ``njit`` with the same flags, the background and split
-compiles are off, and a :class:`NumbaFallbackWarning` says once why: the results are
-bitwise the same, cold compiles take longer. The fallback's functions are cached under
-``<qualname>.stock``, apart from the patched ones (numba's own cache loader refuses their
-``"cgym-ir"`` entries). ``CGYM_NUMBA_FALLBACK=0`` uses the patches on a numba outside
+The compiled-code-only kind and its deferred module passes are a patch of numba's
+internals (:mod:`sim._jit_patches`: seven private methods replaced at import, more called),
+and save compile time only. The patch is used when every internal it needs exists
+(:data:`NUMBA_INTERNALS`) and numba's version lies in :data:`TESTED_NUMBA`. Otherwise, or
+with ``CGYM_NUMBA_FALLBACK=1``, :func:`inlined` and :func:`callee` are numba's own
+``njit`` with the same flags, the background and split compiles are off, and a
+:class:`NumbaFallbackWarning` says once why: the results are bitwise the same, cold
+compiles take longer. The fallback's functions are cached under ``<qualname>.stock``,
+apart from the patched ones (numba's own cache loader refuses their ``"cgym-ir"``
+entries). ``CGYM_NUMBA_FALLBACK=0`` uses the patches on a numba outside
 :data:`TESTED_NUMBA` (if its internals are all there). :data:`PATCHED` tells which is used.
 """
 
