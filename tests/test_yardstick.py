@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -265,3 +266,25 @@ def test_evaluate_reports_the_task_metrics_and_judges_against_the_oracle():
     assert set(res["expert"]["task_failed_by_reason"]) <= {"tracking"}
     md = markdown(res)
     assert "median task cost" in md and "failed the task" in md
+
+
+YARDSTICK = sorted((ROOT / "results").glob("yardstick-*.json"))
+
+
+@pytest.mark.parametrize("path", YARDSTICK, ids=[p.stem for p in YARDSTICK])
+def test_committed_re_evaluations_are_shaped_and_their_tables_recompute(path):
+    """results/yardstick-<id>: every policy on the 20 held-out seeds, each failure reason
+    one of the documented ones, the oracle never failing, and the Markdown table the one
+    experiments.yardstick.markdown makes from the JSON."""
+    from experiments.yardstick import markdown
+
+    rep = json.loads(path.read_text())
+    assert rep["seeds"] == list(range(1000, 1020)) and rep["tracking_multiple"] == 1.5
+    for name, per in rep["policies"].items():
+        assert [e["seed"] for e in per] == rep["seeds"], name
+        for e in per:
+            assert e["failed"] in (None, "incomplete", "tracking", "transition_timeout",
+                                   "divergence", "singularity"), (name, e["failed"])
+    assert not any(e["failed"] for e in rep["policies"]["oracle"])
+    env_id = f"Complementarity/{path.stem.split('-', 1)[1]}-v0"
+    assert path.with_suffix(".md").read_text() == markdown(env_id, rep)
