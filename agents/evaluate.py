@@ -225,10 +225,11 @@ def _summarise(episodes: list[dict]) -> dict:
     # issue 29's task metrics: failed episodes (a failure, an incomplete cycle, or, once
     # judge_against_oracle has run, a tracking error above the multiple of the oracle's)
     # are counted and cost FAILED_TASK_COST in the median, never averaged away
-    from controllers.task import FAILED_TASK_COST
+    from controllers.task import FAILED_TASK_COST, task_failure
 
-    task_failed = [e.get("task_failed", e["failure"] or (None if e["complete"] else
-                                                          "incomplete")) for e in episodes]
+    task_failed = [e["task_failed"] if "task_failed" in e else
+                   task_failure(e["failure"], e["complete"], e["rms_tracking_error"])
+                   for e in episodes]
     costs = [FAILED_TASK_COST if f else e["task_cost"] for e, f in zip(episodes, task_failed)]
     out["task_cost_median"] = float(np.median(costs))
     out["task_failed_episodes"] = int(sum(1 for f in task_failed if f))
@@ -334,16 +335,14 @@ def judge_against_oracle(episodes: dict, multiple: float | None = None) -> None:
     incomplete cycle, or an RMS tracking error above ``multiple`` (default
     :class:`controllers.task.TaskTolerances`'s, 1.5) times the oracle's on the same seed
     (when the oracle was evaluated)."""
-    from controllers.task import TaskTolerances
+    from controllers.task import TaskTolerances, task_failure
 
     k = TaskTolerances().tracking_multiple if multiple is None else multiple
     ref = {e["seed"]: e["rms_tracking_error"] for e in episodes.get("oracle", [])}
     for eps in episodes.values():
         for e in eps:
-            why = e["failure"] or (None if e["complete"] else "incomplete")
-            if why is None and e["seed"] in ref and e["rms_tracking_error"] > k * ref[e["seed"]]:
-                why = "tracking"
-            e["task_failed"] = why
+            e["task_failed"] = task_failure(e["failure"], e["complete"],
+                                            e["rms_tracking_error"], ref.get(e["seed"]), k)
 
 
 # -- reporting -------------------------------------------------------------------------------

@@ -198,6 +198,20 @@ class TaskSchedule:
         return f
 
 
+def task_failure(failure, complete, rms, oracle_rms=None,
+                 multiple: float = TaskTolerances().tracking_multiple) -> str | None:
+    """Why an episode failed the task (``None``: it did the task): its ``failure`` name,
+    ``"incomplete"`` (a cycle not completed), or ``"tracking"`` (RMS error ``rms`` above
+    ``multiple`` times ``oracle_rms``, the oracle's on the same seed, when given)."""
+    if failure:
+        return failure
+    if not complete:
+        return "incomplete"
+    if oracle_rms is not None and rms > multiple * oracle_rms:
+        return "tracking"
+    return None
+
+
 def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
                  failure: str | None = None,
                  tolerances: TaskTolerances = TaskTolerances()) -> dict:
@@ -288,5 +302,6 @@ def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
     }
 
 
-__all__ = ["TaskSchedule", "TaskTolerances", "Crossing", "task_metrics", "project",
+__all__ = ["TaskSchedule", "TaskTolerances", "Crossing", "task_metrics", "task_failure",
+           "project",
            "FAILED_TASK_COST"]

@@ -168,7 +168,7 @@ def _task_episodes(report: dict):
     made before issue 29). A failure, an incomplete cycle or a tracking error above
     :data:`TRACKING_MULTIPLE` x the oracle's on the same seed fails the episode, at
     :data:`controllers.task.FAILED_TASK_COST`."""
-    from controllers.task import FAILED_TASK_COST
+    from controllers.task import FAILED_TASK_COST, task_failure
 
     seeds = report["eval_seeds"]
     oracle = report["baselines"]["oracle"]["episodes"]
@@ -180,9 +180,8 @@ def _task_episodes(report: dict):
         _costs(episodes, seeds)  # refuses stale or incomplete evaluations
         out = []
         for e in episodes:
-            reason = e["failure"] or (None if e["complete"] else "incomplete")
-            if reason is None and e["rms_tracking_error"] > TRACKING_MULTIPLE * ref[e["seed"]]:
-                reason = "tracking"
+            reason = task_failure(e["failure"], e["complete"], e["rms_tracking_error"],
+                                  ref[e["seed"]], TRACKING_MULTIPLE)
             cost = FAILED_TASK_COST if reason else float(e["task_cost"])
             out.append((cost, reason, float(e["rms_tracking_error"])))
         return out

@@ -69,9 +69,10 @@ def deadline_sweep(cycles=20, seeds=(3000, 3001), n_jobs=2, ids=IDS, experts=EXP
 
 
 def _iqm(x):
-    x = np.sort(np.asarray(x, float))
-    k = len(x) // 4
-    return float(np.mean(x[k:len(x) - k])) if len(x) else float("nan")
+    """rliable's interquartile mean over one run's episodes (:func:`experiments.rl_stats.iqm`)."""
+    from experiments.rl_stats import iqm
+
+    return iqm(np.asarray(x, float)[None, :])
 
 
 def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents",
@@ -80,7 +81,7 @@ def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents",
     """The committed agents and the baselines under the task metrics (see the module)."""
     import joblib
 
-    from controllers.task import FAILED_TASK_COST
+    from controllers.task import FAILED_TASK_COST, task_failure
 
     kw = {"mismatch": "payload", "randomize": True}
     reports = {}
@@ -107,8 +108,8 @@ def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents",
             for s in seeds:
                 e = eps[s]
                 ratio = e["rms_tracking_error"] / oracle[s]["rms_tracking_error"]
-                reason = (e["failure"] or ("incomplete" if not e["complete"] else None)
-                          or ("tracking" if ratio > multiple else None))
+                reason = task_failure(e["failure"], e["complete"], e["rms_tracking_error"],
+                                      oracle[s]["rms_tracking_error"], multiple)
                 cost = FAILED_TASK_COST if reason else e["task_cost"]
                 per.append({"seed": s, "failed": reason, "task_cost": e["task_cost"],
                             "task_cost_measured": e["task_cost_measured"],
