@@ -237,6 +237,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     singular_scale = env_scalars[0]
     singular_tol = env_scalars[1]
     V_bound = env_scalars[2]
+    V_task = 0.0
     for j in range(7):
         acc[j] = 0.0
     acc[7] = np.inf
@@ -309,7 +310,8 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
         # V (13) with the plant's mass matrix, at the state the law saw: step_work.M holds
         # M(theta_k) of the true model (mj_step computed it), ctrl_work.s and .LU the law's.
         # With the models shared it is the law's V: the same M, s, LU and arithmetic.
-        acc[8] += task_lyapunov(v_scratch, step_work.M, n, task_e_sq, g1g2) * h
+        V_task = task_lyapunov(v_scratch, step_work.M, n, task_e_sq, g1g2)
+        acc[8] += V_task * h
         if shared:
             V_plant = V
         else:
@@ -351,6 +353,10 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
                                                    switching.t_deadline):
             return STATUS_TRANSITION_TIMEOUT, k + 1, r
     acc[3] = V_plant
+    # divergence is judged on the law that acts: the [MB08] laws on their own V (13), a
+    # baseline (impedance, hybrid) on V (13) against the schedule, since the shadow [MB08]
+    # law's q_d* follows a phase machine that does not drive the arm
+    V_judged = V_plant if deadline_applies else V_task
     if n_sub > 0:
         for i in range(n):
             u_expert_mean[i] /= n_sub
@@ -360,7 +366,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
     paper_coordinates(ctrl_model, ctrl_model_work, theta, dtheta, R, c, ctrl_work.q,
                       ctrl_work.dq, ctrl_work.Jq, ctrl_work.dJq, ctrl_work.Jd)
     desired(ref, R, c, n, scalars[3], switching, ctrl_params, ctrl_work)
-    if not V_plant <= V_bound:
+    if not V_judged <= V_bound:
         return STATUS_DIVERGED, n_sub, r
     return STEP_OK, n_sub, r
 

@@ -55,7 +55,9 @@ STATUS_TEXT.update({
     STATUS_BAD_TORQUE: "the expert controller produced a non-finite torque",
     STATUS_SINGULAR: "the arm reached a kinematic singularity or its reach limit "
                      "(|det Jq| below the singular tolerance)",
-    STATUS_DIVERGED: "the Lyapunov function V exceeded the divergence bound",
+    STATUS_DIVERGED: ("the Lyapunov function V exceeded the divergence bound (the acting "
+                      "law's: the [MB08] law's own V (13), a baseline's V (13) against the "
+                      "schedule)"),
     STATUS_TRANSITION_TIMEOUT: "a transition (approach and impacts) was still open at its "
                                "deadline: the arm did not settle on the approached walls "
                                "in time for the scheduled constrained phase",

@@ -137,7 +137,9 @@ class ComplementarityArmEnv(gym.Env):
       failure term always counts the steps left to the env's own end.
     * Termination on failure, with `info["failure"]` naming it: `singularity` (|det Jq|
       below `singular_tol`, which includes the reach limit), `divergence` (V above
-      `divergence_V`), `transition_timeout` (a transition, approach and impacts, still
+      `divergence_V`: the [MB08] experts' own V (13); with `expert="impedance"` or
+      `"hybrid"` acting, V (13) against the schedule, since the shadow [MB08] law's q_d*
+      does not drive the arm), `transition_timeout` (a transition, approach and impacts, still
       open at its deadline min(τ0 + transition_budget, planned detachment − ε), set at τ0
       from the design and the schedule: `ControllerConfig.transition_budget`, default
       2 (δ + descent) = 2.8 s; the [MB08] expert's transitions last 0.95–1.29 s),
@@ -188,7 +190,8 @@ class ComplementarityArmEnv(gym.Env):
       the task's schedule (`V_reference="schedule"`; before, against the controller's
       q_d, which a stalled transition froze) and a transition held open past its
       deadline ends the episode (`transition_timeout`). Returns of earlier versions are
-      not comparable.
+      not comparable. With `expert="impedance"` or `"hybrid"`, `divergence` is judged on
+      V (13) against the schedule instead of the shadow [MB08] law's V (issue 30).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}

@@ -236,6 +236,37 @@ def test_every_expert_runs_in_the_env_and_is_scored_by_the_shadow(expert):
     assert not np.allclose(info["u_expert"], info_ref["u_expert"])
 
 
+def test_divergence_is_judged_on_the_acting_expert_not_on_the_shadow():
+    # ThreeLinkCorner, the hybrid expert acting: the shadow [MB08] law's V (13) passes 5 J
+    # (its phase machine waits in IMPACTS for a transition that the hybrid runs its own
+    # way) while the arm tracks the schedule (V_task, info["int_V_task"] per 10 ms, stays
+    # below 0.05 J). Judged on the shadow, the episode "diverged" at step 854 (issue 30).
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+
+    env = gym.make("Complementarity/ThreeLinkCorner-v0", mode="residual", expert="hybrid",
+                   divergence_V=5.0, disable_env_checker=True)
+    env.reset(seed=0)
+    zero = np.zeros(3, np.float32)
+    V_shadow = V_task = 0.0
+    for _ in range(1200):
+        _, _, term, _, info = env.step(zero)
+        assert not term, info["failure_message"]
+        V_shadow = max(V_shadow, info["V"])
+        V_task = max(V_task, info["int_V_task"] / env.unwrapped.config.control_period)
+    assert V_shadow > 5.0 and V_task < 0.05, (V_shadow, V_task)
+    # a residual that really drives the arm off the schedule is still caught
+    env = gym.make("Complementarity/ThreeLinkCorner-v0", mode="residual", expert="hybrid",
+                   divergence_V=1.0, disable_env_checker=True)
+    env.reset(seed=0)
+    for _ in range(2000):
+        _, _, term, _, info = env.step(np.ones(3, np.float32))
+        if term:
+            break
+    assert info["failure"] == "divergence"
+
+
 def test_baselines_are_policies_of_agents_evaluate():
     # agents.evaluate runs its episodes with joblib and sets torch's threads in each job
     pytest.importorskip("joblib", reason="agents.evaluate needs the 'sweep' extra")
