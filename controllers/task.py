@@ -156,6 +156,28 @@ class TaskSchedule:
                 k += 1
         return sorted(out, key=lambda c: c.t_exit)
 
+    def hold_window(self, c: Crossing, t) -> np.ndarray:
+        """Which instants of ``t`` (array [s]) lie in crossing ``c``'s scheduled
+        constrained phase [t_contact, t_entry - epsilon], where the wall is to be held."""
+        t = np.asarray(t, float)
+        return (t >= c.t_contact) & (t <= c.t_entry - self.epsilon)
+
+    def contact_table(self, period_s: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """The schedule's contact force per control period: ``(f_task, on)``, both
+        (steps, m). Row k is the period that ends at (k + 1) period_s; ``on`` is 1 in the
+        scheduled constrained phases (:meth:`hold_window`), ``f_task`` the force that
+        :meth:`prescribed_force` gives there [N] (0 elsewhere). The env's contact term
+        (``EnvConfig.w_contact``) charges |f - f_task| where ``on``, as the task cost's
+        force error does (:func:`task_metrics`)."""
+        m = len(self.walls)
+        t = (np.arange(steps) + 1.0) * float(period_s)
+        f_task, on = np.zeros((steps, m)), np.zeros((steps, m))
+        for c in self.crossings(steps * float(period_s)):
+            for k in np.flatnonzero(self.hold_window(c, t)):
+                on[k, c.wall] = 1.0
+                f_task[k, c.wall] = self.prescribed_force(float(t[k]))[c.wall]
+        return f_task, on
+
     def outside(self, t: float) -> np.ndarray:
         """Walls (bool (m,)) whose admissible side the reference has left at ``t``."""
         m = len(self.walls)
@@ -265,7 +287,7 @@ def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
         hit = np.flatnonzero(sel & on[:, i])
         row["contact"] = bool(hit.size)
         row["t_first_contact"] = float(t[hit[0]]) if hit.size else None
-        hold = (t >= c.t_contact) & (t <= c.t_entry - schedule.epsilon)
+        hold = schedule.hold_window(c, t)
         frac = float(np.mean(on[hold, i])) if np.any(hold) else 0.0
         row["hold_fraction"] = frac
         row["held"] = bool(np.any(hold)) and frac >= tol.hold_fraction

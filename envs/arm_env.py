@@ -87,6 +87,7 @@ class ComplementarityArmEnv(gym.Env):
     | impacts | −w_impacts · (impacts in the period) | 0.0 |
     | penetration | −w_penetration · (max penetration in the period, mm) | 0.0 |
     | force | −w_force · mean excess of the contact force over its design [N] | 0.0 |
+    | contact | −w_contact · (T_c / reward_time) · Σ_i on_i(t) \|f̄_i − f_task,i(t)\| / 10 N | 0.0 |
     | failure | on failure: the lyapunov term at V̄ = divergence_V, times the steps left | — |
 
     V̄_task is the mean over the control period T_c of the Lyapunov function (13) of [MB08],
@@ -113,6 +114,12 @@ class ComplementarityArmEnv(gym.Env):
     `V_reference="controller"`). The failure term charges the rest of the episode at the
     divergence bound, so that failing early never pays, and a transition held open ends
     in the failure `transition_timeout`.
+    The contact term (off by default) measures the force task on the same schedule: f̄_i
+    is the mean normal force of the period on wall i, and on_i(t) = 1 in the wall's
+    scheduled constrained phase [t_contact, t_entry − ε] of the task metrics
+    (`controllers.task`), where f_task,i(t) is the force the design prescribes there
+    (β of (19)/(22), C1 (t_d − t) before a detachment, C2 (23)). It is the task cost's
+    force error, per step: a tip lifted off the wall in that phase pays f_task.
 
     ## Starting State
     At reset (from `self.np_random`): with `randomize`, the true model's parameters are
@@ -180,6 +187,7 @@ class ComplementarityArmEnv(gym.Env):
     | w_impacts | 0.0 | weight of the impacts term |
     | w_penetration | 0.0 | weight of the penetration term |
     | w_force | 0.0 | weight of the force term |
+    | w_contact | 0.0 | weight of the contact term (the task's force, on its schedule) |
     | divergence_V | 100.0 | V above which the episode fails [J] |
     | singular_tol | 0.02 | |det Jq| / (l_a l_b) below which the episode fails |
     | render_mode | None | None, "rgb_array" or "human" |

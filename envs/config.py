@@ -224,6 +224,7 @@ class EnvConfig:
     w_impacts: float = 0.0
     w_penetration: float = 0.0
     w_force: float = 0.0
+    w_contact: float = 0.0
     divergence_V: float = 100.0
     singular_tol: float = 0.02
     render_mode: str | None = None
@@ -280,7 +281,8 @@ class EnvConfig:
         _check_number("V_ref", self.V_ref, lo=0.0, lo_open=True)
         _check_choice("V_reference", self.V_reference, V_REFERENCES)
         _check_number("reward_time", self.reward_time, lo=0.0, lo_open=True)
-        for name in ("w_lyapunov", "w_effort", "w_impacts", "w_penetration", "w_force"):
+        for name in ("w_lyapunov", "w_effort", "w_impacts", "w_penetration", "w_force",
+                     "w_contact"):
             _check_number(name, getattr(self, name), lo=0.0)
         _check_number("divergence_V", self.divergence_V, lo=0.0, lo_open=True)
         _check_number("singular_tol", self.singular_tol, lo=0.0, hi=0.5)

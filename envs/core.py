@@ -21,6 +21,7 @@ from controllers.entries import prime_row
 from controllers.phases import Phase
 from controllers.scenarios import SCENARIOS
 from controllers.stepper import FAILURE_NAMES, ClosedLoopBatch, TorqueMode
+from controllers.task import TaskSchedule
 from envs import kernels as K
 from envs.config import EnvConfig
 from sim.errors import ConfigError, ShapeError
@@ -39,11 +40,20 @@ _PHASES = tuple(Phase)
 _PHASE_NAMES = tuple(p.name for p in Phase)
 #: The reward's named terms, in the order of the compiled step's ``terms`` (envs.kernels);
 #: ``info["reward_<name>"]`` holds each.
-REWARD_TERMS = ("lyapunov", "effort", "impacts", "penetration", "force", "failure")
+REWARD_TERMS = ("lyapunov", "effort", "impacts", "penetration", "force", "contact",
+                "failure")
 #: the info keys of the reward terms, in their order
 _REWARD_KEYS = tuple(f"reward_{name}" for name in REWARD_TERMS)
 #: Status of a row whose observation was not finite (never expected; see EnvCore.step).
 STATUS_BAD_OBSERVATION = -1
+
+
+def contact_table(controller, period_s: float, steps: int) -> np.ndarray:
+    """The contact term's table as the kernel reads it: per environment step, the
+    schedule's force f_task (m) then its mask (m), flattened
+    (:meth:`controllers.task.TaskSchedule.contact_table`)."""
+    f_task, on = TaskSchedule(controller).contact_table(period_s, steps)
+    return np.concatenate([f_task, on], axis=1).ravel()
 
 
 def observation_layout(config: EnvConfig) -> list[tuple[str, int, str]]:
@@ -147,7 +157,11 @@ class EnvCore:
         # the lyapunov term is charged per reward_time seconds: returns do not depend on the
         # control period
         time_weight = cfg.w_lyapunov * cfg.control_period / cfg.reward_time
-        env_p = np.zeros(K.N_ENV_P + self.n)
+        # the contact term's table after the action scale (envs.kernels): only when the
+        # term is on, so the default env's parameters are what they were
+        table = contact_table(self.controller, self.T, self.max_steps) \
+            if cfg.w_contact != 0.0 else np.zeros(0)
+        env_p = np.zeros(K.N_ENV_P + self.n + table.size)
         env_p[K.P_T] = self.T
         env_p[K.P_TIME_WEIGHT] = time_weight
         env_p[K.P_V_REF_T] = cfg.V_ref * self.T
@@ -160,7 +174,10 @@ class EnvCore:
         env_p[K.P_FORCE_OBS] = 1.0 / (self.T * FORCE_OBS_SCALE)
         env_p[K.P_V_FLOOR] = V_OBS_FLOOR
         env_p[K.P_DECAY] = math.exp(-self.T / cfg.integral_tau)
-        env_p[K.N_ENV_P:] = cfg.action_scale
+        env_p[K.P_W_CONTACT] = cfg.w_contact * cfg.control_period / (cfg.reward_time
+                                                                       * FORCE_OBS_SCALE)
+        env_p[K.N_ENV_P:K.N_ENV_P + self.n] = cfg.action_scale
+        env_p[K.N_ENV_P + self.n:] = table
         self.env_p = env_p
         env_i = np.zeros(K.N_ENV_I, np.int64)
         env_i[K.I_MODE] = int(self.mode)

@@ -28,14 +28,18 @@ N_PHASES = len(Phase)
 
 # layout of the float parameters ``env_p`` (then the action scale, n entries)
 P_T, P_TIME_WEIGHT, P_V_REF_T, P_W_EFFORT, P_W_IMPACTS, P_W_PEN, P_W_FORCE, P_FAIL_COST, \
-    P_PERIOD, P_FORCE_OBS, P_V_FLOOR, P_DECAY = range(12)
-N_ENV_P = 12
+    P_PERIOD, P_FORCE_OBS, P_V_FLOOR, P_DECAY, P_W_CONTACT = range(13)
+N_ENV_P = 13
+# after the action scale (n entries), with w_contact > 0: the contact term's table, per
+# environment step k and wall i, (f_task, on) with f_task the force that the task's
+# schedule prescribes and on = 1 in the wall's scheduled constrained phase
+# (envs.core.contact_table)
 # layout of the integer parameters ``env_i``
 I_MODE, I_N_SUB, I_EXPERT_OBS, I_OBS_INTEGRAL, I_OBS_PARAMS, I_MAX_STEPS, \
     I_V_SCHEDULE = range(7)
 N_ENV_I = 7
 # reward terms, in the order of envs.core.REWARD_TERMS
-N_TERMS = 6
+N_TERMS = 7
 # layout of a row's step outputs ``step_out`` (then u_residual (n), the mean normal and
 # tangential contact forces (m each): :func:`step_out_size`)
 O_REWARD, O_OBS_FINITE = range(2)
@@ -92,7 +96,7 @@ def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, ste
             int_error[i] = decay * int_error[i] + T * (ctrl_work.q[i] - ctrl_work.qd[i])
     write_observation(theta, dtheta, ctrl_work, impulse_sum, switching_arr[0].phase,
                       scalars[3], acc[3], int_error, params_obs, env_p, env_i, n, m, obs)
-    # reward terms: lyapunov, effort, impacts, penetration, force, failure
+    # reward terms: lyapunov, effort, impacts, penetration, force, contact, failure
     # V_reference "schedule": V (13) against q^nc projected (acc[8]); "controller": against
     # the controller's q_d (acc[0]), which a policy that stalls a transition can freeze
     int_V = acc[8] if env_i[I_V_SCHEDULE] != 0 else acc[0]
@@ -102,20 +106,39 @@ def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, ste
     terms[3] = -env_p[P_W_PEN] * acc[5]
     terms[4] = -env_p[P_W_FORCE] * acc[6]
     terms[5] = 0.0
+    if env_p[P_W_CONTACT] != 0.0:
+        terms[5] = -env_p[P_W_CONTACT] * contact_error(env_p, impulse_sum, steps[0] - 1,
+                                                       T, n, m)
+    terms[6] = 0.0
     if status != STEP_OK:
         left = env_i[I_MAX_STEPS] - steps[0]
         if left > 0:
-            terms[5] = -env_p[P_FAIL_COST] * left
+            terms[6] = -env_p[P_FAIL_COST] * left
     write_step_out(terms, obs, u_external, u_expert_mean, impulse_sum, impulse_t_sum,
                    env_i[I_MODE] == TorqueMode.TORQUE, T, n, m, step_out)
     return status, done, clipped
 
 
 @inlined
+def contact_error(env_p, impulse_sum, k, T, n, m):
+    """Σ_i on_i |f_i − f_task,i| [N] at environment step ``k`` (from 0): f_i the mean
+    normal force of the period on wall i, f_task and on from the table after the action
+    scale (0 past the table's end)."""
+    base = N_ENV_P + n + 2 * m * k
+    if k < 0 or base + 2 * m > env_p.shape[0]:
+        return 0.0
+    err = 0.0
+    for i in range(m):
+        if env_p[base + m + i] != 0.0:
+            err += abs(impulse_sum[i] / T - env_p[base + i])
+    return err
+
+
+@inlined
 def write_step_out(terms, obs, u_external, u_expert_mean, impulse_sum, impulse_t_sum,
                    torque_mode, T, n, m, step_out):
     """The row's ``step_out``: the reward (the terms summed in order from 0, as numpy sums
-    a row of 6), 1.0 if every observation entry is finite, the residual torque [N m] (the
+    a row of 7), 1.0 if every observation entry is finite, the residual torque [N m] (the
     applied external torque; in the torque mode, its difference from the expert's mean
     torque), and the mean normal and tangential contact forces of the period [N]."""
     reward = 0.0

@@ -274,15 +274,34 @@ def test_torque_mode_keeps_the_expert_in_the_shadow():
 # -- rewards and info ----------------------------------------------------------------------
 def test_reward_terms_sum_to_reward():
     env = gym.make(FLOOR, mode="residual", w_effort=0.3, w_impacts=0.01, w_penetration=0.2,
-                   w_force=0.05)
+                   w_force=0.05, w_contact=0.5)
     _, rewards, infos = _rollout(env, 700, scale=0.5)
     for r, info in zip(rewards, infos):
         terms = [v for k, v in info.items() if k.startswith("reward_")]
-        assert len(terms) == 6
+        assert len(terms) == 7
         # the compiled step sums the terms in order from 0, as numpy sums a row: exactly
         assert r == sum(terms) == float(np.sum(terms))
     assert any(info["reward_impacts"] < 0 for info in infos)   # the transition's impacts
     assert all(info["reward_effort"] < 0 for info in infos)
+
+
+def test_contact_term_is_the_schedules_force_error():
+    # the closed form from the info's forces and controllers.task's schedule, step by step
+    from controllers.task import TaskSchedule
+
+    env = gym.make(FLOOR, mode="residual", w_contact=2.0)
+    _, _, infos = _rollout(env, 1000, scale=0.3)
+    cfg, core = env.unwrapped.config, env.unwrapped.core
+    f_task, on = TaskSchedule(core.controller).contact_table(cfg.control_period, len(infos))
+    assert on.any() and (f_task[on > 0] > 0).all()
+    for k, info in enumerate(infos):
+        err = float(np.sum(on[k] * np.abs(info["force"] - f_task[k])))
+        expect = -2.0 * cfg.control_period / cfg.reward_time * err / 10.0
+        assert info["reward_contact"] == pytest.approx(expect, rel=1e-12, abs=1e-300)
+    # off by default: 0, and the default reward is the one without the term
+    env0 = gym.make(FLOOR, mode="residual")
+    _, r0, i0 = _rollout(env0, 300, scale=0.3)
+    assert all(info["reward_contact"] == 0.0 for info in i0)
 
 
 def test_lyapunov_term_is_log_of_period_mean_V():
