@@ -40,7 +40,8 @@ STAGES = ("train", "eval", "report")
 #: The fields of TrainConfig that a campaign's ``train:`` section may set.
 TRAIN_FIELDS = ("algo", "timesteps", "n_envs", "checkpoint_every", "keep_checkpoints",
                 "torch_threads", "normalize_obs", "memory", "learning_rate", "lr_schedule",
-                "max_minutes", "normalize_reward", "hyperparams", "env_kwargs")
+                "max_minutes", "normalize_reward", "hyperparams", "env_kwargs",
+                "validation_seeds", "validate_every")
 
 
 class CampaignError(ValueError):
@@ -398,7 +399,9 @@ class _EvalCache:
 
 
 def _checkpoint_digest(run_dir: Path) -> str:
-    meta = json.loads((run_dir / "checkpoints" / "final" / "meta.json").read_text())
+    from agents import checkpoint as ck
+
+    meta = json.loads((ck.selected(run_dir) / "meta.json").read_text())
     return hashlib.sha256(json.dumps(meta["files"], sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -498,7 +501,8 @@ def eval_stage(c: Campaign, env_id: str, runs, *, backend="loky", n_jobs=None,
 
 
 def export_agents(runs, dest: str | os.PathLike, *, log=print) -> list[Path]:
-    """Copy every finished run's final checkpoint, with its ``config.json``,
+    """Copy every finished run's selected checkpoint (:func:`agents.checkpoint.selected`:
+    ``best`` on validation, else ``final``), with its ``config.json``,
     ``summary.json`` and learning curves, to ``dest/<run name>/`` (the layout of a run
     folder: :class:`agents.evaluate.AgentPolicy` and ``agents.checkpoint.verify`` read
     it). Each checkpoint is verified (checksums) before it is copied. A run already in
@@ -516,7 +520,7 @@ def export_agents(runs, dest: str | os.PathLike, *, log=print) -> list[Path]:
             log(f"  {cfg.run_name}: not finished, not exported")
             continue
         src = run_dir_of(cfg)
-        point = ck.latest(src)
+        point = ck.selected(src)
         meta = ck.verify(point)
         target = dest / cfg.run_name
         if target.exists():
@@ -535,8 +539,9 @@ def export_agents(runs, dest: str | os.PathLike, *, log=print) -> list[Path]:
         (tmp / "checkpoints").mkdir(parents=True)
         shutil.copytree(point, tmp / "checkpoints" / point.name)
         (tmp / "checkpoints" / ck.LATEST).write_text(json.dumps({"checkpoint": point.name}))
-        for name in ("config.json", "summary.json"):
-            shutil.copy2(src / name, tmp / name)
+        for name in ("config.json", "summary.json", "validation.csv"):
+            if (src / name).exists():
+                shutil.copy2(src / name, tmp / name)
         for csv in sorted((src / "logs").glob("progress*.csv")):
             shutil.copy2(csv, tmp / csv.name)
         ck.verify(ck.latest(tmp))

@@ -32,6 +32,8 @@ from agents.config import RESUMABLE_FIELDS, TrainConfig
 
 FORMAT = 1
 LATEST = "latest.json"
+#: the checkpoint of the best validation return (``TrainConfig.validation_seeds``)
+BEST = "best"
 
 
 class CheckpointError(RuntimeError):
@@ -68,10 +70,13 @@ def sha256(path: Path) -> str:
 
 
 def save(run_dir: Path, model, vecnorm, config: TrainConfig, *, tag: str,
-         replay_buffer: bool, keep: int | None = None, extra: dict | None = None) -> Path:
+         replay_buffer: bool, keep: int | None = None, extra: dict | None = None,
+         point_latest: bool = True) -> Path:
     """Write a checkpoint ``step_<N>`` (or ``tag`` if given as a name) atomically and
-    point ``latest.json`` at it; keep the ``keep`` newest interval checkpoints.
-    ``extra``: further JSON entries of ``meta.json`` (e.g. the training's wall time)."""
+    point ``latest.json`` at it (unless ``point_latest`` is False: the validation's
+    :data:`BEST`, which a resumed run must not continue from); keep the ``keep`` newest
+    interval checkpoints. ``extra``: further JSON entries of ``meta.json`` (e.g. the
+    training's wall time)."""
     ck_root = Path(run_dir) / "checkpoints"
     ck_root.mkdir(parents=True, exist_ok=True)
     name = f"step_{model.num_timesteps:09d}" if tag == "step" else tag
@@ -94,7 +99,8 @@ def save(run_dir: Path, model, vecnorm, config: TrainConfig, *, tag: str,
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
-    _write_latest(ck_root, name)
+    if point_latest:
+        _write_latest(ck_root, name)
     if keep is not None:
         steps = sorted(p for p in ck_root.glob("step_*") if p.is_dir())
         for old in steps[:-keep]:
@@ -127,6 +133,28 @@ def latest(run_dir: Path) -> Path:
     if not path.is_dir():
         raise CheckpointError(f"{pointer} names {name!r}, which does not exist in {ck_root}.")
     return path
+
+
+def selected(run_dir: Path) -> Path:
+    """The checkpoint that stands for a run: the one its ``summary.json`` names as
+    ``selected_checkpoint`` (:data:`BEST`, chosen on validation seeds, see
+    ``TrainConfig.validation_seeds``), else ``final``; a run without a summary (still
+    training) or without ``final``: its latest checkpoint."""
+    run_dir = Path(run_dir)
+    summary = run_dir / "summary.json"
+    name = "final"
+    if summary.exists():
+        try:
+            name = json.loads(summary.read_text()).get("selected_checkpoint", "final")
+        except ValueError as exc:
+            raise CheckpointError(f"{summary} is corrupt ({exc}).") from exc
+    path = run_dir / "checkpoints" / name
+    if path.is_dir():
+        return path
+    if name != "final":
+        raise CheckpointError(f"{summary} selects the checkpoint {name!r}, which is missing "
+                              f"from {run_dir / 'checkpoints'}.")
+    return latest(run_dir)
 
 
 def verify(path: Path, expected: TrainConfig | None = None) -> dict:

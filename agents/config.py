@@ -96,6 +96,13 @@ class TrainConfig:
     normalize_reward: scale rewards by a running return std (VecNormalize); None: on for
         ppo (on-policy value targets of order 100 otherwise), off for sac and td3.
     hyperparams: algorithm keywords overriding the defaults ((key, value) pairs).
+    validation_seeds: env seeds of deterministic validation episodes (none: no
+        validation). The policy is scored (mean return) on them before the first update
+        (in residual mode: exactly the expert) and every ``validate_every`` steps and at
+        the end; the best is kept as the checkpoint ``best`` and stands for the run
+        (``agents.checkpoint.selected``), a standard model selection on seeds that the
+        evaluation's held-out seeds must not share. ``<run>/validation.csv`` logs it.
+    validate_every: environment steps between validations.
     """
 
     env_id: str = "Complementarity/TwoLinkFloor-v0"
@@ -121,6 +128,8 @@ class TrainConfig:
     max_minutes: float | None = None
     normalize_reward: bool | None = None
     hyperparams: tuple = field(default=())
+    validation_seeds: tuple = ()
+    validate_every: int = 100_000
 
     def __post_init__(self):
         object.__setattr__(self, "env_id", resolve_env_id(self.env_id))
@@ -133,7 +142,7 @@ class TrainConfig:
             raise TrainConfigError("--randomize draws a mismatch preset's parameters per "
                                    "episode: give --mismatch too (e.g. --mismatch payload).")
         for name in ("timesteps", "n_envs", "checkpoint_every", "keep_checkpoints",
-                     "torch_threads"):
+                     "torch_threads", "validate_every"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise TrainConfigError(f"{name} must be an integer >= 1, got {v!r}.")
@@ -158,6 +167,11 @@ class TrainConfig:
                 raise TrainConfigError(f"give {key} with --{key}, not in --env-kwargs.")
         object.__setattr__(self, "env_kwargs", tuple(sorted(kw.items())))
         object.__setattr__(self, "hyperparams", tuple(sorted(dict(self.hyperparams).items())))
+        seeds = tuple(self.validation_seeds)
+        if not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in seeds):
+            raise TrainConfigError(f"validation_seeds must be integers >= 0, got "
+                                   f"{self.validation_seeds!r}.")
+        object.__setattr__(self, "validation_seeds", seeds)
         if self.run_name is None:
             short = self.env_id.split("/")[-1].removesuffix("-v0")
             name = (f"{short}-{self.algo}-{self.mode}-{self.mismatch or 'none'}"
@@ -176,6 +190,7 @@ class TrainConfig:
         d = dataclasses.asdict(self)
         d["env_kwargs"] = [list(p) for p in self.env_kwargs]
         d["hyperparams"] = [list(p) for p in self.hyperparams]
+        d["validation_seeds"] = list(self.validation_seeds)
         return d
 
     @classmethod
@@ -183,6 +198,7 @@ class TrainConfig:
         d = dict(d)
         d["env_kwargs"] = tuple(tuple(p) for p in d.get("env_kwargs", ()))
         d["hyperparams"] = tuple(tuple(p) for p in d.get("hyperparams", ()))
+        d["validation_seeds"] = tuple(d.get("validation_seeds", ()))
         valid = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - valid
         if unknown:

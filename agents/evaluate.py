@@ -160,15 +160,19 @@ class AgentPolicy:
     """A trained checkpoint as ``obs -> action`` (deterministic), with its normalisation.
     The checkpoint is verified (checksums, version) before anything is unpickled."""
 
-    def __init__(self, run_dir: str | Path, checkpoint: str = "final"):
+    def __init__(self, run_dir: str | Path, checkpoint: str = "selected"):
         from stable_baselines3.common.vec_env import VecNormalize
 
         from agents import checkpoint as ck
         from agents.residual import ALGORITHMS
 
         run_dir = Path(run_dir)
-        path = run_dir / "checkpoints" / checkpoint if checkpoint != "latest" else \
-            ck.latest(run_dir)
+        if checkpoint == "latest":
+            path = ck.latest(run_dir)
+        elif checkpoint == "selected":  # best on validation, else final
+            path = ck.selected(run_dir)
+        else:
+            path = run_dir / "checkpoints" / checkpoint
         meta = ck.verify(path)
         self.config = cfg = meta["config_object"]
         cls = ALGORITHMS[cfg.mode][cfg.algo]

@@ -116,6 +116,71 @@ def _vecnorm_of(env):
     return env if isinstance(env, VecNormalize) else None
 
 
+class Validation:
+    """Model selection on validation seeds (``TrainConfig.validation_seeds``): the mean
+    return of deterministic episodes of the live policy, with the observation statistics
+    of the moment frozen; the best so far is saved as the checkpoint ``best`` (which
+    ``latest.json`` does not name: a resumed run continues from its newest). Every score
+    is a row of ``<run>/validation.csv``. A resumed run reads the best from its ``best``
+    checkpoint."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, vecnorm, extra):
+        from agents import checkpoint as ck
+
+        self.cfg, self.run_dir, self.vecnorm, self.extra = cfg, run_dir, vecnorm, extra
+        self.csv = run_dir / "validation.csv"
+        self.best, self.best_step, self.last_step = -float("inf"), None, None
+        best = run_dir / "checkpoints" / ck.BEST / "meta.json"
+        if best.exists():
+            meta = json.loads(best.read_text())
+            self.best = float(meta["validation_return"])
+            self.best_step = int(meta["num_timesteps"])
+        self.next_at = cfg.validate_every
+
+    def due(self, step: int) -> bool:
+        return step >= self.next_at
+
+    def score(self, model) -> float:
+        """Score the policy now; save it as ``best`` if it beats the best so far."""
+        import numpy as np
+
+        from agents import checkpoint as ck
+        from agents.evaluate import run_episode
+
+        step = int(model.num_timesteps)
+        while self.next_at <= step:
+            self.next_at += self.cfg.validate_every
+        rms = self.vecnorm.obs_rms if self.vecnorm is not None and \
+            self.cfg.normalize_obs else None
+        if rms is not None:
+            mean, std = rms.mean.copy(), np.sqrt(rms.var + self.vecnorm.epsilon)
+            clip = self.vecnorm.clip_obs
+
+        def policy(obs):
+            x = np.asarray(obs, np.float32)
+            if rms is not None:
+                x = np.clip((x - mean) / std, -clip, clip).astype(np.float32)
+            return model.predict(x, deterministic=True)[0]
+
+        eps = [run_episode(self.cfg.env_id, self.cfg.env_options(), s, policy)
+               for s in self.cfg.validation_seeds]
+        value = float(np.mean([e["return"] for e in eps]))
+        task = float(np.mean([e["task_cost_measured"] for e in eps]))
+        new = not self.csv.exists()
+        with open(self.csv, "a") as f:
+            if new:
+                f.write("step,mean_return,mean_task_cost_measured,episodes_complete\n")
+            f.write(f"{step},{value!r},{task!r},{sum(bool(e['complete']) for e in eps)}\n")
+        self.last_step = step
+        if value > self.best:
+            self.best, self.best_step = value, step
+            ck.save(self.run_dir, model, self.vecnorm, self.cfg, tag=ck.BEST,
+                    replay_buffer=False, point_latest=False,
+                    extra={**self.extra(), "validation_return": value,
+                           "validation_seeds": list(self.cfg.validation_seeds)})
+        return value
+
+
 def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dict:
     """Train (or resume) one run; returns a summary dict. Never overwrites a run."""
     _require_sb3()
@@ -170,10 +235,16 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
               f"logs/progress.csv, TensorBoard: tensorboard --logdir {run_dir / 'logs'})",
               flush=True)
 
+    validation = Validation(cfg, run_dir, vecnorm, extra) if cfg.validation_seeds else None
+
     class Checkpoints(BaseCallback):
         def __init__(self):
             super().__init__()
             self.next_at = (done // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+
+        def _on_training_start(self) -> None:
+            if validation is not None and self.model.num_timesteps == 0:
+                validation.score(self.model)  # the initial policy (residual: the expert)
 
         def _split(self, rollout_starts: bool):
             now = time.perf_counter()
@@ -196,6 +267,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
                 nonlocal status
                 status = "time_limit"
                 return False
+            if validation is not None and validation.due(self.model.num_timesteps):
+                validation.score(self.model)
             if self.model.num_timesteps >= self.next_at:
                 ck.save(run_dir, self.model, vecnorm, cfg, tag="step",
                         replay_buffer=cfg.save_replay_buffer, keep=cfg.keep_checkpoints,
@@ -223,6 +296,12 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
         env.close()
     final = ck.save(run_dir, model, vecnorm, cfg, tag="final",
                     replay_buffer=cfg.save_replay_buffer, extra=extra())
+    selection = {}
+    if validation is not None:
+        if validation.last_step != model.num_timesteps:
+            validation.score(model)
+        selection = {"selected_checkpoint": ck.BEST, "selected_step": validation.best_step,
+                     "selected_validation_return": validation.best}
     wall = time.perf_counter() - t0
     summary = {"run": cfg.run_name, "run_dir": str(run_dir), "status": status,
                "num_timesteps": int(model.num_timesteps), "wall_s": round(wall, 1),
@@ -230,7 +309,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
                "sessions": sessions, "steps_this_session": int(model.num_timesteps) - done,
                # this session's split: rollouts = env steps + policy inference
                "rollout_s": round(phase["rollout_s"], 1),
-               "update_s": round(phase["update_s"], 1)}
+               "update_s": round(phase["update_s"], 1), **selection}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     if not quiet:
         print(f"done: {model.num_timesteps} steps in {wall:.0f} s; final checkpoint {final}",
@@ -327,6 +406,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="stop and checkpoint after this wall time [min]")
     ap.add_argument("--normalize-reward", action=argparse.BooleanOptionalAction,
                     default=None, help="running reward scaling (default: on for ppo only)")
+    ap.add_argument("--validation-seeds", type=int, nargs="*", default=[],
+                    help="env seeds of validation episodes: the best policy on them (the "
+                         "initial one included) is kept as the checkpoint 'best' and "
+                         "stands for the run; keep them apart from evaluation seeds")
+    ap.add_argument("--validate-every", type=int, default=d.validate_every,
+                    help="env steps between validations")
     ap.add_argument("--backend", default="loky",
                     help="several seeds: joblib backend (loky, threading, dask, ray)")
     ap.add_argument("--scheduler", default=None, help="dask scheduler address")
@@ -350,7 +435,9 @@ def configs_from_args(args) -> list[TrainConfig]:
             lr_schedule=args.lr_schedule,
             progress_bar=args.progress_bar, max_minutes=args.max_minutes,
             normalize_reward=args.normalize_reward,
-            hyperparams=tuple(parse_env_kwargs(args.hyperparams).items())))
+            hyperparams=tuple(parse_env_kwargs(args.hyperparams).items()),
+            validation_seeds=tuple(args.validation_seeds),
+            validate_every=args.validate_every))
     return out
 
 

@@ -87,7 +87,7 @@ class ComplementarityArmEnv(gym.Env):
     | impacts | −w_impacts · (impacts in the period) | 0.0 |
     | penetration | −w_penetration · (max penetration in the period, mm) | 0.0 |
     | force | −w_force · mean excess of the contact force over its design [N] | 0.0 |
-    | contact | −w_contact · (T_c / reward_time) · Σ_i on_i(t) \|f̄_i − f_task,i(t)\| / 10 N | 0.0 |
+    | contact | −w_contact · (T_c / reward_time) · Σ_i on_i(t) abs(f̄_i − f_task,i(t)) / 10 N | 0.0 |
     | failure | on failure: the lyapunov term at V̄ = divergence_V, times the steps left | — |
 
     V̄_task is the mean over the control period T_c of the Lyapunov function (13) of [MB08],

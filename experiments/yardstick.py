@@ -37,6 +37,7 @@ def _episode(env_id, kw, seed, run=None):
 
     if run is None:
         out = run_episode(env_id, kw, seed, None)
+
     else:
         pol = AgentPolicy(run)
         out = run_episode(env_id, dict(pol.env_kwargs(), **kw), seed, pol)
@@ -128,6 +129,103 @@ def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents",
     return reports
 
 
+#: weights of the contact term tried by :func:`contact_weight_study`
+CONTACT_WEIGHTS = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0)
+
+
+def contact_weight_study(agents_dirs=("results/campaign-agents",
+                                      "results/superseded-issue29/campaign-agents"),
+                         seeds=range(3000, 3004), n_jobs=2, ids=IDS,
+                         weights=CONTACT_WEIGHTS, multiple=1.5, out_dir="results"):
+    """Does the reward rank like the task? For every weight of the contact term: the
+    policies (the baselines and every committed agent, the current and the superseded) whose
+    mean return beats the oracle's while their task cost (failed episodes at
+    FAILED_TASK_COST) is worse, and Kendall's tau between the mean return and the mean
+    task cost. A policy's trajectory does not depend on the weight (the reward is not
+    observed), so each episode runs once and its return is recomposed per weight from its
+    terms. Writes ``results/yardstick-contact-<id>.json`` and ``.md``."""
+    import joblib
+    from scipy.stats import kendalltau
+
+    from controllers.task import FAILED_TASK_COST, task_failure
+
+    kw = {"mismatch": "payload", "randomize": True, "w_contact": 1.0}
+    reports = {}
+    for env_id in ids:
+        short = env_id.split("/")[1].split("-")[0]
+        policies = {"expert (mb08)": (dict(kw, mode="expert"), None),
+                    "oracle": (dict(kw, mode="expert", oracle=True), None),
+                    "adaptive [MB08]": (dict(kw, mode="expert", expert="mb08_adaptive"),
+                                        None)}
+        for d in agents_dirs:
+            for r in sorted(p for p in Path(d).glob(f"{short}-*") if p.is_dir()):
+                tag = "" if d == agents_dirs[0] else " (superseded)"
+                policies[r.name + tag] = (kw, str(r))
+        jobs = [(name, s) for name in policies for s in seeds]
+        t = time.perf_counter()
+        res = joblib.Parallel(n_jobs=n_jobs)(
+            joblib.delayed(_episode)(env_id, policies[name][0], s, policies[name][1])
+            for name, s in jobs)
+        by = {}
+        for (name, s), r in zip(jobs, res):
+            by.setdefault(name, {})[s] = r
+        oracle = by["oracle"]
+        rows = {}
+        for name, eps in by.items():
+            cost, rets = [], {w: [] for w in weights}
+            for s in seeds:
+                e = eps[s]
+                reason = task_failure(e["failure"], e["complete"], e["rms_tracking_error"],
+                                      oracle[s]["rms_tracking_error"], multiple)
+                cost.append(FAILED_TASK_COST if reason else e["task_cost"])
+                base = e["return"] - e.get("reward_contact", 0.0)
+                for w in weights:
+                    rets[w].append(base + w * e.get("reward_contact", 0.0))
+            rows[name] = {"task_cost": float(np.mean(cost)),
+                          "failed": int(sum(c >= FAILED_TASK_COST for c in cost)),
+                          "return": {str(w): float(np.mean(v)) for w, v in rets.items()}}
+        per_w = {}
+        for w in weights:
+            o_ret, o_cost = rows["oracle"]["return"][str(w)], rows["oracle"]["task_cost"]
+            above = [n for n, r in rows.items() if r["return"][str(w)] > o_ret
+                     and r["task_cost"] > o_cost]
+            names = list(rows)
+            tau = kendalltau([rows[n]["return"][str(w)] for n in names],
+                             [-rows[n]["task_cost"] for n in names]).statistic
+            per_w[str(w)] = {"ranked_above_oracle_but_worse": above, "kendall_tau": float(tau)}
+        reports[env_id] = {"seeds": list(seeds), "weights": list(weights),
+                           "wall_s": round(time.perf_counter() - t, 1), "policies": rows,
+                           "per_weight": per_w}
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        (Path(out_dir) / f"yardstick-contact-{short}.json").write_text(
+            json.dumps(reports[env_id], indent=1, allow_nan=False))
+        (Path(out_dir) / f"yardstick-contact-{short}.md").write_text(
+            contact_markdown(env_id, reports[env_id]))
+    return reports
+
+
+def contact_markdown(env_id: str, rep: dict) -> str:
+    """The table of :func:`contact_weight_study` for one id."""
+    ws = [str(w) for w in rep["weights"]]
+    lines = [f"# {env_id}: the contact term's weight against the task cost", "",
+             f"Seeds {rep['seeds'][0]}–{rep['seeds'][-1]}, payload in [0, 60 %] hidden. "
+             "Mean return per weight w_contact; task cost = RMS [mm] + force error [N] "
+             "(a failed episode costs 1000).", "",
+             "| w_contact | " + " | ".join(ws) + " |", "|---|" + "---|" * len(ws),
+             "| Kendall τ (return vs −task cost) | " + " | ".join(
+                 f"{rep['per_weight'][w]['kendall_tau']:.2f}" for w in ws) + " |",
+             "| policies above the oracle's return with a worse task cost | " + " | ".join(
+                 str(len(rep['per_weight'][w]['ranked_above_oracle_but_worse'])) for w in ws)
+             + " |", "",
+             "| policy | task cost | failed | " + " | ".join(f"return, w={w}" for w in ws)
+             + " |", "|---|---|---|" + "---|" * len(ws)]
+    for name, r in rep["policies"].items():
+        lines.append(f"| {name} | {r['task_cost']:.1f} | {r['failed']} | " + " | ".join(
+            f"{r['return'][w]:.0f}" for w in ws) + " |")
+    lines.append("")
+    return "\n".join(lines)
+
+
 def _fmt(x, spec=".3g"):
     return "—" if x is None else format(x, spec)
 
@@ -169,7 +267,7 @@ def markdown(env_id: str, rep: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.yardstick", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("study", choices=("deadline", "agents"))
+    p.add_argument("study", choices=("deadline", "agents", "contact"))
     p.add_argument("--cycles", type=int, default=20, help="periods per episode (deadline)")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="episode seeds")
     p.add_argument("--n-jobs", type=int, default=2, help="parallel episodes")
@@ -185,6 +283,11 @@ def main(argv=None) -> int:
                   f"failure={failure} complete={complete} rms={1e3 * rms:.1f} mm")
         print(f"{len(rows)} episodes, {bad} failed")
         return 1 if bad else 0
+    if a.study == "contact":
+        for env_id, rep in contact_weight_study(seeds=tuple(a.seeds or range(3000, 3004)),
+                                                n_jobs=a.n_jobs, ids=a.ids).items():
+            print(contact_markdown(env_id, rep))
+        return 0
     reevaluate_agents(seeds=tuple(a.seeds or range(1000, 1020)), n_jobs=a.n_jobs,
                       ids=a.ids)
     return 0
