@@ -87,7 +87,7 @@ class ComplementarityArmEnv(gym.Env):
     | impacts | −w_impacts · (impacts in the period) | 0.0 |
     | penetration | −w_penetration · (max penetration in the period, mm) | 0.0 |
     | force | −w_force · mean excess of the contact force over its design [N] | 0.0 |
-    | contact | −w_contact · (T_c / reward_time) · Σ_i on_i(t) abs(f̄_i − f_task,i(t)) / 10 N | 0.0 |
+    | contact | −w_contact · (T_c / reward_time) · Σ_i on_i(t) abs(f̄_i − f_task,i(t)) / 10 N | 4.0 |
     | failure | on failure: the lyapunov term at V̄ = divergence_V, times the steps left | — |
 
     V̄_task is the mean over the control period T_c of the Lyapunov function (13) of [MB08],
@@ -109,17 +109,29 @@ class ComplementarityArmEnv(gym.Env):
     (start-up and failures do not swamp the rest). Dividing by reward_time = 0.1 s makes
     the return independent of T_c. The expert pays mostly during its transitions, where
     its designed approach (14)-(16) leaves the projected circle by design: with
-    V_ref = 1e-3 J an expert episode (seed 3000) returns −105 on TwoLinkFloor, −211 on
-    TwoLinkCorner and −238 on ThreeLinkCorner (−10, −26, −87 with
-    `V_reference="controller"`). The failure term charges the rest of the episode at the
+    V_ref = 1e-3 J an expert episode (seed 3000) returns −105 on TwoLinkFloor, −231 on
+    TwoLinkCorner and −258 on ThreeLinkCorner, of which the contact term is −0.1, −19.5
+    and −20.1 (−10, −26, −87 with `V_reference="controller"` and `w_contact=0`). The
+    failure term charges the rest of the episode at the
     divergence bound, so that failing early never pays, and a transition held open ends
     in the failure `transition_timeout`.
-    The contact term (off by default) measures the force task on the same schedule: f̄_i
-    is the mean normal force of the period on wall i, and on_i(t) = 1 in the wall's
-    scheduled constrained phase [t_contact, t_entry − ε] of the task metrics
-    (`controllers.task`), where f_task,i(t) is the force the design prescribes there
-    (β of (19)/(22), C1 (t_d − t) before a detachment, C2 (23)). It is the task cost's
-    force error, per step: a tip lifted off the wall in that phase pays f_task.
+    The contact term measures the force task on the same schedule: f̄_i is the mean
+    normal force of the period on wall i, and on_i(t) = 1 in the wall's scheduled
+    constrained phase [t_contact, t_entry − ε] of the task metrics (`controllers.task`),
+    where f_task,i(t) is the force the design prescribes there (β of (19)/(22),
+    C1 (t_d − t) before a detachment, C2 (23)). It is the task cost's force error, per
+    step: a tip lifted off the wall in that phase pays f_task, and a tip that slides
+    along the wall on the circle without pushing, which V_task alone rewards, pays for
+    the force it does not apply. Why it is on, and at 4: without it, a pure-RL agent that
+    tracks the projected circle but misses the force by 35 N (TwoLinkCorner, task cost
+    36 against the oracle's 16) returned −30 against the oracle's −219; over every
+    committed agent and baseline (`python -m experiments.yardstick contact`, seeds
+    3000–3003, `results/yardstick-contact-<id>.md`) the Kendall τ between the return and
+    the task cost is 0.55 / 0.35 / 0.71 (TwoLinkCorner / TwoLinkFloor / ThreeLinkCorner)
+    at weight 0 and 0.66 / 0.79 / 0.82 at 4 (the best of 0–8 on two ids), and the
+    policies ranked above the oracle with a worse task cost go from 3 / 14 / 5 to
+    1 / 1 / 2 (those left fail a binary criterion of the task, a held contact or the
+    1.5× tracking bound, on one or two of four seeds, or tie the oracle within 0.4).
 
     ## Starting State
     At reset (from `self.np_random`): with `randomize`, the true model's parameters are
@@ -187,7 +199,7 @@ class ComplementarityArmEnv(gym.Env):
     | w_impacts | 0.0 | weight of the impacts term |
     | w_penetration | 0.0 | weight of the penetration term |
     | w_force | 0.0 | weight of the force term |
-    | w_contact | 0.0 | weight of the contact term (the task's force, on its schedule) |
+    | w_contact | 4.0 | weight of the contact term (the task's force, on its schedule) |
     | divergence_V | 100.0 | V above which the episode fails [J] |
     | singular_tol | 0.02 | |det Jq| / (l_a l_b) below which the episode fails |
     | render_mode | None | None, "rgb_array" or "human" |
@@ -200,6 +212,8 @@ class ComplementarityArmEnv(gym.Env):
       deadline ends the episode (`transition_timeout`). Returns of earlier versions are
       not comparable. With `expert="impedance"` or `"hybrid"`, `divergence` is judged on
       V (13) against the schedule instead of the shadow [MB08] law's V (issue 30).
+      Later the same day (issue 29): the contact term, on by default (`w_contact=4`;
+      0 gives the reward before it).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}

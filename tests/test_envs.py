@@ -298,10 +298,14 @@ def test_contact_term_is_the_schedules_force_error():
         err = float(np.sum(on[k] * np.abs(info["force"] - f_task[k])))
         expect = -2.0 * cfg.control_period / cfg.reward_time * err / 10.0
         assert info["reward_contact"] == pytest.approx(expect, rel=1e-12, abs=1e-300)
-    # off by default: 0, and the default reward is the one without the term
-    env0 = gym.make(FLOOR, mode="residual")
-    _, r0, i0 = _rollout(env0, 300, scale=0.3)
+    # w_contact=0: the term is 0 and nothing else moves (the same trajectory and terms)
+    env0 = gym.make(FLOOR, mode="residual", w_contact=0.0)
+    obs0, r0, i0 = _rollout(env0, 1000, scale=0.3)
+    obs1, r1, i1 = _rollout(gym.make(FLOOR, mode="residual"), 1000, scale=0.3)
     assert all(info["reward_contact"] == 0.0 for info in i0)
+    assert np.array_equal(obs0, obs1)
+    assert any(info["reward_contact"] < 0.0 for info in i1)
+    assert all(a["reward_lyapunov"] == b["reward_lyapunov"] for a, b in zip(i0, i1))
 
 
 def test_lyapunov_term_is_log_of_period_mean_V():
@@ -319,7 +323,8 @@ def test_lyapunov_term_uses_the_plants_V_under_mismatch():
     semidefinite term, so the plant's ∫V is at least the controller's, step by step; the
     reward is the documented formula of the plant's ∫V (the controller's ∫V is about 6 %
     lower, and a reward taken from it measurably different)."""
-    env = gym.make(FLOOR, mode="expert", mismatch="payload", V_reference="controller")
+    env = gym.make(FLOOR, mode="expert", mismatch="payload", V_reference="controller",
+                   w_contact=0.0)
     _, rewards, infos = _rollout(env, 800)
     cfg = env.unwrapped.config
     k = cfg.control_period / cfg.reward_time

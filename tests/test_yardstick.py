@@ -268,7 +268,9 @@ def test_evaluate_reports_the_task_metrics_and_judges_against_the_oracle():
     assert "median task cost" in md and "failed the task" in md
 
 
-YARDSTICK = sorted((ROOT / "results").glob("yardstick-*.json"))
+YARDSTICK = sorted(p for p in (ROOT / "results").glob("yardstick-*.json")
+                   if not p.stem.startswith("yardstick-contact-"))
+CONTACT = sorted((ROOT / "results").glob("yardstick-contact-*.json"))
 
 
 @pytest.mark.parametrize("path", YARDSTICK, ids=[p.stem for p in YARDSTICK])
@@ -288,3 +290,33 @@ def test_committed_re_evaluations_are_shaped_and_their_tables_recompute(path):
     assert not any(e["failed"] for e in rep["policies"]["oracle"])
     env_id = f"Complementarity/{path.stem.split('-', 1)[1]}-v0"
     assert path.with_suffix(".md").read_text() == markdown(env_id, rep)
+
+
+@pytest.mark.parametrize("path", CONTACT, ids=[p.stem for p in CONTACT])
+def test_committed_contact_weight_study_recomputes_from_its_episodes(path):
+    """results/yardstick-contact-<id> (the Rewards section's justification of w_contact):
+    the inversions and Kendall's tau of every weight recompute from the per-policy means,
+    and the default weight is at least as good as no contact term on both."""
+    from scipy.stats import kendalltau
+
+    from envs.config import EnvConfig
+    from experiments.yardstick import contact_markdown
+
+    rep = json.loads(path.read_text())
+    pol = rep["policies"]
+    names = list(pol)
+    for w in map(str, rep["weights"]):
+        o = pol["oracle"]
+        above = [n for n in names if pol[n]["return"][w] > o["return"][w]
+                 and pol[n]["task_cost"] > o["task_cost"]]
+        assert above == rep["per_weight"][w]["ranked_above_oracle_but_worse"]
+        tau = kendalltau([pol[n]["return"][w] for n in names],
+                         [-pol[n]["task_cost"] for n in names]).statistic
+        assert tau == pytest.approx(rep["per_weight"][w]["kendall_tau"], abs=1e-12)
+    default, off = str(EnvConfig().w_contact), "0.0"
+    per = rep["per_weight"]
+    assert per[default]["kendall_tau"] > per[off]["kendall_tau"]
+    assert len(per[default]["ranked_above_oracle_but_worse"]) < \
+        len(per[off]["ranked_above_oracle_but_worse"])
+    env_id = f"Complementarity/{path.stem.split('-', 2)[2]}-v0"
+    assert path.with_suffix(".md").read_text() == contact_markdown(env_id, rep)
