@@ -56,6 +56,9 @@ def collect(campaign, env_id: str, runs, evaluation: dict, *, command: str = "")
             "rollout_s": summary.get("rollout_s"), "update_s": summary.get("update_s"),
             "steps_last_session": summary.get("steps_this_session"),
             "wall_s_last_session": summary["wall_s"],
+            # model selection on validation seeds (TrainConfig.validation_seeds): the step
+            # of the checkpoint that was evaluated (None: the final one)
+            "selected_step": summary.get("selected_step"),
             "config": cfg.as_dict(),
             "episodes": ev["episodes"], "payload_zero_episodes": ev["payload_zero_episodes"],
             "learning_curve": {"steps": steps, "ep_rew_mean": ret}})
@@ -328,17 +331,21 @@ def markdown(report: dict) -> str:
                 f"{t['failed_episodes']}{f' ({why})' if why else ''} | "
                 f"{', '.join(str(k) for k in t['failed_per_run'])} | "
                 f"{', '.join(f'{1e3 * r:.1f}' for r in t['rms_tracking_error_per_run'])} |")
+    # the selected checkpoint's step, where the runs chose one on validation seeds
+    chosen = any(r.get("selected_step") is not None for r in report["runs"])
     lines += ["", "## Runs", "",
-              "| run | seed | status | steps | wall [s] | sessions | steps/s | "
+              "| run | seed | status | steps | " + ("selected at step | " if chosen else "")
+              + "wall [s] | sessions | steps/s | "
               "last session: rollouts / updates [s] | IQM ∫V dt [J s] | failed |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if chosen else "")]
     for r in report["runs"]:
         x = np.array([e["v_cost"] for e in r["episodes"]])
         sps = r["num_timesteps"] / r["wall_s_total"] if r["wall_s_total"] else float("nan")
         split = (f"{r['rollout_s']} / {r['update_s']}" if r.get("rollout_s") is not None
                  else "—")
+        sel = f"{r.get('selected_step')} | " if chosen else ""
         lines.append(f"| {r['run']} | {r['seed']} | {r['status']} | {r['num_timesteps']} | "
-                     f"{r['wall_s_total']} | {r['sessions']} | {sps:.0f} | {split} | "
+                     f"{sel}{r['wall_s_total']} | {r['sessions']} | {sps:.0f} | {split} | "
                      f"{fmt(rl_stats.iqm(x))} | "
                      f"{sum(bool(e['failed']) for e in r['episodes'])} |")
     return "\n".join(lines) + "\n"

@@ -315,7 +315,9 @@ def test_committed_campaign_reports(path):
     agents = path.parent / "campaign-agents"
     for r in report["runs"]:
         meta = ck.verify(ck.latest(agents / r["run"]))
-        assert meta["num_timesteps"] == r["num_timesteps"], r["run"]
+        selected = r.get("selected_step")  # chosen on validation seeds, else the final one
+        assert meta["num_timesteps"] == (r["num_timesteps"] if selected is None
+                                         else selected), r["run"]
 
 
 def test_evaluation_cache_hits_sets_stale_entries_aside_and_never_deletes(tmp_path):

@@ -25,6 +25,13 @@ train:
   torch_threads: 1
   checkpoint_every: 50000
   memory: true           # observe the leaky integral of the tracking error
+  # model selection (issue 29): the policy is scored on these seeds (deterministic, apart
+  # from the training seeds 0-11 and the held-out 1000-1019 / 2000-2009) before the first
+  # update, where the residual is exactly the expert, and every 100 k steps; the best is
+  # the run's agent. In the first re-run under the task yardstick 4 of 10 residual runs
+  # on TwoLinkCorner ended below their starting point (the expert) on held-out seeds.
+  validation_seeds: [500, 501, 502, 503]
+  validate_every: 100000
 groups:
   residual: {mode: residual, seeds: [0, 1, 2, 3, 4], label: residual PPO}
   torque: {mode: torque, seeds: [0, 1, 2], label: pure RL (PPO torque)}
@@ -45,5 +52,8 @@ eval:
   fit_max_evals: 80
   n_jobs: 2
 report: {reps: 2000, confidence: 0.95, seed: 0}
-out: campaigns/payload   # runs and evaluation cache (not committed)
+# runs and evaluation cache (not committed). The second re-run under the task yardstick
+# (the contact term in the reward, model selection) has its own: campaigns/payload holds
+# the first's runs, trained under another reward
+out: campaigns/payload-r2
 results: results         # campaign-<id>.json/.md/png
