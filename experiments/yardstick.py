@@ -76,11 +76,33 @@ def _iqm(x):
     return iqm(np.asarray(x, float)[None, :])
 
 
+def _episodes_by_policy(env_id, kw, agents_dirs: dict, seeds, n_jobs) -> dict:
+    """``{policy: {seed: episode}}`` of the baselines (the expert, the oracle, the adaptive
+    controller) and of every committed agent of ``env_id`` in the folders of
+    ``agents_dirs`` (``{name suffix: folder}``), under the env options ``kw``."""
+    import joblib
+
+    short = env_id.split("/")[1].split("-")[0]
+    policies = {"expert (mb08)": (dict(kw, mode="expert"), None),
+                "oracle": (dict(kw, mode="expert", oracle=True), None),
+                "adaptive [MB08]": (dict(kw, mode="expert", expert="mb08_adaptive"), None)}
+    for tag, d in agents_dirs.items():
+        for r in sorted(p for p in Path(d).glob(f"{short}-*") if p.is_dir()):
+            policies[r.name + tag] = (kw, str(r))
+    jobs = [(name, s) for name in policies for s in seeds]
+    res = joblib.Parallel(n_jobs=n_jobs)(
+        joblib.delayed(_episode)(env_id, policies[name][0], s, policies[name][1])
+        for name, s in jobs)
+    by = {}
+    for (name, s), r in zip(jobs, res):
+        by.setdefault(name, {})[s] = r
+    return by
+
+
 def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents",
                       seeds=range(1000, 1020),
                       n_jobs=2, ids=IDS, multiple=1.5, out_dir="results"):
     """The committed agents and the baselines under the task metrics (see the module)."""
-    import joblib
 
     from controllers.task import FAILED_TASK_COST, task_failure
 
@@ -88,20 +110,8 @@ def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents",
     reports = {}
     for env_id in ids:
         short = env_id.split("/")[1].split("-")[0]
-        runs = sorted(p for p in Path(agents_dir).glob(f"{short}-*") if p.is_dir())
-        policies = {"expert (mb08)": (dict(kw, mode="expert"), None),
-                    "oracle": (dict(kw, mode="expert", oracle=True), None),
-                    "adaptive [MB08]": (dict(kw, mode="expert", expert="mb08_adaptive"), None)}
-        for r in runs:
-            policies[r.name] = (kw, str(r))
-        jobs = [(name, s) for name in policies for s in seeds]
         t = time.perf_counter()
-        res = joblib.Parallel(n_jobs=n_jobs)(
-            joblib.delayed(_episode)(env_id, policies[name][0], s, policies[name][1])
-            for name, s in jobs)
-        by = {}
-        for (name, s), r in zip(jobs, res):
-            by.setdefault(name, {})[s] = r
+        by = _episodes_by_policy(env_id, kw, {"": agents_dir}, seeds, n_jobs)
         oracle = by["oracle"]
         rows = {}
         for name, eps in by.items():
@@ -144,7 +154,6 @@ def contact_weight_study(agents_dirs=("results/campaign-agents",
     task cost. A policy's trajectory does not depend on the weight (the reward is not
     observed), so each episode runs once and its return is recomposed per weight from its
     terms. Writes ``results/yardstick-contact-<id>.json`` and ``.md``."""
-    import joblib
     from scipy.stats import kendalltau
 
     from controllers.task import FAILED_TASK_COST, task_failure
@@ -153,22 +162,9 @@ def contact_weight_study(agents_dirs=("results/campaign-agents",
     reports = {}
     for env_id in ids:
         short = env_id.split("/")[1].split("-")[0]
-        policies = {"expert (mb08)": (dict(kw, mode="expert"), None),
-                    "oracle": (dict(kw, mode="expert", oracle=True), None),
-                    "adaptive [MB08]": (dict(kw, mode="expert", expert="mb08_adaptive"),
-                                        None)}
-        for d in agents_dirs:
-            for r in sorted(p for p in Path(d).glob(f"{short}-*") if p.is_dir()):
-                tag = "" if d == agents_dirs[0] else " (superseded)"
-                policies[r.name + tag] = (kw, str(r))
-        jobs = [(name, s) for name in policies for s in seeds]
         t = time.perf_counter()
-        res = joblib.Parallel(n_jobs=n_jobs)(
-            joblib.delayed(_episode)(env_id, policies[name][0], s, policies[name][1])
-            for name, s in jobs)
-        by = {}
-        for (name, s), r in zip(jobs, res):
-            by.setdefault(name, {})[s] = r
+        dirs = {"" if i == 0 else " (superseded)": d for i, d in enumerate(agents_dirs)}
+        by = _episodes_by_policy(env_id, kw, dirs, seeds, n_jobs)
         oracle = by["oracle"]
         rows = {}
         for name, eps in by.items():
