@@ -6,6 +6,7 @@ to the printed digits."""
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 import json
 import re
 import subprocess
@@ -400,6 +401,18 @@ def test_export_agents_copies_verified_checkpoints_and_never_overwrites(tmp_path
     with pytest.raises(CampaignError, match="never overwritten"):   # another run, same name
         export_agents([(None, None, b)], dest, log=logs.append)
     assert ck.verify(ck.latest(got))["files"] == meta["files"]
+    # a run with model selection exports (and is evaluated on) its selected checkpoint
+    from agents.campaign import _checkpoint_digest
+
+    v = replace(cfg("v", 2), run_name="v", validation_seeds=(500,), validate_every=32)
+    summary, = train_many([v], resume="auto", n_jobs=1)
+    got, = export_agents([(None, None, v)], dest, log=logs.append)
+    best = tmp_path / "v" / "v" / "checkpoints" / ck.BEST
+    assert ck.verify(ck.latest(got))["files"] == ck.verify(best)["files"]
+    assert ck.verify(ck.latest(got))["num_timesteps"] == summary["selected_step"]
+    assert (got / "validation.csv").exists()
+    assert _checkpoint_digest(tmp_path / "v" / "v") == _checkpoint_digest(got)
+    assert AgentPolicy(got).meta["num_timesteps"] == summary["selected_step"]
 
 
 def test_task_statistics_count_failed_episodes_and_cost_them_as_failed():
