@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: the final campaign (payload.yml) and the one it replaces id by id (payload-constant-lr.yml),
 #: each with its agents in campaign-agents/ beside the reports
 COMMITTED = sorted((ROOT / "results").glob("campaign-*.json")) + \
+    sorted((ROOT / "results" / "payload-r2").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "superseded-issue29").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "constant-lr").glob("campaign-*.json"))
 #: attempts (payload-attempts.yml): reports only, their agents are not committed

@@ -56,4 +56,6 @@ report: {reps: 2000, confidence: 0.95, seed: 0}
 # (the contact term in the reward, model selection) has its own: campaigns/payload holds
 # the first's runs, trained under another reward
 out: campaigns/payload-r2
-results: results         # campaign-<id>.json/.md/png
+# campaign-<id>.json/.md/png; --export-agents results/payload-r2/campaign-agents. The
+# first re-run's reports and agents are results/campaign-<id>.* and results/campaign-agents
+results: results/payload-r2
