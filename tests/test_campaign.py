@@ -6,6 +6,7 @@ to the printed digits."""
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 import json
 import re
 import subprocess
@@ -26,6 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: the final campaign (payload.yml) and the one it replaces id by id (payload-constant-lr.yml),
 #: each with its agents in campaign-agents/ beside the reports
 COMMITTED = sorted((ROOT / "results").glob("campaign-*.json")) + \
+    sorted((ROOT / "results" / "payload-r2").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "superseded-issue29").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "constant-lr").glob("campaign-*.json"))
 #: attempts (payload-attempts.yml): reports only, their agents are not committed
@@ -315,7 +317,9 @@ def test_committed_campaign_reports(path):
     agents = path.parent / "campaign-agents"
     for r in report["runs"]:
         meta = ck.verify(ck.latest(agents / r["run"]))
-        assert meta["num_timesteps"] == r["num_timesteps"], r["run"]
+        selected = r.get("selected_step")  # chosen on validation seeds, else the final one
+        assert meta["num_timesteps"] == (r["num_timesteps"] if selected is None
+                                         else selected), r["run"]
 
 
 def test_evaluation_cache_hits_sets_stale_entries_aside_and_never_deletes(tmp_path):
@@ -398,6 +402,18 @@ def test_export_agents_copies_verified_checkpoints_and_never_overwrites(tmp_path
     with pytest.raises(CampaignError, match="never overwritten"):   # another run, same name
         export_agents([(None, None, b)], dest, log=logs.append)
     assert ck.verify(ck.latest(got))["files"] == meta["files"]
+    # a run with model selection exports (and is evaluated on) its selected checkpoint
+    from agents.campaign import _checkpoint_digest
+
+    v = replace(cfg("v", 2), run_name="v", validation_seeds=(500,), validate_every=32)
+    summary, = train_many([v], resume="auto", n_jobs=1)
+    got, = export_agents([(None, None, v)], dest, log=logs.append)
+    best = tmp_path / "v" / "v" / "checkpoints" / ck.BEST
+    assert ck.verify(ck.latest(got))["files"] == ck.verify(best)["files"]
+    assert ck.verify(ck.latest(got))["num_timesteps"] == summary["selected_step"]
+    assert (got / "validation.csv").exists()
+    assert _checkpoint_digest(tmp_path / "v" / "v") == _checkpoint_digest(got)
+    assert AgentPolicy(got).meta["num_timesteps"] == summary["selected_step"]
 
 
 def test_task_statistics_count_failed_episodes_and_cost_them_as_failed():
