@@ -41,7 +41,7 @@ STAGES = ("train", "eval", "report")
 TRAIN_FIELDS = ("algo", "timesteps", "n_envs", "checkpoint_every", "keep_checkpoints",
                 "torch_threads", "normalize_obs", "memory", "learning_rate", "lr_schedule",
                 "max_minutes", "normalize_reward", "hyperparams", "env_kwargs",
-                "validation_seeds", "validate_every")
+                "validation_seeds", "validate_every", "validation_metric")
 
 
 class CampaignError(ValueError):

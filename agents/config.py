@@ -97,12 +97,15 @@ class TrainConfig:
         ppo (on-policy value targets of order 100 otherwise), off for sac and td3.
     hyperparams: algorithm keywords overriding the defaults ((key, value) pairs).
     validation_seeds: env seeds of deterministic validation episodes (none: no
-        validation). The policy is scored (mean return) on them before the first update
-        (in residual mode: exactly the expert) and every ``validate_every`` steps and at
-        the end; the best is kept as the checkpoint ``best`` and stands for the run
+        validation). The policy is scored on them before the first update (in residual
+        mode: exactly the expert) and every ``validate_every`` steps and at the end; the
+        best is kept as the checkpoint ``best`` and stands for the run
         (``agents.checkpoint.selected``), a standard model selection on seeds that the
         evaluation's held-out seeds must not share. ``<run>/validation.csv`` logs it.
     validate_every: environment steps between validations.
+    validation_metric: what the selection maximises: ``"return"`` (the mean return) or
+        ``"task"`` (minus the mean task cost of :mod:`controllers.task`, a failed or
+        incomplete episode at ``FAILED_TASK_COST``: the task's own yardstick).
     """
 
     env_id: str = "Complementarity/TwoLinkFloor-v0"
@@ -130,6 +133,7 @@ class TrainConfig:
     hyperparams: tuple = field(default=())
     validation_seeds: tuple = ()
     validate_every: int = 100_000
+    validation_metric: str = "return"
 
     def __post_init__(self):
         object.__setattr__(self, "env_id", resolve_env_id(self.env_id))
@@ -167,6 +171,10 @@ class TrainConfig:
                 raise TrainConfigError(f"give {key} with --{key}, not in --env-kwargs.")
         object.__setattr__(self, "env_kwargs", tuple(sorted(kw.items())))
         object.__setattr__(self, "hyperparams", tuple(sorted(dict(self.hyperparams).items())))
+        if self.validation_metric not in VALIDATION_METRICS:
+            raise TrainConfigError(f"validation_metric must be one of "
+                                   f"{list(VALIDATION_METRICS)}, got "
+                                   f"{self.validation_metric!r}.")
         seeds = tuple(self.validation_seeds)
         if not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in seeds):
             raise TrainConfigError(f"validation_seeds must be integers >= 0, got "
@@ -206,6 +214,9 @@ class TrainConfig:
                                    f"it was written by another version of the package.")
         return cls(**d)
 
+
+#: What :attr:`TrainConfig.validation_metric` may select on.
+VALIDATION_METRICS = ("return", "task")
 
 #: Learning-rate schedules of :attr:`TrainConfig.lr_schedule`.
 LR_SCHEDULES = ("constant", "linear")

@@ -18,8 +18,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from agents import _require_sb3
-from agents.config import (ALGOS, LR_SCHEDULES, MODES, TrainConfig, TrainConfigError,
-                           parse_env_kwargs)
+from agents.config import (ALGOS, LR_SCHEDULES, MODES, VALIDATION_METRICS, TrainConfig,
+                           TrainConfigError, parse_env_kwargs)
 
 
 def run_dir_of(cfg: TrainConfig) -> Path:
@@ -116,6 +116,13 @@ def _vecnorm_of(env):
     return env if isinstance(env, VecNormalize) else None
 
 
+#: the columns of ``<run>/validation.csv``: the mean return and task cost (failed or
+#: incomplete episodes at FAILED_TASK_COST; and as measured), the episodes that completed
+#: the task, and the selection's score (TrainConfig.validation_metric)
+VALIDATION_HEADER = ("step,mean_return,mean_task_cost,mean_task_cost_measured,"
+                     "episodes_complete,score")
+
+
 class Validation:
     """Model selection on validation seeds (``TrainConfig.validation_seeds``): the mean
     return of deterministic episodes of the live policy, with the observation statistics
@@ -133,7 +140,7 @@ class Validation:
         best = run_dir / "checkpoints" / ck.BEST / "meta.json"
         if best.exists():
             meta = json.loads(best.read_text())
-            self.best = float(meta["validation_return"])
+            self.best = float(meta["validation_score"])
             self.best_step = int(meta["num_timesteps"])
         self.next_at = cfg.validate_every
 
@@ -164,19 +171,24 @@ class Validation:
 
         eps = [run_episode(self.cfg.env_id, self.cfg.env_options(), s, policy)
                for s in self.cfg.validation_seeds]
-        value = float(np.mean([e["return"] for e in eps]))
-        task = float(np.mean([e["task_cost_measured"] for e in eps]))
+        ret = float(np.mean([e["return"] for e in eps]))
+        task = float(np.mean([e["task_cost"] for e in eps]))
+        value = ret if self.cfg.validation_metric == "return" else -task
         new = not self.csv.exists()
         with open(self.csv, "a") as f:
             if new:
-                f.write("step,mean_return,mean_task_cost_measured,episodes_complete\n")
-            f.write(f"{step},{value!r},{task!r},{sum(bool(e['complete']) for e in eps)}\n")
+                f.write(f"{VALIDATION_HEADER}\n")
+            f.write(f"{step},{ret!r},{task!r},"
+                    f"{float(np.mean([e['task_cost_measured'] for e in eps]))!r},"
+                    f"{sum(bool(e['complete']) and not e['failure'] for e in eps)},"
+                    f"{value!r}\n")
         self.last_step = step
         if value > self.best:
             self.best, self.best_step = value, step
             ck.save(self.run_dir, model, self.vecnorm, self.cfg, tag=ck.BEST,
                     replay_buffer=False, point_latest=False,
-                    extra={**self.extra(), "validation_return": value,
+                    extra={**self.extra(), "validation_score": value,
+                           "validation_metric": self.cfg.validation_metric,
                            "validation_seeds": list(self.cfg.validation_seeds)})
         return value
 
@@ -301,7 +313,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, quiet: bool = False) -> dic
         if validation.last_step != model.num_timesteps:
             validation.score(model)
         selection = {"selected_checkpoint": ck.BEST, "selected_step": validation.best_step,
-                     "selected_validation_return": validation.best}
+                     "selected_validation_score": validation.best}
     wall = time.perf_counter() - t0
     summary = {"run": cfg.run_name, "run_dir": str(run_dir), "status": status,
                "num_timesteps": int(model.num_timesteps), "wall_s": round(wall, 1),
@@ -412,6 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "stands for the run; keep them apart from evaluation seeds")
     ap.add_argument("--validate-every", type=int, default=d.validate_every,
                     help="env steps between validations")
+    ap.add_argument("--validation-metric", default=d.validation_metric,
+                    choices=VALIDATION_METRICS,
+                    help="select on the mean return, or on the task cost (controllers.task)")
     ap.add_argument("--backend", default="loky",
                     help="several seeds: joblib backend (loky, threading, dask, ray)")
     ap.add_argument("--scheduler", default=None, help="dask scheduler address")
@@ -437,7 +452,8 @@ def configs_from_args(args) -> list[TrainConfig]:
             normalize_reward=args.normalize_reward,
             hyperparams=tuple(parse_env_kwargs(args.hyperparams).items()),
             validation_seeds=tuple(args.validation_seeds),
-            validate_every=args.validate_every))
+            validate_every=args.validate_every,
+            validation_metric=args.validation_metric))
     return out
 
 

@@ -115,31 +115,44 @@ def test_resume_continues_the_step_counter(tmp_path):
 def test_validation_keeps_the_best_policy_and_it_replays_its_score(tmp_path):
     from agents.evaluate import AgentPolicy, run_episode
 
-    cfg = _cfg(tmp_path, "ppo", timesteps=192, validation_seeds=(500,), validate_every=64,
-               env_kwargs=(("cycles", 1),))
-    summary = train(cfg, quiet=True)
-    run = tmp_path / cfg.run_name
-    rows = (run / "validation.csv").read_text().splitlines()
-    assert rows[0] == "step,mean_return,mean_task_cost_measured,episodes_complete"
-    table = [(int(r.split(",")[0]), float(r.split(",")[1])) for r in rows[1:]]
-    steps = [t for t, _ in table]
-    assert steps[0] == 0 and steps == sorted(steps) and steps[-1] == summary["num_timesteps"]
-    assert len(steps) >= 3
-    # before the first update the residual is exactly zero: the expert's own return
-    expert = run_episode(FLOOR, dict(cfg.env_options(), mode="expert"), 500, None)
-    assert table[0][1] == expert["return"]
-    best_step, best = max(table, key=lambda r: (r[1], -r[0]))
-    assert summary["selected_checkpoint"] == ck.BEST
-    assert (summary["selected_step"], summary["selected_validation_return"]) == (best_step,
-                                                                                 best)
-    # latest.json still names the newest checkpoint (a resume continues from it) ...
-    assert ck.latest(run).name == "final" and ck.selected(run).name == ck.BEST
-    # ... and the selected policy, loaded as a user would, replays its validation score
-    pol = AgentPolicy(run)
-    assert pol.meta["num_timesteps"] == best_step
-    assert run_episode(FLOOR, pol.env_kwargs(), 500, pol)["return"] == best
+    from agents.training import VALIDATION_HEADER
+
+    for metric in ("return", "task"):
+        cfg = _cfg(tmp_path, "ppo", timesteps=192, validation_seeds=(500,),
+                   validate_every=64, env_kwargs=(("cycles", 1),), validation_metric=metric,
+                   run_name=f"v-{metric}")
+        summary = train(cfg, quiet=True)
+        run = tmp_path / cfg.run_name
+        rows = (run / "validation.csv").read_text().splitlines()
+        assert rows[0] == VALIDATION_HEADER
+        cols = rows[0].split(",")
+        table = [dict(zip(cols, map(float, r.split(",")))) for r in rows[1:]]
+        steps = [int(r["step"]) for r in table]
+        assert steps[0] == 0 and steps == sorted(steps)
+        assert steps[-1] == summary["num_timesteps"] and len(steps) >= 3
+        # before the first update the residual is exactly zero: the expert's own episode
+        expert = run_episode(FLOOR, dict(cfg.env_options(), mode="expert"), 500, None)
+        assert table[0]["mean_return"] == expert["return"]
+        assert table[0]["mean_task_cost"] == expert["task_cost"]
+        for r in table:  # the score is the chosen metric
+            assert r["score"] == (r["mean_return"] if metric == "return"
+                                  else -r["mean_task_cost"])
+        best = max(table, key=lambda r: (r["score"], -r["step"]))
+        assert summary["selected_checkpoint"] == ck.BEST
+        assert summary["selected_step"] == best["step"]
+        assert summary["selected_validation_score"] == best["score"]
+        # latest.json still names the newest checkpoint (a resume continues from it) ...
+        assert ck.latest(run).name == "final" and ck.selected(run).name == ck.BEST
+        # ... and the selected policy, loaded as a user would, replays its validation
+        pol = AgentPolicy(run)
+        assert pol.meta["num_timesteps"] == best["step"]
+        ep = run_episode(FLOOR, pol.env_kwargs(), 500, pol)
+        assert (ep["return"], ep["task_cost"]) == (best["mean_return"],
+                                                    best["mean_task_cost"])
     with pytest.raises(TrainConfigError, match="validation_seeds"):
         _cfg(tmp_path, "ppo", validation_seeds=(-1,))
+    with pytest.raises(TrainConfigError, match="validation_metric"):
+        _cfg(tmp_path, "ppo", validation_metric="reward")
 
 
 def test_linear_lr_schedule_decays_to_zero_over_the_run(tmp_path):

@@ -27,11 +27,15 @@ train:
   memory: true           # observe the leaky integral of the tracking error
   # model selection (issue 29): the policy is scored on these seeds (deterministic, apart
   # from the training seeds 0-11 and the held-out 1000-1019 / 2000-2009) before the first
-  # update, where the residual is exactly the expert, and every 100 k steps; the best is
-  # the run's agent. In the first re-run under the task yardstick 4 of 10 residual runs
-  # on TwoLinkCorner ended below their starting point (the expert) on held-out seeds.
+  # update, where the residual is exactly the expert, and every 100 k steps; the best on
+  # the task cost (failed or incomplete episodes at 1000) is the run's agent. In the first
+  # re-run 4 of 10 residual runs on TwoLinkCorner ended below their starting point (the
+  # expert) on held-out seeds; in a first try of this selection on the mean return, the
+  # validation return rose over 300 k steps while 2 of 4 validation episodes stopped
+  # completing their cycles.
   validation_seeds: [500, 501, 502, 503]
   validate_every: 100000
+  validation_metric: task
 groups:
   residual: {mode: residual, seeds: [0, 1, 2, 3, 4], label: residual PPO}
   torque: {mode: torque, seeds: [0, 1, 2], label: pure RL (PPO torque)}
