@@ -286,6 +286,8 @@ class Wall:
 
 #: Names of the smooth schemes of :class:`SimConfig` (``smooth_scheme``).
 SMOOTH_SCHEMES = ("explicit", "theta")
+#: Valid values of :attr:`SimConfig.frictional_impact_law`.
+FRICTIONAL_IMPACT_LAWS = ("newton", "dissipative")
 
 
 @dataclass(frozen=True)
@@ -332,6 +334,13 @@ class SimConfig:
         v_k) = h (u - F_k) - h^2 θ dF/dtheta v_k``; the impulses enter through ``W^{-1}``.
         In both, the torque ``u`` is held over the step (sampled control, as from a digital
         controller with a zero-order hold): it is not re-evaluated at the step's end.
+    frictional_impact_law: the impact law of a step with a frictional wall (mu > 0) in the
+        index set. ``"newton"`` (the default): Newton's restitution on the normal rows and
+        Coulomb's law, which can create energy at an oblique impact (Kane's paradox);
+        ``"dissipative"``: the same answer when its impulse work is <= 0, else the answer
+        of the plastic law (``e = 0`` on the rows that ask for a rebound), whose work is
+        <= 0 by construction (Anitescu & Potra 1997; Stewart 2000); see docs/friction.md.
+        No effect on frictionless steps.
     """
 
     h: float = 1e-4
@@ -341,6 +350,7 @@ class SimConfig:
     contact_hold_acc: float = 1.0
     contact_gap_rate: float = 0.5
     smooth_scheme: str = "explicit"
+    frictional_impact_law: str = "newton"
 
     def __post_init__(self):
         h = real_number("SimConfig", "h", self.h, 1e-4)
@@ -379,6 +389,16 @@ class SimConfig:
             raise ConfigError(
                 f"smooth_scheme must be one of {list(SMOOTH_SCHEMES)}, got "
                 f"{_got(self.smooth_scheme)}.{hint}"
+            )
+        if not isinstance(self.frictional_impact_law, str) or \
+                self.frictional_impact_law not in FRICTIONAL_IMPACT_LAWS:
+            close = difflib.get_close_matches(str(self.frictional_impact_law),
+                                              FRICTIONAL_IMPACT_LAWS, n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(
+                f"frictional_impact_law must be one of {list(FRICTIONAL_IMPACT_LAWS)}, got "
+                f"{_got(self.frictional_impact_law)}.{hint} Use 'newton' (the default) or "
+                f"'dissipative' (no energy gain at a frictional impact; docs/friction.md)."
             )
         for name, value in (("h", h), ("moreau_theta", moreau_theta),
                             ("restitution_threshold", thr), ("contact_hold_acc", hold),

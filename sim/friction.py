@@ -77,7 +77,7 @@ from numba.extending import intrinsic
 from sim.entries import PointerEntry, flat_signature
 
 from sim.jit import callee, inlined, kernel
-from sim.lcp import CERT_TOL, lcp_certified, lcp_lemke
+from sim.lcp import CERT_TOL, ROW_FLOOR, lcp_certified_loaded, lcp_lemke
 
 
 class Slip(IntEnum):
@@ -130,7 +130,7 @@ FrictionWork = namedtuple("FrictionWork", ["fb", "ib", "offsets", "state"])
 FRICTION_FLOAT_VIEWS = (
     "normal", "mu", "J", "H", "MinvH", "A", "b", "z", "L", "W", "f", "v_free", "tmp", "P_t",
     "fr_Ht", "fr_MinvHt", "fr_A", "fr_b", "fr_z", "fr_w", "fr_tableau", "fr_G", "fr_x",
-    "fr_scale", "fr_vt", "fr_P_t",
+    "fr_scale", "fr_vt", "fr_P_t", "scheme",
 )
 FRICTION_INT_VIEWS = (
     "active", "idx", "piv", "slip", "fr_basis", "fr_perm", "fr_cols", "fr_contact_of",
@@ -138,15 +138,26 @@ FRICTION_INT_VIEWS = (
 )
 (V_NORMAL, V_MU, V_J, V_H, V_MINVH, V_A, V_B, V_Z, V_L, V_W, V_F, V_V_FREE, V_TMP, V_P_T,
  V_HT, V_MINVHT, V_FA, V_FB, V_FZ, V_FW, V_TABLEAU, V_G, V_X, V_SCALE, V_VT,
- V_PENDING_P_T) = range(len(FRICTION_FLOAT_VIEWS))
+ V_PENDING_P_T, V_SCHEME) = range(len(FRICTION_FLOAT_VIEWS))
 (V_ACTIVE, V_IDX, V_PIV, V_SLIP, V_BASIS, V_PERM, V_COLS, V_CONTACT_OF, V_MODE,
  V_STATE) = range(len(FRICTION_FLOAT_VIEWS),
                   len(FRICTION_FLOAT_VIEWS) + len(FRICTION_INT_VIEWS))
 N_VIEWS = len(FRICTION_FLOAT_VIEWS) + len(FRICTION_INT_VIEWS)
 
 STATE_WRITTEN, STATE_K, STATE_P, STATE_PF = 0, 1, 2, 3
-STATE_STEPS, STATE_LEMKE, STATE_PLASTIC = 4, 5, 6
-STATE_SIZE = 7
+STATE_STEPS, STATE_LEMKE, STATE_PLASTIC, STATE_ENERGY = 4, 5, 6, 7
+STATE_SIZE = 8
+
+#: ``scheme[SCHEME_FRICTIONAL_LAW]`` (sim.integrator's runtime options of the scheme):
+#: :attr:`sim.SimConfig.frictional_impact_law`, ``"newton"`` (0.0, the default) or
+#: ``"dissipative"`` (1.0). Defined here, below sim.integrator, which imports it.
+SCHEME_FRICTIONAL_LAW = 5
+FRICTIONAL_LAW_NEWTON = 0.0
+FRICTIONAL_LAW_DISSIPATIVE = 1.0
+#: With the dissipative law, an answer of Newton's law whose impulse work exceeds this
+#: fraction of the sum of the absolute values of its terms (its round-off is a few eps
+#: times that sum) creates energy, and the plastic law's answer is taken instead.
+WORK_TOL = CERT_TOL
 
 
 def friction_offsets(shapes) -> list[int]:
@@ -198,11 +209,13 @@ GUESS_MAX_ITER = 4
 #: certification of the whole LCP decides whether that answer holds.
 GUESS_PIVOT_TOL = 1e-12
 
-#: A contact in the report slides only if ``|ydot_t^{k+1}|`` exceeds this fraction of the
-#: LCP's velocity scale ``max |b|``; below it the tangential velocity is round-off (e.g. in
-#: a corner, where the normal constraints alone fix the velocity) and it is reported as
-#: sticking.
-SLIP_TOL = 1e-12
+#: A loaded contact in the report slides only if ``|ydot_t^{k+1}|`` exceeds this fraction
+#: of the certificate's velocity scale ``s_w`` (:func:`sim.lcp.lcp_certified_loaded`):
+#: the certificate's own tolerance (CERT_TOL), so that a velocity that the certificate
+#: cannot tell from 0 is reported as sticking (e.g. in a corner, where the normal
+#: constraints alone fix the velocity). It was 1e-12 of ``max |b|``, 100 times tighter
+#: than the certificate, which reported slides with ``P_t = 0`` (issue 30).
+SLIP_TOL = CERT_TOL
 
 FRICTION_OK = 0
 FRICTION_FAILED = 1
@@ -480,6 +493,7 @@ def friction_impulses(fb, ib, offsets, theta_method):
     contact_of = _view(ib, offsets[V_CONTACT_OF], (mm,))
     mode = _view(ib, offsets[V_MODE], (mm,))
     state = _view(ib, offsets[V_STATE], (STATE_SIZE,))
+    scheme = _view(fb, offsets[V_SCHEME], (SCHEME_FRICTIONAL_LAW + 1,))
     n = v_free.shape[0]
     m = active.shape[0]
     p = 0
@@ -619,80 +633,175 @@ def friction_impulses(fb, ib, offsets, theta_method):
             elif b[p + c] < 0.0:
                 mode[a] = Slip.SLIP_NEG
     state[STATE_STEPS] += 1
-    # candidates, each accepted only if certified: one frictional wall alone, its four
-    # modes in closed form (the guessed one first); else the guessed modes and up to
-    # GUESS_MAX_ITER - 1 corrections; then Lemke's answer; then, if that fails too,
-    # Lemke's answer of the plastic law
+    dissipative = scheme[SCHEME_FRICTIONAL_LAW] == FRICTIONAL_LAW_DISSIPATIVE
+    # candidates, each accepted only if certified (lcp_certified_loaded: scaled by the
+    # impulses, not by the multipliers sigma, so that one huge sigma cannot hide an error):
+    # one frictional wall alone, its four modes in closed form (the guessed one first); else
+    # the guessed modes and up to GUESS_MAX_ITER - 1 corrections; then Lemke's last point
+    # (also when it ends on a ray: that point may still be an answer); then z = 0 (an LCP
+    # at denormal scale); then, if none certifies, the same two of the plastic law. With
+    # frictional_impact_law="dissipative", a certified answer of Newton's law whose
+    # impulses create energy (work > WORK_TOL times the sum of its terms) is replaced by
+    # the plastic law's, whose work is <= 0 (docs/friction.md)
     n_guess = 5 if single else GUESS_MAX_ITER
+    n_cand = n_guess + 2
     guess = mode[0]
     stalled = False
-    for attempt in range(n_guess + 2):
-        if attempt == n_guess + 1:
-            # no answer with Newton's restitution (the plastic fallback of the module
-            # docstring): drop the restitution terms that ask for a rebound,
-            # b_n <- max(b_n, H_n^T v_free), and solve again
-            plastic = False
-            for a in range(p):
-                i = idx[a]
-                y_free = 0.0
-                for k in range(n):
-                    y_free += H[k, i] * v_free[k]
-                if b[a] < y_free:
-                    b[a] = y_free
-                    plastic = True
-            if not plastic:
+    plastic = False
+    energetic = False
+    attempt = 0
+    while True:
+        if attempt == n_cand:
+            if plastic:
                 return FRICTION_FAILED
+            if not _plastic_law(H, idx, v_free, b, state):
+                if energetic:
+                    break        # already plastic: its work is <= 0 up to round-off
+                return FRICTION_FAILED
+            plastic = True
             state[STATE_PLASTIC] += 1
-        if attempt >= n_guess:
+            attempt = n_guess
+        if attempt == n_guess:
             state[STATE_LEMKE] += 1
-            status, _it = lcp_lemke(A, b, K, z, w, tableau, basis,
-                                    np.int64(FRICTION_LEMKE_MAX_ITER))   # mj_step's signature
-            ready = status == 0
+            lcp_lemke(A, b, K, z, w, tableau, basis,
+                      np.int64(FRICTION_LEMKE_MAX_ITER))   # mj_step's signature
+            ready = True
+        elif attempt == n_guess + 1:
+            # z = 0, tried only when it certifies: every b_i >= -CERT_TOL ROW_FLOOR (an
+            # LCP at denormal scale, e.g. an arm at rest without gravity: b ~ 1e-320)
+            ready = True
+            for j in range(K):
+                ready = ready and b[j] >= -CERT_TOL * ROW_FLOOR
+            if ready:
+                for j in range(K):
+                    z[j] = 0.0
         elif single:
             md = guess if attempt == 0 else attempt - 1      # then NONE, STICK, SLIP_+-
             ready = (attempt == 0 or md != guess) and _single_contact(
                 md, A, b, z, mu[idx[0]], scale[0])
-        elif stalled:
+        elif stalled or (attempt > 0 and not _correct_modes(mu, idx, A, b, z, mode,
+                                                             contact_of, state)):
+            stalled = True
             ready = False
         else:
-            if attempt > 0 and not _correct_modes(mu, idx, A, b, z, mode, contact_of, state):
-                stalled = True
-                continue
             _guess_answer(mu, idx, A, b, z, G, x, perm, cols, mode, contact_of, scale, state)
             ready = True
-        if ready and lcp_certified(A, b, K, z, CERT_TOL):
+        attempt += 1
+        if ready and lcp_certified_loaded(A, b, K, z, CERT_TOL, p + 2 * nf):
+            if dissipative and not plastic:
+                work, work_scale = _impulse_work(H, idx, v_free, A, b, z, state)
+                if work > WORK_TOL * work_scale:
+                    state[STATE_ENERGY] += 1
+                    energetic = True
+                    attempt = n_cand
+                    continue
             break
-        if attempt == n_guess + 1:
-            return FRICTION_FAILED
-    # the answer: normal impulses to mj_step, tangential ones into v_new, modes (a
-    # tangential velocity below SLIP_TOL times the LCP's velocity scale is round-off)
-    v_scale = 0.0
+    # the answer, cleaned so that the report satisfies its invariants exactly (P_n >= 0;
+    # P_t = 0 where P_n = 0; |P_t| <= mu P_n; a slide only with P_t = -/+ mu P_n exactly
+    # and ydot_t^{k+1} of its sign). Each change is bounded by the certificate
+    # (docs/friction.md, "the certificate"): a negative P_n or the beta of an unloaded
+    # contact is at most CERT_TOL of the scales; a contact reads as a slide iff its
+    # tangential velocity exceeds both SLIP_TOL s_w and the cone row's residual (the
+    # velocity that snapping P_t onto the cone's edge changes), else as a stick
+    m_loaded = p + 2 * nf
+    b_norm = 0.0
+    a_norm = 0.0
+    z_norm = 0.0
+    for i in range(K):
+        b_norm = max(b_norm, abs(b[i]))
+        row = 0.0
+        for j in range(m_loaded):
+            row += abs(A[i, j])
+        a_norm = max(a_norm, row)
+    for j in range(m_loaded):
+        z_norm = max(z_norm, abs(z[j]))
+    v_tol = SLIP_TOL * (max(b_norm, a_norm * z_norm) + ROW_FLOOR)
     for a in range(p):
-        z_n[a] = z[a]
+        z_n[a] = z[a] if z[a] > 0.0 else 0.0
         pending_P_t[a] = 0.0
         mode[a] = Slip.NONE
-        v_scale = max(v_scale, abs(b[a]))
-    for c in range(nf):
-        v_scale = max(v_scale, abs(b[p + c]))
-    v_tol = SLIP_TOL * v_scale
     for c in range(nf):
         a = contact_of[c]
+        r = p + c
+        r_cone = p + 2 * nf + c
+        vt = b[r]
+        w_cone = b[r_cone]
+        for j in range(m_loaded):
+            vt += A[r, j] * z[j]
+            w_cone += A[r_cone, j] * z[j]
+        pn = z_n[a]
+        cone = mu[idx[a]] * pn
         pt = z[p + c] - z[p + nf + c]
+        slides = pn > 0.0 and abs(vt) > v_tol and abs(vt) > abs(w_cone)
+        if slides and vt > 0.0:
+            mode[a] = Slip.SLIP_POS
+            pt = -cone
+        elif slides:
+            mode[a] = Slip.SLIP_NEG
+            pt = cone
+        elif pn > 0.0:
+            mode[a] = Slip.STICK
+            pt = min(max(pt, -cone), cone)
+        else:
+            pt = 0.0
         pending_P_t[a] = pt
         for k in range(n):
             v_new[k] += MinvHt[k, c] * pt
-        vt = b[p + c]
-        for j in range(p + 2 * nf):
-            vt += A[p + c, j] * z[j]
         vt_new[c] = vt
-        if z[a] > 0.0:
-            if z[p + 2 * nf + c] > 0.0 and vt > v_tol:
-                mode[a] = Slip.SLIP_POS
-            elif z[p + 2 * nf + c] > 0.0 and vt < -v_tol:
-                mode[a] = Slip.SLIP_NEG
-            else:
-                mode[a] = Slip.STICK
     return FRICTION_OK
+
+
+@callee
+def _plastic_law(H, idx, v_free, b, state):
+    """The plastic fallback (module docstring): drop the restitution terms of the normal
+    rows that ask for a rebound, ``b_n <- max(b_n, H_n^T v_free)``. Returns ``True`` if a
+    row changed (else the LCP already was the plastic law's)."""
+    p = state[STATE_P]
+    n = v_free.shape[0]
+    changed = False
+    for a in range(p):
+        i = idx[a]
+        y_free = 0.0
+        for k in range(n):
+            y_free += H[k, i] * v_free[k]
+        if b[a] < y_free:
+            b[a] = y_free
+            changed = True
+    return changed
+
+
+@callee
+def _impulse_work(H, idx, v_free, A, b, z, state):
+    """``(work, scale)``: the work of the impulses of the answer ``z`` [J],
+    ``W = 1/2 (v^{k+1} + v_free)^T r = y_free^T P + 1/2 P^T D P`` with ``r = H_n P_n +
+    H_t P_t``, ``P = (P_n, P_t)``, ``y_free = (H_n, H_t)^T v_free`` and ``D`` the
+    Delassus blocks ``[[A_nn, A_nt], [A_tn, A_tt]]`` of the LCP; ``scale`` is the sum of
+    the absolute values of its terms (the round-off of ``W`` is a few eps times it)."""
+    p = state[STATE_P]
+    nf = state[STATE_PF]
+    n = v_free.shape[0]
+    work = 0.0
+    scale = 0.0
+    for a in range(p):
+        i = idx[a]
+        y_free = 0.0
+        for k in range(n):
+            y_free += H[k, i] * v_free[k]
+        t = y_free * z[a]
+        work += t
+        scale += abs(t)
+    for c in range(nf):
+        t = b[p + c] * (z[p + c] - z[p + nf + c])
+        work += t
+        scale += abs(t)
+    for r in range(p + nf):
+        p_r = z[r] if r < p else z[r] - z[r + nf]
+        for c in range(p + nf):
+            p_c = z[c] if c < p else z[c] - z[c + nf]
+            t = 0.5 * p_r * A[r, c] * p_c
+            work += t
+            scale += abs(t)
+    return work, scale
 
 
 @kernel

@@ -43,8 +43,9 @@ Acary & Brogliato 2008, ch. 9):
 
 The step writes a report: impulse ``P`` per wall [N s] (``P / h`` estimates the contact
 force [N]), the index set, impact flags (new contacts with ``P > 0``), the gaps and their
-rates at the start of the step, the free velocity, and the tangential impulses ``P_t`` and
-stick/slip states ``slip`` (zero on frictionless walls).
+rates at the start of the step, the free velocity, the tangential impulses ``P_t`` and
+stick/slip states ``slip`` (zero on frictionless walls), and the work of each wall's
+impulses ``work`` [J].
 """
 
 from __future__ import annotations
@@ -55,7 +56,13 @@ import numpy as np
 from numba import types
 
 from sim.entries import PointerEntry, flat_signature
-from sim.friction import FRICTION_UNAVAILABLE, OP_IMPULSES, OP_REPORT, friction_call
+from sim.friction import (
+    FRICTION_UNAVAILABLE,
+    OP_IMPULSES,
+    OP_REPORT,
+    SCHEME_FRICTIONAL_LAW,
+    friction_call,
+)
 from sim.friction import STATE_WRITTEN as FRICTION_STATE_WRITTEN
 from sim.jit import inlined
 from sim.lcp import (
@@ -102,7 +109,8 @@ SCHEME_PERSISTENT_PLASTIC = 1      # 1.0 or 0.0
 SCHEME_CONTACT_HOLD_ACC = 2
 SCHEME_CONTACT_GAP_RATE = 3
 SCHEME_SMOOTH = 4                  # SMOOTH_EXPLICIT or SMOOTH_THETA
-SCHEME_SIZE = 5
+# SCHEME_FRICTIONAL_LAW = 5 (sim.friction: FRICTIONAL_LAW_NEWTON or _DISSIPATIVE)
+SCHEME_SIZE = SCHEME_FRICTIONAL_LAW + 1
 SMOOTH_EXPLICIT = 0.0
 SMOOTH_THETA = 1.0
 
@@ -114,9 +122,13 @@ SMOOTH_THETA = 1.0
 #: P_t: (m,) tangential impulses [N s] along the wall's tangent t_i = (-n_y, n_x) (0 on a
 #: frictionless wall); slip: (m,) int64 contact state, a sim.friction.Slip (0 none, 1
 #: stick, 2 slip along +t, 3 slip along -t; always 0 on a frictionless wall).
+#: work: (m,) the work of wall i's impulses in the step [J] (issue 30),
+#: ``W_i = 1/2 (v^{k+1} + v_free)^T (H_n,i P_i + H_t,i P_t,i)``; 0 on an inactive wall. With
+#: the explicit scheme ``sum_i W_i = 1/2 v^{k+1 T} M v^{k+1} - 1/2 v_free^T M v_free``
+#: exactly (in exact arithmetic): a step's impulses create energy iff it is > 0.
 StepReport = namedtuple(
     "StepReport", ["P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre",
-                   "P_t", "slip"]
+                   "P_t", "slip", "work"]
 )
 
 STEP_OK = 0
@@ -476,12 +488,17 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep, given):
             if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
                 status = 1
         if status != 0 and not friction:
-            # Lemke's method, through a pointer too (sim.lcp.LEMKE_ENTRY)
+            # Lemke's method, through a pointer too (sim.lcp.LEMKE_ENTRY); its last point
+            # is kept also when it ends on a ray if it is certified (issue 30: it may be an
+            # answer); a step that succeeded before is unchanged
             status = lemke_call(n_act, A, b, z, w, tableau, basis, np.int64(LEMKE_MAX_ITER))
             if status == STATUS_UNAVAILABLE:
                 return STEP_LCP_FALLBACK_UNAVAILABLE
-            if status == 0 and not lcp_certified(A, b, n_act, z, CERT_TOL):
-                status = 1
+            if status == 0:
+                if not lcp_certified(A, b, n_act, z, CERT_TOL):
+                    status = 1
+            elif lcp_certified(A, b, n_act, z, CERT_TOL):
+                status = 0
         if status != 0:
             return STEP_LCP_FAILED
         for a in range(n_act):
@@ -518,4 +535,16 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep, given):
     if friction or ws.friction.state[FRICTION_STATE_WRITTEN] != 0:
         # tangential impulses and stick/slip states (zeros after the last frictional step)
         friction_call(OP_REPORT, ws.friction.fb, ws.friction.ib, ws.friction.offsets, False)
+    # the work of each wall's impulses, 1/2 (v^{k+1} + v_free)^T (H_n P + H_t P_t) [J]
+    work, P_t = rep.work, rep.P_t
+    for i in range(m):
+        wi = 0.0
+        if active[i] != 0:
+            tx = -normal[i, 1]
+            ty = normal[i, 0]
+            for k in range(n):
+                wi += (dtheta[k] + v_free[k]) * (H[k, i] * P[i]
+                                                 + (J[0, k] * tx + J[1, k] * ty) * P_t[i])
+            wi *= 0.5
+        work[i] = wi
     return STEP_OK

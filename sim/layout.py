@@ -87,6 +87,8 @@ FLOAT_FIELDS = (
     # appended in issue 13: cos and sin of the absolute link angles (ModelWork)
     ("cphi", lambda n, m, mm: (n,)),
     ("sphi", lambda n, m, mm: (n,)),
+    # appended in issue 30: the report's work of each wall's impulses [J]
+    ("work", lambda n, m, mm: (m,)),
 )
 INT_FIELDS = (
     ("idx", lambda n, m, mm: (mm,)),
@@ -243,8 +245,9 @@ def unpack(fb, ib):
                      buf_view(ib, ib[I + 3], (m,)), buf_view(fb, ib[F + 31], (m,)),
                      buf_view(fb, ib[F + 32], (m,)), buf_view(fb, ib[F + 33], (n,)),
                      buf_view(ib, ib[I + 4], (m,)), buf_view(fb, ib[F + 34], (m,)),
-                     buf_view(fb, ib[F + 42], (m,)), buf_view(ib, ib[I + 6], (m,)))  # P_t, slip
+                     buf_view(fb, ib[F + 42], (m,)), buf_view(ib, ib[I + 6], (m,)),  # P_t, slip
+                     buf_view(fb, ib[F + 57], (m,)))                                  # work
     return params, walls, theta, dtheta, scal, ws, rep
 
 
-assert len(FLOAT_FIELDS) == 57 and len(INT_FIELDS) == 14, "update the indices in unpack"
+assert len(FLOAT_FIELDS) == 58 and len(INT_FIELDS) == 14, "update the indices in unpack"

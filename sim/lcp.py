@@ -71,6 +71,9 @@ __all__ = [
     "lcp_lemke",
     "lcp_murty",
     "lcp_certified",
+    "lcp_certified_loaded",
+    "certificate_violation",
+    "ROW_FLOOR",
     "lcp_growth",
     "lcp_residual",
     "lcp_small",
@@ -244,6 +247,117 @@ def lcp_certified(A, b, m, z, tol):
     (the check of every LCP answer inside the simulator's step)."""
     r, growth = _residual_growth(A, b, m, z)
     return r <= tol and growth <= _growth_limit(m)
+
+
+#: The floor of the scales of :func:`lcp_certified_loaded`: the smallest normal float64.
+#: An LCP whose every term is below it is round-off of the denormal range (an arm at rest
+#: without gravity has ``b ~ 1e-320``): its residual is measured against this floor.
+ROW_FLOOR = float(np.finfo(np.float64).tiny)
+
+
+@inlined
+def _loaded_residual_growth(A, b, m, z, m_loaded):
+    """``(residual, growth)`` of ``z`` as :func:`_residual_growth`, with the scales taken
+    from the *loaded part* only: ``s_z = max_{j < m_loaded} |z_j|`` and ``s_w =
+    max(||b||, ||A_{:, :m_loaded}|| s_z) + ROW_FLOOR``. The components ``j >= m_loaded``
+    (the frictional LCP's ``sigma``: multipliers, not impulses; an unloaded contact's may be
+    anything) enter the residual through their rows and products but not its scale, so one
+    huge multiplier cannot hide the error of another row."""
+    a_norm = 0.0
+    b_norm = 0.0
+    for i in range(m):
+        row = 0.0
+        for j in range(m_loaded):
+            row += abs(A[i, j])
+        a_norm = max(a_norm, row)
+        b_norm = max(b_norm, abs(b[i]))
+    z_norm = 0.0
+    for i in range(m):
+        if not np.isfinite(z[i]):
+            return np.inf, np.inf
+        if i < m_loaded:
+            z_norm = max(z_norm, abs(z[i]))
+    az = a_norm * z_norm
+    s_w = max(b_norm, az) + ROW_FLOOR
+    if not np.isfinite(s_w):
+        return np.inf, np.inf
+    if b_norm > 0.0:
+        growth = az / b_norm
+    elif az > 0.0:
+        growth = np.inf
+    else:
+        growth = 0.0
+    r = 0.0
+    for i in range(m):
+        wi = b[i]
+        for j in range(m):
+            wi += A[i, j] * z[j]
+        if not np.isfinite(wi):
+            return np.inf, np.inf
+        zi = z[i]
+        if wi < 0.0:
+            r = max(r, -wi / s_w)
+        if zi < 0.0:
+            r = max(r, -zi / z_norm if z_norm > 0.0 else np.inf)
+        q = abs(zi * wi)
+        if q > 0.0:
+            r = max(r, q / z_norm / s_w if z_norm > 0.0 else np.inf)
+    return r, growth
+
+
+@inlined
+def lcp_certified_loaded(A, b, m, z, tol, m_loaded):
+    """True iff ``z`` is a certified answer of the LCP ``(A, b)`` of size ``m``, its
+    scales taken from the loaded part ``z[:m_loaded]`` (:func:`_loaded_residual_growth`):
+    ``w_i >= -tol s_w``, ``z_i >= -tol s_z``, ``|z_i w_i| <= tol s_z s_w`` for every
+    ``i``, and growth ``||A_{:, :m_loaded}|| s_z / ||b||`` at most :func:`max_growth`
+    ``(m)``. With ``m_loaded = m`` it is :func:`lcp_certified` (plus the denormal floor of
+    ``s_w``). The frictional step's certificate (``m_loaded = p + 2 p_f``: the impulses
+    ``P_n``, ``beta_+-``, not the multipliers ``sigma``). About ``m^2`` multiply-adds, no
+    allocation."""
+    r, growth = _loaded_residual_growth(A, b, m, z, m_loaded)
+    return r <= tol and growth <= _growth_limit(m)
+
+
+def certificate_violation(A, b, z, m_loaded: int | None = None,
+                          tol: float = CERT_TOL) -> str:
+    """Why ``z`` fails :func:`lcp_certified_loaded` for the LCP ``(A, b)``, in words: the
+    worst row, the quantity, its value and the limit (``""`` if it passes). For error
+    messages."""
+    A = np.ascontiguousarray(A, dtype=np.float64)
+    b = np.ascontiguousarray(b, dtype=np.float64)
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    m = b.shape[0]
+    k = m if m_loaded is None else int(m_loaded)
+    if m == 0:
+        return ""
+    if not np.all(np.isfinite(z)):
+        return f"z is not finite (z = {z.tolist()})"
+    s_z = float(np.abs(z[:k]).max(initial=0.0))
+    a_norm = float(np.abs(A[:, :k]).sum(axis=1).max(initial=0.0))
+    b_norm = float(np.abs(b).max())
+    s_w = max(b_norm, a_norm * s_z) + ROW_FLOOR
+    growth = a_norm * s_z / b_norm if b_norm > 0 else (np.inf if a_norm * s_z > 0 else 0.0)
+    if not growth <= max_growth(m):
+        return (f"z too large to certify: growth ||A|| ||z|| / ||b|| = {growth:.3g} > "
+                f"{max_growth(m):.3g}")
+    w = A @ z + b
+    worst, text = 0.0, ""
+    for i in range(m):
+        cands = [(-w[i] / s_w, f"w_{i} = {w[i]:.3g} < 0: -w_{i} / s_w"),
+                 (-z[i] / s_z if s_z > 0 else (np.inf if z[i] < 0 else 0.0),
+                  f"z_{i} = {z[i]:.3g} < 0: -z_{i} / s_z"),
+                 (abs(z[i] * w[i]) / (s_z * s_w) if s_z > 0 else
+                  (np.inf if z[i] * w[i] != 0 else 0.0),
+                  f"complementarity z_{i} = {z[i]:.3g}, w_{i} = {w[i]:.3g}: "
+                  f"|z_{i} w_{i}| / (s_z s_w)")]
+        for value, what in cands:
+            if value > worst:
+                worst, text = value, what
+    if worst <= tol:
+        return ""
+    return (f"row {text} = {worst:.3g} > tol = {tol:g} (scales of the loaded part "
+            f"z[:{k}]: s_z = {s_z:.3g}, s_w = {s_w:.3g})")
 
 
 @inlined

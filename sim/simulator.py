@@ -52,9 +52,16 @@ from sim.integrator import (
     save_report,
     theta_free_velocity,
 )
-from sim.friction import friction_lcp_size, friction_offsets, load_friction_kernels
-from sim.lcp import (CERT_TOL, lcp_growth, lcp_residual, load_lcp_entries, max_growth,
-                     prepare_lcp_entries)
+from sim.friction import (
+    FRICTIONAL_LAW_DISSIPATIVE,
+    FRICTIONAL_LAW_NEWTON,
+    SCHEME_FRICTIONAL_LAW,
+    friction_lcp_size,
+    friction_offsets,
+    load_friction_kernels,
+)
+from sim.lcp import (CERT_TOL, certificate_violation, lcp_growth, lcp_residual,
+                     load_lcp_entries, max_growth, prepare_lcp_entries)
 from sim.layout import (SCALAR_G, SCALAR_H, SCALAR_T, SCALAR_THETA, buf_view, build_layout,
                         unpack, view)
 from sim.model import Model, gravity_vector, kinematics
@@ -318,6 +325,8 @@ def fill_scheme(scheme: np.ndarray, config: SimConfig) -> None:
     scheme[SCHEME_CONTACT_HOLD_ACC] = config.contact_hold_acc
     scheme[SCHEME_CONTACT_GAP_RATE] = config.contact_gap_rate
     scheme[SCHEME_SMOOTH] = SMOOTH_THETA if config.smooth_scheme == "theta" else SMOOTH_EXPLICIT
+    scheme[SCHEME_FRICTIONAL_LAW] = (FRICTIONAL_LAW_DISSIPATIVE if config.frictional_impact_law
+                                     == "dissipative" else FRICTIONAL_LAW_NEWTON)
 
 
 def _wall_label(walls, i: int) -> str:
@@ -366,8 +375,15 @@ def _step_failure(status: int, t: float, step: int, walls, get, *, system: int |
                       f"{residual:.3g} (accepted: <= {CERT_TOL:g}), growth ||A|| ||z|| / "
                       f"||b|| = {growth:.3g} (certified: <= {max_growth(max(p, 1)):.3g})")
             if z_name == "fr_z":
-                detail += (f", in the frictional LCP of size {p} ({n_fric} wall(s) with "
-                           f"mu > 0; sim.friction)")
+                # the frictional step certifies row by row: say which row failed and why
+                why = certificate_violation(A, b, get(z_name)[:p],
+                                            p - n_fric) if p else ""
+                detail = (f"{text}: no candidate (the contact-mode guesses, Lemke's last "
+                          f"point, then the same for the plastic law) passes the "
+                          f"certificate; the last one (Lemke's, of the plastic law if the "
+                          f"step fell back to it) fails it: {why or 'no row (?)'}, in the "
+                          f"frictional LCP of size {p} ({n_fric} wall(s) with mu > 0; "
+                          f"sim.friction; its global residual {residual:.3g})")
             fix = ("The walls active together may admit no admissible velocity (a "
                    "singular Delassus matrix: walls that enclose the end effector, nearly "
                    "parallel or redundant walls, a singular posture of the arm); check the "
@@ -491,7 +507,7 @@ class Simulator:
         #: The last step's report (views, overwritten at every step); see StepReport.
         self.report = StepReport(v("P"), v("active"), v("impact"), v("gap"), v("gap_dot"),
                                  v("v_free"), v("contact"), v("ydot_pre"), v("P_t"),
-                                 v("slip"))
+                                 v("slip"), v("work"))
         self._u = np.zeros(self.n)
         #: the report before the current step (restored after a failed step)
         self._backup = np.zeros(report_backup_size(self.n, self.m))
@@ -644,7 +660,7 @@ class BatchSimulator:
         self.t = bview("scalars")[:, SCALAR_T]
         self.report = StepReport(*(bview(f) for f in (
             "P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre", "P_t",
-            "slip")))
+            "slip", "work")))
         self._U = np.zeros((self.B, self.n))
         self._backup = np.zeros((self.B, report_backup_size(self.n, self.m)))
         self._status = np.zeros(self.B, np.int64)
