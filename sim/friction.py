@@ -200,6 +200,9 @@ def _view(typingctx, buf, offset, shape):
 
 #: Lemke's pivot limit in the frictional step (a few times K in practice).
 FRICTION_LEMKE_MAX_ITER = 1000
+#: The largest frictional LCP whose complementary index sets are all tried (2^K of them)
+#: before a refusal or a fallback to the plastic law: 12, three frictional walls at once.
+ENUMERATE_MAX_K = 12
 #: Contact-mode guesses tried before Lemke's method with several frictional contacts (the
 #: previous step's modes, then corrections of the modes that the last guess violated).
 GUESS_MAX_ITER = 4
@@ -644,19 +647,16 @@ def friction_impulses(fb, ib, offsets, theta_method):
     # impulses create energy (work > WORK_TOL times the sum of its terms) is replaced by
     # the plastic law's, whose work is <= 0 (docs/friction.md)
     n_guess = 5 if single else GUESS_MAX_ITER
-    n_cand = n_guess + 2
+    n_cand = n_guess + 3
     guess = mode[0]
     stalled = False
     plastic = False
     energetic = False
+    m_loaded = p + 2 * nf
     attempt = 0
     while True:
         if attempt == n_cand:
-            if plastic:
-                return FRICTION_FAILED
-            if not _plastic_law(H, idx, v_free, b, state):
-                if energetic:
-                    break        # already plastic: its work is <= 0 up to round-off
+            if plastic or not _plastic_law(H, idx, v_free, b, state, True):
                 return FRICTION_FAILED
             plastic = True
             state[STATE_PLASTIC] += 1
@@ -675,6 +675,12 @@ def friction_impulses(fb, ib, offsets, theta_method):
             if ready:
                 for j in range(K):
                     z[j] = 0.0
+        elif attempt == n_guess + 2:
+            # every complementary index set (K <= ENUMERATE_MAX_K), so that a refusal, or
+            # a fallback to the plastic law, means that the LCP has no certified answer
+            # (with the dissipative law after an energetic answer: none that dissipates)
+            ready = K <= ENUMERATE_MAX_K and _enumerate_answer(
+                A, b, K, z, tableau, m_loaded, energetic, H, idx, v_free, state)
         elif single:
             md = guess if attempt == 0 else attempt - 1      # then NONE, STICK, SLIP_+-
             ready = (attempt == 0 or md != guess) and _single_contact(
@@ -687,13 +693,17 @@ def friction_impulses(fb, ib, offsets, theta_method):
             _guess_answer(mu, idx, A, b, z, G, x, perm, cols, mode, contact_of, scale, state)
             ready = True
         attempt += 1
-        if ready and lcp_certified_loaded(A, b, K, z, CERT_TOL, p + 2 * nf):
-            if dissipative and not plastic:
+        if ready and lcp_certified_loaded(A, b, K, z, CERT_TOL, m_loaded):
+            if dissipative and not plastic and not energetic:
                 work, work_scale = _impulse_work(H, idx, v_free, A, b, z, state)
-                if work > WORK_TOL * work_scale:
+                if work > WORK_TOL * work_scale and _plastic_law(H, idx, v_free, b, state,
+                                                                 False):
+                    # (an LCP that is already the plastic law's dissipates: its work is
+                    # > 0 by round-off only) a dissipative answer of Newton's law among
+                    # all index sets, else the plastic law's
                     state[STATE_ENERGY] += 1
                     energetic = True
-                    attempt = n_cand
+                    attempt = n_guess + 2
                     continue
             break
     # the answer, cleaned so that the report satisfies its invariants exactly (P_n >= 0;
@@ -703,19 +713,15 @@ def friction_impulses(fb, ib, offsets, theta_method):
     # contact is at most CERT_TOL of the scales; a contact reads as a slide iff its
     # tangential velocity exceeds both SLIP_TOL s_w and the cone row's residual (the
     # velocity that snapping P_t onto the cone's edge changes), else as a stick
-    m_loaded = p + 2 * nf
-    b_norm = 0.0
-    a_norm = 0.0
-    z_norm = 0.0
+    s_w = 0.0                      # the certificate's velocity scale
     for i in range(K):
-        b_norm = max(b_norm, abs(b[i]))
-        row = 0.0
-        for j in range(m_loaded):
-            row += abs(A[i, j])
-        a_norm = max(a_norm, row)
-    for j in range(m_loaded):
-        z_norm = max(z_norm, abs(z[j]))
-    v_tol = SLIP_TOL * (max(b_norm, a_norm * z_norm) + ROW_FLOOR)
+        s_w = max(s_w, abs(b[i]))
+        if i < m_loaded:
+            row = 0.0
+            for j in range(m_loaded):
+                row += abs(A[i, j] * z[j])
+            s_w = max(s_w, row)
+    v_tol = SLIP_TOL * (s_w + ROW_FLOOR)
     for a in range(p):
         z_n[a] = z[a] if z[a] > 0.0 else 0.0
         pending_P_t[a] = 0.0
@@ -752,10 +758,10 @@ def friction_impulses(fb, ib, offsets, theta_method):
 
 
 @callee
-def _plastic_law(H, idx, v_free, b, state):
+def _plastic_law(H, idx, v_free, b, state, apply):
     """The plastic fallback (module docstring): drop the restitution terms of the normal
-    rows that ask for a rebound, ``b_n <- max(b_n, H_n^T v_free)``. Returns ``True`` if a
-    row changed (else the LCP already was the plastic law's)."""
+    rows that ask for a rebound, ``b_n <- max(b_n, H_n^T v_free)`` (only if ``apply``).
+    Returns ``True`` if a row changes (else the LCP already is the plastic law's)."""
     p = state[STATE_P]
     n = v_free.shape[0]
     changed = False
@@ -765,9 +771,79 @@ def _plastic_law(H, idx, v_free, b, state):
         for k in range(n):
             y_free += H[k, i] * v_free[k]
         if b[a] < y_free:
-            b[a] = y_free
+            if apply:
+                b[a] = y_free
             changed = True
     return changed
+
+
+@callee
+def _enumerate_answer(A, b, K, z, T, m_loaded, dissipative, H, idx, v_free, state):
+    """The first complementary basic solution of the LCP ``(A, b)`` of size ``K`` that
+    passes :func:`sim.lcp.lcp_certified_loaded` (and, if ``dissipative``, whose impulse
+    work is at most ``WORK_TOL`` times its scale), over all ``2^K`` index sets ``J``:
+    ``A_JJ z_J = -b_J`` (Gaussian elimination with partial pivoting in ``T[:, :K + 1]``),
+    ``z_i = 0`` off ``J``. Leaves it in ``z`` and returns ``True``; ``False`` if there is
+    none. ``2^K K^3 / 3`` flops at most: the last resort before a refusal."""
+    for mask in range(1 << K):
+        r = 0
+        for i in range(K):
+            if (mask >> i) & 1:
+                c = 0
+                for j in range(K):
+                    if (mask >> j) & 1:
+                        T[r, c] = A[i, j]
+                        c += 1
+                T[r, K] = -b[i]
+                r += 1
+        singular = False
+        for k in range(r):
+            piv = k
+            big = abs(T[k, k])
+            for i in range(k + 1, r):
+                if abs(T[i, k]) > big:
+                    big = abs(T[i, k])
+                    piv = i
+            if not big > 0.0:
+                singular = True
+                break
+            if piv != k:
+                for j in range(k, r):
+                    t = T[k, j]
+                    T[k, j] = T[piv, j]
+                    T[piv, j] = t
+                t = T[k, K]
+                T[k, K] = T[piv, K]
+                T[piv, K] = t
+            inv = 1.0 / T[k, k]
+            for i in range(k + 1, r):
+                f = T[i, k] * inv
+                if f != 0.0:
+                    for j in range(k + 1, r):
+                        T[i, j] -= f * T[k, j]
+                    T[i, K] -= f * T[k, K]
+        if singular:
+            continue
+        for k in range(r - 1, -1, -1):
+            t = T[k, K]
+            for j in range(k + 1, r):
+                t -= T[k, j] * T[j, K]
+            T[k, K] = t / T[k, k]
+        r = 0
+        for i in range(K):
+            if (mask >> i) & 1:
+                z[i] = T[r, K]
+                r += 1
+            else:
+                z[i] = 0.0
+        if not lcp_certified_loaded(A, b, K, z, CERT_TOL, m_loaded):
+            continue
+        if dissipative:
+            work, work_scale = _impulse_work(H, idx, v_free, A, b, z, state)
+            if work > WORK_TOL * work_scale:
+                continue
+        return True
+    return False
 
 
 @callee

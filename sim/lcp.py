@@ -259,17 +259,21 @@ ROW_FLOOR = float(np.finfo(np.float64).tiny)
 def _loaded_residual_growth(A, b, m, z, m_loaded):
     """``(residual, growth)`` of ``z`` as :func:`_residual_growth`, with the scales taken
     from the *loaded part* only: ``s_z = max_{j < m_loaded} |z_j|`` and ``s_w =
-    max(||b||, ||A_{:, :m_loaded}|| s_z) + ROW_FLOOR``. The components ``j >= m_loaded``
-    (the frictional LCP's ``sigma``: multipliers, not impulses; an unloaded contact's may be
-    anything) enter the residual through their rows and products but not its scale, so one
-    huge multiplier cannot hide the error of another row."""
+    max(||b||, max_i sum_j |A_ij z_j|) + ROW_FLOOR`` over ``i, j < m_loaded`` (the
+    largest row of terms of ``A_LL z_L``, ``A_LL = A[:m_loaded, :m_loaded]``). The
+    components ``j >= m_loaded`` (the frictional LCP's ``sigma``: multipliers, not
+    impulses; an unloaded contact's may be anything) enter the residual through their rows
+    and products but not its scale, so one huge multiplier cannot hide the error of another
+    row; nor do the rows ``i >= m_loaded`` (the cone rows, scaled by ``s_c``: their size
+    is the scaling's, not the velocities')."""
     a_norm = 0.0
     b_norm = 0.0
     for i in range(m):
-        row = 0.0
-        for j in range(m_loaded):
-            row += abs(A[i, j])
-        a_norm = max(a_norm, row)
+        if i < m_loaded:
+            row = 0.0
+            for j in range(m_loaded):
+                row += abs(A[i, j])
+            a_norm = max(a_norm, row)
         b_norm = max(b_norm, abs(b[i]))
     z_norm = 0.0
     for i in range(m):
@@ -278,8 +282,14 @@ def _loaded_residual_growth(A, b, m, z, m_loaded):
         if i < m_loaded:
             z_norm = max(z_norm, abs(z[i]))
     az = a_norm * z_norm
-    s_w = max(b_norm, az) + ROW_FLOOR
-    if not np.isfinite(s_w):
+    s_w = b_norm
+    for i in range(m_loaded):
+        row = 0.0
+        for j in range(m_loaded):
+            row += abs(A[i, j] * z[j])
+        s_w = max(s_w, row)
+    s_w += ROW_FLOOR
+    if not np.isfinite(s_w) or not np.isfinite(az):
         return np.inf, np.inf
     if b_norm > 0.0:
         growth = az / b_norm
@@ -310,7 +320,7 @@ def lcp_certified_loaded(A, b, m, z, tol, m_loaded):
     """True iff ``z`` is a certified answer of the LCP ``(A, b)`` of size ``m``, its
     scales taken from the loaded part ``z[:m_loaded]`` (:func:`_loaded_residual_growth`):
     ``w_i >= -tol s_w``, ``z_i >= -tol s_z``, ``|z_i w_i| <= tol s_z s_w`` for every
-    ``i``, and growth ``||A_{:, :m_loaded}|| s_z / ||b||`` at most :func:`max_growth`
+    ``i``, and growth ``||A_LL|| s_z / ||b||`` at most :func:`max_growth`
     ``(m)``. With ``m_loaded = m`` it is :func:`lcp_certified` (plus the denormal floor of
     ``s_w``). The frictional step's certificate (``m_loaded = p + 2 p_f``: the impulses
     ``P_n``, ``beta_+-``, not the multipliers ``sigma``). About ``m^2`` multiply-adds, no
@@ -334,9 +344,9 @@ def certificate_violation(A, b, z, m_loaded: int | None = None,
     if not np.all(np.isfinite(z)):
         return f"z is not finite (z = {z.tolist()})"
     s_z = float(np.abs(z[:k]).max(initial=0.0))
-    a_norm = float(np.abs(A[:, :k]).sum(axis=1).max(initial=0.0))
+    a_norm = float(np.abs(A[:k, :k]).sum(axis=1).max(initial=0.0))
     b_norm = float(np.abs(b).max())
-    s_w = max(b_norm, a_norm * s_z) + ROW_FLOOR
+    s_w = max(b_norm, float((np.abs(A[:k, :k]) @ np.abs(z[:k])).max(initial=0.0))) + ROW_FLOOR
     growth = a_norm * s_z / b_norm if b_norm > 0 else (np.inf if a_norm * s_z > 0 else 0.0)
     if not growth <= max_growth(m):
         return (f"z too large to certify: growth ||A|| ||z|| / ||b|| = {growth:.3g} > "
