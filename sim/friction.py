@@ -641,11 +641,12 @@ def friction_impulses(fb, ib, offsets, theta_method):
     # impulses, not by the multipliers sigma, so that one huge sigma cannot hide an error):
     # one frictional wall alone, its four modes in closed form (the guessed one first); else
     # the guessed modes and up to GUESS_MAX_ITER - 1 corrections; then Lemke's last point
-    # (also when it ends on a ray: that point may still be an answer); then z = 0 (an LCP
-    # at denormal scale); then, if none certifies, the same two of the plastic law. With
-    # frictional_impact_law="dissipative", a certified answer of Newton's law whose
-    # impulses create energy (work > WORK_TOL times the sum of its terms) is replaced by
-    # the plastic law's, whose work is <= 0 (docs/friction.md)
+    # (also when it ends on a ray: that point may still be an answer); then the free answer
+    # (no impulse); then every complementary index set; then, if none certifies, the same
+    # three for the plastic law. With frictional_impact_law="dissipative", a certified
+    # answer of Newton's law whose impulses create energy (work > WORK_TOL times the sum of
+    # its terms) is replaced by a dissipative one among the index sets, else by the plastic
+    # law's, whose work is <= 0 (docs/friction.md)
     n_guess = 5 if single else GUESS_MAX_ITER
     n_cand = n_guess + 3
     guess = mode[0]
@@ -657,6 +658,9 @@ def friction_impulses(fb, ib, offsets, theta_method):
     while True:
         if attempt == n_cand:
             if plastic or not _plastic_law(H, idx, v_free, b, state, True):
+                # refused: leave Lemke's last point in z for the error message (the
+                # enumeration left its last index set there)
+                lcp_lemke(A, b, K, z, w, tableau, basis, np.int64(FRICTION_LEMKE_MAX_ITER))
                 return FRICTION_FAILED
             plastic = True
             state[STATE_PLASTIC] += 1
@@ -667,14 +671,15 @@ def friction_impulses(fb, ib, offsets, theta_method):
                       np.int64(FRICTION_LEMKE_MAX_ITER))   # mj_step's signature
             ready = True
         elif attempt == n_guess + 1:
-            # z = 0, tried only when it certifies: every b_i >= -CERT_TOL ROW_FLOOR (an
-            # LCP at denormal scale, e.g. an arm at rest without gravity: b ~ 1e-320)
+            # the free answer: no impulse, sigma_c = |ydot_t^free| / s_c (every contact
+            # opens; also z = 0 of an LCP at denormal scale, e.g. an arm at rest without
+            # gravity: b ~ 1e-320). A degenerate basis (A_sigma,sigma = 0), which the
+            # enumeration below cannot reach
+            for j in range(p + 2 * nf):
+                z[j] = 0.0
+            for c in range(nf):
+                z[p + 2 * nf + c] = abs(b[p + c]) / scale[c]
             ready = True
-            for j in range(K):
-                ready = ready and b[j] >= -CERT_TOL * ROW_FLOOR
-            if ready:
-                for j in range(K):
-                    z[j] = 0.0
         elif attempt == n_guess + 2:
             # every complementary index set (K <= ENUMERATE_MAX_K), so that a refusal, or
             # a fallback to the plastic law, means that the LCP has no certified answer

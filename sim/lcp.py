@@ -258,7 +258,10 @@ ROW_FLOOR = float(np.finfo(np.float64).tiny)
 @inlined
 def _loaded_residual_growth(A, b, m, z, m_loaded):
     """``(residual, growth)`` of ``z`` as :func:`_residual_growth`, with the scales taken
-    from the *loaded part* only: ``s_z = max_{j < m_loaded} |z_j|`` and ``s_w =
+    from the *loaded part* only: ``s_z = max(max_{j < m_loaded} |z_j|, ||b|| / ||A_LL||)``
+    (the second term is the impulse that the data ask for: it keeps a round-off impulse
+    of an open contact, 1e-21 N s where ``b / A`` is 1e-5, from being its own scale) and
+    ``s_w =
     max(||b||, max_i sum_j |A_ij z_j|) + ROW_FLOOR`` over ``i, j < m_loaded`` (the
     largest row of terms of ``A_LL z_L``, ``A_LL = A[:m_loaded, :m_loaded]``). The
     components ``j >= m_loaded`` (the frictional LCP's ``sigma``: multipliers, not
@@ -282,6 +285,8 @@ def _loaded_residual_growth(A, b, m, z, m_loaded):
         if i < m_loaded:
             z_norm = max(z_norm, abs(z[i]))
     az = a_norm * z_norm
+    if a_norm > 0.0:
+        z_norm = max(z_norm, b_norm / a_norm)   # the impulses' natural scale, at least
     s_w = b_norm
     for i in range(m_loaded):
         row = 0.0
@@ -343,11 +348,12 @@ def certificate_violation(A, b, z, m_loaded: int | None = None,
         return ""
     if not np.all(np.isfinite(z)):
         return f"z is not finite (z = {z.tolist()})"
-    s_z = float(np.abs(z[:k]).max(initial=0.0))
     a_norm = float(np.abs(A[:k, :k]).sum(axis=1).max(initial=0.0))
     b_norm = float(np.abs(b).max())
+    growth = a_norm * float(np.abs(z[:k]).max(initial=0.0)) / b_norm if b_norm > 0 else (
+        np.inf if np.abs(z[:k]).max(initial=0.0) * a_norm > 0 else 0.0)
+    s_z = max(float(np.abs(z[:k]).max(initial=0.0)), b_norm / a_norm if a_norm > 0 else 0.0)
     s_w = max(b_norm, float((np.abs(A[:k, :k]) @ np.abs(z[:k])).max(initial=0.0))) + ROW_FLOOR
-    growth = a_norm * s_z / b_norm if b_norm > 0 else (np.inf if a_norm * s_z > 0 else 0.0)
     if not growth <= max_growth(m):
         return (f"z too large to certify: growth ||A|| ||z|| / ||b|| = {growth:.3g} > "
                 f"{max_growth(m):.3g}")

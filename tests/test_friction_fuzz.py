@@ -48,7 +48,7 @@ from sim import (
     Slip,
     Wall,
 )
-from sim.friction import STATE_PLASTIC, STATE_STEPS, tangent
+from sim.friction import STATE_P, STATE_PLASTIC, STATE_STEPS, tangent
 from sim.lcp import max_growth
 
 #: the textbook check's tolerance (10 times the certificate's: the report is cleaned and
@@ -264,7 +264,8 @@ def run_trial(trial: Trial, law: str, counts: Counter, failures: list, n_steps: 
         except ImpactLCPError:
             counts["frictional LCPs"] += 1
             counts["refused"] += 1
-            act = [int(i) for i in np.flatnonzero(s._view("active"))]
+            # the failed step's index set (the report's flags were restored)
+            act = [int(i) for i in s._view("idx")[:int(state[STATE_P])]]
             b_n = s._view("b")[:len(act)].copy()
             y_free = normal_velocity(J, walls, act, v_model)
             for b_use in (b_n, np.maximum(b_n, y_free)):
