@@ -25,12 +25,18 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from test_friction_fuzz import LAWS, fuzz  # noqa: E402
+from test_friction_fuzz import LAWS, fuzz
 
 KEYS = ("trials", "steps", "frictional LCPs", "accepted", "refused", "refused but solvable",
         "accepted but not a textbook solution", "invariant violations",
         "work != kinetic energy change", "v_free != the model's", "plastic fallbacks",
-        "impact steps", "energy-creating impact steps")
+        "plastic fallbacks: one wall",
+        "plastic fallbacks: one wall, arm of 2-3 links",
+        "plastic fallbacks: corner, one frictionless wall",
+        "plastic fallbacks: corner, mu1 mu2 < 1", "plastic fallbacks: corner, mu1 mu2 >= 1",
+        "impact steps", "energy-creating impact steps",
+        "energy-creating: every loaded wall sticks", "energy-creating: no slip reversal",
+        "energy-creating: mu <= 0.5")
 
 
 def main(argv=None) -> int:

@@ -685,7 +685,7 @@ def friction_impulses(fb, ib, offsets, theta_method):
             # a fallback to the plastic law, means that the LCP has no certified answer
             # (with the dissipative law after an energetic answer: none that dissipates)
             ready = K <= ENUMERATE_MAX_K and _enumerate_answer(
-                A, b, K, z, tableau, m_loaded, energetic, H, idx, v_free, state)
+                A, b, K, z, tableau, basis, m_loaded, energetic, H, idx, v_free, state)
         elif single:
             md = guess if attempt == 0 else attempt - 1      # then NONE, STICK, SLIP_+-
             ready = (attempt == 0 or md != guess) and _single_contact(
@@ -783,61 +783,71 @@ def _plastic_law(H, idx, v_free, b, state, apply):
 
 
 @callee
-def _enumerate_answer(A, b, K, z, T, m_loaded, dissipative, H, idx, v_free, state):
+def _enumerate_answer(A, b, K, z, T, pivcol, m_loaded, dissipative, H, idx, v_free, state):
     """The first complementary basic solution of the LCP ``(A, b)`` of size ``K`` that
     passes :func:`sim.lcp.lcp_certified_loaded` (and, if ``dissipative``, whose impulse
     work is at most ``WORK_TOL`` times its scale), over all ``2^K`` index sets ``J``:
-    ``A_JJ z_J = -b_J`` (Gaussian elimination with partial pivoting in ``T[:, :K + 1]``),
-    ``z_i = 0`` off ``J``. Leaves it in ``z`` and returns ``True``; ``False`` if there is
-    none. ``2^K K^3 / 3`` flops at most: the last resort before a refusal."""
+    ``A_JJ z_J = -b_J`` by Gaussian elimination with partial pivoting in ``T[:, :K + 1]``
+    (``pivcol`` (K,) int: the pivot column of each row), ``z_i = 0`` off ``J``. A column
+    whose pivot is below ``GUESS_PIVOT_TOL`` of the largest entry is a free unknown, set
+    to 0 (a basic solution of a rank-deficient system: a one-link arm's Delassus matrix has
+    rank 1, a three-link arm in a corner rank 3 of 4). Leaves the answer in ``z`` and
+    returns ``True``; ``False`` if there is none. ``2^K K^3 / 3`` flops at most: the last
+    resort before a refusal."""
     for mask in range(1 << K):
         r = 0
+        big0 = 0.0
         for i in range(K):
             if (mask >> i) & 1:
                 c = 0
                 for j in range(K):
                     if (mask >> j) & 1:
                         T[r, c] = A[i, j]
+                        big0 = max(big0, abs(A[i, j]))
                         c += 1
                 T[r, K] = -b[i]
                 r += 1
-        singular = False
-        for k in range(r):
-            piv = k
-            big = abs(T[k, k])
-            for i in range(k + 1, r):
+        n_j = r
+        rank = 0
+        for k in range(n_j):
+            piv = rank
+            big = 0.0
+            for i in range(rank, n_j):
                 if abs(T[i, k]) > big:
                     big = abs(T[i, k])
                     piv = i
-            if not big > 0.0:
-                singular = True
-                break
-            if piv != k:
-                for j in range(k, r):
-                    t = T[k, j]
-                    T[k, j] = T[piv, j]
+            if not big > GUESS_PIVOT_TOL * big0:
+                continue                    # a free unknown
+            if piv != rank:
+                for j in range(k, n_j):
+                    t = T[rank, j]
+                    T[rank, j] = T[piv, j]
                     T[piv, j] = t
-                t = T[k, K]
-                T[k, K] = T[piv, K]
+                t = T[rank, K]
+                T[rank, K] = T[piv, K]
                 T[piv, K] = t
-            inv = 1.0 / T[k, k]
-            for i in range(k + 1, r):
+            inv = 1.0 / T[rank, k]
+            for i in range(rank + 1, n_j):
                 f = T[i, k] * inv
                 if f != 0.0:
-                    for j in range(k + 1, r):
-                        T[i, j] -= f * T[k, j]
-                    T[i, K] -= f * T[k, K]
-        if singular:
-            continue
-        for k in range(r - 1, -1, -1):
-            t = T[k, K]
-            for j in range(k + 1, r):
-                t -= T[k, j] * T[j, K]
-            T[k, K] = t / T[k, k]
+                    for j in range(k + 1, n_j):
+                        T[i, j] -= f * T[rank, j]
+                    T[i, K] -= f * T[rank, K]
+            pivcol[rank] = k
+            rank += 1
+        # z_J in T[:, K + 1] (free unknowns 0), by back substitution
+        for k in range(n_j):
+            T[k, K + 1] = 0.0
+        for r2 in range(rank - 1, -1, -1):
+            k = pivcol[r2]
+            t = T[r2, K]
+            for j in range(k + 1, n_j):
+                t -= T[r2, j] * T[j, K + 1]
+            T[k, K + 1] = t / T[r2, k]
         r = 0
         for i in range(K):
             if (mask >> i) & 1:
-                z[i] = T[r, K]
+                z[i] = T[r, K + 1]
                 r += 1
             else:
                 z[i] = 0.0

@@ -59,13 +59,6 @@ ENERGY_TOL = 1e-9
 TINY = float(np.finfo(float).tiny)
 EPS = float(np.finfo(float).eps)
 LAWS = ("newton", "dissipative")
-#: An index set shows an LCP solvable only if its solution's growth is at most this
-#: fraction of the certifiable one (sim.lcp.max_growth, ~5e10 at K = 8): the "solutions"
-#: near that limit are the round-off of singular principal systems (a one-link arm's
-#: Delassus matrix has rank 1, so det A_JJ ~ eps and z_J ~ ||b|| / eps), which appear or
-#: vanish with the last bit of A (the step's scaled A or this unscaled one). Measured: every
-#: index set that solved a refused LCP had a growth above 2e10.
-ROBUST_GROWTH = 1e-3
 
 
 @dataclasses.dataclass
@@ -174,16 +167,21 @@ def textbook_lcp(model, theta, walls, act, v_free, b_n):
     return A, np.concatenate([b_n, vt, -vt, np.zeros(f)]), fr, Ht
 
 
-def textbook_violation(A, b, z, n_impulses):
+def textbook_violation(A, b, z, n_impulses, w_floor=0.0):
     """The largest violation of ``0 <= z ⟂ A z + b >= 0``, relative to the scales of the
     impulses ``z[:n_impulses]`` (not the multipliers sigma): ``max(-w_i) / s_w`` and
-    ``|z_i w_i| / (s_z s_w)``; ``inf`` for a negative ``z``."""
+    ``|z_i w_i| / (s_z s_w)``, ``s_z = max |z_imp|``, ``s_w`` the largest of ``|b|`` and
+    the velocity rows' terms ``sum_j |A_ij z_j|`` (``i, j < n_impulses``: the cone rows
+    ``mu P_n - beta_+ - beta_-`` are impulses, not velocities); ``inf`` for a negative
+    ``z``. ``w_floor``: a velocity below which ``w`` is not known (the rounding of
+    ``b = H^T v`` and of ``H_t^T v^{k+1}``)."""
     if np.any(z < 0):
         return np.inf
     w = A @ z + b
     s_z = np.abs(z[:n_impulses]).max(initial=0.0)
-    s_w = max(np.abs(b).max(initial=0.0),
-              (np.abs(A[:, :n_impulses]) @ np.abs(z[:n_impulses])).max(initial=0.0)) + TINY
+    s_w = max(np.abs(b).max(initial=0.0), w_floor, (np.abs(A[:n_impulses, :n_impulses])
+                                                    @ np.abs(z[:n_impulses])).max(initial=0.0))
+    s_w += TINY
     prod = np.abs(z * w)
     comp = 0.0 if not prod.any() else (np.inf if s_z == 0 else prod.max() / (s_z * s_w))
     return max(0.0, float(-w.min() / s_w), comp)
@@ -214,9 +212,8 @@ def invariant_violations(rep, walls, vt_new) -> list[str]:
 def solvable(A, b, n_impulses, tol=1e-10) -> bool:
     """Whether some complementary index set ``J`` solves the LCP: ``A_JJ z_J = -b_J``,
     ``z = 0`` off ``J``, with :func:`textbook_violation` at most ``tol`` (the step's
-    acceptance, measured here) and a growth ``||A|| ||z|| / ||b||`` at most
-    ``ROBUST_GROWTH`` of what float64 can certify (sim.lcp.max_growth). An enumeration of
-    its own, not sim.lcp's."""
+    acceptance, measured here) and a growth ``||A|| ||z|| / ||b||`` that float64 can
+    certify (sim.lcp.max_growth). An enumeration of its own, not sim.lcp's."""
     m = b.shape[0]
     a_norm = np.abs(A).sum(axis=1).max()
     b_norm = np.abs(b).max()
@@ -224,12 +221,11 @@ def solvable(A, b, n_impulses, tol=1e-10) -> bool:
         J = [i for i in range(m) if (mask >> i) & 1]
         z = np.zeros(m)
         if J:
-            try:
-                z[J] = np.linalg.solve(A[np.ix_(J, J)], -b[J])
-            except np.linalg.LinAlgError:
-                continue
-        if not np.all(np.isfinite(z)) or \
-                a_norm * np.abs(z).max() > ROBUST_GROWTH * max_growth(m) * b_norm:
+            # the least-norm solution: a rank-deficient A_JJ (a one-link arm's Delassus
+            # matrix has rank 1) has solutions only if b_J is in its range, and solve()
+            # returns round-off of size ||b|| / eps instead
+            z[J] = np.linalg.lstsq(A[np.ix_(J, J)], -b[J], rcond=1e-12)[0]
+        if not np.all(np.isfinite(z)) or a_norm * np.abs(z).max() > max_growth(m) * b_norm:
             continue
         if textbook_violation(A, b, np.maximum(z, 0.0) if np.all(z >= -tol * np.abs(z).max())
                               else z, n_impulses) <= tol:
@@ -280,7 +276,7 @@ def run_trial(trial: Trial, law: str, counts: Counter, failures: list, n_steps: 
         counts["frictional LCPs"] += 1
         counts["accepted"] += 1
         v_free = rep.v_free.copy()
-        if not np.allclose(v_free, v_model, rtol=1e-12, atol=1e-300):
+        if not np.abs(v_free - v_model).max() <= 1e-12 * np.abs(v_model).max() + TINY:
             counts["v_free != the model's"] += 1
             failures.append(f"v_free {v_free} != {v_model}: {trial}")
         act = [int(i) for i in np.flatnonzero(rep.active)]
@@ -290,6 +286,14 @@ def run_trial(trial: Trial, law: str, counts: Counter, failures: list, n_steps: 
         A, b, fr, Ht = textbook_lcp(model, theta, walls, act, v_free, b_n)
         if plastic:
             counts["plastic fallbacks"] += 1
+            mus = sorted(walls[i].mu for i in act)
+            kind = ("one wall" if len(act) == 1 else
+                    "corner, one frictionless wall" if mus[0] == 0 else
+                    "corner, mu1 mu2 < 1" if mus[0] * mus[1] < 1 else "corner, mu1 mu2 >= 1")
+            counts[f"plastic fallbacks: {kind}"] += 1
+            if len(act) == 1 and len(theta) >= 2 and not isinstance(trial.model_config,
+                                                                      PointMassConfig):
+                counts["plastic fallbacks: one wall, arm of 2-3 links"] += 1
             if law == "newton" and solvable(A, b, len(act) + 2 * len(fr)):
                 counts["refused but solvable"] += 1
                 failures.append(f"plastic fallback of a solvable Newton LCP: {trial}")
@@ -299,7 +303,13 @@ def run_trial(trial: Trial, law: str, counts: Counter, failures: list, n_steps: 
         fr_walls = [act[k] for k in fr]
         z = np.concatenate([rep.P[act], np.maximum(rep.P_t[fr_walls], 0),
                             np.maximum(-rep.P_t[fr_walls], 0), np.abs(Ht.T @ v_new)])
-        viol = textbook_violation(A, b, z, len(act) + 2 * len(fr))
+        # b = H^T v_free and sigma = |H_t^T v^{k+1}| are known to the rounding of those
+        # products, eps |H| |v|: far above the LCP's scale when v is mostly in the null
+        # space of H (a 3-link arm in a corner at rest), so w is only known to that
+        H_all = np.column_stack([J.T @ np.array(walls[i].normal) for i in act]
+                                + [J.T @ tangent(walls[i].normal) for i in fr_walls])
+        w_floor = 16 * EPS * float((np.abs(H_all).T @ (np.abs(v_free) + np.abs(v_new))).max())
+        viol = textbook_violation(A, b, z, len(act) + 2 * len(fr), w_floor / TEXTBOOK_TOL)
         if not viol <= TEXTBOOK_TOL:
             counts["accepted but not a textbook solution"] += 1
             failures.append(f"textbook violation {viol:.3g}: {trial}")
@@ -323,6 +333,14 @@ def run_trial(trial: Trial, law: str, counts: Counter, failures: list, n_steps: 
             counts["impact steps"] += 1
             if ke_new - ke_free > ENERGY_TOL * ke_free + slack:
                 counts["energy-creating impact steps"] += 1
+                loaded = [i for i in act if walls[i].mu > 0 and rep.P[i] > 0]
+                vt_pre = np.array([tangent(w.normal) @ (J @ dtheta) for w in walls])
+                if all(rep.slip[i] == Slip.STICK for i in loaded):
+                    counts["energy-creating: every loaded wall sticks"] += 1
+                if not any(vt_pre[i] * vt_new[i] < 0 for i in loaded):
+                    counts["energy-creating: no slip reversal"] += 1
+                if all(walls[i].mu <= 0.5 for i in act):
+                    counts["energy-creating: mu <= 0.5"] += 1
 
 
 def fuzz(seeds, n_trials: int) -> tuple[dict[str, Counter], list[str]]:
