@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 
 import numpy as np
 import pytest
@@ -29,7 +30,7 @@ from sim import (
     Wall,
     complementarity_residual,
 )
-from sim.friction import STATE_LEMKE, STATE_PLASTIC, STATE_STEPS, tangent
+from sim.friction import STATE_ENERGY, STATE_LEMKE, STATE_PLASTIC, STATE_STEPS, tangent
 
 G = 9.81
 LAWS = {"ours": SimConfig, "standard": SimConfig.standard_newton}
@@ -749,3 +750,134 @@ def test_tiny_mu_step_is_within_1e_9_of_frictionless():
         np.testing.assert_allclose(out[2], out[0], rtol=0, atol=tol)
         np.testing.assert_allclose(out[3], out[1], rtol=0, atol=tol)
     assert n_checked > 30
+
+
+# ----------------------------------------------------------------------------------------
+# issue 30: the certificate, the report's invariants, the impulse work, the dissipative law
+# ----------------------------------------------------------------------------------------
+def _corner_lcp_of_a_point_mass():
+    """The textbook frictional LCP (z = (P_n, beta_+, beta_-, sigma), S = 1) of a unit point
+    mass in the corner of the floor (approached at 1 m/s, mu = 0.5) and the wall x <= 0
+    (left at 1 m/s, mu = 0.5). Its answer: the floor slides, P_n = 1, P_t = -mu P_n; the
+    wall is open, and its sigma is free."""
+    walls = [Wall.floor(mu=0.5), Wall.x_max(0.0, mu=0.5)]
+    Hn = np.array([w.normal for w in walls], float).T
+    Ht = np.array([tangent(w.normal) for w in walls]).T
+    Z, eye = np.zeros((2, 2)), np.eye(2)
+    Ann, Ant, Att = Hn.T @ Hn, Hn.T @ Ht, Ht.T @ Ht
+    A = np.block([[Ann, Ant, -Ant, Z], [Ant.T, Att, -Att, eye], [-Ant.T, -Att, Att, eye],
+                  [0.5 * eye, -eye, -eye, Z]])
+    v_free = np.array([-1.0, -1.0])                 # into the floor, away from the wall
+    vt = Ht.T @ v_free
+    return A, np.concatenate([Hn.T @ v_free, vt, -vt, np.zeros(2)])
+
+
+def test_one_huge_multiplier_no_longer_fools_the_certificate():
+    """Issue 30: sigma of an unloaded contact may be anything; 4.6e7 of it inflated the
+    scale of the global residual so that an answer wrong by 1e-7 passed (lcp_certified).
+    The frictional step's certificate scales by the impulses (lcp_certified_loaded)."""
+    from sim.lcp import (certificate_violation, enumerate_lcp, lcp_certified,
+                         lcp_certified_loaded)
+
+    A, b = _corner_lcp_of_a_point_mass()
+    z = enumerate_lcp(A, b)
+    assert z[0] == pytest.approx(1.0) and z[1] == 0.0       # the floor loaded, the wall open
+    assert z[4] == pytest.approx(0.5)                       # beta_- = mu P_n: it slides
+    z[7] = 4.6e7                                            # the open wall's sigma: still exact
+    assert lcp_certified_loaded(A, b, 8, z, 1e-10, 6)
+    wrong = z.copy()
+    wrong[0] *= 1.0 + 1e-7                                  # P_n wrong by 1e-7
+    assert lcp_certified(A, b, 8, wrong, 1e-10)             # fooled
+    assert not lcp_certified_loaded(A, b, 8, wrong, 1e-10, 6)
+    assert certificate_violation(A, b, z, 6) == ""
+    assert re.match(r"row complementarity z_0 = 1, w_0 = 1e-07: \|z_0 w_0\| / \(s_z s_w\) = "
+                    r"1e-07 > tol = 1e-10", certificate_violation(A, b, wrong, 6))
+
+
+def test_an_lcp_at_denormal_scale_is_solved():
+    """Issue 30: an arm at rest without gravity, velocities of 1e-320 rad/s into a
+    frictional floor: b ~ 1e-320 was refused; now the step's answer is the free one (no
+    impulse of a size that float64 can represent) or a certified one, and the report
+    satisfies its invariants."""
+    model = Model(ArmConfig.two_link(gravity=False))
+    floor = floor_at_tip(model, ARM_THETA0, e=0.5, mu=0.8)
+    s = Simulator(model, [floor], SimConfig.standard_newton(h=1e-4))
+    J = model.jacobian(ARM_THETA0)
+    s.reset(ARM_THETA0, np.linalg.solve(J, [3e-320, -3e-320]))
+    rep = s.step(np.zeros(2))
+    assert rep.active[0] == 1 and s._view("fr_state")[STATE_STEPS] == 1
+    assert rep.P[0] >= 0 and abs(rep.P_t[0]) <= 0.8 * rep.P[0]
+    assert (rep.P[0] == 0) == (rep.slip[0] == Slip.NONE)
+
+
+def test_the_impulse_work_is_reported_per_wall_with_the_closed_form():
+    """StepReport.work of an oblique impact that keeps sliding (test 3's closed form):
+    W = 1/2 m (|v^+|^2 - |v^-|^2) with v_n^+ = -e v_n^-, v_t^+ = v_t^- - mu (1 + e) |v_n^-|."""
+    m, vx, vy, e, mu = 2.0, 3.0, -1.0, 0.5, 0.4
+    s = point_mass([Wall.floor(e=e, mu=mu)], 1e-3, law="standard", gravity=False, mass=m)
+    s.reset([0.0, 1e-13], [vx, vy])
+    rep = s.step(np.zeros(2))
+    v_after = np.array([vx - mu * (1 + e) * abs(vy), -e * vy])
+    assert s.dtheta == pytest.approx(v_after, rel=1e-12)
+    assert rep.work[0] == pytest.approx(0.5 * m * (v_after @ v_after - vx ** 2 - vy ** 2),
+                                        rel=1e-12)
+    for _ in range(3):
+        rep = s.step(np.zeros(2))                     # flying away: no wall, no work
+    assert rep.active[0] == 0 and rep.work[0] == 0.0
+
+
+def test_the_dissipative_law_never_gains_energy_in_kanes_impact():
+    """Kane's impact (+5.7 % with Newton's law) with frictional_impact_law="dissipative":
+    the work is <= 0; where Newton's law already dissipates (mu = 0, e = 0), the two laws
+    are bitwise the same."""
+    def step(e, mu, law):
+        model = Model(ArmConfig.two_link(gravity=False))
+        J = model.jacobian(KANE_THETA)
+        floor = floor_at_tip(model, KANE_THETA, e=e, mu=mu)
+        s = Simulator(model, [floor], SimConfig.standard_newton(
+            h=1e-4, frictional_impact_law=law))
+        s.reset(KANE_THETA, np.linalg.solve(J, [-1.5, -1.4]))
+        rep = s.step(np.zeros(2))
+        M = model.M(KANE_THETA)
+        dke = 0.5 * s.dtheta @ M @ s.dtheta - 0.5 * rep.v_free @ M @ rep.v_free
+        assert rep.work[0] == pytest.approx(dke, rel=1e-10, abs=1e-14)
+        return s.dtheta.copy(), rep.work[0], int(s._view("fr_state")[STATE_ENERGY])
+
+    _, w_newton, _ = step(0.5, 0.5, "newton")
+    v, w_dissipative, replaced = step(0.5, 0.5, "dissipative")
+    assert w_newton > 0.3 and w_dissipative < 0 and replaced == 1
+    for e, mu in ((0.5, 0.0), (0.0, 0.5), (0.9, 0.1)):
+        v_n, w_n, _ = step(e, mu, "newton")
+        v_d, w_d, replaced = step(e, mu, "dissipative")
+        if w_n <= 0:
+            assert replaced == 0 and np.array_equal(v_n, v_d) and w_n == w_d
+
+
+def test_frictional_impact_law_is_validated():
+    with pytest.raises(ConfigError, match=r"frictional_impact_law must be one of \['newton', "
+                                          r"'dissipative'\], got .*Did you mean 'dissipative'"):
+        SimConfig(frictional_impact_law="disipative")
+    assert SimConfig().frictional_impact_law == "newton"
+
+
+@pytest.mark.parametrize("e", [0.0, 0.5])
+@pytest.mark.parametrize("h", [1e-3, 1e-4])
+def test_a_penetration_is_bounded_and_never_recovered_at_the_velocity_level(e, h):
+    """A point mass dropped at 2 m/s onto a frictional floor: the impact step ends at most
+    h |ydot^-| (3/2 - θ (1 + e)) inside the floor (the index set takes the wall when
+    g + (h/2) gdot <= 0); with e = 0 the penetration then stays, to the last bit, while the
+    mass slides and rests (the velocity-level law has no term that pushes it out)."""
+    s = point_mass([Wall.floor(e=e, mu=0.3)], h)
+    s.reset([0.0, 0.0015], [1.0, -2.0])
+    gaps = []
+    impact = None
+    for k in range(int(0.3 / h)):
+        rep = s.step(np.zeros(2))
+        if rep.impact[0] and impact is None:
+            impact = (k, rep.ydot_pre[0])
+        gaps.append(s.gaps()[0])
+    k, ydot = impact
+    bound = h * abs(ydot) * (1.5 - 0.5 * (1 + e))
+    assert gaps[k] >= -bound and min(gaps) >= -bound
+    if e == 0.0:
+        assert gaps[k] < 0 and len(set(gaps[k:])) == 1
