@@ -10,15 +10,23 @@ enumeration of all complementary index sets), accepted answers that are not a te
 solution, report-invariant violations, plastic fallbacks, impact steps and
 energy-creating impact steps. Exits with status 1 if a check failed.
 
+``--chatter`` measures instead the sliding arm of docs/friction.md (the standard preset's
+chatter): the two-link arm at theta = (-0.85, -0.65), tip on the floor (e = 0.7,
+mu = 0.3, h = 1e-4), pressed down with 10 N and dragged along -x at 0.4 m/s by a
+task-space damper (60 N s/m) for 0.5 s, under each impact law: impacts, steps with the
+floor out of the index set, and the RMS of the contact force P / h about its mean.
+
 Run from the repository root::
 
     python benchmarks/fuzz_friction.py                  # seeds 0-9, 2000 trials each
     python benchmarks/fuzz_friction.py --seeds 0 1 --trials 500
+    python benchmarks/fuzz_friction.py --chatter
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -39,12 +47,55 @@ KEYS = ("trials", "steps", "frictional LCPs", "accepted", "refused", "refused bu
         "energy-creating: mu <= 0.5")
 
 
+def chatter() -> None:
+    """The sliding arm under each impact law (module docstring)."""
+    import numpy as np
+
+    from sim import ArmConfig, Model, SimConfig, Simulator, Wall
+
+    model = Model(ArmConfig.two_link())
+    theta0 = np.array([-0.85, -0.65])
+    h = 1e-4
+    std = SimConfig.standard_newton(h=h)
+    laws = {
+        "default": SimConfig(h=h),
+        "standard_newton": std,
+        "standard + persistent_plastic": dataclasses.replace(std, persistent_plastic=True),
+        "standard + contact_hold_acc=1": dataclasses.replace(std, contact_hold_acc=1.0),
+        "standard + hold 1 + gap rate 0.5": dataclasses.replace(
+            std, contact_hold_acc=1.0, contact_gap_rate=0.5),
+    }
+    floor = Wall.floor(y=float(model.fk(theta0)[1]) + 1e-13, e=0.7, mu=0.3)
+    print(f"{'law':34s} {'impacts':>8s} {'inactive':>9s} {'mean P/h [N]':>13s} "
+          f"{'RMS [N]':>8s}")
+    for name, config in laws.items():
+        s = Simulator(model, [floor], config)
+        s.reset(theta0, np.linalg.solve(model.jacobian(theta0), [-0.4, 0.0]))
+        impacts = inactive = 0
+        force = []
+        for _ in range(5000):
+            J = model.jacobian(s.theta)
+            v_tip = J @ s.dtheta
+            rep = s.step(J.T @ np.array([60.0 * (-0.4 - v_tip[0]), -10.0]))
+            impacts += int(rep.impact[0])
+            inactive += int(rep.active[0] == 0)
+            force.append(rep.P[0] / h)
+        f = np.array(force)
+        rms = float(np.sqrt(((f - f.mean()) ** 2).mean()))
+        print(f"{name:34s} {impacts:8d} {inactive:9d} {f.mean():13.3f} {rms:8.3f}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)),
                         help="seeds of the random trials")
     parser.add_argument("--trials", type=int, default=2000, help="trials per seed")
+    parser.add_argument("--chatter", action="store_true",
+                        help="measure the standard preset's chatter on a sliding arm instead")
     args = parser.parse_args(argv)
+    if args.chatter:
+        chatter()
+        return 0
     t0 = time.perf_counter()
     counts, failures = fuzz(args.seeds, args.trials)
     width = max(len(k) for k in KEYS)

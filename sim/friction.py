@@ -38,21 +38,27 @@ The solver (:func:`friction_impulses`): the *contact mode* of each wall (no cont
 stick, slip along ±t) of the previous step is a guess of the answer; it fixes a linear
 system of at most ``p + p_f`` unknowns, solved directly (one frictional wall alone: the
 closed form of each of its four modes, the guessed one first; several walls: the guess,
-then up to three corrections of the modes it violates). A guess is kept only if it is a
-certified answer of the whole LCP (:func:`sim.lcp.lcp_certified`, the scale-invariant
-acceptance of the frictionless step); otherwise the lexicographic Lemke method
-(:func:`sim.lcp.lcp_lemke`) solves it and its answer is certified the same way. A contact
-that keeps its mode (a sustained slide or stick) therefore costs one small solve.
+then up to three corrections of the modes it violates). Then the lexicographic Lemke
+method (:func:`sim.lcp.lcp_lemke`; its last point also when it ends on a ray), the free
+answer (no impulse), and every complementary index set (``K <= ENUMERATE_MAX_K``). A
+candidate is kept only if it is certified (:func:`sim.lcp.lcp_certified_loaded`: the
+scale-invariant residual with the scales of the impulses, not of the multipliers
+``sigma``, which an unloaded contact leaves free; issue 30). A contact that keeps its mode
+(a sustained slide or stick) therefore costs one small solve. The answer is then cleaned,
+within the certificate, so that the report satisfies its invariants exactly (``P_n >= 0``,
+``P_t = 0`` without load, the cone, a slide only with ``P_t`` on the cone's edge).
 
 *The plastic fallback.* Newton's restitution with Coulomb friction has no solution in some
-configurations (measured: the two-link arm struck into the corner of two walls with
-restitution on both and ``mu_1 mu_2 >= 1``, a self-locking corner, in which the friction
-impulse of each wall acts along the other wall's normal: the LCP is feasible but has no
-complementary solution). The velocity-level law with ``e = 0`` always has one (Stewart &
+configurations (measured: self-locking corners with ``mu_1 mu_2 >= 1``, but also corners
+with ``mu_1 mu_2 < 1`` or one frictionless wall, and one-link arms on one wall;
+docs/friction.md). The velocity-level law with ``e = 0`` always has one (Stewart &
 Trinkle 1996; Anitescu & Potra 1997). When no certified answer exists, the step drops the
 restitution terms that ask for a rebound, ``b_n <- max(b_n, H_n^T v_free)``, and solves
 that LCP, whose answer is certified the same way; ``fr_state[STATE_PLASTIC]`` counts these
-steps. Only if that fails too does the step fail (``ImpactLCPError``).
+steps. Only if that fails too does the step fail (``ImpactLCPError``). With
+``SimConfig(frictional_impact_law="dissipative")`` an answer of Newton's law whose impulse
+work is positive is replaced by a dissipative one of the LCP's, else by the plastic law's,
+whose work is <= 0 by construction (``fr_state[STATE_ENERGY]`` counts these steps).
 
 These kernels are ordinary compiled functions (:func:`sim.jit.kernel`: their own machine
 code, never inlined, ``_nrt=False``) behind one C entry point: :func:`sim.integrator.mj_step`
@@ -119,13 +125,14 @@ FrictionWork = namedtuple("FrictionWork", ["fb", "ib", "offsets", "state"])
 #: * ``fr_scale`` (mm,): ``s_c``; ``fr_vt`` (mm,): ``ydot_t^{k+1}`` of contact c [m/s];
 #: * ``fr_P_t`` (mm,): the tangential impulse of active wall ``a`` [N s] (the report is
 #:   written from it only after the step succeeded);
-#: * ``fr_state`` (7,) int: ``[STATE_WRITTEN]`` 1 while the report holds a frictional
+#: * ``fr_state`` (8,) int: ``[STATE_WRITTEN]`` 1 while the report holds a frictional
 #:   step's ``P_t`` and ``slip``; ``[STATE_K]``, ``[STATE_P]``, ``[STATE_PF]`` the sizes
 #:   ``K``, ``p``, ``p_f`` of the last frictional LCP (passed to the helpers through this
 #:   array, not as integer arguments: numba compiles a kernel called with an integer
 #:   counter once more for the counter's literal initial value); ``[STATE_STEPS]`` the
-#:   number of frictional LCPs solved, ``[STATE_LEMKE]`` the calls of Lemke's method and
-#:   ``[STATE_PLASTIC]`` the steps that fell back to the plastic law
+#:   number of frictional LCPs solved, ``[STATE_LEMKE]`` the calls of Lemke's method,
+#:   ``[STATE_PLASTIC]`` the steps that fell back to the plastic law and
+#:   ``[STATE_ENERGY]`` those whose Newton answer the dissipative law replaced
 #:   (module docstring) (diagnostics, since the simulator was built).
 FRICTION_FLOAT_VIEWS = (
     "normal", "mu", "J", "H", "MinvH", "A", "b", "z", "L", "W", "f", "v_free", "tmp", "P_t",
@@ -449,8 +456,10 @@ def friction_impulses(fb, ib, offsets, theta_method):
     law's normal right-hand side ``b``, with ``tmp = v_free``. Builds the frictional LCP
     (module docstring) in the ``fr_*`` fields and solves it: with one frictional wall
     alone, the closed form of its four modes (the previous step's first); otherwise the
-    previous step's modes and their corrections; then lexicographic Lemke. The first
-    answer that passes :func:`sim.lcp.lcp_certified` is taken. On success writes the
+    previous step's modes and their corrections; then lexicographic Lemke, the free answer
+    and every index set; then the same for the plastic law (module docstring). The first
+    answer that passes :func:`sim.lcp.lcp_certified_loaded` is taken, and cleaned to the
+    report's invariants. On success writes the
     normal impulses into ``z`` (mj_step applies them), adds the tangential ones
     ``M^{-1} H_t P_t`` to ``tmp``, and leaves ``P_t`` and the modes of the active walls in
     ``fr_P_t``, ``fr_mode`` for :func:`friction_report`. Returns ``FRICTION_OK`` or

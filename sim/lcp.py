@@ -199,6 +199,46 @@ def _growth_limit(m):
 
 
 @inlined
+def _scaled_residual(A, b, m, z, z_norm, s_w):
+    """``max_i max(-w_i / s_w, -z_i / z_norm, |z_i w_i| / (z_norm s_w))`` with ``w = A z +
+    b`` (a term whose numerator is 0 counts 0; ``inf`` if a ``w_i`` is not finite, or a
+    nonzero numerator meets a zero scale)."""
+    r = 0.0
+    for i in range(m):
+        wi = b[i]
+        for j in range(m):
+            wi += A[i, j] * z[j]
+        if not np.isfinite(wi):
+            return np.inf
+        zi = z[i]
+        if wi < 0.0:
+            r = max(r, -wi / s_w if s_w > 0.0 else np.inf)
+        if zi < 0.0:
+            r = max(r, -zi / z_norm if z_norm > 0.0 else np.inf)
+        p = abs(zi * wi)
+        if p > 0.0:
+            r = max(r, p / z_norm / s_w if z_norm > 0.0 and s_w > 0.0 else np.inf)
+    return r
+
+
+@inlined
+def _residual_and_growth(A, b, m, z, z_norm, s_w, az, b_norm):
+    """``(residual, growth)`` from the scales ``z_norm``, ``s_w`` and ``az = ||A|| ||z||``:
+    :func:`_scaled_residual` and ``az / ||b||``; ``(inf, inf)`` if a scale or ``w`` is not
+    finite."""
+    if not (np.isfinite(s_w) and np.isfinite(az)):
+        return np.inf, np.inf
+    if b_norm > 0.0:
+        growth = az / b_norm
+    elif az > 0.0:
+        growth = np.inf
+    else:
+        growth = 0.0
+    r = _scaled_residual(A, b, m, z, z_norm, s_w)
+    return r, (growth if np.isfinite(r) else np.inf)
+
+
+@inlined
 def _residual_growth(A, b, m, z):
     """``(residual, growth)`` of ``z`` for the LCP ``(A, b)``: see
     :func:`complementarity_residual` and :data:`W_ACCURACY`. ``(inf, inf)`` if ``z`` or
@@ -211,32 +251,7 @@ def _residual_growth(A, b, m, z):
             return np.inf, np.inf
         z_norm = max(z_norm, abs(zi))
     az = a_norm * z_norm
-    s_w = max(b_norm, az)
-    if not np.isfinite(s_w):
-        return np.inf, np.inf
-    if b_norm > 0.0:
-        growth = az / b_norm
-    elif az > 0.0:
-        growth = np.inf
-    else:
-        growth = 0.0
-    r = 0.0
-    for i in range(m):
-        wi = b[i]
-        for j in range(m):
-            wi += A[i, j] * z[j]
-        if not np.isfinite(wi):
-            return np.inf, np.inf
-        zi = z[i]
-        # s_w > 0 and z_norm > 0 wherever they divide: w = 0 if s_w = 0, z = 0 if z_norm = 0
-        if wi < 0.0:
-            r = max(r, -wi / s_w)
-        if zi < 0.0:
-            r = max(r, -zi / z_norm)
-        p = abs(zi * wi)
-        if p > 0.0:
-            r = max(r, p / z_norm / s_w)
-    return r, growth
+    return _residual_and_growth(A, b, m, z, z_norm, max(b_norm, az), az, b_norm)
 
 
 @inlined
@@ -293,31 +308,7 @@ def _loaded_residual_growth(A, b, m, z, m_loaded):
         for j in range(m_loaded):
             row += abs(A[i, j] * z[j])
         s_w = max(s_w, row)
-    s_w += ROW_FLOOR
-    if not np.isfinite(s_w) or not np.isfinite(az):
-        return np.inf, np.inf
-    if b_norm > 0.0:
-        growth = az / b_norm
-    elif az > 0.0:
-        growth = np.inf
-    else:
-        growth = 0.0
-    r = 0.0
-    for i in range(m):
-        wi = b[i]
-        for j in range(m):
-            wi += A[i, j] * z[j]
-        if not np.isfinite(wi):
-            return np.inf, np.inf
-        zi = z[i]
-        if wi < 0.0:
-            r = max(r, -wi / s_w)
-        if zi < 0.0:
-            r = max(r, -zi / z_norm if z_norm > 0.0 else np.inf)
-        q = abs(zi * wi)
-        if q > 0.0:
-            r = max(r, q / z_norm / s_w if z_norm > 0.0 else np.inf)
-    return r, growth
+    return _residual_and_growth(A, b, m, z, z_norm, s_w + ROW_FLOOR, az, b_norm)
 
 
 @inlined
