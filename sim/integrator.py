@@ -125,7 +125,8 @@ SMOOTH_THETA = 1.0
 #: work: (m,) the work of wall i's impulses in the step [J] (issue 30),
 #: ``W_i = 1/2 (v^{k+1} + v_free)^T (H_n,i P_i + H_t,i P_t,i)``; 0 on an inactive wall. With
 #: the explicit scheme ``sum_i W_i = 1/2 v^{k+1 T} M v^{k+1} - 1/2 v_free^T M v_free``
-#: exactly (in exact arithmetic): a step's impulses create energy iff it is > 0.
+#: exactly (in exact arithmetic): a step's impulses create energy iff it is > 0 (with the
+#: θ-method not exactly: the impulses enter through W^{-1}, not symmetric).
 StepReport = namedtuple(
     "StepReport", ["P", "active", "impact", "gap", "gap_dot", "v_free", "contact", "ydot_pre",
                    "P_t", "slip", "work"]
