@@ -38,21 +38,27 @@ The solver (:func:`friction_impulses`): the *contact mode* of each wall (no cont
 stick, slip along ±t) of the previous step is a guess of the answer; it fixes a linear
 system of at most ``p + p_f`` unknowns, solved directly (one frictional wall alone: the
 closed form of each of its four modes, the guessed one first; several walls: the guess,
-then up to three corrections of the modes it violates). A guess is kept only if it is a
-certified answer of the whole LCP (:func:`sim.lcp.lcp_certified`, the scale-invariant
-acceptance of the frictionless step); otherwise the lexicographic Lemke method
-(:func:`sim.lcp.lcp_lemke`) solves it and its answer is certified the same way. A contact
-that keeps its mode (a sustained slide or stick) therefore costs one small solve.
+then up to three corrections of the modes it violates). Then the lexicographic Lemke
+method (:func:`sim.lcp.lcp_lemke`; its last point also when it ends on a ray), the free
+answer (no impulse), and every complementary index set (``K <= ENUMERATE_MAX_K``). A
+candidate is kept only if it is certified (:func:`sim.lcp.lcp_certified_loaded`: the
+scale-invariant residual with the scales of the impulses, not of the multipliers
+``sigma``, which an unloaded contact leaves free; issue 30). A contact that keeps its mode
+(a sustained slide or stick) therefore costs one small solve. The answer is then cleaned,
+within the certificate, so that the report satisfies its invariants exactly (``P_n >= 0``,
+``P_t = 0`` without load, the cone, a slide only with ``P_t`` on the cone's edge).
 
 *The plastic fallback.* Newton's restitution with Coulomb friction has no solution in some
-configurations (measured: the two-link arm struck into the corner of two walls with
-restitution on both and ``mu_1 mu_2 >= 1``, a self-locking corner, in which the friction
-impulse of each wall acts along the other wall's normal: the LCP is feasible but has no
-complementary solution). The velocity-level law with ``e = 0`` always has one (Stewart &
+configurations (measured: self-locking corners with ``mu_1 mu_2 >= 1``, but also corners
+with ``mu_1 mu_2 < 1`` or one frictionless wall, and one-link arms on one wall;
+docs/friction.md). The velocity-level law with ``e = 0`` always has one (Stewart &
 Trinkle 1996; Anitescu & Potra 1997). When no certified answer exists, the step drops the
 restitution terms that ask for a rebound, ``b_n <- max(b_n, H_n^T v_free)``, and solves
 that LCP, whose answer is certified the same way; ``fr_state[STATE_PLASTIC]`` counts these
-steps. Only if that fails too does the step fail (``ImpactLCPError``).
+steps. Only if that fails too does the step fail (``ImpactLCPError``). With
+``SimConfig(frictional_impact_law="dissipative")`` an answer of Newton's law whose impulse
+work is positive is replaced by a dissipative one of the LCP's, else by the plastic law's,
+whose work is <= 0 by construction (``fr_state[STATE_ENERGY]`` counts these steps).
 
 These kernels are ordinary compiled functions (:func:`sim.jit.kernel`: their own machine
 code, never inlined, ``_nrt=False``) behind one C entry point: :func:`sim.integrator.mj_step`
@@ -77,7 +83,7 @@ from numba.extending import intrinsic
 from sim.entries import PointerEntry, flat_signature
 
 from sim.jit import callee, inlined, kernel
-from sim.lcp import CERT_TOL, lcp_certified, lcp_lemke
+from sim.lcp import CERT_TOL, ROW_FLOOR, lcp_certified_loaded, lcp_lemke
 
 
 class Slip(IntEnum):
@@ -119,18 +125,19 @@ FrictionWork = namedtuple("FrictionWork", ["fb", "ib", "offsets", "state"])
 #: * ``fr_scale`` (mm,): ``s_c``; ``fr_vt`` (mm,): ``ydot_t^{k+1}`` of contact c [m/s];
 #: * ``fr_P_t`` (mm,): the tangential impulse of active wall ``a`` [N s] (the report is
 #:   written from it only after the step succeeded);
-#: * ``fr_state`` (7,) int: ``[STATE_WRITTEN]`` 1 while the report holds a frictional
+#: * ``fr_state`` (8,) int: ``[STATE_WRITTEN]`` 1 while the report holds a frictional
 #:   step's ``P_t`` and ``slip``; ``[STATE_K]``, ``[STATE_P]``, ``[STATE_PF]`` the sizes
 #:   ``K``, ``p``, ``p_f`` of the last frictional LCP (passed to the helpers through this
 #:   array, not as integer arguments: numba compiles a kernel called with an integer
 #:   counter once more for the counter's literal initial value); ``[STATE_STEPS]`` the
-#:   number of frictional LCPs solved, ``[STATE_LEMKE]`` the calls of Lemke's method and
-#:   ``[STATE_PLASTIC]`` the steps that fell back to the plastic law
+#:   number of frictional LCPs solved, ``[STATE_LEMKE]`` the calls of Lemke's method,
+#:   ``[STATE_PLASTIC]`` the steps that fell back to the plastic law and
+#:   ``[STATE_ENERGY]`` those whose Newton answer the dissipative law replaced
 #:   (module docstring) (diagnostics, since the simulator was built).
 FRICTION_FLOAT_VIEWS = (
     "normal", "mu", "J", "H", "MinvH", "A", "b", "z", "L", "W", "f", "v_free", "tmp", "P_t",
     "fr_Ht", "fr_MinvHt", "fr_A", "fr_b", "fr_z", "fr_w", "fr_tableau", "fr_G", "fr_x",
-    "fr_scale", "fr_vt", "fr_P_t",
+    "fr_scale", "fr_vt", "fr_P_t", "scheme",
 )
 FRICTION_INT_VIEWS = (
     "active", "idx", "piv", "slip", "fr_basis", "fr_perm", "fr_cols", "fr_contact_of",
@@ -138,15 +145,26 @@ FRICTION_INT_VIEWS = (
 )
 (V_NORMAL, V_MU, V_J, V_H, V_MINVH, V_A, V_B, V_Z, V_L, V_W, V_F, V_V_FREE, V_TMP, V_P_T,
  V_HT, V_MINVHT, V_FA, V_FB, V_FZ, V_FW, V_TABLEAU, V_G, V_X, V_SCALE, V_VT,
- V_PENDING_P_T) = range(len(FRICTION_FLOAT_VIEWS))
+ V_PENDING_P_T, V_SCHEME) = range(len(FRICTION_FLOAT_VIEWS))
 (V_ACTIVE, V_IDX, V_PIV, V_SLIP, V_BASIS, V_PERM, V_COLS, V_CONTACT_OF, V_MODE,
  V_STATE) = range(len(FRICTION_FLOAT_VIEWS),
                   len(FRICTION_FLOAT_VIEWS) + len(FRICTION_INT_VIEWS))
 N_VIEWS = len(FRICTION_FLOAT_VIEWS) + len(FRICTION_INT_VIEWS)
 
 STATE_WRITTEN, STATE_K, STATE_P, STATE_PF = 0, 1, 2, 3
-STATE_STEPS, STATE_LEMKE, STATE_PLASTIC = 4, 5, 6
-STATE_SIZE = 7
+STATE_STEPS, STATE_LEMKE, STATE_PLASTIC, STATE_ENERGY = 4, 5, 6, 7
+STATE_SIZE = 8
+
+#: ``scheme[SCHEME_FRICTIONAL_LAW]`` (sim.integrator's runtime options of the scheme):
+#: :attr:`sim.SimConfig.frictional_impact_law`, ``"newton"`` (0.0, the default) or
+#: ``"dissipative"`` (1.0). Defined here, below sim.integrator, which imports it.
+SCHEME_FRICTIONAL_LAW = 5
+FRICTIONAL_LAW_NEWTON = 0.0
+FRICTIONAL_LAW_DISSIPATIVE = 1.0
+#: With the dissipative law, an answer of Newton's law whose impulse work exceeds this
+#: fraction of the sum of the absolute values of its terms (its round-off is a few eps
+#: times that sum) creates energy, and the plastic law's answer is taken instead.
+WORK_TOL = CERT_TOL
 
 
 def friction_offsets(shapes) -> list[int]:
@@ -189,6 +207,9 @@ def _view(typingctx, buf, offset, shape):
 
 #: Lemke's pivot limit in the frictional step (a few times K in practice).
 FRICTION_LEMKE_MAX_ITER = 1000
+#: The largest frictional LCP whose complementary index sets are all tried (2^K of them)
+#: before a refusal or a fallback to the plastic law: 12, three frictional walls at once.
+ENUMERATE_MAX_K = 12
 #: Contact-mode guesses tried before Lemke's method with several frictional contacts (the
 #: previous step's modes, then corrections of the modes that the last guess violated).
 GUESS_MAX_ITER = 4
@@ -198,11 +219,13 @@ GUESS_MAX_ITER = 4
 #: certification of the whole LCP decides whether that answer holds.
 GUESS_PIVOT_TOL = 1e-12
 
-#: A contact in the report slides only if ``|ydot_t^{k+1}|`` exceeds this fraction of the
-#: LCP's velocity scale ``max |b|``; below it the tangential velocity is round-off (e.g. in
-#: a corner, where the normal constraints alone fix the velocity) and it is reported as
-#: sticking.
-SLIP_TOL = 1e-12
+#: A loaded contact in the report slides only if ``|ydot_t^{k+1}|`` exceeds this fraction
+#: of the certificate's velocity scale ``s_w`` (:func:`sim.lcp.lcp_certified_loaded`):
+#: the certificate's own tolerance (CERT_TOL), so that a velocity that the certificate
+#: cannot tell from 0 is reported as sticking (e.g. in a corner, where the normal
+#: constraints alone fix the velocity). It was 1e-12 of ``max |b|``, 100 times tighter
+#: than the certificate, which reported slides with ``P_t = 0`` (issue 30).
+SLIP_TOL = CERT_TOL
 
 FRICTION_OK = 0
 FRICTION_FAILED = 1
@@ -433,8 +456,10 @@ def friction_impulses(fb, ib, offsets, theta_method):
     law's normal right-hand side ``b``, with ``tmp = v_free``. Builds the frictional LCP
     (module docstring) in the ``fr_*`` fields and solves it: with one frictional wall
     alone, the closed form of its four modes (the previous step's first); otherwise the
-    previous step's modes and their corrections; then lexicographic Lemke. The first
-    answer that passes :func:`sim.lcp.lcp_certified` is taken. On success writes the
+    previous step's modes and their corrections; then lexicographic Lemke, the free answer
+    and every index set; then the same for the plastic law (module docstring). The first
+    answer that passes :func:`sim.lcp.lcp_certified_loaded` is taken, and cleaned to the
+    report's invariants. On success writes the
     normal impulses into ``z`` (mj_step applies them), adds the tangential ones
     ``M^{-1} H_t P_t`` to ``tmp``, and leaves ``P_t`` and the modes of the active walls in
     ``fr_P_t``, ``fr_mode`` for :func:`friction_report`. Returns ``FRICTION_OK`` or
@@ -480,6 +505,7 @@ def friction_impulses(fb, ib, offsets, theta_method):
     contact_of = _view(ib, offsets[V_CONTACT_OF], (mm,))
     mode = _view(ib, offsets[V_MODE], (mm,))
     state = _view(ib, offsets[V_STATE], (STATE_SIZE,))
+    scheme = _view(fb, offsets[V_SCHEME], (SCHEME_FRICTIONAL_LAW + 1,))
     n = v_free.shape[0]
     m = active.shape[0]
     p = 0
@@ -619,80 +645,263 @@ def friction_impulses(fb, ib, offsets, theta_method):
             elif b[p + c] < 0.0:
                 mode[a] = Slip.SLIP_NEG
     state[STATE_STEPS] += 1
-    # candidates, each accepted only if certified: one frictional wall alone, its four
-    # modes in closed form (the guessed one first); else the guessed modes and up to
-    # GUESS_MAX_ITER - 1 corrections; then Lemke's answer; then, if that fails too,
-    # Lemke's answer of the plastic law
+    dissipative = scheme[SCHEME_FRICTIONAL_LAW] == FRICTIONAL_LAW_DISSIPATIVE
+    # candidates, each accepted only if certified (lcp_certified_loaded: scaled by the
+    # impulses, not by the multipliers sigma, so that one huge sigma cannot hide an error):
+    # one frictional wall alone, its four modes in closed form (the guessed one first); else
+    # the guessed modes and up to GUESS_MAX_ITER - 1 corrections; then Lemke's last point
+    # (also when it ends on a ray: that point may still be an answer); then the free answer
+    # (no impulse); then every complementary index set; then, if none certifies, the same
+    # three for the plastic law. With frictional_impact_law="dissipative", a certified
+    # answer of Newton's law whose impulses create energy (work > WORK_TOL times the sum of
+    # its terms) is replaced by a dissipative one among the index sets, else by the plastic
+    # law's, whose work is <= 0 (docs/friction.md)
     n_guess = 5 if single else GUESS_MAX_ITER
+    n_cand = n_guess + 3
     guess = mode[0]
     stalled = False
-    for attempt in range(n_guess + 2):
-        if attempt == n_guess + 1:
-            # no answer with Newton's restitution (the plastic fallback of the module
-            # docstring): drop the restitution terms that ask for a rebound,
-            # b_n <- max(b_n, H_n^T v_free), and solve again
-            plastic = False
-            for a in range(p):
-                i = idx[a]
-                y_free = 0.0
-                for k in range(n):
-                    y_free += H[k, i] * v_free[k]
-                if b[a] < y_free:
-                    b[a] = y_free
-                    plastic = True
-            if not plastic:
+    plastic = False
+    energetic = False
+    m_loaded = p + 2 * nf
+    attempt = 0
+    while True:
+        if attempt == n_cand:
+            if plastic or not _plastic_law(H, idx, v_free, b, state, True):
+                # refused: leave Lemke's last point in z for the error message (the
+                # enumeration left its last index set there)
+                lcp_lemke(A, b, K, z, w, tableau, basis, np.int64(FRICTION_LEMKE_MAX_ITER))
                 return FRICTION_FAILED
+            plastic = True
             state[STATE_PLASTIC] += 1
-        if attempt >= n_guess:
+            attempt = n_guess
+        if attempt == n_guess:
             state[STATE_LEMKE] += 1
-            status, _it = lcp_lemke(A, b, K, z, w, tableau, basis,
-                                    np.int64(FRICTION_LEMKE_MAX_ITER))   # mj_step's signature
-            ready = status == 0
+            lcp_lemke(A, b, K, z, w, tableau, basis,
+                      np.int64(FRICTION_LEMKE_MAX_ITER))   # mj_step's signature
+            ready = True
+        elif attempt == n_guess + 1:
+            # the free answer: no impulse, sigma_c = |ydot_t^free| / s_c (every contact
+            # opens; also z = 0 of an LCP at denormal scale, e.g. an arm at rest without
+            # gravity: b ~ 1e-320). A degenerate basis (A_sigma,sigma = 0), which the
+            # enumeration below cannot reach
+            for j in range(p + 2 * nf):
+                z[j] = 0.0
+            for c in range(nf):
+                z[p + 2 * nf + c] = abs(b[p + c]) / scale[c]
+            ready = True
+        elif attempt == n_guess + 2:
+            # every complementary index set (K <= ENUMERATE_MAX_K), so that a refusal, or
+            # a fallback to the plastic law, means that the LCP has no certified answer
+            # (with the dissipative law after an energetic answer: none that dissipates)
+            ready = K <= ENUMERATE_MAX_K and _enumerate_answer(
+                A, b, K, z, tableau, basis, m_loaded, energetic, H, idx, v_free, state)
         elif single:
             md = guess if attempt == 0 else attempt - 1      # then NONE, STICK, SLIP_+-
             ready = (attempt == 0 or md != guess) and _single_contact(
                 md, A, b, z, mu[idx[0]], scale[0])
-        elif stalled:
+        elif stalled or (attempt > 0 and not _correct_modes(mu, idx, A, b, z, mode,
+                                                             contact_of, state)):
+            stalled = True
             ready = False
         else:
-            if attempt > 0 and not _correct_modes(mu, idx, A, b, z, mode, contact_of, state):
-                stalled = True
-                continue
             _guess_answer(mu, idx, A, b, z, G, x, perm, cols, mode, contact_of, scale, state)
             ready = True
-        if ready and lcp_certified(A, b, K, z, CERT_TOL):
+        attempt += 1
+        if ready and lcp_certified_loaded(A, b, K, z, CERT_TOL, m_loaded):
+            if dissipative and not plastic and not energetic:
+                work, work_scale = _impulse_work(H, idx, v_free, A, b, z, state)
+                if work > WORK_TOL * work_scale and _plastic_law(H, idx, v_free, b, state,
+                                                                 False):
+                    # (an LCP that is already the plastic law's dissipates: its work is
+                    # > 0 by round-off only) a dissipative answer of Newton's law among
+                    # all index sets, else the plastic law's
+                    state[STATE_ENERGY] += 1
+                    energetic = True
+                    attempt = n_guess + 2
+                    continue
             break
-        if attempt == n_guess + 1:
-            return FRICTION_FAILED
-    # the answer: normal impulses to mj_step, tangential ones into v_new, modes (a
-    # tangential velocity below SLIP_TOL times the LCP's velocity scale is round-off)
-    v_scale = 0.0
+    # the answer, cleaned so that the report satisfies its invariants exactly (P_n >= 0;
+    # P_t = 0 where P_n = 0; |P_t| <= mu P_n; a slide only with P_t = -/+ mu P_n exactly
+    # and ydot_t^{k+1} of its sign). Each change is bounded by the certificate
+    # (docs/friction.md, "the certificate"): a negative P_n or the beta of an unloaded
+    # contact is at most CERT_TOL of the scales; a contact reads as a slide iff its
+    # tangential velocity exceeds both SLIP_TOL s_w and the cone row's residual (the
+    # velocity that snapping P_t onto the cone's edge changes), else as a stick
+    s_w = 0.0                      # the certificate's velocity scale
+    for i in range(K):
+        s_w = max(s_w, abs(b[i]))
+        if i < m_loaded:
+            row = 0.0
+            for j in range(m_loaded):
+                row += abs(A[i, j] * z[j])
+            s_w = max(s_w, row)
+    v_tol = SLIP_TOL * (s_w + ROW_FLOOR)
     for a in range(p):
-        z_n[a] = z[a]
+        z_n[a] = z[a] if z[a] > 0.0 else 0.0
         pending_P_t[a] = 0.0
         mode[a] = Slip.NONE
-        v_scale = max(v_scale, abs(b[a]))
-    for c in range(nf):
-        v_scale = max(v_scale, abs(b[p + c]))
-    v_tol = SLIP_TOL * v_scale
     for c in range(nf):
         a = contact_of[c]
+        r = p + c
+        r_cone = p + 2 * nf + c
+        vt = b[r]
+        w_cone = b[r_cone]
+        for j in range(m_loaded):
+            vt += A[r, j] * z[j]
+            w_cone += A[r_cone, j] * z[j]
+        pn = z_n[a]
+        cone = mu[idx[a]] * pn
         pt = z[p + c] - z[p + nf + c]
+        slides = pn > 0.0 and abs(vt) > v_tol and abs(vt) > abs(w_cone)
+        if slides and vt > 0.0:
+            mode[a] = Slip.SLIP_POS
+            pt = -cone
+        elif slides:
+            mode[a] = Slip.SLIP_NEG
+            pt = cone
+        elif pn > 0.0:
+            mode[a] = Slip.STICK
+            pt = min(max(pt, -cone), cone)
+        else:
+            pt = 0.0
         pending_P_t[a] = pt
         for k in range(n):
             v_new[k] += MinvHt[k, c] * pt
-        vt = b[p + c]
-        for j in range(p + 2 * nf):
-            vt += A[p + c, j] * z[j]
         vt_new[c] = vt
-        if z[a] > 0.0:
-            if z[p + 2 * nf + c] > 0.0 and vt > v_tol:
-                mode[a] = Slip.SLIP_POS
-            elif z[p + 2 * nf + c] > 0.0 and vt < -v_tol:
-                mode[a] = Slip.SLIP_NEG
-            else:
-                mode[a] = Slip.STICK
     return FRICTION_OK
+
+
+@callee
+def _plastic_law(H, idx, v_free, b, state, apply):
+    """The plastic fallback (module docstring): drop the restitution terms of the normal
+    rows that ask for a rebound, ``b_n <- max(b_n, H_n^T v_free)`` (only if ``apply``).
+    Returns ``True`` if a row changes (else the LCP already is the plastic law's)."""
+    p = state[STATE_P]
+    n = v_free.shape[0]
+    changed = False
+    for a in range(p):
+        i = idx[a]
+        y_free = 0.0
+        for k in range(n):
+            y_free += H[k, i] * v_free[k]
+        if b[a] < y_free:
+            if apply:
+                b[a] = y_free
+            changed = True
+    return changed
+
+
+@callee
+def _enumerate_answer(A, b, K, z, T, pivcol, m_loaded, dissipative, H, idx, v_free, state):
+    """The first complementary basic solution of the LCP ``(A, b)`` of size ``K`` that
+    passes :func:`sim.lcp.lcp_certified_loaded` (and, if ``dissipative``, whose impulse
+    work is at most ``WORK_TOL`` times its scale), over all ``2^K`` index sets ``J``:
+    ``A_JJ z_J = -b_J`` by Gaussian elimination with partial pivoting in ``T[:, :K + 1]``
+    (``pivcol`` (K,) int: the pivot column of each row), ``z_i = 0`` off ``J``. A column
+    whose pivot is below ``GUESS_PIVOT_TOL`` of the largest entry is a free unknown, set
+    to 0 (a basic solution of a rank-deficient system: a one-link arm's Delassus matrix has
+    rank 1, a three-link arm in a corner rank 3 of 4). Leaves the answer in ``z`` and
+    returns ``True``; ``False`` if there is none. ``2^K K^3 / 3`` flops at most: the last
+    resort before a refusal."""
+    for mask in range(1 << K):
+        r = 0
+        big0 = 0.0
+        for i in range(K):
+            if (mask >> i) & 1:
+                c = 0
+                for j in range(K):
+                    if (mask >> j) & 1:
+                        T[r, c] = A[i, j]
+                        big0 = max(big0, abs(A[i, j]))
+                        c += 1
+                T[r, K] = -b[i]
+                r += 1
+        n_j = r
+        rank = 0
+        for k in range(n_j):
+            piv = rank
+            big = 0.0
+            for i in range(rank, n_j):
+                if abs(T[i, k]) > big:
+                    big = abs(T[i, k])
+                    piv = i
+            if not big > GUESS_PIVOT_TOL * big0:
+                continue                    # a free unknown
+            if piv != rank:
+                for j in range(k, n_j):
+                    t = T[rank, j]
+                    T[rank, j] = T[piv, j]
+                    T[piv, j] = t
+                t = T[rank, K]
+                T[rank, K] = T[piv, K]
+                T[piv, K] = t
+            inv = 1.0 / T[rank, k]
+            for i in range(rank + 1, n_j):
+                f = T[i, k] * inv
+                if f != 0.0:
+                    for j in range(k + 1, n_j):
+                        T[i, j] -= f * T[rank, j]
+                    T[i, K] -= f * T[rank, K]
+            pivcol[rank] = k
+            rank += 1
+        # z_J in T[:, K + 1] (free unknowns 0), by back substitution
+        for k in range(n_j):
+            T[k, K + 1] = 0.0
+        for r2 in range(rank - 1, -1, -1):
+            k = pivcol[r2]
+            t = T[r2, K]
+            for j in range(k + 1, n_j):
+                t -= T[r2, j] * T[j, K + 1]
+            T[k, K + 1] = t / T[r2, k]
+        r = 0
+        for i in range(K):
+            if (mask >> i) & 1:
+                z[i] = T[r, K + 1]
+                r += 1
+            else:
+                z[i] = 0.0
+        if not lcp_certified_loaded(A, b, K, z, CERT_TOL, m_loaded):
+            continue
+        if dissipative:
+            work, work_scale = _impulse_work(H, idx, v_free, A, b, z, state)
+            if work > WORK_TOL * work_scale:
+                continue
+        return True
+    return False
+
+
+@callee
+def _impulse_work(H, idx, v_free, A, b, z, state):
+    """``(work, scale)``: the work of the impulses of the answer ``z`` [J],
+    ``W = 1/2 (v^{k+1} + v_free)^T r = y_free^T P + 1/2 P^T D P`` with ``r = H_n P_n +
+    H_t P_t``, ``P = (P_n, P_t)``, ``y_free = (H_n, H_t)^T v_free`` and ``D`` the
+    Delassus blocks ``[[A_nn, A_nt], [A_tn, A_tt]]`` of the LCP; ``scale`` is the sum of
+    the absolute values of its terms (the round-off of ``W`` is a few eps times it)."""
+    p = state[STATE_P]
+    nf = state[STATE_PF]
+    n = v_free.shape[0]
+    work = 0.0
+    scale = 0.0
+    for a in range(p):
+        i = idx[a]
+        y_free = 0.0
+        for k in range(n):
+            y_free += H[k, i] * v_free[k]
+        t = y_free * z[a]
+        work += t
+        scale += abs(t)
+    for c in range(nf):
+        t = b[p + c] * (z[p + c] - z[p + nf + c])
+        work += t
+        scale += abs(t)
+    for r in range(p + nf):
+        p_r = z[r] if r < p else z[r] - z[r + nf]
+        for c in range(p + nf):
+            p_c = z[c] if c < p else z[c] - z[c + nf]
+            t = 0.5 * p_r * A[r, c] * p_c
+            work += t
+            scale += abs(t)
+    return work, scale
 
 
 @kernel
