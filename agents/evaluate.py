@@ -67,12 +67,15 @@ def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
     metrics (and the V(t), xy traces with ``record``)."""
     env = _make_env(env_id, env_kwargs)
     core = env.unwrapped.core
-    ctl = core.controller
     model = core.scenario.arm
     from sim import Model
 
     fk = Model(model).fk
     obs, info = env.reset(seed=seed)
+    # the task as the truth has it: the reference projected on the episode's TRUE walls
+    # (the nominal controller itself unless a geometry mismatch moved them); statistics
+    # only, the controller keeps its own walls
+    ctl = core.task_controller(0)
     zero = np.zeros(env.action_space.shape, np.float32)
     ret, int_V, sq_err, n = 0.0, 0.0, 0.0, 0
     terms: dict[str, float] = {}

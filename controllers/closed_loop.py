@@ -280,8 +280,23 @@ def check_plant(controller: TrackingController, plant_arm, plant_walls):
     """The true model of a mismatch study: ``(arm, walls)``, defaulting to the controller's.
 
     The plant may differ from the controller's model in its masses, centres of mass,
-    inertias and restitution coefficients, not in its geometry (link lengths, walls): the
-    controller measures the joint angles and knows where the walls are."""
+    inertias, restitution and friction coefficients, and in where its walls are (their
+    offsets and normals: a geometric mismatch, docs/geometry.md), not in its link lengths:
+    the controller measures the joint angles with encoders and computes the tip from its
+    own kinematics, so a wrong length would be a sensor error, not a plant. Checked, with
+    the reason:
+
+    * the same number of walls m as the controller (the controller's q, its phase machine
+      and the per-wall force measurement have one entry per wall);
+    * every wall a :class:`sim.Wall` with a unit normal and a finite offset (a gap is then
+      a distance in metres: the penetration and contact statistics are in metres);
+    * a non-empty admissible set within the arm's reach (:func:`sim.config.check_wall_set`:
+      otherwise every state penetrates).
+
+    The controller keeps its own walls: nothing of the plant's walls reaches it but the
+    contact forces (impact, contact state, impulse) that the step reports."""
+    from sim.config import check_wall_set
+
     ctl = controller
     arm = ctl.arm if plant_arm is None else plant_arm
     walls = ctl.walls if plant_walls is None else tuple(plant_walls)
@@ -291,12 +306,26 @@ def check_plant(controller: TrackingController, plant_arm, plant_walls):
         raise ConfigError(
             f"the plant's link lengths {arm.lengths} differ from the controller's "
             f"{ctl.arm.lengths}: a model mismatch may change masses, centres of mass, "
-            f"inertias and restitution, not the geometry. Give the same lengths.")
-    if len(walls) != ctl.m or any(
-            w.normal != v.normal or w.offset != v.offset for w, v in zip(walls, ctl.walls)):
+            f"inertias, restitution, friction and the walls, not the link lengths (the "
+            f"encoders and the controller's kinematics give the tip). Give the same lengths.")
+    if len(walls) != ctl.m:
         raise ConfigError(
-            "the plant's walls must be the controller's walls (same normals and offsets); "
-            "only their restitution coefficients e may differ.")
+            f"the plant has {len(walls)} wall(s), the controller {ctl.m}: expected one plant "
+            f"wall per controller wall (the true position of each wall the controller "
+            f"models). Pass {ctl.m} walls, e.g. Wall.displaced(...) of the controller's.")
+    for i, w in enumerate(walls):
+        if not isinstance(w, Wall):
+            raise ConfigError(f"plant_walls[{i}] must be a sim.Wall, got {type(w).__name__}.")
+        norm = math.hypot(*w.normal)
+        if not (math.isfinite(norm) and abs(norm - 1.0) <= 1e-9):
+            raise ConfigError(
+                f"plant_walls[{i}] has the normal {w.normal} of norm {norm}, expected a unit "
+                f"normal (norm 1 within 1e-9). Build it with sim.Wall, which normalises it.")
+        if not math.isfinite(w.offset):
+            raise ConfigError(f"plant_walls[{i}] has the offset {w.offset}, expected a "
+                              f"finite number [m].")
+    if plant_walls is not None:
+        check_wall_set(walls, float(arm.reach))
     return arm, walls
 
 

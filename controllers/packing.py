@@ -206,21 +206,36 @@ def pack_controller(controller, model_params: ModelParams, batch: int | None = N
         ci[r, 0], ci[r, 1], ci[r, 2] = n, m, model_params.kind
         ci[r, 3], ci[r, 4] = 0, base_offset
         set_model(pc, model_params, r)
-        rp = controller.rp
-        pc.view("center", r)[:] = rp.center
-        pc.view("ref_scalars", r)[:] = (rp.radius, rp.omega, rp.a0, rp.period)
-        pc.view("extra", r)[:] = rp.extra
-        pc.view("t_exit", r)[:] = rp.t_exit
-        pc.view("t_entry", r)[:] = rp.t_entry
-        pc.view("R", r)[:] = controller.R
-        pc.view("c", r)[:] = controller.c
-        pc.view("ctrl_params", r)[:] = np.array(controller.cp, dtype=float)
+        set_task(pc, controller, r)
         pc.view("env_scalars", r)[:] = env_scalars
     reset_work(pc)
     if batch is None:
         pc.cf, pc.ci = cf[0], ci[0]
     set_expert(pc, expert, expert_config)
     return pc
+
+
+#: The fields that :func:`set_task` writes: everything the controller derives from its
+#: task (the reference, the walls' frame and crossing times, the gains).
+TASK_FIELDS = ("center", "ref_scalars", "extra", "t_exit", "t_entry", "R", "c",
+               "ctrl_params")
+
+
+def set_task(pc: PackedController, controller, row: int | None = None):
+    """Write the task of ``controller`` (a :class:`controllers.closed_loop.TrackingController`):
+    the reference circle, the paper-coordinate frame q_pos = R p - c of its walls, the
+    crossing times t_exit, t_entry of the walls by the circle and the gains
+    (:data:`TASK_FIELDS`). Another controller's task, e.g. one built for the true walls
+    (the oracle of a geometric mismatch), replaces this row's whole view of the walls."""
+    rp = controller.rp
+    pc.view("center", row)[:] = rp.center
+    pc.view("ref_scalars", row)[:] = (rp.radius, rp.omega, rp.a0, rp.period)
+    pc.view("extra", row)[:] = rp.extra
+    pc.view("t_exit", row)[:] = rp.t_exit
+    pc.view("t_entry", row)[:] = rp.t_entry
+    pc.view("R", row)[:] = controller.R
+    pc.view("c", row)[:] = controller.c
+    pc.view("ctrl_params", row)[:] = np.array(controller.cp, dtype=float)
 
 
 def set_model(pc: PackedController, model_params: ModelParams, row: int | None = None):

@@ -28,6 +28,7 @@ from controllers.packing import (
     pack_controller,
     reset_work,
     set_model,
+    set_task,
 )
 from controllers.phases import STATE_DTYPE, Phase, new_state, new_stats
 from sim.config import ArmConfig, SimConfig
@@ -112,6 +113,7 @@ class ClosedLoopBatch:
         self.n, self.m = controller.n, controller.m
         env_scalars = (singular_scale(controller.arm), float(singular_tol), float(V_bound))
         self._nominal = make_params(controller.arm)
+        self._task_controllers: dict = {}  # walls -> TrackingController (task_controller)
         self.expert = expert
         prepare_closed_loop(expert, self.n)  # cold cache: half of it in a background process,
         prepare_lcp_entries()        # then the LCP fallbacks, beside the closed loop
@@ -162,9 +164,14 @@ class ClosedLoopBatch:
 
     # -- models ---------------------------------------------------------------------------
     def set_models(self, row: int, plant_arm: ArmConfig | None = None, plant_walls=None,
-                   controller_arm: ArmConfig | None = None):
+                   controller_arm: ArmConfig | None = None, controller_walls=None):
         """The true model of loop ``row`` (default: the controller's nominal model) and the
-        controller's model (default: nominal; pass the plant's for an oracle)."""
+        controller's model (default: nominal; pass the plant's for an oracle).
+
+        ``controller_walls``: the walls the controller is given (default: its nominal
+        ones); the row then runs the task of :meth:`task_controller` for them, a
+        :class:`TrackingController` built for those walls (its frame R, c and crossing
+        times, :func:`controllers.packing.set_task`), bitwise as if it had been packed so."""
         arm, walls = check_plant(self.controller, plant_arm, plant_walls)
         self.plants[row] = Simulator(arm, walls, self.sim_config)
         if controller_arm is None:
@@ -172,6 +179,22 @@ class ClosedLoopBatch:
         else:
             arm_c, _ = check_plant(self.controller, controller_arm, None)
             set_model(self.pc, make_params(arm_c), row)
+        set_task(self.pc, self.task_controller(controller_walls), row)
+
+    def task_controller(self, walls=None) -> TrackingController:
+        """The controller of this batch's task for ``walls`` (``None``: the nominal walls,
+        ``self.controller`` itself): the same arm, reference and gains. Cached."""
+        walls = None if walls is None else tuple(walls)
+        if walls is None or walls == self.controller.walls:
+            return self.controller
+        cache = self._task_controllers
+        if walls not in cache:
+            check_plant(self.controller, None, walls)
+            if len(cache) >= 256:
+                cache.clear()
+            ctl = self.controller
+            cache[walls] = TrackingController(ctl.arm, walls, ctl.reference, ctl.config)
+        return cache[walls]
 
     # -- reset / step ----------------------------------------------------------------------
     def load(self) -> None:

@@ -54,6 +54,34 @@ def _check_number(name, v, *, lo=None, hi=None, lo_open=False, integer=False):
     return int(v) if integer else v
 
 
+#: Largest wall offset |δ| of the geometry mismatch [m] (half the circles' radii).
+MAX_WALL_OFFSET = 0.05
+#: Largest wall tilt |α| of the geometry mismatch [rad] (15 degrees).
+MAX_WALL_TILT = math.radians(15.0)
+
+
+def _check_per_wall(name, v, limit, unit):
+    """A number, or a tuple of numbers (one per wall), each in [-limit, limit]."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        values, scalar = (v,), True
+    else:
+        try:
+            values, scalar = tuple(v), False
+        except TypeError:
+            raise ConfigError(f"{name} must be a number or a tuple of numbers (one per wall) "
+                              f"[{unit}], got {type(v).__name__} {v!r}.") from None
+    out = []
+    for i, x in enumerate(values):
+        label = name if scalar else f"{name}[{i}]"
+        x = _check_number(label, x)
+        if abs(x) > limit:
+            raise ConfigError(f"{label} must be in [-{limit:g}, {limit:g}] {unit}, got {x:g}. "
+                              + ("Give it in metres (0.01 = 1 cm)." if unit == "m" else
+                                 "Give it in radians (math.radians(3) = 0.0524)."))
+        out.append(x)
+    return out[0] if scalar else tuple(out)
+
+
 def _check_choice(name, v, choices):
     if v not in choices:
         close = difflib.get_close_matches(str(v), [str(c) for c in choices], n=1)
@@ -86,6 +114,17 @@ class MismatchConfig:
         With ``randomize``, each wall's μ is drawn independently and uniformly in
         ``mu_range``. The frictional contact is :mod:`sim.friction` (docs/friction.md).
     mu_range: with ``randomize``, the range of each wall's μ.
+    wall_offset: the true walls displaced along their nominal normals [m] (> 0: into the
+        admissible side, the wall closer: contact comes earlier; < 0: farther), one number
+        for every wall or one per wall (``None``: the nominal walls). The controller keeps
+        its nominal walls (docs/geometry.md). With ``randomize``, each wall's offset is
+        drawn independently and uniformly in [-wall_offset_range, wall_offset_range].
+    wall_tilt: the true walls' normals turned by this angle [rad] (> 0: counter-clockwise)
+        about the pivot, the nominal wall's point nearest the circle's centre (moved by the
+        offset); one number or one per wall (``None``: not tilted). With ``randomize``,
+        drawn per wall uniformly in [-wall_tilt_range, wall_tilt_range].
+    wall_offset_range: δ, the half-width of the drawn offsets [m], in [0, MAX_WALL_OFFSET].
+    wall_tilt_range: α, the half-width of the drawn tilts [rad], in [0, MAX_WALL_TILT].
     """
 
     payload: float = 0.0
@@ -96,6 +135,10 @@ class MismatchConfig:
     restitution_range: tuple[float, float] = (0.5, 0.9)
     mu: float | None = None
     mu_range: tuple[float, float] = (0.0, 0.5)
+    wall_offset: float | tuple[float, ...] | None = None
+    wall_tilt: float | tuple[float, ...] | None = None
+    wall_offset_range: float = 0.01
+    wall_tilt_range: float = math.radians(3.0)
 
     def __post_init__(self):
         _check_number("payload", self.payload, lo=0.0)
@@ -121,6 +164,19 @@ class MismatchConfig:
                 raise ConfigError(f"{name} must be (low, high) with low <= high, got {rng!r}.")
             object.__setattr__(self, name, (a, b))
         _check_number("mass_range", self.mass_range, lo=0.0, hi=0.9)
+        for name, limit, unit in (("wall_offset", MAX_WALL_OFFSET, "m"),
+                                  ("wall_tilt", MAX_WALL_TILT, "rad")):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, _check_per_wall(name, v, limit, unit))
+            rng = _check_number(f"{name}_range", getattr(self, f"{name}_range"))
+            if not 0.0 <= rng <= limit:
+                raise ConfigError(
+                    f"{name}_range must be in [0, {limit:g}] {unit} (the half-width of the "
+                    f"draw per wall in [-r, r]), got {rng:g}. "
+                    + ("Give it in metres, e.g. 0.01 for 1 cm." if unit == "m" else
+                       "Give it in radians, e.g. math.radians(3) = 0.0524 for 3 degrees."))
+            object.__setattr__(self, f"{name}_range", rng)
 
     @property
     def has_payload(self) -> bool:
@@ -131,14 +187,30 @@ class MismatchConfig:
         """Whether the true walls have Coulomb friction (``mu`` is given)."""
         return self.mu is not None
 
+    @property
+    def has_geometry(self) -> bool:
+        """Whether the true walls are elsewhere than the controller's (``wall_offset`` or
+        ``wall_tilt`` is given)."""
+        return self.wall_offset is not None or self.wall_tilt is not None
+
     def plant(self, arm: ArmConfig, walls, *, payload=None, mass_scale=None,
-              restitution=None, mu=None) -> tuple[ArmConfig, tuple[Wall, ...]]:
-        """The true arm and walls for these (or the given, randomised) values; ``mu`` is
-        one coefficient for every wall or a sequence of one per wall."""
+              restitution=None, mu=None, wall_offset=None, wall_tilt=None,
+              pivot=None) -> tuple[ArmConfig, tuple[Wall, ...]]:
+        """The true arm and walls for these (or the given, randomised) values; ``mu``,
+        ``wall_offset`` and ``wall_tilt`` are one value for every wall or a sequence of one
+        per wall. ``pivot`` (2,) [m]: the point about which the walls are tilted (each
+        wall turns about its point nearest to it; the env passes the circle's centre)."""
         payload = self.payload if payload is None else payload
         mass_scale = self.mass_scale if mass_scale is None else mass_scale
         restitution = self.restitution if restitution is None else restitution
         mu = self.mu if mu is None else mu
+        offsets = self.per_wall("wall_offset", wall_offset, len(walls))
+        tilts = self.per_wall("wall_tilt", wall_tilt, len(walls))
+        if offsets is not None or tilts is not None:
+            m = len(walls)
+            offsets = (0.0,) * m if offsets is None else offsets
+            tilts = (0.0,) * m if tilts is None else tilts
+            walls = tuple(w.displaced(d, a, pivot) for w, d, a in zip(walls, offsets, tilts))
         if mass_scale:
             if len(mass_scale) != arm.n:
                 raise ConfigError(f"mass_scale needs one factor per link (n = {arm.n}), got "
@@ -158,6 +230,20 @@ class MismatchConfig:
             walls = tuple(replace(w, mu=float(k)) for w, k in zip(walls, mus))
         return arm, tuple(walls)
 
+    def per_wall(self, name: str, value, m: int) -> tuple[float, ...] | None:
+        """``value`` (default: this config's ``name``, ``wall_offset`` or ``wall_tilt``) as
+        one float per wall of ``m`` (``None``: not given)."""
+        value = getattr(self, name) if value is None else value
+        if value is None:
+            return None
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return (float(value),) * m
+        value = tuple(float(v) for v in value)
+        if len(value) != m:
+            raise ConfigError(f"{name} needs one value per wall ({m}), got {len(value)}: "
+                              f"{value}. Give one number for every wall, or {m}.")
+        return value
+
 
 #: Named mismatch presets (the ``mismatch=`` keyword).
 MISMATCH_PRESETS = {
@@ -168,6 +254,10 @@ MISMATCH_PRESETS = {
     # issue 17: Coulomb friction at every wall, hidden from the friction-blind controller
     # (mu = 0.25 fixed; with randomize, each wall's mu is drawn in [0, 0.5])
     "friction": MismatchConfig(mu=0.25),
+    # issue 31: the walls are not where the controller's model puts them. Fixed: every wall
+    # 1 cm closer (into the admissible side) and tilted by +3 degrees; with randomize, each
+    # wall's offset in [-1, 1] cm and tilt in [-3, 3] degrees (docs/geometry.md)
+    "geometry": MismatchConfig(wall_offset=0.01, wall_tilt=math.radians(3.0)),
 }
 
 

@@ -83,12 +83,13 @@ def observation_layout(config: EnvConfig) -> list[tuple[str, int, str]]:
                      "integral_tau) [m s, rad s]"))
     if config.observe_params:
         mm = config.mismatch_config
+        size, what = 2 + n, "true payload fraction, restitution e, mass factors"
         if mm is not None and mm.has_friction:
-            rows.append(("params", 2 + n + m, "true payload fraction, restitution e, mass "
-                         "factors, then the Coulomb coefficient μ of each wall"))
-        else:
-            rows.append(("params", 2 + n, "true payload fraction, restitution e, mass "
-                         "factors"))
+            size, what = size + m, what + ", then the Coulomb coefficient μ of each wall"
+        if mm is not None and mm.has_geometry:
+            size, what = size + 2 * m, what + (", then each wall's offset [m] and each "
+                                               "wall's tilt [rad]")
+        rows.append(("params", size, what))
     if config.observe_history:
         k = config.observe_history
         # last: the compiled kernels write the columns before it (EnvCore._push_history)
@@ -151,8 +152,12 @@ class EnvCore:
         self.next_row = np.zeros(self.B, np.int64)
         self.int_error = np.zeros((self.B, self.n))
         self._friction = self.mismatch is not None and self.mismatch.has_friction
-        self.params_obs = np.zeros((self.B, 2 + self.n + (self.m if self._friction else 0)))
+        self._geometry = self.mismatch is not None and self.mismatch.has_geometry
+        self.params_obs = np.zeros((self.B, 2 + self.n + (self.m if self._friction else 0)
+                                    + (2 * self.m if self._geometry else 0)))
         self.params = [self._nominal_params() for _ in range(self.B)]
+        #: the true walls of each row (the plant's), for the reset and the statistics
+        self.plant_walls = [sc.walls] * self.B
         self.threads = threads
         # the lyapunov term is charged per reward_time seconds: returns do not depend on the
         # control period
@@ -272,9 +277,12 @@ class EnvCore:
 
     # -- reset -------------------------------------------------------------------------
     def _nominal_params(self) -> dict:
-        return {"payload": 0.0, "payload_mass": 0.0, "mass_scale": (1.0,) * self.n,
-                "restitution": self._nominal_e, "mu": (0.0,) * self.m,
-                "oracle": self.config.oracle}
+        out = {"payload": 0.0, "payload_mass": 0.0, "mass_scale": (1.0,) * self.n,
+               "restitution": self._nominal_e, "mu": (0.0,) * self.m,
+               "oracle": self.config.oracle}
+        if self._geometry:
+            out["wall_offset"] = out["wall_tilt"] = (0.0,) * self.m
+        return out
 
     def _draw_params(self, rng) -> dict:
         """The true model's parameters: the preset's, or drawn from ``rng`` (randomize)."""
@@ -291,19 +299,35 @@ class EnvCore:
             # drawn after the others, so the other presets' draws are unchanged
             mu = (tuple(float(x) for x in rng.uniform(*mm.mu_range, self.m))
                   if mm.has_friction else None)
+            # the geometry last (issue 31): the offsets, then the tilts, one per wall
+            offset = tilt = None
+            if mm.wall_offset is not None:
+                r = mm.wall_offset_range
+                offset = tuple(float(x) for x in rng.uniform(-r, r, self.m))
+            if mm.wall_tilt is not None:
+                r = mm.wall_tilt_range
+                tilt = tuple(float(x) for x in rng.uniform(-r, r, self.m))
         else:
             payload, scale, e, mu = mm.payload, mm.mass_scale[:n], mm.restitution, mm.mu
-        arm, walls = mm.plant(self.scenario.arm, self.scenario.walls, payload=payload,
-                              mass_scale=scale, restitution=e, mu=mu)
-        return {"payload": payload, "payload_mass": payload * self.scenario.arm.masses[-1],
-                "mass_scale": scale if scale else (1.0,) * n,
-                "restitution": tuple(w.e for w in walls), "mu": tuple(w.mu for w in walls),
-                "oracle": self.config.oracle,
-                "_arm": arm, "_walls": walls}
+            offset, tilt = mm.wall_offset, mm.wall_tilt
+        sc = self.scenario
+        arm, walls = mm.plant(sc.arm, sc.walls, payload=payload, mass_scale=scale,
+                              restitution=e, mu=mu, wall_offset=offset, wall_tilt=tilt,
+                              pivot=sc.reference.center)
+        out = {"payload": payload, "payload_mass": payload * sc.arm.masses[-1],
+               "mass_scale": scale if scale else (1.0,) * n,
+               "restitution": tuple(w.e for w in walls), "mu": tuple(w.mu for w in walls),
+               "oracle": self.config.oracle,
+               "_arm": arm, "_walls": walls}
+        if self._geometry:
+            out["wall_offset"] = mm.per_wall("wall_offset", offset, self.m) or (0.0,) * self.m
+            out["wall_tilt"] = mm.per_wall("wall_tilt", tilt, self.m) or (0.0,) * self.m
+        return out
 
-    def _initial_theta(self, rng) -> np.ndarray:
+    def _initial_theta(self, rng, walls) -> np.ndarray:
         """On the reference at t = 0, offset uniformly in a disc of radius ``init_offset``
-        (reflected into the admissible side with a 1 mm margin), at rest."""
+        (reflected into the admissible side of the TRUE ``walls``, the plant's, with a 1 mm
+        margin), at rest."""
         ctl, sc = self.controller, self.scenario
         if self.config.init == "scenario":
             if sc.theta0 is not None:
@@ -313,11 +337,18 @@ class EnvCore:
         a = 2.0 * math.pi * rng.uniform()
         p0 = np.array(sc.reference.point(0.0))
         p = p0 + r * np.array([math.cos(a), math.sin(a)])
-        for w in sc.walls:
+        for w in walls:
             g = w.gap_of_point(p)
             if g < INIT_MARGIN:
                 p = p + 2.0 * (INIT_MARGIN - g) * np.array(w.normal)
         return ctl.initial_state_on_reference(p - p0)
+
+    def task_controller(self, b: int = 0) -> TrackingController:
+        """The task of row ``b`` as the truth has it: a :class:`TrackingController` of the
+        scenario's task for the row's TRUE walls (the nominal controller itself when they
+        are the nominal ones). For statistics and the task metrics only; the row's
+        controller reads its own walls (the oracle's are these)."""
+        return self.loop.task_controller(self.plant_walls[b])
 
     def reset_row(self, b: int, seed: int | None = None, options: dict | None = None):
         """Reset row ``b``; ``seed`` re-seeds its generator. ``options``: ``theta``,
@@ -333,10 +364,15 @@ class EnvCore:
         params = self._draw_params(rng)
         arm, walls = params.pop("_arm", None), params.pop("_walls", None)
         if arm is not None:
-            self.loop.set_models(b, arm, walls,
-                                 controller_arm=arm if self.config.oracle else None)
+            oracle = self.config.oracle
+            # the oracle is given the true walls only when they differ (a geometry
+            # mismatch): the other presets' oracle rows are packed as they were
+            self.loop.set_models(b, arm, walls, controller_arm=arm if oracle else None,
+                                 controller_walls=walls if oracle and self._geometry
+                                 else None)
+        self.plant_walls[b] = self.scenario.walls if walls is None else walls
         theta = options.get("theta")
-        theta = self._initial_theta(rng) if theta is None else theta
+        theta = self._initial_theta(rng, self.plant_walls[b]) if theta is None else theta
         if self._background is not None:
             self._await_background()
         self.loop.reset(b, theta, options.get("dtheta"))
@@ -344,8 +380,13 @@ class EnvCore:
         self.params_obs[b, 0] = params["payload"]
         self.params_obs[b, 1] = params["restitution"][0]
         self.params_obs[b, 2:2 + self.n] = params["mass_scale"]
+        col = 2 + self.n
         if self._friction:
-            self.params_obs[b, 2 + self.n:] = params["mu"]
+            self.params_obs[b, col:col + self.m] = params["mu"]
+            col += self.m
+        if self._geometry:
+            self.params_obs[b, col:col + self.m] = params["wall_offset"]
+            self.params_obs[b, col + self.m:col + 2 * self.m] = params["wall_tilt"]
         self.steps[b] = 0
         self.needs_reset[b] = False
         self.clipped_total[b] = 0

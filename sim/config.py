@@ -283,6 +283,31 @@ class Wall:
         """Signed distance of a task-space point ``p = (x, y)`` [m] to the wall."""
         return self.normal[0] * float(p[0]) + self.normal[1] * float(p[1]) - self.offset
 
+    def displaced(self, offset: float = 0.0, tilt: float = 0.0, pivot=None) -> Wall:
+        """This wall moved by ``offset`` [m] along its normal (> 0: into the admissible
+        side, so the wall comes ``offset`` closer to every admissible point) and its normal
+        turned by ``tilt`` [rad] (> 0: counter-clockwise) about ``pivot`` (2,) [m], a point
+        that is first projected on this wall (default: the wall's point nearest the
+        origin). ``e``, ``mu`` and ``name`` are kept.
+
+        Closed forms: with ``tilt = 0``, the new offset is ``self.offset + offset`` and
+        every gap drops by exactly ``offset``; with both 0 the wall itself is returned."""
+        offset, tilt = float(offset), float(tilt)
+        for name, v in (("offset", offset), ("tilt", tilt)):
+            if not math.isfinite(v):
+                raise ConfigError(f"Wall.displaced: {name} must be finite, got {v}.")
+        if offset == 0.0 and tilt == 0.0:
+            return self
+        nx, ny = self.normal
+        if tilt == 0.0:
+            return Wall((nx, ny), self.offset + offset, self.e, self.name, self.mu)
+        p = np.zeros(2) if pivot is None else np.asarray(pivot, float).reshape(2)
+        # the pivot on the displaced wall: its projection on this wall, then moved by offset
+        p = p - (self.gap_of_point(p) - offset) * np.array([nx, ny])
+        c, s = math.cos(tilt), math.sin(tilt)
+        normal = (c * nx - s * ny, s * nx + c * ny)
+        return Wall(normal, normal[0] * p[0] + normal[1] * p[1], self.e, self.name, self.mu)
+
 
 #: Names of the smooth schemes of :class:`SimConfig` (``smooth_scheme``).
 SMOOTH_SCHEMES = ("explicit", "theta")
