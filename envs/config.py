@@ -75,7 +75,7 @@ def _check_per_wall(name, v, limit, unit):
         label = name if scalar else f"{name}[{i}]"
         x = _check_number(label, x)
         if abs(x) > limit:
-            raise ConfigError(f"{label} must be in [-{limit:g}, {limit:g}] {unit}, got {x:g}. "
+            raise ConfigError(f"{label} must be in [-{limit:.4g}, {limit:.4g}] {unit}, got {x:g}. "
                               + ("Give it in metres (0.01 = 1 cm)." if unit == "m" else
                                  "Give it in radians (math.radians(3) = 0.0524)."))
         out.append(x)
@@ -172,7 +172,7 @@ class MismatchConfig:
             rng = _check_number(f"{name}_range", getattr(self, f"{name}_range"))
             if not 0.0 <= rng <= limit:
                 raise ConfigError(
-                    f"{name}_range must be in [0, {limit:g}] {unit} (the half-width of the "
+                    f"{name}_range must be in [0, {limit:.4g}] {unit} (the half-width of the "
                     f"draw per wall in [-r, r]), got {rng:g}. "
                     + ("Give it in metres, e.g. 0.01 for 1 cm." if unit == "m" else
                        "Give it in radians, e.g. math.radians(3) = 0.0524 for 3 degrees."))
@@ -258,6 +258,9 @@ MISMATCH_PRESETS = {
     # 1 cm closer (into the admissible side) and tilted by +3 degrees; with randomize, each
     # wall's offset in [-1, 1] cm and tilt in [-3, 3] degrees (docs/geometry.md)
     "geometry": MismatchConfig(wall_offset=0.01, wall_tilt=math.radians(3.0)),
+    # the realistic case: the walls mislocated, a payload and wall friction, all hidden
+    "geometry_all": MismatchConfig(payload=0.5, mu=0.25, wall_offset=0.01,
+                                   wall_tilt=math.radians(3.0)),
 }
 
 

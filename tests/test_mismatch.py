@@ -112,9 +112,11 @@ def test_check_plant_refuses_other_geometry():
     with pytest.raises(ConfigError, match="link lengths"):
         run_closed_loop(ctl, sc.sim, sc.theta0, duration=0.1,
                         plant_arm=ArmConfig.two_link(lengths=(0.5, 0.6)))
-    with pytest.raises(ConfigError, match="same normals and offsets"):
+    # other offsets and normals are a geometric mismatch (issue 31, tests/test_geometry.py);
+    # the number of walls must still be the controller's
+    with pytest.raises(ConfigError, match="one plant wall per controller wall"):
         run_closed_loop(ctl, sc.sim, sc.theta0, duration=0.1,
-                        plant_walls=(Wall.floor(y=0.01),))
+                        plant_walls=(Wall.floor(y=0.01), Wall.x_max(0.7)))
 
 
 def test_restitution_may_differ():

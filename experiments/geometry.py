@@ -1,0 +1,257 @@
+"""Issue 31: how much a mislocated wall costs [MB08], and what is left to learn.
+
+``python -m experiments.geometry headroom`` measures the headroom of the ``geometry``
+mismatch (docs/geometry.md) on the task cost (:mod:`controllers.task`): the [MB08]
+expert ``mb08``, the adaptive law ``mb08_adaptive`` and the oracle (the [MB08] law given
+the true walls and the true model), alone, on held-out seeds (3000-3007), on every id:
+
+* at the preset's defaults (``mismatch="geometry", randomize=True``: each wall's offset
+  uniform in ±δ and tilt uniform in ±α, drawn per episode), and at the combined preset
+  ``geometry_all`` (geometry + payload + friction; the oracle there is given the true
+  walls and masses, not the friction, as :func:`agents.evaluate._without_friction`);
+* on a grid of fixed offsets δ (every wall moved by δ, not tilted) and fixed tilts α
+  (every wall turned by α about its point nearest the circle's centre, not moved).
+
+It writes ``results/geometry-headroom.json`` and ``.md`` (per id, condition and
+controller: the geometric mean, median and mean of the task cost over the seeds, failed
+episodes (a failure: divergence, transition_timeout, ...) and incomplete ones (a cycle
+whose contact, hold or detachment was missed: task cost 1000)), and
+``results/geometry-headroom.png``: the geometric mean of the task cost against the offset
+and against the tilt, per controller and id. No training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+IDS = ("Complementarity/TwoLinkFloor-v0", "Complementarity/TwoLinkCorner-v0",
+       "Complementarity/ThreeLinkCorner-v0")
+CONTROLLERS = ("mb08", "mb08_adaptive", "oracle")
+SEEDS = tuple(range(3000, 3008))
+#: the grid of fixed offsets [m] and tilts [rad]
+OFFSETS = (-0.020, -0.010, -0.005, -0.003, 0.0, 0.003, 0.005, 0.010, 0.020)
+TILTS = tuple(math.radians(a) for a in (-10.0, -6.0, -3.0, 0.0, 3.0, 6.0, 10.0))
+#: the randomised ranges (δ [m], α [rad]) measured besides the preset's defaults: the
+#: candidates for raised ranges
+WIDE_RANGES = ((0.02, math.radians(6.0)),)
+#: the issue's criterion: the preset shows nothing if mb08_adaptive is within this
+#: multiple of the oracle's task cost (geometric mean) at the defaults
+HEADROOM_MULTIPLE = 1.5
+
+
+def _controller_kwargs(name: str, mismatch) -> dict:
+    """The env options of controller ``name`` alone under ``mismatch``."""
+    from agents.evaluate import _without_friction
+
+    kw = dict(mode="expert", mismatch=mismatch)
+    if name == "oracle":
+        kw.update(oracle=True, **_without_friction(kw))
+    elif name != "mb08":
+        kw["expert"] = name
+    return kw
+
+
+def conditions(offsets=OFFSETS, tilts=TILTS) -> list[tuple[str, str, float, float, dict]]:
+    """``[(label, kind, offset, tilt, env options), ...]``: the defaults, the combined
+    preset, then the fixed offsets and tilts (the point 0, 0 once, in the offsets)."""
+    from envs.config import MISMATCH_PRESETS
+
+    geo = MISMATCH_PRESETS["geometry"]
+    out = [("defaults", "random", geo.wall_offset_range, geo.wall_tilt_range,
+            dict(mismatch="geometry", randomize=True)),
+           ("geometry_all", "random", geo.wall_offset_range, geo.wall_tilt_range,
+            dict(mismatch="geometry_all", randomize=True))]
+    for d, a in WIDE_RANGES:
+        mm = dataclasses.replace(geo, wall_offset_range=d, wall_tilt_range=a)
+        out.append((f"random ±{1e3 * d:.0f} mm, ±{math.degrees(a):.0f} deg", "random", d, a,
+                    dict(mismatch=mm, randomize=True)))
+    for d in offsets:
+        mm = dataclasses.replace(geo, wall_offset=float(d), wall_tilt=0.0)
+        out.append((f"offset {1e3 * d:+.0f} mm", "offset", float(d), 0.0, dict(mismatch=mm)))
+    for a in tilts:
+        if a == 0.0:
+            continue
+        mm = dataclasses.replace(geo, wall_offset=0.0, wall_tilt=float(a))
+        out.append((f"tilt {math.degrees(a):+.0f} deg", "tilt", 0.0, float(a),
+                    dict(mismatch=mm)))
+    return out
+
+
+def _episode(env_id, kw, seed):
+    from agents.evaluate import run_episode
+
+    try:
+        r = run_episode(env_id, kw, seed, None)
+    except Exception as exc:  # a case the task refuses (e.g. a wall tilted out of reach)
+        return {"task_cost": 1000.0, "task_cost_measured": 1000.0, "complete": False,
+                "failure": f"error: {type(exc).__name__}: {exc}"[:300],
+                "rms_tracking_error": None, "force_error": None}
+    return {k: r[k] for k in ("task_cost", "task_cost_measured", "complete", "failure",
+                              "rms_tracking_error", "force_error")}
+
+
+def _summary(eps: list[dict]) -> dict:
+    cost = np.array([e["task_cost"] for e in eps], float)
+    failed = sum(e["failure"] is not None for e in eps)
+    incomplete = sum(e["failure"] is None and not e["complete"] for e in eps)
+    ok = [e["task_cost_measured"] for e in eps if e["complete"]]
+    return {"task_cost_gmean": float(np.exp(np.mean(np.log(cost)))),
+            "task_cost_median": float(np.median(cost)),
+            "task_cost_mean": float(np.mean(cost)),
+            "task_cost_measured_mean_complete": float(np.mean(ok)) if ok else None,
+            "failed": int(failed), "incomplete": int(incomplete), "episodes": len(eps),
+            "per_seed": [float(x) for x in cost],
+            "failures": sorted({e["failure"] for e in eps if e["failure"]})}
+
+
+def headroom(ids=IDS, seeds=SEEDS, controllers=CONTROLLERS, n_jobs=2, offsets=OFFSETS,
+             tilts=TILTS) -> dict:
+    """Every (id, condition, controller, seed) episode, summarised per (id, condition,
+    controller)."""
+    import joblib
+
+    conds = conditions(offsets, tilts)
+    cases = [(env_id, ci, name, seed) for env_id in ids for ci in range(len(conds))
+             for name in controllers for seed in seeds]
+    t = time.perf_counter()
+    res = joblib.Parallel(n_jobs=n_jobs)(
+        joblib.delayed(_episode)(env_id, _controller_kwargs(name, conds[ci][4]["mismatch"])
+                                 | {k: v for k, v in conds[ci][4].items()
+                                    if k != "mismatch"}, seed)
+        for env_id, ci, name, seed in cases)
+    out = {"meta": {"seeds": list(seeds), "controllers": list(controllers),
+                    "offsets_m": list(offsets), "tilts_rad": list(tilts),
+                    "wall_time_s": round(time.perf_counter() - t, 1),
+                    "command": "python -m experiments.geometry headroom"},
+           "ids": {}}
+    for env_id in ids:
+        rows = []
+        for ci, (label, kind, d, a, _) in enumerate(conds):
+            row = {"condition": label, "kind": kind, "offset_m": d, "tilt_rad": a}
+            for name in controllers:
+                eps = [r for (e, c, nm, _), r in zip(cases, res)
+                       if e == env_id and c == ci and nm == name]
+                row[name] = _summary(eps)
+            rows.append(row)
+        out["ids"][env_id] = rows
+    return out
+
+
+def verdict(rep: dict) -> dict:
+    """Per id: mb08_adaptive's geometric-mean task cost at the defaults over the oracle's,
+    and whether it is within :data:`HEADROOM_MULTIPLE` (then the preset shows nothing)."""
+    out = {}
+    for env_id, rows in rep["ids"].items():
+        row = next(r for r in rows if r["condition"] == "defaults")
+        if "mb08_adaptive" not in row or "oracle" not in row:
+            continue
+        ratio = row["mb08_adaptive"]["task_cost_gmean"] / row["oracle"]["task_cost_gmean"]
+        out[env_id] = {"adaptive_over_oracle": ratio,
+                       "within_multiple": bool(ratio <= HEADROOM_MULTIPLE)}
+    return out
+
+
+def markdown(rep: dict) -> str:
+    ctrls = rep["meta"]["controllers"]
+    seeds = rep["meta"]["seeds"]
+    lines = [f"# Geometry headroom: task cost of the controllers alone (issue 31)", "",
+             f"`{rep['meta']['command']}`; seeds {seeds[0]}-{seeds[-1]}; per cell the "
+             f"geometric mean of the task cost over the seeds (RMS tracking error [mm] + "
+             f"mean force error [N]; a failed or incomplete episode costs 1000), then "
+             f"(failed / incomplete) episodes when any. `defaults`: the preset `geometry`, "
+             f"randomised (offset ±δ, tilt ±α per wall); `geometry_all`: with the payload "
+             f"and friction too. Offsets > 0 move every wall into the admissible side "
+             f"(contact earlier), tilts turn every wall's normal counter-clockwise.", ""]
+    for env_id, rows in rep["ids"].items():
+        lines += [f"## {env_id.split('/')[-1].removesuffix('-v0')}", "",
+                  "| condition | " + " | ".join(ctrls) + " |",
+                  "|---|" + "---|" * len(ctrls)]
+        for r in rows:
+            cells = []
+            for c in ctrls:
+                s = r[c]
+                bad = (f" ({s['failed']} / {s['incomplete']})"
+                       if s["failed"] or s["incomplete"] else "")
+                cells.append(f"{s['task_cost_gmean']:.3g}{bad}")
+            lines.append(f"| {r['condition']} | " + " | ".join(cells) + " |")
+        lines.append("")
+    v = verdict(rep)
+    if v:
+        lines += ["## mb08_adaptive against the oracle at the defaults", "",
+                  "| id | adaptive / oracle (geometric mean) | within 1.5x |", "|---|---|---|"]
+        for env_id, x in v.items():
+            lines.append(f"| {env_id.split('/')[-1].removesuffix('-v0')} | "
+                         f"{x['adaptive_over_oracle']:.2f} | {x['within_multiple']} |")
+        lines.append("")
+    lines.append(f"Wall time {rep['meta']['wall_time_s']} s.")
+    return "\n".join(lines) + "\n"
+
+
+def figure(rep: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ids = list(rep["ids"])
+    ctrls = rep["meta"]["controllers"]
+    fig, axes = plt.subplots(len(ids), 2, figsize=(10, 3.2 * len(ids)), squeeze=False)
+    for row, env_id in zip(axes, ids):
+        rows = rep["ids"][env_id]
+        for ax, kind, scale, unit in ((row[0], "offset", 1e3, "wall offset δ [mm]"),
+                                      (row[1], "tilt", 180 / math.pi, "wall tilt α [deg]")):
+            pts = [r for r in rows if r["kind"] == kind
+                   or (kind == "tilt" and r["kind"] == "offset" and r["offset_m"] == 0.0)]
+            key = "offset_m" if kind == "offset" else "tilt_rad"
+            pts.sort(key=lambda r: r[key])
+            for c in ctrls:
+                x = [scale * r[key] for r in pts]
+                y = [r[c]["task_cost_gmean"] for r in pts]
+                ax.plot(x, y, "o-", label=c)
+            ax.set_yscale("log")
+            ax.set_xlabel(unit)
+            ax.set_ylabel("task cost (geometric mean)")
+            ax.set_title(env_id.split("/")[-1].removesuffix("-v0"))
+            ax.grid(True, which="both", alpha=0.3)
+        row[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.geometry", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="study", required=True)
+    h = sub.add_parser("headroom", help="mb08, mb08_adaptive and the oracle on the task "
+                                        "cost across wall offsets and tilts")
+    h.add_argument("--ids", nargs="+", default=list(IDS), help="env ids")
+    h.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS),
+                   help="held-out seeds")
+    h.add_argument("--n-jobs", type=int, default=2, help="parallel episodes")
+    h.add_argument("--out", default="results/geometry-headroom",
+                   help="output prefix (.json, .md, .png)")
+    a = p.parse_args(argv)
+    rep = headroom(ids=tuple(a.ids), seeds=tuple(a.seeds), n_jobs=a.n_jobs)
+    rep["verdict"] = verdict(rep)
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(rep, indent=1) + "\n")
+    text = markdown(rep)
+    out.with_suffix(".md").write_text(text)
+    figure(rep, out.with_suffix(".png"))
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,236 @@
+"""Issue 31: walls that are not where the controller thinks (docs/geometry.md).
+
+The plant's walls may be moved and tilted; the controller keeps its nominal walls and
+reads only the joint angles and the contact forces; the reset draws against the true
+walls; the oracle is the controller built for the true walls."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from controllers.closed_loop import TrackingController, check_plant, run_closed_loop
+from controllers.packing import TASK_FIELDS, pack_controller
+from controllers.scenarios import get_scenario
+from envs.config import MISMATCH_PRESETS, MismatchConfig
+from envs.core import INIT_MARGIN
+from sim import Model, Wall
+from sim.errors import ConfigError
+
+FLOOR = "Complementarity/TwoLinkFloor-v0"
+CORNER = "Complementarity/TwoLinkCorner-v0"
+
+
+def _controller(name="floor"):
+    sc = get_scenario(name)
+    return sc, TrackingController(sc.arm, sc.walls, sc.reference, sc.controller)
+
+
+# -- Wall.displaced: closed forms ---------------------------------------------------------
+def test_displaced_wall_closed_forms():
+    w = Wall((0.3, 0.8), 0.05, e=0.6, name="w", mu=0.2)
+    pts = np.random.default_rng(0).uniform(-1, 1, (20, 2))
+    moved = w.displaced(0.004)
+    assert moved.normal == w.normal and moved.offset == w.offset + 0.004
+    for p in pts:  # every gap drops by exactly the offset (up to rounding)
+        assert moved.gap_of_point(p) == pytest.approx(w.gap_of_point(p) - 0.004, abs=1e-15)
+    assert w.displaced(0.0, 0.0) is w
+    pivot = np.array([0.4, 0.7])
+    tilted = w.displaced(-0.003, math.radians(5.0), pivot)
+    # the normal turned by +5 degrees, still unit; the pivot's projection, moved by the
+    # offset, lies on the tilted wall
+    ang = math.atan2(tilted.normal[1], tilted.normal[0]) - math.atan2(w.normal[1],
+                                                                      w.normal[0])
+    assert ang == pytest.approx(math.radians(5.0), abs=1e-12)
+    assert math.hypot(*tilted.normal) == pytest.approx(1.0, abs=1e-15)
+    on_wall = pivot - (w.gap_of_point(pivot) + 0.003) * np.array(w.normal)
+    assert tilted.gap_of_point(on_wall) == pytest.approx(0.0, abs=1e-15)
+    assert (tilted.e, tilted.mu, tilted.name) == (w.e, w.mu, w.name)
+
+
+# -- check_plant --------------------------------------------------------------------------
+def test_identical_walls_are_bitwise_the_matched_run():
+    sc, ctl = _controller()
+    a = run_closed_loop(ctl, sc.sim, sc.theta0, duration=1.0)
+    # equal walls built anew, and a zero displacement: the same run, bit for bit
+    b = run_closed_loop(ctl, sc.sim, sc.theta0, duration=1.0,
+                        plant_walls=(Wall.floor(e=0.7).displaced(0.0, 0.0),))
+    assert np.array_equal(a.trace.theta, b.trace.theta)
+    assert np.array_equal(a.trace.V, b.trace.V)
+
+
+def test_check_plant_allows_other_offsets_and_normals():
+    sc, ctl = _controller("corner")
+    walls = tuple(w.displaced(0.005, math.radians(2.0), sc.reference.center)
+                  for w in sc.walls)
+    arm, got = check_plant(ctl, None, walls)
+    assert got == walls and arm is ctl.arm
+
+
+def test_check_plant_refuses_bad_walls():
+    sc, ctl = _controller()
+    with pytest.raises(ConfigError, match=r"the plant has 2 wall\(s\), the controller 1"):
+        check_plant(ctl, None, (Wall.floor(), Wall.x_max(0.7)))
+    bad = Wall.floor()
+    object.__setattr__(bad, "normal", (0.0, 2.0))  # past Wall's own normalisation
+    with pytest.raises(ConfigError, match=r"norm 2.0, expected a unit normal"):
+        check_plant(ctl, None, (bad,))
+    bad = Wall.floor()
+    object.__setattr__(bad, "offset", math.nan)
+    with pytest.raises(ConfigError, match="offset nan, expected a finite"):
+        check_plant(ctl, None, (bad,))
+    with pytest.raises(ConfigError, match="non-zero vector"):
+        Wall((0.0, 0.0), 0.0)
+    with pytest.raises(ConfigError, match="must be a sim.Wall"):
+        check_plant(ctl, None, ("floor",))
+
+
+# -- the controller does not see the true walls; the contact happens on them --------------
+@pytest.mark.parametrize("d", [-0.005, 0.004])
+def test_first_contact_is_on_the_true_wall(d):
+    """A floor moved by d: the tip's first impact lies on the TRUE floor (y = d) within
+    the penetration of a step, and the controller's own gap q_1 there is the nominal one,
+    y (it computes the gap from its own walls)."""
+    sc, ctl = _controller()
+    plant = (sc.walls[0].displaced(d),)
+    res = run_closed_loop(ctl, sc.sim, sc.theta0, duration=7.0, log_every=1,
+                          plant_walls=plant)
+    fk = Model(sc.arm).fk
+    k = int(np.flatnonzero(res.trace.impact[:, 0])[0])
+    # the sample before the impact step, and the state after it
+    y_before = fk(res.trace.theta[k])[1]
+    y_after = fk(res.trace.theta[k + 1])[1]
+    assert y_before >= d - 1e-6 and abs(y_after - d) < 2e-4, (y_before, y_after)
+    # the controller's gap is measured from its nominal floor y = 0
+    assert res.trace.q[k + 1, 0] == pytest.approx(y_after, abs=1e-9)
+    # the true gap recorded as a statistic is the plant's
+    assert abs(res.trace.gap[k, 0]) < 2e-4
+    # the first impact comes when the tip reaches the true floor: earlier for a raised
+    # one (d > 0) than for the nominal floor
+    ref = run_closed_loop(ctl, sc.sim, sc.theta0, duration=7.0, log_every=1)
+    k0 = int(np.flatnonzero(ref.trace.impact[:, 0])[0])
+    assert (k < k0) if d > 0 else (k > k0)
+
+
+# -- the env ------------------------------------------------------------------------------
+def _steps(env, n, seed):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for _ in range(n):
+        obs, *_ = env.step(np.zeros(env.action_space.shape, np.float32))
+        out.append(obs)
+    return np.array(out)
+
+
+def test_zero_geometry_mismatch_is_bitwise_no_mismatch():
+    mm = MismatchConfig(wall_offset=0.0, wall_tilt=0.0)
+    for oracle in (False, True):
+        a = _steps(gym.make(CORNER, mode="expert"), 150, 3)
+        b = _steps(gym.make(CORNER, mode="expert", mismatch=mm, oracle=oracle), 150, 3)
+        assert np.array_equal(a, b)
+
+
+def test_initial_state_never_penetrates_the_true_walls():
+    mm = dataclasses.replace(MISMATCH_PRESETS["geometry"], wall_offset_range=0.03,
+                             wall_tilt_range=math.radians(8.0))
+    env = gym.make(CORNER, mismatch=mm, randomize=True, init_offset=0.05)
+    core = env.unwrapped.core
+    sc = core.scenario
+    fk = Model(sc.arm).fk
+    worst = np.inf
+    for seed in range(150):
+        _, info = env.reset(seed=seed)
+        p = info["params"]
+        # the true walls from the drawn values alone (the pivot: the circle's centre)
+        walls = tuple(w.displaced(d, a, sc.reference.center)
+                      for w, d, a in zip(sc.walls, p["wall_offset"], p["wall_tilt"]))
+        assert walls == core.plant_walls[0] == core.loop.plants[0].walls
+        assert core.task_controller(0).walls == walls
+        tip = fk(core.loop.theta[0])
+        worst = min(worst, *(w.gap_of_point(tip) for w in walls))
+    assert worst >= INIT_MARGIN - 1e-9, worst
+
+
+def test_observe_params_carries_the_drawn_geometry():
+    env = gym.make(CORNER, mismatch="geometry", randomize=True, observe_params=True)
+    core = env.unwrapped.core
+    obs, info = env.reset(seed=7)
+    p = info["params"]
+    lo, hi = -0.01, 0.01
+    assert all(lo <= x <= hi for x in p["wall_offset"]) and len(p["wall_offset"]) == 2
+    assert all(abs(a) <= math.radians(3.0) for a in p["wall_tilt"])
+    assert len(set(p["wall_offset"])) == 2  # drawn per wall
+    col = core._layout_offset("params")
+    size = dict((name, k) for name, k, _ in core.layout)["params"]
+    assert size == 2 + core.n + 2 * core.m
+    got = obs[col:col + size]
+    want = np.array([p["payload"], p["restitution"][0], *p["mass_scale"],
+                     *p["wall_offset"], *p["wall_tilt"]], np.float32)
+    assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("oracle", [False, True])
+def test_oracle_controller_is_the_one_built_for_the_true_walls(oracle):
+    """The oracle row's task (reference, frame R, c, crossing times, gains) is bitwise that
+    of a TrackingController built for the true walls; without the oracle it stays the
+    nominal controller's: nothing of the truth reaches the controller."""
+    env = gym.make(CORNER, mismatch="geometry", randomize=True, oracle=oracle)
+    core = env.unwrapped.core
+    sc = core.scenario
+    env.reset(seed=11)
+    walls = core.plant_walls[0]
+    assert walls != sc.walls
+    built = TrackingController(sc.arm, walls, sc.reference, sc.controller)
+    want = pack_controller(built if oracle else core.controller, core.loop._nominal)
+    pc = core.loop.pc
+    for name in TASK_FIELDS:
+        assert np.array_equal(pc.view(name, 0), want.view(name)), name
+    if oracle:  # the crossing times do move with the walls
+        assert not np.array_equal(want.view("t_exit"),
+                                  pack_controller(core.controller,
+                                                  core.loop._nominal).view("t_exit"))
+
+
+def test_oracle_episode_is_the_closed_loop_of_the_true_walls():
+    """The oracle env's expert steps are bitwise a ClosedLoopBatch whose controller was
+    built for the true walls, on a plant with those walls."""
+    from controllers.stepper import ClosedLoopBatch
+
+    mm = dataclasses.replace(MISMATCH_PRESETS["geometry"], wall_offset=(-0.006, 0.004),
+                             wall_tilt=(math.radians(2.0), math.radians(-1.0)))
+    env = gym.make(CORNER, mode="expert", mismatch=mm, oracle=True)
+    core = env.unwrapped.core
+    sc = core.scenario
+    env.reset(seed=5)
+    theta0 = core.loop.theta[0].copy()
+    walls = core.plant_walls[0]
+    built = TrackingController(sc.arm, walls, sc.reference, sc.controller)
+    batch = ClosedLoopBatch(built, core.sim_config, n_sub=core.config.n_sub,
+                            singular_tol=core.config.singular_tol,
+                            V_bound=core.config.divergence_V)
+    batch.set_models(0, sc.arm, walls)
+    batch.reset(0, theta0)
+    for _ in range(120):
+        env.step(np.zeros(core.n, np.float32))
+        assert batch.advance(0) == 0
+    assert np.array_equal(core.loop.theta[0], batch.theta[0])
+    assert np.array_equal(core.loop.q[0], batch.q[0])
+
+
+def test_geometry_config_refuses_bad_values():
+    with pytest.raises(ConfigError, match=r"wall_offset_range must be in \[0, 0.05\] m"):
+        MismatchConfig(wall_offset=0.0, wall_offset_range=-0.01)
+    with pytest.raises(ConfigError, match=r"wall_tilt_range must be in \[0, 0.2618\] rad.*"
+                                          r"radians"):
+        MismatchConfig(wall_tilt=0.0, wall_tilt_range=3.0)
+    with pytest.raises(ConfigError, match="wall_offset must be finite, got nan"):
+        MismatchConfig(wall_offset=math.nan)
+    with pytest.raises(ConfigError, match=r"wall_tilt\[1\] must be in"):
+        MismatchConfig(wall_tilt=(0.0, 1.0))
+    sc = get_scenario("corner")
+    with pytest.raises(ConfigError, match=r"wall_offset needs one value per wall \(2\)"):
+        MismatchConfig(wall_offset=(0.01,)).plant(sc.arm, sc.walls)
