@@ -12,7 +12,8 @@ from envs.core import EnvCore
 
 class ComplementarityArmEnv(gym.Env):
     """A planar arm tracks a circle that crosses walls, with impacts (and, optionally,
-    Coulomb friction that the controller does not know).
+    Coulomb friction that the controller does not know, or walls that are not where it
+    thinks).
 
     ## Description
     The environment wraps the closed loop of Morărescu & Brogliato [MB08]: a planar n-link
@@ -60,17 +61,22 @@ class ComplementarityArmEnv(gym.Env):
     |---|---|---|
     | sin_theta, cos_theta | n, n | sin θ, cos θ of the joint angles |
     | dtheta | n | θ̇ [rad/s] |
-    | q, dq | n, n | paper coordinates q = Q(θ) (the wall gaps first) and q̇ |
+    | q, dq | n, n | paper coordinates q = Q(θ) (the wall gaps first) and q̇, from the controller's walls |
     | q_d, dq_d (E) | n, n | the expert's desired q_d, q̇_d |
-    | gap | m | wall gaps [m] |
+    | gap | m | wall gaps [m] of the controller's (nominal) walls, from θ |
     | force | m | mean contact force of the last period / 10 N |
     | phase (E) | 5 | one-hot FREE, APPROACH, IMPACTS, CONSTRAINED, TAKEOFF |
     | cycle_phase | 2 | sin, cos of 2π t / T (T = 10 s, the circle's period) |
     | log_V (E) | 1 | log10(V + 1e-8), V of (13) in J |
     | int_error | n | with `observe_integral`: leaky ∫(q − q_d) dt, time constant integral_tau |
-    | params | 2 + n (+ m) | with `observe_params`: payload, true e, mass factors (+ μ per wall) |
+    | params | 2 + n (+ m) (+ 2m) | with `observe_params`: payload, true e, mass factors (+ μ per wall) (+ offsets, tilts per wall) |
     | history | 2nk | `observe_history` = k: q − q_d, u_expert/scale; last k periods, newest first |
 
+    Under `mismatch="geometry"` the true walls differ from the controller's: `q` and
+    `gap` stay the controller's (joint encoders and its own wall model), `force` is the
+    measured contact force on the TRUE walls; `info["max_penetration"]` and the
+    transition rows' `H`, `eps_t0`, `max_penetration` are statistics of the true gaps,
+    never inputs of the controller (docs/geometry.md).
     The observed force is the normal one. Every step's `info` also holds the contact
     forces of the period per wall [N]: `force` (mean normal force), `force_t` (mean
     tangential force along the wall's tangent t = (−n_y, n_x), 0 on a frictionless wall)
@@ -136,10 +142,15 @@ class ComplementarityArmEnv(gym.Env):
     ## Starting State
     At reset (from `self.np_random`): with `randomize`, the true model's parameters are
     drawn first (under `mismatch="friction"`, each wall's μ uniformly in [0, 0.5]; without
-    `randomize`, μ = 0.25 on every wall; the controller stays friction-blind, as [MB08]);
+    `randomize`, μ = 0.25 on every wall; the controller stays friction-blind, as [MB08];
+    under `mismatch="geometry"`, each wall's offset along its normal uniformly in ±δ,
+    δ = `wall_offset_range` = 0.01 m, and its tilt uniformly in ±α, α = `wall_tilt_range`
+    = 3°, about the wall's point nearest the circle's centre; without `randomize`, every
+    wall 1 cm closer and tilted by +3°; the controller keeps its nominal walls, the
+    oracle is given the true ones; `geometry_all` adds the payload and the friction);
     then the end effector is placed at X^nc(0) plus an offset drawn uniformly in a disc
-    of radius `init_offset` (reflected into the admissible side with a 1 mm margin), at
-    rest, in the elbow-down posture. `init="scenario"` starts from the
+    of radius `init_offset` (reflected into the admissible side of the TRUE walls with a
+    1 mm margin), at rest, in the elbow-down posture. `init="scenario"` starts from the
     scenario's own initial state instead (for `floor`, the authors' θ(0) = (0.9, −1.6)).
     `reset(options={"theta": ..., "dtheta": ...})` gives an explicit state.
 
@@ -186,8 +197,8 @@ class ComplementarityArmEnv(gym.Env):
     | observe_integral | False | observe a leaky integral of q − q_d (memory for a hidden payload) |
     | integral_tau | 1.0 | time constant of that integral [s] |
     | observe_history | 0 | periods of (q − q_d, expert torque) observed (memory for a payload) |
-    | mismatch | None | a preset ("payload", "masses", "restitution", "all", "friction") |
-    | oracle | False | the controller is given the true model |
+    | mismatch | None | a preset ("payload", "masses", "restitution", "all", "friction", "geometry", "geometry_all") |
+    | oracle | False | the controller is given the true model (and the true walls) |
     | randomize | False | draw the mismatch parameters at every reset |
     | init | "random" | "random" or "scenario" |
     | init_offset | 0.01 | radius of the random initial offset [m] |
@@ -213,7 +224,10 @@ class ComplementarityArmEnv(gym.Env):
       not comparable. With `expert="impedance"` or `"hybrid"`, `divergence` is judged on
       V (13) against the schedule instead of the shadow [MB08] law's V (issue 30).
       Later the same day (issue 29): the contact term, on by default (`w_contact=4`;
-      0 gives the reward before it).
+      0 gives the reward before it). 2026-12-25 (issue 31): the mismatch presets
+      `geometry` and `geometry_all` (walls moved and tilted, hidden from the
+      controller); the random initial state is reflected against the true walls (the
+      nominal ones for every other preset: their episodes are unchanged).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}

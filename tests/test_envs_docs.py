@@ -53,3 +53,11 @@ def test_observation_table_matches_the_layout():
     assert doc_parts == names
     d = sum(size for _, size, _ in observation_layout(EnvConfig()))
     assert d == 7 * 2 + 2 * 1 + 8  # "d = 7n + 2m + 8 for the defaults"
+
+
+def test_mismatch_row_lists_every_preset():
+    from envs.config import MISMATCH_PRESETS
+
+    row = {r[0]: r[2] for r in _table("Arguments")}["mismatch"]
+    listed = set(re.findall(r'"(\w+)"', row))
+    assert listed == set(MISMATCH_PRESETS), listed ^ set(MISMATCH_PRESETS)
