@@ -41,7 +41,8 @@ OFFSETS = (-0.020, -0.010, -0.005, -0.003, 0.0, 0.003, 0.005, 0.010, 0.020)
 TILTS = tuple(math.radians(a) for a in (-10.0, -6.0, -3.0, 0.0, 3.0, 6.0, 10.0))
 #: the randomised ranges (δ [m], α [rad]) measured besides the preset's defaults: the
 #: candidates for raised ranges
-WIDE_RANGES = ((0.02, math.radians(6.0)),)
+WIDE_RANGES = ((0.02, math.radians(6.0)), (0.01, math.radians(10.0)),
+               (0.02, math.radians(10.0)), (0.03, math.radians(10.0)))
 #: the issue's criterion: the preset shows nothing if mb08_adaptive is within this
 #: multiple of the oracle's task cost (geometric mean) at the defaults
 HEADROOM_MULTIPLE = 1.5

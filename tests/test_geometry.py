@@ -234,3 +234,21 @@ def test_geometry_config_refuses_bad_values():
     sc = get_scenario("corner")
     with pytest.raises(ConfigError, match=r"wall_offset needs one value per wall \(2\)"):
         MismatchConfig(wall_offset=(0.01,)).plant(sc.arm, sc.walls)
+
+
+def test_the_geometry_campaign_is_the_one_of_issue_31():
+    from pathlib import Path
+
+    from agents.campaign import load_campaign
+
+    c = load_campaign(Path(__file__).parents[1] / "agents" / "campaigns" / "geometry.yml")
+    c.check_held_out()
+    assert len(c.ids) == 3
+    sizes = {g.name: (g.mode, len(g.seeds)) for g in c.groups}
+    assert sizes == {"residual": ("residual", 5), "residual_adaptive": ("residual", 5),
+                     "torque": ("torque", 3)}
+    ada = c.group("residual_adaptive")
+    assert dict(c.run_config(c.ids[0], ada, 0).env_kwargs)["expert"] == "mb08_adaptive"
+    assert c.eval_env_kwargs() == {"mismatch": "geometry", "randomize": True}
+    assert len(c.evaluation.seeds) == 20
+    assert all(r[2].max_minutes <= 12 for r in c.runs())
