@@ -61,7 +61,7 @@ class ComplementarityArmEnv(gym.Env):
     |---|---|---|
     | sin_theta, cos_theta | n, n | sin θ, cos θ of the joint angles |
     | dtheta | n | θ̇ [rad/s] |
-    | q, dq | n, n | paper coordinates q = Q(θ) (the wall gaps first) and q̇, from the controller's walls |
+    | q, dq | n, n | paper coordinates q = Q(θ) (the wall gaps first) and q̇ (model walls) |
     | q_d, dq_d (E) | n, n | the expert's desired q_d, q̇_d |
     | gap | m | wall gaps [m] of the controller's (nominal) walls, from θ |
     | force | m | mean contact force of the last period / 10 N |
@@ -69,11 +69,12 @@ class ComplementarityArmEnv(gym.Env):
     | cycle_phase | 2 | sin, cos of 2π t / T (T = 10 s, the circle's period) |
     | log_V (E) | 1 | log10(V + 1e-8), V of (13) in J |
     | int_error | n | with `observe_integral`: leaky ∫(q − q_d) dt, time constant integral_tau |
-    | params | 2 + n (+ m) (+ 2m) | with `observe_params`: payload, true e, mass factors (+ μ per wall) (+ offsets, tilts per wall) |
+    | params | 2 + n (+ m) (+ 2m) | `observe_params`: payload, e, masses (+ μ) (+ offsets, tilts) |
     | history | 2nk | `observe_history` = k: q − q_d, u_expert/scale; last k periods, newest first |
 
     Under `mismatch="geometry"` the true walls differ from the controller's: `q` and
-    `gap` stay the controller's (joint encoders and its own wall model), `force` is the
+    `gap` stay the controller's (joint encoders and its own wall model), `params` lists μ
+    per wall with friction, then each wall's offset [m] and tilt [rad]; `force` is the
     measured contact force on the TRUE walls; `info["max_penetration"]` and the
     transition rows' `H`, `eps_t0`, `max_penetration` are statistics of the true gaps,
     never inputs of the controller (docs/geometry.md).
@@ -197,7 +198,7 @@ class ComplementarityArmEnv(gym.Env):
     | observe_integral | False | observe a leaky integral of q − q_d (memory for a hidden payload) |
     | integral_tau | 1.0 | time constant of that integral [s] |
     | observe_history | 0 | periods of (q − q_d, expert torque) observed (memory for a payload) |
-    | mismatch | None | a preset ("payload", "masses", "restitution", "all", "friction", "geometry", "geometry_all") |
+    | mismatch | None | a preset (listed below the table), a MismatchConfig or None |
     | oracle | False | the controller is given the true model (and the true walls) |
     | randomize | False | draw the mismatch parameters at every reset |
     | init | "random" | "random" or "scenario" |
@@ -215,6 +216,9 @@ class ComplementarityArmEnv(gym.Env):
     | singular_tol | 0.02 | |det Jq| / (l_a l_b) below which the episode fails |
     | render_mode | None | None, "rgb_array" or "human" |
     | render_size | 480 | width and height of rendered frames [px] |
+
+    Mismatch presets (`envs.config.MISMATCH_PRESETS`): "payload", "masses",
+    "restitution", "all", "friction", "geometry", "geometry_all".
 
     ## Version History
     * v0: initial release. 2026-12-24 (issue 29): the lyapunov term measures V against

@@ -58,6 +58,7 @@ def test_observation_table_matches_the_layout():
 def test_mismatch_row_lists_every_preset():
     from envs.config import MISMATCH_PRESETS
 
-    row = {r[0]: r[2] for r in _table("Arguments")}["mismatch"]
-    listed = set(re.findall(r'"(\w+)"', row))
+    doc = ComplementarityArmEnv.__doc__
+    line = doc.split("Mismatch presets (`envs.config.MISMATCH_PRESETS`):")[1].split(".\n")[0]
+    listed = set(re.findall(r'"(\w+)"', line))
     assert listed == set(MISMATCH_PRESETS), listed ^ set(MISMATCH_PRESETS)
