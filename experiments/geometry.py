@@ -229,41 +229,49 @@ def figure(rep: dict, path: Path) -> Path:
     return path
 
 
-#: the floor offsets of :func:`phase_study` [m]: beyond the designed depth (0.03-0.05 m),
-#: within it, none, and a floor raised above the reference's psi-level at tau0 (0.01 m)
-PHASE_OFFSETS = (-0.06, -0.04, -0.02, 0.0, 0.005, 0.02, 0.03)
+#: the offsets of :func:`phase_study` per scenario [m]: for the floor, beyond the designed
+#: depth (0.03-0.05 m), within it, none, and a floor raised above the reference's
+#: psi-level at tau0 (0.01 m); for the corner, both walls moved
+PHASE_OFFSETS = {"floor": (-0.06, -0.04, -0.02, 0.0, 0.005, 0.02, 0.03),
+                 "corner": (-0.005, 0.0, 0.005)}
 
 
 def phase_study(offsets=PHASE_OFFSETS, duration=20.0) -> list[dict]:
-    """The [MB08] phase machine on the ``floor`` scenario (its own theta0) when the true
-    floor is moved by each offset: per cycle, tau0, t0, t_f, whether t0 was a contact
-    that began without an impact, the impacts, the depth of q_d* and lambda[I_k]; or the
-    failure (a transition_timeout names its phase and deadline)."""
+    """The [MB08] phase machine on a scenario (from its own initial state) whose true
+    walls are all moved by each offset: per transition I_k, tau0, t0, t_f, whether t0 was
+    a contact that began without an impact, the impacts, the depth of q_d* and
+    lambda[I_k]; or the failure (a transition_timeout names its phase and deadline)."""
     from controllers.closed_loop import (TrackingController, TransitionTimeoutError,
                                          run_closed_loop)
     from controllers.phases import Phase
     from controllers.scenarios import get_scenario
 
-    sc = get_scenario("floor")
-    ctl = TrackingController(sc.arm, sc.walls, sc.reference, sc.controller)
     out = []
-    for d in offsets:
-        failure = None
-        try:
-            res = run_closed_loop(ctl, sc.sim, sc.theta0, duration=duration,
-                                  plant_walls=(sc.walls[0].displaced(d),))
-        except TransitionTimeoutError as exc:
-            res = exc.result
-            st = res.final_state[0]
-            failure = (f"transition_timeout: still {Phase(int(st['phase'])).name} at the "
-                       f"deadline {float(st['t_deadline']):.3f} s")
-        impacts_free = int(np.sum(res.trace.impact[:, 0][res.trace.phase == 0]))
-        for r in res.cycle_table():
-            out.append({"offset_m": d, "cycle": r["cycle"], "tau0": r["tau0"], "t0": r["t0"],
-                        "t_f": r["t_f"], "t0_by_contact": r["t0_by_contact"],
-                        "n_impacts": r["n_impacts"], "depth": r["depth"],
-                        "lambda_I": r["lambda_I"], "impacts_in_free_motion": impacts_free,
-                        "failure": failure})
+    for name, values in offsets.items():
+        sc = get_scenario(name)
+        ctl = TrackingController(sc.arm, sc.walls, sc.reference, sc.controller)
+        theta0 = sc.theta0 if sc.theta0 is not None else ctl.initial_state_on_reference(
+            sc.offset)
+        for d in values:
+            failure = None
+            try:
+                res = run_closed_loop(ctl, sc.sim, theta0, duration=duration,
+                                      plant_walls=tuple(w.displaced(d) for w in sc.walls))
+            except TransitionTimeoutError as exc:
+                res = exc.result
+                st = res.final_state[0]
+                failure = (f"transition_timeout: still {Phase(int(st['phase'])).name} at "
+                           f"the deadline {float(st['t_deadline']):.3f} s")
+            impacts_free = int(np.sum(res.trace.impact[res.trace.phase == Phase.FREE]))
+            for c in res.cycle_table():
+                for r in c["transitions"]:
+                    out.append({"scenario": name, "offset_m": d, "cycle": c["cycle"],
+                                "walls": " + ".join(r["walls"]), "tau0": r["tau0"],
+                                "t0": r["t0"], "t_f": r["t_f"],
+                                "t0_by_contact": r["t0_by_contact"],
+                                "n_impacts": r["n_impacts"], "depth": r["depth"],
+                                "lambda_I": r["lambda_I"],
+                                "impacts_in_free_motion": impacts_free, "failure": failure})
     return out
 
 
@@ -271,19 +279,20 @@ def phase_markdown(rows) -> str:
     def f(x, spec=".3f"):
         return "—" if x is None else format(x, spec)
 
-    lines = ["# The [MB08] phase machine on a moved floor (issue 31)", "",
-             "`python -m experiments.geometry phases`: the `floor` scenario from its own "
-             "θ(0), 20 s, the true floor moved by the offset (> 0: up, into the admissible "
-             "side), the controller's floor at y = 0. Impacts in FREE: impacts in free "
-             "motion over the run (before any τ0: contact earlier than planned).", "",
-             "| offset [mm] | cycle | τ0 [s] | t0 [s] | t_f [s] | t0 by contact | impacts "
-             "| depth [m] | λ[I_k] [s] | impacts in FREE | failure |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["# The [MB08] phase machine on moved walls (issue 31)", "",
+             "`python -m experiments.geometry phases`: each scenario from its own initial "
+             "state, 20 s, every true wall moved by the offset along its normal (> 0: into "
+             "the admissible side), the controller's walls nominal. Impacts in FREE: impacts "
+             "in free motion over the run (contact earlier than planned).", "",
+             "| scenario | offset [mm] | cycle | walls | τ0 [s] | t0 [s] | t_f [s] | t0 by "
+             "contact | impacts | depth [m] | λ[I_k] [s] | impacts in FREE | failure |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {1e3 * r['offset_m']:+.0f} | {r['cycle']} | {f(r['tau0'])} | "
-                     f"{f(r['t0'])} | {f(r['t_f'])} | {r['t0_by_contact']} | "
-                     f"{r['n_impacts']} | {f(r['depth'])} | {f(r['lambda_I'])} | "
-                     f"{r['impacts_in_free_motion']} | {r['failure'] or ''} |")
+        lines.append(f"| {r['scenario']} | {1e3 * r['offset_m']:+.0f} | {r['cycle']} | "
+                     f"{r['walls']} | {f(r['tau0'])} | {f(r['t0'])} | {f(r['t_f'])} | "
+                     f"{r['t0_by_contact']} | {r['n_impacts']} | {f(r['depth'])} | "
+                     f"{f(r['lambda_I'])} | {r['impacts_in_free_motion']} | "
+                     f"{r['failure'] or ''} |")
     return "\n".join(lines) + "\n"
 
 
