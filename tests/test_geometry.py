@@ -252,3 +252,33 @@ def test_the_geometry_campaign_is_the_one_of_issue_31():
     assert c.eval_env_kwargs() == {"mismatch": "geometry", "randomize": True}
     assert len(c.evaluation.seeds) == 20
     assert all(r[2].max_minutes <= 12 for r in c.runs())
+
+
+def test_committed_headroom_is_shaped_and_recomputes():
+    """results/geometry-headroom.json: every id, condition and controller over the 8 seeds,
+    the verdict from its own cells, and one cell's episodes recomputed exactly."""
+    import json
+    from pathlib import Path
+
+    from experiments import geometry as G
+
+    rep = json.loads((Path(__file__).parents[1] / "results" /
+                      "geometry-headroom.json").read_text())
+    labels = [c[0] for c in G.conditions()]
+    assert set(rep["ids"]) == set(G.IDS)
+    for env_id, rows in rep["ids"].items():
+        assert [r["condition"] for r in rows] == labels
+        for r in rows:
+            for c in G.CONTROLLERS:
+                s = r[c]
+                assert s["episodes"] == len(s["per_seed"]) == len(G.SEEDS)
+                gm = float(np.exp(np.mean(np.log(s["per_seed"]))))
+                assert s["task_cost_gmean"] == pytest.approx(gm, rel=1e-12)
+    for env_id, v in G.verdict(rep).items():
+        assert v == rep["verdict"][env_id]
+    row = rep["ids"][FLOOR][0]
+    assert row["condition"] == "defaults"
+    for c in ("mb08", "oracle"):
+        got = G._episode(FLOOR, G._controller_kwargs(c, "geometry") | {"randomize": True},
+                         G.SEEDS[0])
+        assert got["task_cost"] == row[c]["per_seed"][0], c

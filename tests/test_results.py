@@ -12,8 +12,10 @@ ROOT = Path(__file__).resolve().parent.parent
 # campaign reports (results/campaign-*.json) have their own checks (tests/test_campaign.py),
 # and so have the per-mu friction study and the impulse work (tests/test_friction_experiment.py)
 # and the re-evaluation under the task metrics (results/yardstick-*, tests/test_yardstick.py)
+# and the geometry headroom (results/geometry-*, tests/test_geometry.py)
 RESULTS = sorted(p for p in (ROOT / "results").glob("*.json")
-                 if not p.name.startswith(("campaign-", "baselines-", "yardstick-"))
+                 if not p.name.startswith(("campaign-", "baselines-", "yardstick-",
+                                           "geometry-"))
                  and p.name not in ("friction-mu.json", "friction-impulse-work.json"))
 #: The controller baselines' tables (experiments/baselines.py) and gain searches.
 BASELINE_TABLES = sorted(p for p in (ROOT / "results").glob("baselines-*.json")
