@@ -266,7 +266,7 @@ def test_committed_headroom_is_shaped_and_recomputes():
                       "geometry-headroom.json").read_text())
     labels = [c[0] for c in G.conditions()]
     assert set(rep["ids"]) == set(G.IDS)
-    for env_id, rows in rep["ids"].items():
+    for rows in rep["ids"].values():
         assert [r["condition"] for r in rows] == labels
         for r in rows:
             for c in G.CONTROLLERS:
