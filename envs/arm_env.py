@@ -148,7 +148,8 @@ class ComplementarityArmEnv(gym.Env):
     δ = `wall_offset_range` = 0.01 m, and its tilt uniformly in ±α, α = `wall_tilt_range`
     = 3°, about the wall's point nearest the circle's centre; without `randomize`, every
     wall 1 cm closer and tilted by +3°; the controller keeps its nominal walls, the
-    oracle is given the true ones; `geometry_all` adds the payload and the friction);
+    oracle is given the true ones; `mismatch=envs.config.GEOMETRY_ALL` adds the payload
+    and the friction);
     then the end effector is placed at X^nc(0) plus an offset drawn uniformly in a disc
     of radius `init_offset` (reflected into the admissible side of the TRUE walls with a
     1 mm margin), at rest, in the elbow-down posture. `init="scenario"` starts from the
@@ -218,7 +219,7 @@ class ComplementarityArmEnv(gym.Env):
     | render_size | 480 | width and height of rendered frames [px] |
 
     Mismatch presets (`envs.config.MISMATCH_PRESETS`): "payload", "masses",
-    "restitution", "all", "friction", "geometry", "geometry_all".
+    "restitution", "all", "friction", "geometry".
 
     ## Version History
     * v0: initial release. 2026-12-24 (issue 29): the lyapunov term measures V against
@@ -228,9 +229,9 @@ class ComplementarityArmEnv(gym.Env):
       not comparable. With `expert="impedance"` or `"hybrid"`, `divergence` is judged on
       V (13) against the schedule instead of the shadow [MB08] law's V (issue 30).
       Later the same day (issue 29): the contact term, on by default (`w_contact=4`;
-      0 gives the reward before it). 2026-12-25 (issue 31): the mismatch presets
-      `geometry` and `geometry_all` (walls moved and tilted, hidden from the
-      controller); the random initial state is reflected against the true walls (the
+      0 gives the reward before it). 2026-12-25 (issue 31): the mismatch preset
+      `geometry` and the config `envs.config.GEOMETRY_ALL` (walls moved and tilted,
+      hidden from the controller); the random initial state is reflected against the true walls (the
       nominal ones for every other preset: their episodes are unchanged).
     """
 

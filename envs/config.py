@@ -258,10 +258,14 @@ MISMATCH_PRESETS = {
     # 1 cm closer (into the admissible side) and tilted by +3 degrees; with randomize, each
     # wall's offset in [-1, 1] cm and tilt in [-3, 3] degrees (docs/geometry.md)
     "geometry": MismatchConfig(wall_offset=0.01, wall_tilt=math.radians(3.0)),
-    # the realistic case: the walls mislocated, a payload and wall friction, all hidden
-    "geometry_all": MismatchConfig(payload=0.5, mu=0.25, wall_offset=0.01,
-                                   wall_tilt=math.radians(3.0)),
 }
+
+#: The realistic case of issue 31: the walls mislocated (``geometry``), a payload and
+#: wall friction, all hidden (``mismatch=GEOMETRY_ALL``; with randomize: the geometry's
+#: ranges, payload in [0, 60 %], each wall's μ in [0, 0.5]). Not a named preset: the
+#: presets other than ``friction`` are frictionless (tests/test_envs_friction.py).
+GEOMETRY_ALL = MismatchConfig(payload=0.5, mu=0.25, wall_offset=0.01,
+                              wall_tilt=math.radians(3.0))
 
 
 def mismatch_preset(name) -> MismatchConfig | None:

@@ -6,8 +6,9 @@ expert ``mb08``, the adaptive law ``mb08_adaptive`` and the oracle (the [MB08] l
 the true walls and the true model), alone, on held-out seeds (3000-3007), on every id:
 
 * at the preset's defaults (``mismatch="geometry", randomize=True``: each wall's offset
-  uniform in ±δ and tilt uniform in ±α, drawn per episode), and at the combined preset
-  ``geometry_all`` (geometry + payload + friction; the oracle there is given the true
+  uniform in ±δ and tilt uniform in ±α, drawn per episode), and at the combined mismatch
+  ``geometry_all`` (:data:`envs.config.GEOMETRY_ALL`: geometry + payload + friction,
+  randomised; the oracle there is given the true
   walls and masses, not the friction, as :func:`agents.evaluate._without_friction`);
 * on a grid of fixed offsets δ (every wall moved by δ, not tilted) and fixed tilts α
   (every wall turned by α about its point nearest the circle's centre, not moved).
@@ -63,13 +64,13 @@ def _controller_kwargs(name: str, mismatch) -> dict:
 def conditions(offsets=OFFSETS, tilts=TILTS) -> list[tuple[str, str, float, float, dict]]:
     """``[(label, kind, offset, tilt, env options), ...]``: the defaults, the combined
     preset, then the fixed offsets and tilts (the point 0, 0 once, in the offsets)."""
-    from envs.config import MISMATCH_PRESETS
+    from envs.config import GEOMETRY_ALL, MISMATCH_PRESETS
 
     geo = MISMATCH_PRESETS["geometry"]
     out = [("defaults", "random", geo.wall_offset_range, geo.wall_tilt_range,
             dict(mismatch="geometry", randomize=True)),
            ("geometry_all", "random", geo.wall_offset_range, geo.wall_tilt_range,
-            dict(mismatch="geometry_all", randomize=True))]
+            dict(mismatch=GEOMETRY_ALL, randomize=True))]
     for d, a in WIDE_RANGES:
         mm = dataclasses.replace(geo, wall_offset_range=d, wall_tilt_range=a)
         out.append((f"random ±{1e3 * d:.0f} mm, ±{math.degrees(a):.0f} deg", "random", d, a,
@@ -168,9 +169,10 @@ def markdown(rep: dict) -> str:
              f"geometric mean of the task cost over the seeds (RMS tracking error [mm] + "
              f"mean force error [N]; a failed or incomplete episode costs 1000), then "
              f"(failed / incomplete) episodes when any. `defaults`: the preset `geometry`, "
-             f"randomised (offset ±δ, tilt ±α per wall); `geometry_all`: with the payload "
-             f"and friction too. Offsets > 0 move every wall into the admissible side "
-             f"(contact earlier), tilts turn every wall's normal counter-clockwise.", ""]
+             f"randomised (offset ±δ, tilt ±α per wall); `geometry_all`: "
+             f"`envs.config.GEOMETRY_ALL`, with the payload and friction too. Offsets > 0 "
+             f"move every wall into the admissible side (contact earlier), tilts turn every "
+             f"wall's normal counter-clockwise.", ""]
     for env_id, rows in rep["ids"].items():
         lines += [f"## {env_id.split('/')[-1].removesuffix('-v0')}", "",
                   "| condition | " + " | ".join(ctrls) + " |",
