@@ -1,7 +1,8 @@
 """Issue 29's two studies on the task metrics (controllers.task), one function each.
 
 ``python -m experiments.yardstick deadline`` checks that no expert reaches the transition
-deadline: every id, every mismatch preset (randomised), every ``expert=`` and the oracle,
+deadline: every id, every mismatch preset (randomised) but ``geometry`` (walls the
+controller mislocates, issue 31), every ``expert=`` and the oracle,
 ``--cycles`` periods per episode (20 by default), prints one line per case and exits 1 if
 any episode failed.
 
@@ -51,9 +52,13 @@ def deadline_sweep(cycles=20, seeds=(3000, 3001), n_jobs=2, ids=IDS, experts=EXP
 
     from envs.config import MISMATCH_PRESETS
 
+    # the deadline's promise is for a controller that knows where the walls are: under
+    # `geometry` (issue 31) a wall beyond the designed depth times out by design
+    # (docs/geometry.md), which experiments.geometry measures
+    presets = [p for p, cfg in MISMATCH_PRESETS.items() if not cfg.has_geometry]
     cases = []
     for env_id in ids:
-        for preset in (None, *MISMATCH_PRESETS):
+        for preset in (None, *presets):
             kws = [dict(mode="expert", expert=e) for e in experts]
             if preset is not None:
                 kws.append(dict(mode="expert", oracle=True))
