@@ -127,7 +127,8 @@ def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
            "tracking_max": max((x for x in task["tracking_max_per_cycle"] if x is not None),
                                default=None),
            "force_error": task["force_error"], "cycles_complete": task["cycles_complete"],
-           "complete": task["complete"], "crossings": task["crossings"]}
+           "complete": task["complete"], "hold_missed": task["hold_missed"],
+           "crossings": task["crossings"]}
     if record:
         out["trace"] = {"t": t_list, "V": V_t, "xy": np.array(xy).tolist()}
     env.close()

@@ -249,8 +249,10 @@ def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
     ``force_error`` (mean |f - f_prescribed| on the scheduled constrained phases [N],
     ``None`` if there are none), ``force_rel_error``, ``crossings`` (per crossing: wall,
     cycle, contact / hold / detach and their instants), ``cycles_complete`` (list of
-    bool), ``complete`` (every cycle), and ``task_cost`` (:data:`FAILED_TASK_COST` if the
-    episode failed or left a cycle incomplete).
+    bool), ``complete`` (every cycle), ``hold_missed`` (the samples of the scheduled
+    constrained phases with the tip off its wall, summed over the crossings: what the
+    env's lift price ``EnvConfig.lift_force`` charges), and ``task_cost``
+    (:data:`FAILED_TASK_COST` if the episode failed or left a cycle incomplete).
     """
     tol = tolerances
     t = np.asarray(t, float)
@@ -291,6 +293,7 @@ def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
         frac = float(np.mean(on[hold, i])) if np.any(hold) else 0.0
         row["hold_fraction"] = frac
         row["held"] = bool(np.any(hold)) and frac >= tol.hold_fraction
+        row["hold_missed"] = int(np.sum(hold & ~on[:, i]))
         left = (t >= c.t_entry) & (t <= horizon) & ~on[:, i]
         off = np.flatnonzero(left)
         # None: the detachment's window runs past the episode's end (not scored)
@@ -319,6 +322,7 @@ def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
         "crossings": crossings,
         "cycles_complete": cycles_ok,
         "complete": complete,
+        "hold_missed": int(sum(r["hold_missed"] for r in crossings)),
         "task_cost_measured": cost,
         "task_cost": cost if complete else FAILED_TASK_COST,
     }

@@ -94,7 +94,7 @@ class ComplementarityArmEnv(gym.Env):
     | impacts | −w_impacts · (impacts in the period) | 0.0 |
     | penetration | −w_penetration · (max penetration in the period, mm) | 0.0 |
     | force | −w_force · mean excess of the contact force over its design [N] | 0.0 |
-    | contact | −w_contact · (T_c / reward_time) · Σ_i on_i(t) abs(f̄_i − f_task,i(t)) / 10 N | 4.0 |
+    | contact | −w_contact · (T_c / reward_time) · Σ_i on_i(t) e_i(t) / 10 N | 4.0 |
     | failure | on failure: the lyapunov term at V̄ = divergence_V, times the steps left | — |
 
     V̄_task is the mean over the control period T_c of the Lyapunov function (13) of [MB08],
@@ -122,7 +122,8 @@ class ComplementarityArmEnv(gym.Env):
     failure term charges the rest of the episode at the
     divergence bound, so that failing early never pays, and a transition held open ends
     in the failure `transition_timeout`.
-    The contact term measures the force task on the same schedule: f̄_i is the mean
+    The contact term measures the force task on the same schedule, with
+    e_i = abs(f̄_i − f_task,i(t)) + F_lift [g_i > 1 mm]: f̄_i is the mean
     normal force of the period on wall i, and on_i(t) = 1 in the wall's scheduled
     constrained phase [t_contact, t_entry − ε] of the task metrics (`controllers.task`),
     where f_task,i(t) is the force the design prescribes there (β of (19)/(22),
@@ -139,6 +140,10 @@ class ComplementarityArmEnv(gym.Env):
     policies ranked above the oracle with a worse task cost go from 3 / 14 / 5 to
     1 / 1 / 2 (those left fail a binary criterion of the task, a held contact or the
     1.5× tracking bound, on one or two of four seeds, or tie the oracle within 0.4).
+    `lift_force` = F_lift adds a fixed price to the force error while the tip is more
+    than 1 mm off a wall that the schedule holds (g_i: the gap at the period's end, the
+    task metrics' contact tolerance), the completion criterion's own test; 0 leaves the
+    term as above.
 
     ## Starting State
     At reset (from `self.np_random`): with `randomize`, the true model's parameters are
@@ -213,6 +218,7 @@ class ComplementarityArmEnv(gym.Env):
     | w_penetration | 0.0 | weight of the penetration term |
     | w_force | 0.0 | weight of the force term |
     | w_contact | 4.0 | weight of the contact term (the task's force, on its schedule) |
+    | lift_force | 0.0 | F_lift [N], the contact term's price of a lifted tip |
     | divergence_V | 100.0 | V above which the episode fails [J] |
     | singular_tol | 0.02 | |det Jq| / (l_a l_b) below which the episode fails |
     | render_mode | None | None, "rgb_array" or "human" |

@@ -322,6 +322,7 @@ class EnvConfig:
     w_penetration: float = 0.0
     w_force: float = 0.0
     w_contact: float = 4.0
+    lift_force: float = 0.0
     divergence_V: float = 100.0
     singular_tol: float = 0.02
     render_mode: str | None = None
@@ -382,6 +383,7 @@ class EnvConfig:
                      "w_contact"):
             _check_number(name, getattr(self, name), lo=0.0)
         _check_number("divergence_V", self.divergence_V, lo=0.0, lo_open=True)
+        _check_number("lift_force", self.lift_force, lo=0.0)
         _check_number("singular_tol", self.singular_tol, lo=0.0, hi=0.5)
         _check_choice("render_mode", self.render_mode, RENDER_MODES)
         _check_number("render_size", self.render_size, lo=64, hi=4096, integer=True)

@@ -21,7 +21,7 @@ from controllers.entries import prime_row
 from controllers.phases import Phase
 from controllers.scenarios import SCENARIOS
 from controllers.stepper import FAILURE_NAMES, ClosedLoopBatch, TorqueMode
-from controllers.task import TaskSchedule
+from controllers.task import TaskSchedule, TaskTolerances
 from envs import kernels as K
 from envs.config import EnvConfig
 from sim.errors import ConfigError, ShapeError
@@ -181,6 +181,8 @@ class EnvCore:
         env_p[K.P_DECAY] = math.exp(-self.T / cfg.integral_tau)
         env_p[K.P_W_CONTACT] = cfg.w_contact * cfg.control_period / (cfg.reward_time
                                                                        * FORCE_OBS_SCALE)
+        env_p[K.P_LIFT] = cfg.lift_force
+        env_p[K.P_GAP_TOL] = TaskTolerances().contact_gap
         env_p[K.N_ENV_P:K.N_ENV_P + self.n] = cfg.action_scale
         env_p[K.N_ENV_P + self.n:] = table
         self.env_p = env_p

@@ -28,8 +28,8 @@ N_PHASES = len(Phase)
 
 # layout of the float parameters ``env_p`` (then the action scale, n entries)
 P_T, P_TIME_WEIGHT, P_V_REF_T, P_W_EFFORT, P_W_IMPACTS, P_W_PEN, P_W_FORCE, P_FAIL_COST, \
-    P_PERIOD, P_FORCE_OBS, P_V_FLOOR, P_DECAY, P_W_CONTACT = range(13)
-N_ENV_P = 13
+    P_PERIOD, P_FORCE_OBS, P_V_FLOOR, P_DECAY, P_W_CONTACT, P_LIFT, P_GAP_TOL = range(15)
+N_ENV_P = 15
 # after the action scale (n entries), with w_contact > 0: the contact term's table, per
 # environment step k and wall i, (f_task, on) with f_task the force that the task's
 # schedule prescribes and on = 1 in the wall's scheduled constrained phase
@@ -107,8 +107,8 @@ def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, ste
     terms[4] = -env_p[P_W_FORCE] * acc[6]
     terms[5] = 0.0
     if env_p[P_W_CONTACT] != 0.0:
-        terms[5] = -env_p[P_W_CONTACT] * contact_error(env_p, impulse_sum, steps[0] - 1,
-                                                       T, n, m)
+        terms[5] = -env_p[P_W_CONTACT] * contact_error(env_p, impulse_sum, report.gap,
+                                                       steps[0] - 1, T, n, m)
     terms[6] = 0.0
     if status != STEP_OK:
         left = env_i[I_MAX_STEPS] - steps[0]
@@ -120,10 +120,11 @@ def env_step_row(fb, ib, cf, ci, switching_arr, stats, action, env_p, env_i, ste
 
 
 @inlined
-def contact_error(env_p, impulse_sum, k, T, n, m):
-    """Σ_i on_i |f_i − f_task,i| [N] at environment step ``k`` (from 0): f_i the mean
-    normal force of the period on wall i, f_task and on from the table after the action
-    scale (0 past the table's end)."""
+def contact_error(env_p, impulse_sum, gap, k, T, n, m):
+    """Σ_i on_i (|f_i − f_task,i| + F_lift [g_i > g_tol]) [N] at environment step ``k``
+    (from 0): f_i the mean normal force of the period on wall i, f_task and on from the
+    table after the action scale (0 past the table's end), g_i the gap at the period's
+    end, F_lift = ``env_p[P_LIFT]`` and g_tol = ``env_p[P_GAP_TOL]``."""
     base = N_ENV_P + n + 2 * m * k
     if k < 0 or base + 2 * m > env_p.shape[0]:
         return 0.0
@@ -131,6 +132,8 @@ def contact_error(env_p, impulse_sum, k, T, n, m):
     for i in range(m):
         if env_p[base + m + i] != 0.0:
             err += abs(impulse_sum[i] / T - env_p[base + i])
+            if gap[i] > env_p[P_GAP_TOL]:
+                err += env_p[P_LIFT]
     return err
 
 

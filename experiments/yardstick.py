@@ -159,8 +159,6 @@ def contact_weight_study(agents_dirs=("results/campaign-agents",
     task cost. A policy's trajectory does not depend on the weight (the reward is not
     observed), so each episode runs once and its return is recomposed per weight from its
     terms. Writes ``results/yardstick-contact-<id>.json`` and ``.md``."""
-    from scipy.stats import kendalltau
-
     from controllers.task import FAILED_TASK_COST, task_failure
 
     kw = {"mismatch": "payload", "randomize": True, "w_contact": 1.0}
@@ -185,15 +183,7 @@ def contact_weight_study(agents_dirs=("results/campaign-agents",
             rows[name] = {"task_cost": float(np.mean(cost)),
                           "failed": int(sum(c >= FAILED_TASK_COST for c in cost)),
                           "return": {str(w): float(np.mean(v)) for w, v in rets.items()}}
-        per_w = {}
-        for w in weights:
-            o_ret, o_cost = rows["oracle"]["return"][str(w)], rows["oracle"]["task_cost"]
-            above = [n for n, r in rows.items() if r["return"][str(w)] > o_ret
-                     and r["task_cost"] > o_cost]
-            names = list(rows)
-            tau = kendalltau([rows[n]["return"][str(w)] for n in names],
-                             [-rows[n]["task_cost"] for n in names]).statistic
-            per_w[str(w)] = {"ranked_above_oracle_but_worse": above, "kendall_tau": float(tau)}
+        per_w = {str(w): _ranking(rows, str(w)) for w in weights}
         reports[env_id] = {"seeds": list(seeds), "weights": list(weights),
                            "wall_s": round(time.perf_counter() - t, 1), "policies": rows,
                            "per_weight": per_w}
@@ -203,6 +193,99 @@ def contact_weight_study(agents_dirs=("results/campaign-agents",
         (Path(out_dir) / f"yardstick-contact-{short}.md").write_text(
             contact_markdown(env_id, reports[env_id]))
     return reports
+
+
+def _ranking(rows: dict, key: str) -> dict:
+    """How the mean returns ``rows[policy]["return"][key]`` rank against the task cost:
+    the policies above the oracle's return with a worse task cost, and Kendall's tau."""
+    from scipy.stats import kendalltau
+
+    o_ret, o_cost = rows["oracle"]["return"][key], rows["oracle"]["task_cost"]
+    above = [n for n, r in rows.items() if r["return"][key] > o_ret
+             and r["task_cost"] > o_cost]
+    names = list(rows)
+    tau = kendalltau([rows[n]["return"][key] for n in names],
+                     [-rows[n]["task_cost"] for n in names]).statistic
+    return {"ranked_above_oracle_but_worse": above, "kendall_tau": float(tau)}
+
+
+#: lift prices F_lift [N] tried by :func:`lift_force_study`
+LIFT_FORCES = (0.0, 2.0, 5.0, 10.0, 20.0, 50.0)
+
+
+def lift_force_study(agents_dirs=("results/campaign-agents",
+                                  "results/superseded-issue29/campaign-agents"),
+                     seeds=range(3000, 3004), n_jobs=2, ids=IDS, forces=LIFT_FORCES,
+                     multiple=1.5, out_dir="results"):
+    """The contact term's lift price (``EnvConfig.lift_force``) against the task cost, at
+    the default ``w_contact``, as :func:`contact_weight_study` does for the weight: each
+    episode runs once with the price 0, and its return is recomposed per price from the
+    samples of the scheduled constrained phases with the tip off its wall
+    (``hold_missed``, which the price charges per step). Writes
+    ``results/yardstick-lift-<id>.json`` and ``.md``."""
+    from controllers.task import FAILED_TASK_COST, task_failure
+    from envs.config import EnvConfig
+
+    d = EnvConfig()
+    per_step = d.w_contact * d.control_period / (d.reward_time * 10.0)  # per N per step
+    kw = {"mismatch": "payload", "randomize": True, "lift_force": 0.0}
+    reports = {}
+    for env_id in ids:
+        short = env_id.split("/")[1].split("-")[0]
+        t = time.perf_counter()
+        dirs = {"" if i == 0 else " (superseded)": d for i, d in enumerate(agents_dirs)}
+        by = _episodes_by_policy(env_id, kw, dirs, seeds, n_jobs)
+        oracle = by["oracle"]
+        rows = {}
+        for name, eps in by.items():
+            cost, rets, missed = [], {f: [] for f in forces}, []
+            for s in seeds:
+                e = eps[s]
+                reason = task_failure(e["failure"], e["complete"], e["rms_tracking_error"],
+                                      oracle[s]["rms_tracking_error"], multiple)
+                cost.append(FAILED_TASK_COST if reason else e["task_cost"])
+                missed.append(e["hold_missed"])
+                for f in forces:
+                    rets[f].append(e["return"] - per_step * f * e["hold_missed"])
+            rows[name] = {"task_cost": float(np.mean(cost)),
+                          "failed": int(sum(c >= FAILED_TASK_COST for c in cost)),
+                          "hold_missed": float(np.mean(missed)),
+                          "return": {str(f): float(np.mean(v)) for f, v in rets.items()}}
+        reports[env_id] = {"seeds": list(seeds), "forces": list(forces),
+                           "w_contact": d.w_contact,
+                           "wall_s": round(time.perf_counter() - t, 1), "policies": rows,
+                           "per_force": {str(f): _ranking(rows, str(f)) for f in forces}}
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        (Path(out_dir) / f"yardstick-lift-{short}.json").write_text(
+            json.dumps(reports[env_id], indent=1, allow_nan=False))
+        (Path(out_dir) / f"yardstick-lift-{short}.md").write_text(
+            lift_markdown(env_id, reports[env_id]))
+    return reports
+
+
+def lift_markdown(env_id: str, rep: dict) -> str:
+    """The table of :func:`lift_force_study` for one id."""
+    fs = [str(f) for f in rep["forces"]]
+    lines = [f"# {env_id}: the contact term's lift price against the task cost", "",
+             f"Seeds {rep['seeds'][0]}–{rep['seeds'][-1]}, payload in [0, 60 %] hidden, "
+             f"w_contact = {rep['w_contact']}. Mean return per lift price F_lift [N]; task "
+             "cost = RMS [mm] + force error [N] (a failed or incomplete episode costs "
+             "1000); off: the samples of the scheduled constrained phases with the tip "
+             "off its wall.", "",
+             "| F_lift [N] | " + " | ".join(fs) + " |", "|---|" + "---|" * len(fs),
+             "| Kendall τ (return vs −task cost) | " + " | ".join(
+                 f"{rep['per_force'][f]['kendall_tau']:.2f}" for f in fs) + " |",
+             "| policies above the oracle's return with a worse task cost | " + " | ".join(
+                 str(len(rep['per_force'][f]['ranked_above_oracle_but_worse'])) for f in fs)
+             + " |", "",
+             "| policy | task cost | failed | off | " + " | ".join(
+                 f"return, F={f}" for f in fs) + " |", "|---|---|---|---|" + "---|" * len(fs)]
+    for name, r in rep["policies"].items():
+        lines.append(f"| {name} | {r['task_cost']:.1f} | {r['failed']} | "
+                     f"{r['hold_missed']:.0f} | " + " | ".join(
+                         f"{r['return'][f]:.0f}" for f in fs) + " |")
+    lines.append("")
+    return "\n".join(lines)
 
 
 def contact_markdown(env_id: str, rep: dict) -> str:
@@ -268,7 +351,7 @@ def markdown(env_id: str, rep: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.yardstick", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("study", choices=("deadline", "agents", "contact"))
+    p.add_argument("study", choices=("deadline", "agents", "contact", "lift"))
     p.add_argument("--cycles", type=int, default=20, help="periods per episode (deadline)")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="episode seeds")
     p.add_argument("--n-jobs", type=int, default=2, help="parallel episodes")
@@ -284,6 +367,11 @@ def main(argv=None) -> int:
                   f"failure={failure} complete={complete} rms={1e3 * rms:.1f} mm")
         print(f"{len(rows)} episodes, {bad} failed")
         return 1 if bad else 0
+    if a.study == "lift":
+        for env_id, rep in lift_force_study(seeds=tuple(a.seeds or range(3000, 3004)),
+                                            n_jobs=a.n_jobs, ids=a.ids).items():
+            print(lift_markdown(env_id, rep))
+        return 0
     if a.study == "contact":
         for env_id, rep in contact_weight_study(seeds=tuple(a.seeds or range(3000, 3004)),
                                                 n_jobs=a.n_jobs, ids=a.ids).items():

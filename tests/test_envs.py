@@ -308,6 +308,32 @@ def test_contact_term_is_the_schedules_force_error():
     assert all(a["reward_lyapunov"] == b["reward_lyapunov"] for a, b in zip(i0, i1))
 
 
+def test_contact_term_prices_a_lifted_tip_at_lift_force():
+    # the closed form with the lift price: a tip more than 1 mm off its wall in a scheduled
+    # constrained phase adds lift_force to the force error, read from the plant's gap
+    from controllers.task import TaskSchedule, TaskTolerances
+
+    env = gym.make(FLOOR, mode="residual", w_contact=2.0, lift_force=5.0)
+    obs, _ = env.reset(seed=0)
+    cfg, core = env.unwrapped.config, env.unwrapped.core
+    f_task, on = TaskSchedule(core.controller).contact_table(cfg.control_period, 1000)
+    gap = core.loop._plant_view("gap")
+    rng = np.random.default_rng(1)
+    lifted = 0
+    for k in range(1000):
+        _, _, term, trunc, info = env.step(0.6 * rng.uniform(-1, 1, 2).astype(np.float32))
+        off = gap[0] > TaskTolerances().contact_gap
+        lifted += int(np.sum(on[k] * off))
+        err = float(np.sum(on[k] * (np.abs(info["force"] - f_task[k]) + 5.0 * off)))
+        expect = -2.0 * cfg.control_period / cfg.reward_time * err / 10.0
+        assert info["reward_contact"] == pytest.approx(expect, rel=1e-12, abs=1e-300)
+        if term or trunc:
+            break
+    assert lifted > 0  # the random residual does lift the tip: the price was exercised
+    with pytest.raises(Exception, match="lift_force"):
+        gym.make(FLOOR, lift_force=-1.0)
+
+
 def test_lyapunov_term_is_log_of_period_mean_V():
     env = gym.make(FLOOR, mode="expert", V_reference="controller")
     _, _, infos = _rollout(env, 5)
