@@ -94,6 +94,22 @@ def pointer_at(typingctx, address, like):
     return sig, codegen
 
 
+def _warn_probe_unavailable(exc: Exception) -> None:
+    """Say once that the cache probe of :meth:`PointerEntry.is_cached` is unavailable."""
+    global _PROBE_WARNED
+    if not _PROBE_WARNED:
+        import warnings
+
+        warnings.warn(f"complementarity-gym: this numba's private CFunc API differs "
+                      f"({type(exc).__name__}: {exc}); compiled entries are compiled or "
+                      f"loaded through numba's public API instead (correct, maybe slower "
+                      f"to start).", RuntimeWarning, stacklevel=3)
+        _PROBE_WARNED = True
+
+
+_PROBE_WARNED = False
+
+
 class PointerEntry:
     """A compiled C function called by address from compiled code (module docstring).
 
@@ -148,6 +164,22 @@ class PointerEntry:
         the cache). Loaded already: True."""
         if self._compiled is not None:
             return True
+        try:
+            probe = self._probe_cache()
+        except (ImportError, AttributeError, TypeError) as exc:
+            # numba's private API moved (the probe reads CFunc's internals, as sim/jit.py's
+            # patches do): report "not cached", and load() compiles through the public API
+            _warn_probe_unavailable(exc)
+            return False
+        if probe is None:
+            return False
+        self._compiled = probe
+        self._cell.value = probe.address
+        return True
+
+    def _probe_cache(self):
+        """numba's cached CFunc of this entry, loaded (None: not in the cache). Reads
+        numba's private CFunc state (tested on numba 0.60-0.68.1)."""
         from numba.core import sigutils
         from numba.core.ccallback import CFunc
         from numba.core.compiler_lock import global_compiler_lock
@@ -158,16 +190,14 @@ class PointerEntry:
         with global_compiler_lock:
             cres = probe._cache.load_overload(probe._sig, probe._targetdescr.target_context)
             if cres is None:
-                return False
+                return None
             # the rest of CFunc.compile() on a cache hit
             probe._cache_hits += 1
             probe._library = cres.library
             probe._wrapper_name = cres.fndesc.llvm_cfunc_wrapper_name
             probe._wrapper_address = probe._library.get_pointer_to_function(
                 probe._wrapper_name)
-        self._compiled = probe
-        self._cell.value = probe.address
-        return True
+        return probe
 
     def load(self) -> int:
         """Compile (or load from numba's cache) the C function and publish its address to

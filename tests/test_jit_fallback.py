@@ -238,3 +238,31 @@ def test_the_fallback_gives_the_closed_loop_the_golden_trajectory(tmp_path):
     assert stock["theta_last"] == golden["floor"]["theta_last"]
     assert stock["V_sum"] == golden["floor"]["V_sum"]
     assert stock["lam"] == golden["floor"]["lam"]
+
+
+def _plus_one(x):
+    return x + 1
+
+
+def test_a_pointer_entry_whose_cache_probe_breaks_still_loads(monkeypatch):
+    """Issue 30 part 2: PointerEntry.is_cached reads numba's private CFunc state. If a
+    numba moves it, the probe reports "not cached" (with one RuntimeWarning) and load()
+    compiles through numba's public cfunc: the entry works."""
+    from sim import entries
+
+    entry = entries.PointerEntry("cgym_test_probe_entry_v1", entries.flat_signature("i8"),
+                                 _plus_one, unavailable=-1)
+
+    def moved(self):
+        raise AttributeError("'CFunc' object has no attribute '_cache'")
+
+    monkeypatch.setattr(entries.PointerEntry, "_probe_cache", moved)
+    monkeypatch.setattr(entries, "_PROBE_WARNED", False)
+    with pytest.warns(RuntimeWarning, match="private CFunc API differs"):
+        assert entry.is_cached() is False
+    assert not entry.loaded
+    address = entry.load()
+    assert address != 0 and entry.loaded
+    import ctypes
+
+    assert ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_int64)(address)(41) == 42
