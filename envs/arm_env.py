@@ -142,8 +142,15 @@ class ComplementarityArmEnv(gym.Env):
     1.5× tracking bound, on one or two of four seeds, or tie the oracle within 0.4).
     `lift_force` = F_lift adds a fixed price to the force error while the tip is more
     than 1 mm off a wall that the schedule holds (g_i: the gap at the period's end, the
-    task metrics' contact tolerance), the completion criterion's own test; 0 leaves the
-    term as above.
+    task metrics' contact tolerance), the completion criterion's own test. Why: in a
+    first training under the contact term alone, the return rose while validation
+    episodes stopped completing their cycles, the tip lifted off a wall whose prescribed
+    release force C1 (t_d − t) is small (docs/campaign-attempts.md). Why 10 N (twice β):
+    on the committed agents (`python -m experiments.yardstick lift`,
+    `results/yardstick-lift-<id>.md`) Kendall τ goes from 0.79 / 0.66 / 0.83 at 0 to
+    0.82 / 0.67 / 0.83, and the policies ranked above the oracle with a worse task cost
+    from 1 / 1 / 2 to 0 / 1 / 2 (TwoLinkFloor / TwoLinkCorner / ThreeLinkCorner); the
+    experts never lift. 0 gives the term without the price.
 
     ## Starting State
     At reset (from `self.np_random`): with `randomize`, the true model's parameters are
@@ -218,7 +225,7 @@ class ComplementarityArmEnv(gym.Env):
     | w_penetration | 0.0 | weight of the penetration term |
     | w_force | 0.0 | weight of the force term |
     | w_contact | 4.0 | weight of the contact term (the task's force, on its schedule) |
-    | lift_force | 0.0 | F_lift [N], the contact term's price of a lifted tip |
+    | lift_force | 10.0 | F_lift [N], the contact term's price of a lifted tip |
     | divergence_V | 100.0 | V above which the episode fails [J] |
     | singular_tol | 0.02 | |det Jq| / (l_a l_b) below which the episode fails |
     | render_mode | None | None, "rgb_array" or "human" |
@@ -235,7 +242,8 @@ class ComplementarityArmEnv(gym.Env):
       not comparable. With `expert="impedance"` or `"hybrid"`, `divergence` is judged on
       V (13) against the schedule instead of the shadow [MB08] law's V (issue 30).
       Later the same day (issue 29): the contact term, on by default (`w_contact=4`;
-      0 gives the reward before it). 2026-12-25 (issue 31): the mismatch preset
+      0 gives the reward before it), with a price of a lifted tip (`lift_force=10`).
+      2026-12-25 (issue 31): the mismatch preset
       `geometry` and the config `envs.config.GEOMETRY_ALL` (walls moved and tilted,
       hidden from the controller); the random initial state is reflected against the true walls (the
       nominal ones for every other preset: their episodes are unchanged).

@@ -322,7 +322,7 @@ class EnvConfig:
     w_penetration: float = 0.0
     w_force: float = 0.0
     w_contact: float = 4.0
-    lift_force: float = 0.0
+    lift_force: float = 10.0
     divergence_V: float = 100.0
     singular_tol: float = 0.02
     render_mode: str | None = None

@@ -289,7 +289,7 @@ def test_contact_term_is_the_schedules_force_error():
     # the closed form from the info's forces and controllers.task's schedule, step by step
     from controllers.task import TaskSchedule
 
-    env = gym.make(FLOOR, mode="residual", w_contact=2.0)
+    env = gym.make(FLOOR, mode="residual", w_contact=2.0, lift_force=0.0)
     _, _, infos = _rollout(env, 1000, scale=0.3)
     cfg, core = env.unwrapped.config, env.unwrapped.core
     f_task, on = TaskSchedule(core.controller).contact_table(cfg.control_period, len(infos))

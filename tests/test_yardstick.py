@@ -269,8 +269,9 @@ def test_evaluate_reports_the_task_metrics_and_judges_against_the_oracle():
 
 
 YARDSTICK = sorted(p for p in (ROOT / "results").glob("yardstick-*.json")
-                   if not p.stem.startswith("yardstick-contact-"))
+                   if not p.stem.startswith(("yardstick-contact-", "yardstick-lift-")))
 CONTACT = sorted((ROOT / "results").glob("yardstick-contact-*.json"))
+LIFT = sorted((ROOT / "results").glob("yardstick-lift-*.json"))
 
 
 @pytest.mark.parametrize("path", YARDSTICK, ids=[p.stem for p in YARDSTICK])
@@ -320,3 +321,29 @@ def test_committed_contact_weight_study_recomputes_from_its_episodes(path):
         len(per[off]["ranked_above_oracle_but_worse"])
     env_id = f"Complementarity/{path.stem.split('-', 2)[2]}-v0"
     assert path.with_suffix(".md").read_text() == contact_markdown(env_id, rep)
+
+
+@pytest.mark.parametrize("path", LIFT, ids=[p.stem for p in LIFT])
+def test_committed_lift_price_study_recomputes_and_backs_the_default(path):
+    """results/yardstick-lift-<id> (the Rewards section's justification of lift_force):
+    every price's return recomposes from the price-0 return and the lifted samples, the
+    rankings recompute, and the default price ranks at least as well as no price."""
+    from envs.config import EnvConfig
+    from experiments.yardstick import _ranking, lift_markdown
+
+    rep = json.loads(path.read_text())
+    d = EnvConfig()
+    assert rep["w_contact"] == d.w_contact
+    per_step = d.w_contact * d.control_period / (d.reward_time * 10.0)
+    for r in rep["policies"].values():
+        for f in rep["forces"]:  # per-policy means: linear in the price
+            assert r["return"][str(f)] == pytest.approx(
+                r["return"]["0.0"] - per_step * f * r["hold_missed"], rel=1e-9, abs=1e-9)
+    for f in map(str, rep["forces"]):
+        assert _ranking(rep["policies"], f) == pytest.approx(rep["per_force"][f])
+    default, off = rep["per_force"][str(d.lift_force)], rep["per_force"]["0.0"]
+    assert default["kendall_tau"] >= off["kendall_tau"]
+    assert len(default["ranked_above_oracle_but_worse"]) <= \
+        len(off["ranked_above_oracle_but_worse"])
+    env_id = f"Complementarity/{path.stem.split('-', 2)[2]}-v0"
+    assert path.with_suffix(".md").read_text() == lift_markdown(env_id, rep)
