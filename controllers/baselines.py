@@ -130,8 +130,8 @@ class AdaptiveConfig:
           penetration and rebounds) are zeroed, so that the wall's reaction is not learned
           as a model error. Substeps after an impact (``lam_ok`` false) are frozen.
         * take-off: frozen (short, epsilon; the released wall's force decays by design).
-    m_min, m_max, I_min, J_max, com_max: the projection's set (:class:`controllers.
-        regressor.ParameterBounds`): per link a mass in [m_min, m_max] [kg], a centre of
+    m_min, m_max, I_min, J_max, com_max: the projection's set (``ParameterBounds``
+        of :mod:`controllers.regressor`): per link a mass in [m_min, m_max] [kg], a centre of
         mass within com_max [m] of the joint, an inertia about the centre of mass >= I_min
         and about the joint <= J_max [kg m^2]. ``None`` (the default): from the
         controller's model when the expert is set, with k = ``bound_factor``:

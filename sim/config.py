@@ -210,7 +210,7 @@ class PointMassConfig:
 @dataclass(frozen=True)
 class Wall:
     """A unilateral wall on the end effector: the half-plane
-    ``gap(theta) = normal . p(theta) - offset >= 0`` ([MB08, eq. (1)], F_i(X) >= 0).
+    ``gap(theta) = normal·p(theta) - offset >= 0`` ([MB08, eq. (1)], F_i(X) >= 0).
 
     ``normal`` points into the admissible side and is normalised on construction
     (``offset`` is divided by the same norm, so the half-plane is unchanged and ``gap`` is
@@ -300,10 +300,10 @@ class SimConfig:
     Attributes
     ----------
     h: time step [s], > 0.
-    moreau_theta: the θ of the θ-method, in (0, 1]: the position update ``theta_{k+1} =
-        theta_k + h ((1 - θ) v_k + θ v_{k+1})`` and, with ``smooth_scheme="theta"``, the
-        weight of the smooth forces at the step's end; 0.5 is the (energy-friendly) midpoint
-        rule, 1 is implicit Euler. Siconos uses 0.500001.
+    moreau_theta: the θ of the θ-method, in (0, 1]: the position update
+        ``theta_{k+1} = theta_k + h ((1 - θ) v_k + θ v_{k+1})`` and, with
+        ``smooth_scheme="theta"``, the weight of the smooth forces at the step's end; 0.5
+        is the (energy-friendly) midpoint rule, 1 is implicit Euler. Siconos uses 0.500001.
     restitution_threshold: an impact (a wall entering the index set) whose approach speed
         ``-ydot_k`` is at most ``restitution_threshold |ydot_free - ydot_k|`` (that many
         times the normal speed the smooth forces add in one step) is plastic instead of
