@@ -190,9 +190,9 @@ def broken_local_links(html_dir: Path) -> list[str]:
                 target = target / "index.html"
             if not target.exists():
                 broken.append(f"{f.relative_to(html_dir.resolve())}: {href}")
-            elif parts.fragment and target.suffix == ".html":
-                if unquote(parts.fragment) not in pages[target].ids:
-                    broken.append(f"{f.relative_to(html_dir.resolve())}: {href} (no anchor)")
+            elif (parts.fragment and target.suffix == ".html"
+                  and unquote(parts.fragment) not in pages[target].ids):
+                broken.append(f"{f.relative_to(html_dir.resolve())}: {href} (no anchor)")
     return broken
 
 
