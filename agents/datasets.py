@@ -247,8 +247,9 @@ def record(env_id: str, policy: str, preset: str = "none", *, episodes: int = 20
 def bc_check(dataset_id: str, seeds, *, epochs: int = 60, hidden: int = 256,
              lr: float = 1e-3, seed: int = 0) -> dict:
     """Fit an MLP ``obs -> action`` on ``dataset_id`` (MSE, Adam, one torch thread) and roll
-    it in the dataset's evaluation env (``mode="torque"``) on ``seeds``; the recording
-    policy rolls on the same seeds in its own env. Returns both task costs per seed."""
+    it in the dataset's evaluation env (``mode="torque"``) on ``seeds``; the expert that
+    recorded the data rolls on the same seeds in its own env, without noise (a zero
+    residual, for ``noisy_expert``). Returns both task costs per seed."""
     minari = _require_minari()
     import torch
 
@@ -287,9 +288,10 @@ def bc_check(dataset_id: str, seeds, *, epochs: int = 60, hidden: int = 256,
     env_id = ds.env_spec.id
     options = dict(meta["env_options"])
     policy = meta["policy"]
-    if policy not in ("expert", "mb08_adaptive"):
-        raise DatasetError(f"bc_check compares against the recording policy alone for the "
-                           f"experts' datasets; {dataset_id!r} is {policy!r}")
+    if policy not in ("expert", "mb08_adaptive", "noisy_expert"):
+        raise DatasetError(f"bc_check compares against the expert that recorded the data "
+                           f"(expert, mb08_adaptive, or noisy_expert: the expert without its "
+                           f"noise); {dataset_id!r} is {policy!r}")
     rows = []
     for s in seeds:
         ref = run_episode(env_id, options, s, None)
