@@ -65,3 +65,8 @@ def test_a_tiny_dataset_records_loads_and_recovers_its_env(tmp_path, monkeypatch
     ev.close()
     with pytest.raises(datasets.DatasetError, match="--overwrite"):
         datasets.record("TwoLinkFloor", "noisy_expert", episodes=1, cycles=1)
+    # the behaviour-cloning check runs end to end (one pass: its figure is not judged here)
+    pytest.importorskip("torch")
+    out = datasets.bc_check(name, [7], epochs=1)
+    assert out["samples"] == 2000 and [r["seed"] for r in out["episodes"]] == [7]
+    assert out["expert_mean_task_cost"] > 0 and np.isfinite(out["factor"])
