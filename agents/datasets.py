@@ -149,7 +149,7 @@ def policy_and_options(env_id: str, policy: str, preset: str, *, cycles: int | N
     kw = agent.env_kwargs()
     kw.pop("mismatch", None)
     kw.pop("randomize", None)
-    agent.run_dir = str(run)
+    agent.run_dir = str(run.relative_to(ROOT) if run.is_relative_to(ROOT) else run)
     return agent, {**kw, **mismatch, **extra}
 
 
