@@ -34,6 +34,9 @@ README_SECTIONS = {
     "Judged on the task (issue 29)": "results/task-metrics.md",
     "Campaigns: several seeds, intervals, per-payload curves": "results/campaigns.md",
     "Under hidden Coulomb friction (one run per id, not a campaign)": "results/friction.md",
+    # added after 3b3d209 (issue 31)
+    "Walls that are not where the controller thinks (issue 31, parts 1–2)":
+        "results/geometry.md",
     "Controller baselines": "results/baselines.md",
     "Reproduction of the paper's §8": "results/reproduction.md",
     "Choices where the paper is silent": "design/choices.md",
@@ -95,20 +98,12 @@ def test_every_readme_section_has_a_page(heading):
         f"{page} has no heading {heading!r}")
 
 
-def test_the_readme_draft_is_short_and_passes_the_readme_checks(monkeypatch):
-    import test_repo
-
-    draft = (DOCS / "README-draft.md").read_text()
-    assert len(draft.splitlines()) <= 150
-    assert test_repo._bash_blocks(draft) == test_repo._bash_blocks(test_repo.README)
-    monkeypatch.setattr(test_repo, "README", draft)
-    for check in (test_repo.test_readme_gives_exactly_two_commands,
-                  test_repo.test_ci_runs_the_readme_test_command,
-                  test_repo.test_readme_simulator_example_runs,
-                  test_repo.test_readme_gym_example_runs,
-                  test_repo.test_ci_tests_the_floors_that_pyproject_declares):
-        check()
-    for link in re.findall(r"\]\((docs/[^)#]+)", draft):
+def test_the_readme_is_short_and_its_links_exist():
+    """Issue 33: the README fits on a screen (at most 150 lines); everything else is on
+    the site, and every file it links to exists (test_repo checks its commands)."""
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.splitlines()) <= 150
+    for link in re.findall(r"\]\(([^)#:]+)", readme):
         assert (ROOT / link).exists(), link
 
 
