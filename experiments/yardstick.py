@@ -159,30 +159,17 @@ def contact_weight_study(agents_dirs=("results/campaign-agents",
     task cost. A policy's trajectory does not depend on the weight (the reward is not
     observed), so each episode runs once and its return is recomposed per weight from its
     terms. Writes ``results/yardstick-contact-<id>.json`` and ``.md``."""
-    from controllers.task import FAILED_TASK_COST, task_failure
-
-    kw = {"mismatch": "payload", "randomize": True, "w_contact": 1.0}
+    kw = {"mismatch": "payload", "randomize": True, "w_contact": 1.0, "lift_force": 0.0}
     reports = {}
     for env_id in ids:
         short = env_id.split("/")[1].split("-")[0]
         t = time.perf_counter()
-        dirs = {"" if i == 0 else " (superseded)": d for i, d in enumerate(agents_dirs)}
-        by = _episodes_by_policy(env_id, kw, dirs, seeds, n_jobs)
-        oracle = by["oracle"]
-        rows = {}
-        for name, eps in by.items():
-            cost, rets = [], {w: [] for w in weights}
-            for s in seeds:
-                e = eps[s]
-                reason = task_failure(e["failure"], e["complete"], e["rms_tracking_error"],
-                                      oracle[s]["rms_tracking_error"], multiple)
-                cost.append(FAILED_TASK_COST if reason else e["task_cost"])
-                base = e["return"] - e.get("reward_contact", 0.0)
-                for w in weights:
-                    rets[w].append(base + w * e.get("reward_contact", 0.0))
-            rows[name] = {"task_cost": float(np.mean(cost)),
-                          "failed": int(sum(c >= FAILED_TASK_COST for c in cost)),
-                          "return": {str(w): float(np.mean(v)) for w, v in rets.items()}}
+
+        def returns(e):
+            base = e["return"] - e.get("reward_contact", 0.0)
+            return {str(w): base + w * e.get("reward_contact", 0.0) for w in weights}
+
+        rows = _recomposed_rows(env_id, kw, agents_dirs, seeds, n_jobs, multiple, returns)
         per_w = {str(w): _ranking(rows, str(w)) for w in weights}
         reports[env_id] = {"seeds": list(seeds), "weights": list(weights),
                            "wall_s": round(time.perf_counter() - t, 1), "policies": rows,
@@ -193,6 +180,39 @@ def contact_weight_study(agents_dirs=("results/campaign-agents",
         (Path(out_dir) / f"yardstick-contact-{short}.md").write_text(
             contact_markdown(env_id, reports[env_id]))
     return reports
+
+
+def _recomposed_rows(env_id, kw, agents_dirs, seeds, n_jobs, multiple, returns, *,
+                     extra=None, extra_key=None) -> dict:
+    """Per policy (the baselines and the committed agents of ``agents_dirs``, the first
+    folder current, the others superseded) over ``seeds``: the mean task cost (a failed
+    episode at FAILED_TASK_COST: a failure, an incomplete cycle or an RMS error above
+    ``multiple`` times the oracle's), the failed episodes, and the mean of each return
+    that ``returns(episode)`` (a dict) recomposes; ``extra(episode)``'s mean as
+    ``extra_key``."""
+    from controllers.task import FAILED_TASK_COST, task_failure
+
+    dirs = {"" if i == 0 else " (superseded)": d for i, d in enumerate(agents_dirs)}
+    by = _episodes_by_policy(env_id, kw, dirs, seeds, n_jobs)
+    oracle = by["oracle"]
+    rows = {}
+    for name, eps in by.items():
+        cost, rets, more = [], {}, []
+        for s in seeds:
+            e = eps[s]
+            reason = task_failure(e["failure"], e["complete"], e["rms_tracking_error"],
+                                  oracle[s]["rms_tracking_error"], multiple)
+            cost.append(FAILED_TASK_COST if reason else e["task_cost"])
+            for key, value in returns(e).items():
+                rets.setdefault(key, []).append(value)
+            if extra is not None:
+                more.append(extra(e))
+        rows[name] = {"task_cost": float(np.mean(cost)),
+                      "failed": int(sum(c >= FAILED_TASK_COST for c in cost))}
+        if extra is not None:
+            rows[name][extra_key] = float(np.mean(more))
+        rows[name]["return"] = {k: float(np.mean(v)) for k, v in rets.items()}
+    return rows
 
 
 def _ranking(rows: dict, key: str) -> dict:
@@ -223,36 +243,23 @@ def lift_force_study(agents_dirs=("results/campaign-agents",
     samples of the scheduled constrained phases with the tip off its wall
     (``hold_missed``, which the price charges per step). Writes
     ``results/yardstick-lift-<id>.json`` and ``.md``."""
-    from controllers.task import FAILED_TASK_COST, task_failure
     from envs.config import EnvConfig
 
-    d = EnvConfig()
-    per_step = d.w_contact * d.control_period / (d.reward_time * 10.0)  # per N per step
+    default = EnvConfig()
+    per_step = default.w_contact * default.control_period / (default.reward_time * 10.0)
     kw = {"mismatch": "payload", "randomize": True, "lift_force": 0.0}
     reports = {}
     for env_id in ids:
         short = env_id.split("/")[1].split("-")[0]
         t = time.perf_counter()
-        dirs = {"" if i == 0 else " (superseded)": d for i, d in enumerate(agents_dirs)}
-        by = _episodes_by_policy(env_id, kw, dirs, seeds, n_jobs)
-        oracle = by["oracle"]
-        rows = {}
-        for name, eps in by.items():
-            cost, rets, missed = [], {f: [] for f in forces}, []
-            for s in seeds:
-                e = eps[s]
-                reason = task_failure(e["failure"], e["complete"], e["rms_tracking_error"],
-                                      oracle[s]["rms_tracking_error"], multiple)
-                cost.append(FAILED_TASK_COST if reason else e["task_cost"])
-                missed.append(e["hold_missed"])
-                for f in forces:
-                    rets[f].append(e["return"] - per_step * f * e["hold_missed"])
-            rows[name] = {"task_cost": float(np.mean(cost)),
-                          "failed": int(sum(c >= FAILED_TASK_COST for c in cost)),
-                          "hold_missed": float(np.mean(missed)),
-                          "return": {str(f): float(np.mean(v)) for f, v in rets.items()}}
+
+        def returns(e):
+            return {str(f): e["return"] - per_step * f * e["hold_missed"] for f in forces}
+
+        rows = _recomposed_rows(env_id, kw, agents_dirs, seeds, n_jobs, multiple, returns,
+                                extra=lambda e: e["hold_missed"], extra_key="hold_missed")
         reports[env_id] = {"seeds": list(seeds), "forces": list(forces),
-                           "w_contact": d.w_contact,
+                           "w_contact": default.w_contact,
                            "wall_s": round(time.perf_counter() - t, 1), "policies": rows,
                            "per_force": {str(f): _ranking(rows, str(f)) for f in forces}}
         Path(out_dir).mkdir(parents=True, exist_ok=True)

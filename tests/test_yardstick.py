@@ -347,3 +347,35 @@ def test_committed_lift_price_study_recomputes_and_backs_the_default(path):
         len(off["ranked_above_oracle_but_worse"])
     env_id = f"Complementarity/{path.stem.split('-', 2)[2]}-v0"
     assert path.with_suffix(".md").read_text() == lift_markdown(env_id, rep)
+
+
+def test_the_reward_studies_recompose_returns_per_weight_and_price(monkeypatch, tmp_path):
+    """Known answers for experiments.yardstick's contact and lift studies on synthetic
+    episodes: the return recomposed per weight (base + w * contact) and per price
+    (return - w_contact * T_c / reward_time * F / 10 N * lifted samples), failures costed
+    at FAILED_TASK_COST, and the oracle-relative ranking."""
+    from experiments import yardstick as y
+
+    def ep(ret, contact, cost, missed=0, complete=True, rms=0.01):
+        return {"return": ret, "reward_contact": contact, "task_cost": cost,
+                "hold_missed": missed, "failure": None, "complete": complete,
+                "rms_tracking_error": rms}
+
+    eps = {"expert (mb08)": {1: ep(-500.0, -10.0, 30.0)},
+           "oracle": {1: ep(-200.0, -5.0, 16.0)},
+           "adaptive [MB08]": {1: ep(-190.0, -5.0, 14.0)},
+           "agent": {1: ep(-30.0, -190.0, 36.0, missed=50, complete=False)}}
+    monkeypatch.setattr(y, "_episodes_by_policy", lambda *a, **k: eps)
+    rep = y.contact_weight_study(agents_dirs=("x",), seeds=(1,), ids=IDS[:1],
+                                 weights=(0.0, 2.0), out_dir=tmp_path)[IDS[0]]
+    agent = rep["policies"]["agent"]
+    assert agent["return"] == {"0.0": -30.0 + 190.0, "2.0": -30.0 + 190.0 - 380.0}
+    assert agent["task_cost"] == FAILED_TASK_COST and agent["failed"] == 1
+    assert rep["per_weight"]["0.0"]["ranked_above_oracle_but_worse"] == ["agent"]
+    assert rep["per_weight"]["2.0"]["ranked_above_oracle_but_worse"] == []
+    rep = y.lift_force_study(agents_dirs=("x",), seeds=(1,), ids=IDS[:1], forces=(0.0, 10.0),
+                             out_dir=tmp_path)[IDS[0]]
+    per_step = 4.0 * 0.01 / (0.1 * 10.0)
+    assert rep["policies"]["agent"]["return"] == {"0.0": -30.0,
+                                                  "10.0": -30.0 - per_step * 10.0 * 50}
+    assert rep["policies"]["agent"]["hold_missed"] == 50.0
