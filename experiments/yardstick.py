@@ -270,6 +270,15 @@ def lift_force_study(agents_dirs=("results/campaign-agents",
     return reports
 
 
+def _ranking_table(label: str, keys: list[str], per: dict) -> list[str]:
+    """The Markdown rows of :func:`_ranking` per setting ``keys`` (a study's header)."""
+    return ["| " + label + " | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys),
+            "| Kendall τ (return vs −task cost) | " + " | ".join(
+                f"{per[k]['kendall_tau']:.2f}" for k in keys) + " |",
+            "| policies above the oracle's return with a worse task cost | " + " | ".join(
+                str(len(per[k]["ranked_above_oracle_but_worse"])) for k in keys) + " |"]
+
+
 def lift_markdown(env_id: str, rep: dict) -> str:
     """The table of :func:`lift_force_study` for one id."""
     fs = [str(f) for f in rep["forces"]]
@@ -279,12 +288,7 @@ def lift_markdown(env_id: str, rep: dict) -> str:
              "cost = RMS [mm] + force error [N] (a failed or incomplete episode costs "
              "1000); off: the samples of the scheduled constrained phases with the tip "
              "off its wall.", "",
-             "| F_lift [N] | " + " | ".join(fs) + " |", "|---|" + "---|" * len(fs),
-             "| Kendall τ (return vs −task cost) | " + " | ".join(
-                 f"{rep['per_force'][f]['kendall_tau']:.2f}" for f in fs) + " |",
-             "| policies above the oracle's return with a worse task cost | " + " | ".join(
-                 str(len(rep['per_force'][f]['ranked_above_oracle_but_worse'])) for f in fs)
-             + " |", "",
+             *_ranking_table("F_lift [N]", fs, rep["per_force"]), "",
              "| policy | task cost | failed | off | " + " | ".join(
                  f"return, F={f}" for f in fs) + " |", "|---|---|---|---|" + "---|" * len(fs)]
     for name, r in rep["policies"].items():
@@ -302,12 +306,7 @@ def contact_markdown(env_id: str, rep: dict) -> str:
              f"Seeds {rep['seeds'][0]}–{rep['seeds'][-1]}, payload in [0, 60 %] hidden. "
              "Mean return per weight w_contact; task cost = RMS [mm] + force error [N] "
              "(a failed episode costs 1000).", "",
-             "| w_contact | " + " | ".join(ws) + " |", "|---|" + "---|" * len(ws),
-             "| Kendall τ (return vs −task cost) | " + " | ".join(
-                 f"{rep['per_weight'][w]['kendall_tau']:.2f}" for w in ws) + " |",
-             "| policies above the oracle's return with a worse task cost | " + " | ".join(
-                 str(len(rep['per_weight'][w]['ranked_above_oracle_but_worse'])) for w in ws)
-             + " |", "",
+             *_ranking_table("w_contact", ws, rep["per_weight"]), "",
              "| policy | task cost | failed | " + " | ".join(f"return, w={w}" for w in ws)
              + " |", "|---|---|---|" + "---|" * len(ws)]
     for name, r in rep["policies"].items():
