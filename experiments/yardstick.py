@@ -136,11 +136,8 @@ def reevaluate_agents(agents_dir="results/superseded-issue29/campaign-agents",
             rows[name] = per
         reports[env_id] = {"seeds": list(seeds), "tracking_multiple": multiple,
                            "wall_s": round(time.perf_counter() - t, 1), "policies": rows}
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        (Path(out_dir) / f"yardstick-{short}.json").write_text(
-            json.dumps(reports[env_id], indent=1, allow_nan=False))
-        (Path(out_dir) / f"yardstick-{short}.md").write_text(markdown(env_id,
-                                                                      reports[env_id]))
+        _write_report(out_dir, f"yardstick-{short}", reports[env_id],
+                      markdown(env_id, reports[env_id]))
     return reports
 
 
@@ -174,12 +171,16 @@ def contact_weight_study(agents_dirs=("results/campaign-agents",
         reports[env_id] = {"seeds": list(seeds), "weights": list(weights),
                            "wall_s": round(time.perf_counter() - t, 1), "policies": rows,
                            "per_weight": per_w}
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        (Path(out_dir) / f"yardstick-contact-{short}.json").write_text(
-            json.dumps(reports[env_id], indent=1, allow_nan=False))
-        (Path(out_dir) / f"yardstick-contact-{short}.md").write_text(
-            contact_markdown(env_id, reports[env_id]))
+        _write_report(out_dir, f"yardstick-contact-{short}", reports[env_id],
+                      contact_markdown(env_id, reports[env_id]))
     return reports
+
+
+def _write_report(out_dir, stem: str, rep: dict, md: str) -> None:
+    """``<out_dir>/<stem>.json`` (the report) and ``.md`` (its table)."""
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    (Path(out_dir) / f"{stem}.json").write_text(json.dumps(rep, indent=1, allow_nan=False))
+    (Path(out_dir) / f"{stem}.md").write_text(md)
 
 
 def _recomposed_rows(env_id, kw, agents_dirs, seeds, n_jobs, multiple, returns, *,
@@ -262,11 +263,8 @@ def lift_force_study(agents_dirs=("results/campaign-agents",
                            "w_contact": default.w_contact,
                            "wall_s": round(time.perf_counter() - t, 1), "policies": rows,
                            "per_force": {str(f): _ranking(rows, str(f)) for f in forces}}
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        (Path(out_dir) / f"yardstick-lift-{short}.json").write_text(
-            json.dumps(reports[env_id], indent=1, allow_nan=False))
-        (Path(out_dir) / f"yardstick-lift-{short}.md").write_text(
-            lift_markdown(env_id, reports[env_id]))
+        _write_report(out_dir, f"yardstick-lift-{short}", reports[env_id],
+                      lift_markdown(env_id, reports[env_id]))
     return reports
 
 
