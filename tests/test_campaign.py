@@ -31,7 +31,8 @@ COMMITTED = sorted((ROOT / "results").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "superseded-issue29").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "constant-lr").glob("campaign-*.json"))
 #: attempts (payload-attempts.yml): reports only, their agents are not committed
-ATTEMPTS = sorted((ROOT / "results" / "attempts").glob("campaign-*.json"))
+ATTEMPTS = sorted((ROOT / "results" / "attempts").glob("campaign-*.json")) + \
+    sorted((ROOT / "results" / "attempts" / "payload-r2").glob("campaign-*.json"))
 EPISODE_FIELDS = ("seed", "payload", "v_cost", "return", "impacts_per_cycle", "failed",
                   "failure")
 
@@ -292,7 +293,7 @@ def test_a_synthetic_report_recomputes_and_a_tampered_one_does_not(tmp_path):
         check_report(bad, md)
 
 
-@pytest.mark.parametrize("path", ATTEMPTS, ids=[p.stem for p in ATTEMPTS])
+@pytest.mark.parametrize("path", ATTEMPTS, ids=[f"{p.parent.name}/{p.stem}" for p in ATTEMPTS])
 def test_committed_attempt_reports_recompute(path):
     check_report(json.loads(path.read_text()), path.with_suffix(".md").read_text(),
                  complete=False)
