@@ -385,6 +385,12 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     st = new_state()
     pc = pack_controller(ctl, make_params(ctl.arm), expert=expert,
                          expert_config=expert_config)
+    if walls != ctl.walls:
+        # the result's int_V_task judges the task on the TRUE walls (issue 31)
+        from controllers.packing import set_task_frame
+
+        set_task_frame(pc, ctl, TrackingController(ctl.arm, walls, ctl.reference,
+                                                   ctl.config))
     t0 = time.perf_counter()
     out = np.zeros(2, np.int64)
     args = (sim._fb, sim._ib, pc.cf, pc.ci, st, stats, int(TorqueMode.EXPERT), n_steps,

@@ -49,7 +49,7 @@ from controllers.law import (
     forget_reference,
     set_depth,
 )
-from controllers.packing import unpack_controller
+from controllers.packing import ES_FRAME_A, ES_FRAME_D, ES_FRAME_ON, ES_FRAME_S, unpack_controller
 from controllers.phases import Phase, transition_overdue
 from sim.integrator import STEP_OK, mj_step
 from sim.layout import buf_view, unpack
@@ -157,25 +157,64 @@ def plant_lyapunov(ctrl_work, M, v, n, g1g2):
 
 
 @inlined
-def task_velocity_error(ctrl_work, ref, R, c, n, m, t, g2, v):
+def task_velocity_error(ctrl_work, ref, R, c, n, m, t, g2, v, frame):
     """The tracking error against the task's schedule at ``t`` (the law's state q, q̇):
     e = q − q_task, s_task = ė + γ2 e, with q_task = q^nc(t) projected on the admissible
     set, the wall coordinates (the first m) clamped at 0 with their velocity ([MB08, §4
     (i)-(ii)]: the desired path is X^nc inside and its projection on the walls outside).
     Writes ``v = Jq^{-1} s_task`` (n,) (for ½ s_taskᵀ M_q s_task = ½ vᵀ M v, as
     :func:`plant_lyapunov`) and returns eᵀe. Reads nothing of the controller's state
-    (phase, q_d, q_d*): no torque can freeze it."""
+    (phase, q_d, q_d*): no torque can freeze it.
+
+    ``frame``: the row's ``env_scalars``; when its task frame is on
+    (:func:`controllers.packing.set_task_frame`, a geometric mismatch), q, q^nc and the
+    clamp are taken in the paper coordinates of the TRUE walls, ``A q_pos + d``, and
+    ``v = Jq^{-1} diag(S, I) s_task``; otherwise the law's own frame, as before."""
     reference_nc(ref, R, c, n, t, ctrl_work)
+    if frame[ES_FRAME_ON] == 0.0:
+        e_sq = 0.0
+        for i in range(n):
+            q_task = ctrl_work.qnc[i]
+            dq_task = ctrl_work.dqnc[i]
+            if i < m and q_task < 0.0:
+                q_task = 0.0
+                dq_task = 0.0
+            e = ctrl_work.q[i] - q_task
+            e_sq += e * e
+            ctrl_work.tmp[i] = (ctrl_work.dq[i] - dq_task) + g2 * e  # s_task (scratch)
+        lu_solve(ctrl_work.LU, ctrl_work.piv, ctrl_work.tmp, v, n)
+        return e_sq
+    a00 = frame[ES_FRAME_A]
+    a01 = frame[ES_FRAME_A + 1]
+    a10 = frame[ES_FRAME_A + 2]
+    a11 = frame[ES_FRAME_A + 3]
+    d0 = frame[ES_FRAME_D]
+    d1 = frame[ES_FRAME_D + 1]
     e_sq = 0.0
     for i in range(n):
-        q_task = ctrl_work.qnc[i]
-        dq_task = ctrl_work.dqnc[i]
+        if i < 2:
+            ar0 = a00 if i == 0 else a10
+            ar1 = a01 if i == 0 else a11
+            di = d0 if i == 0 else d1
+            q_i = ar0 * ctrl_work.q[0] + ar1 * ctrl_work.q[1] + di
+            dq_i = ar0 * ctrl_work.dq[0] + ar1 * ctrl_work.dq[1]
+            q_task = ar0 * ctrl_work.qnc[0] + ar1 * ctrl_work.qnc[1] + di
+            dq_task = ar0 * ctrl_work.dqnc[0] + ar1 * ctrl_work.dqnc[1]
+        else:
+            q_i = ctrl_work.q[i]
+            dq_i = ctrl_work.dq[i]
+            q_task = ctrl_work.qnc[i]
+            dq_task = ctrl_work.dqnc[i]
         if i < m and q_task < 0.0:
             q_task = 0.0
             dq_task = 0.0
-        e = ctrl_work.q[i] - q_task
+        e = q_i - q_task
         e_sq += e * e
-        ctrl_work.tmp[i] = (ctrl_work.dq[i] - dq_task) + g2 * e  # s_task (tmp: scratch)
+        ctrl_work.tmp[i] = (dq_i - dq_task) + g2 * e
+    s0 = ctrl_work.tmp[0]
+    s1 = ctrl_work.tmp[1]
+    ctrl_work.tmp[0] = frame[ES_FRAME_S] * s0 + frame[ES_FRAME_S + 1] * s1
+    ctrl_work.tmp[1] = frame[ES_FRAME_S + 2] * s0 + frame[ES_FRAME_S + 3] * s1
     lu_solve(ctrl_work.LU, ctrl_work.piv, ctrl_work.tmp, v, n)
     return e_sq
 
@@ -282,7 +321,7 @@ def closed_loop_steps(fb, ib, cf, ci, switching_arr, stats, mode, n_sub, every, 
         # the error against the schedule at the state the law saw (before the step moves
         # the reference's instant on): V_task of the reward, completed with the plant's M
         task_e_sq = task_velocity_error(ctrl_work, ref, R, c, n, m, t, ctrl_params.gamma2,
-                                        v_scratch)
+                                        v_scratch, env_scalars)
         for i in range(n):
             if mode == TorqueMode.RESIDUAL:
                 u_apply[i] = u_expert[i] + u_external[i]

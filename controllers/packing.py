@@ -47,8 +47,13 @@ ACC_FIELDS = (
 N_ACC = len(ACC_FIELDS)
 ACC = {name: j for j, name in enumerate(ACC_FIELDS)}
 
-#: Environment scalars: singular scale [m^2], singular tolerance, V divergence bound [J].
-N_ENV_SCALARS = 3
+#: Environment scalars: singular scale [m^2], singular tolerance, V divergence bound [J],
+#: then the task frame (issue 31, :func:`set_task_frame`): a flag (1: the task's walls are
+#: not the controller's), A (2, 2) and d (2,) with q_task,pos = A q_pos + d, and S = A^-1
+#: (2, 2), row-major.
+N_ENV_SCALARS = 14
+#: offsets of the task frame in ``env_scalars``
+ES_FRAME_ON, ES_FRAME_A, ES_FRAME_D, ES_FRAME_S = 3, 4, 8, 10
 
 # field name -> shape as a function of (n, m, mm, ne), mm = max(m, 1), ne = max(n - 2, 0).
 # The order is the order of the slices taken by :func:`unpack_controller`: keep them equal.
@@ -207,7 +212,7 @@ def pack_controller(controller, model_params: ModelParams, batch: int | None = N
         ci[r, 3], ci[r, 4] = 0, base_offset
         set_model(pc, model_params, r)
         set_task(pc, controller, r)
-        pc.view("env_scalars", r)[:] = env_scalars
+        pc.view("env_scalars", r)[:ES_FRAME_ON] = env_scalars
     reset_work(pc)
     if batch is None:
         pc.cf, pc.ci = cf[0], ci[0]
@@ -236,6 +241,31 @@ def set_task(pc: PackedController, controller, row: int | None = None):
     pc.view("R", row)[:] = controller.R
     pc.view("c", row)[:] = controller.c
     pc.view("ctrl_params", row)[:] = np.array(controller.cp, dtype=float)
+
+
+def set_task_frame(pc: PackedController, controller, task, row: int | None = None):
+    """The frame in which the reward's V_task and the statistics judge the task (issue 31):
+    the paper coordinates of ``task``'s walls (a :class:`TrackingController` of the same
+    task for the TRUE walls), while the law keeps ``controller``'s (its model of them).
+
+    Both frames are affine in the end-effector position, ``q_pos = R p - c``, so the true
+    ones follow from the law's: ``q_task,pos = A q_pos + d`` with ``A = R_t R^-1`` and
+    ``d = A c - c_t``, and the other coordinates (orientation, joint angles) agree. With
+    ``Jq_task = diag(A, I) Jq``, the velocity error of V (13) maps back through the law's
+    LU factors: ``Jq_task^-1 s = Jq^-1 diag(S, I) s`` with ``S = A^-1``. Identical frames
+    (no geometric mismatch, or the oracle, given the true walls) clear the flag, and the
+    compiled loop then computes V_task as before, bitwise."""
+    R, c = np.asarray(controller.R, float), np.asarray(controller.c, float)
+    R_t, c_t = np.asarray(task.R, float), np.asarray(task.c, float)
+    es = pc.view("env_scalars", row)
+    if np.array_equal(R, R_t) and np.array_equal(c, c_t):
+        es[ES_FRAME_ON:] = 0.0
+        return
+    A = R_t @ np.linalg.inv(R)
+    es[ES_FRAME_ON] = 1.0
+    es[ES_FRAME_A:ES_FRAME_A + 4] = A.ravel()
+    es[ES_FRAME_D:ES_FRAME_D + 2] = A @ c - c_t
+    es[ES_FRAME_S:ES_FRAME_S + 4] = np.linalg.inv(A).ravel()
 
 
 def set_model(pc: PackedController, model_params: ModelParams, row: int | None = None):
@@ -421,8 +451,8 @@ def unpack_controller(cf, ci):
     o += 9
     v_scratch = buf_view(cf, o, (n,))
     o += n
-    env_scalars = buf_view(cf, o, (3,))
-    o += 3
+    env_scalars = buf_view(cf, o, (14,))
+    o += 14
     impulse_t_sum = buf_view(cf, o, (mm,))
     o += mm
     mw = ModelWork(jo, jc, phi_abs, dM, buf_view(cf, o, (n,)), buf_view(cf, o + n, (n,)))
@@ -437,6 +467,6 @@ def unpack_controller(cf, ci):
 
 assert N_CTRL_PARAMS == 20, "update the slice of ctrl_params in unpack_controller"
 assert N_ACC == 9, "update the slice of acc in unpack_controller"
-assert N_ENV_SCALARS == 3, "update the slice of env_scalars in unpack_controller"
+assert N_ENV_SCALARS == 14, "update the slice of env_scalars in unpack_controller"
 assert CtrlWork._fields[7:30] == tuple(name for name, _ in CTRL_FLOAT_FIELDS[19:42]), \
     "the (n,) vectors of CtrlWork and CTRL_FLOAT_FIELDS must be in the same order"

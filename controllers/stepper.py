@@ -29,6 +29,7 @@ from controllers.packing import (
     reset_work,
     set_model,
     set_task,
+    set_task_frame,
 )
 from controllers.phases import STATE_DTYPE, Phase, new_state, new_stats
 from sim.config import ArmConfig, SimConfig
@@ -179,7 +180,10 @@ class ClosedLoopBatch:
         else:
             arm_c, _ = check_plant(self.controller, controller_arm, None)
             set_model(self.pc, make_params(arm_c), row)
-        set_task(self.pc, self.task_controller(controller_walls), row)
+        law_task = self.task_controller(controller_walls)
+        set_task(self.pc, law_task, row)
+        # V_task and the statistics judge the task on the TRUE walls (issue 31)
+        set_task_frame(self.pc, law_task, self.task_controller(walls), row)
 
     def task_controller(self, walls=None) -> TrackingController:
         """The controller of this batch's task for ``walls`` (``None``: the nominal walls,

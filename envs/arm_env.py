@@ -339,10 +339,14 @@ class ComplementarityArmEnv(gym.Env):
 
 
 def render_row(core: EnvCore, renderer, row: int) -> np.ndarray:
-    """A frame of row ``row``: the arm, the target point X^nc(t), the desired point q_d
+    """A frame of row ``row``: its true walls (and the controller's model of them, dashed,
+    where they differ), the arm, the target point X^nc(t), the desired point q_d
     and the contact forces of the last period (inside the friction cones of the row's true
     walls when they have friction)."""
     loop, ctl = core.loop, core.controller
+    # the row's TRUE walls, and the controller's model of them (dashed) where they differ
+    # (a geometry mismatch)
+    renderer.set_walls(core.plant_walls[row], core.scenario.walls)
     t = float(loop.t[row])
     qd = loop.qd[row]
     desired_xy = np.linalg.solve(ctl.R, qd[:2] + ctl.c)

@@ -185,7 +185,9 @@ class EnvCore:
         env_p[K.P_GAP_TOL] = TaskTolerances().contact_gap
         env_p[K.N_ENV_P:K.N_ENV_P + self.n] = cfg.action_scale
         env_p[K.N_ENV_P + self.n:] = table
-        self.env_p = env_p
+        #: per row (issue 31): a geometric mismatch gives each row its own contact table,
+        #: the schedule of its TRUE walls (:meth:`_set_task_of_row`)
+        self.env_p = np.tile(env_p, (self.B, 1))
         env_i = np.zeros(K.N_ENV_I, np.int64)
         env_i[K.I_MODE] = int(self.mode)
         env_i[K.I_N_SUB] = cfg.n_sub
@@ -218,7 +220,7 @@ class EnvCore:
         loop = self.loop
         self._action0, self._obs0, self._out0 = self.actions[0], self.obs[0], self.step_out[0]
         self._row0 = (loop.FB[0], loop.IB[0], loop.pc.cf[0], loop.pc.ci[0], loop.ST[0:1],
-                      loop.STATS[0], self.actions[0], self.env_p, self.env_i, self.steps[0:1],
+                      loop.STATS[0], self.actions[0], self.env_p[0], self.env_i, self.steps[0:1],
                       self.int_error[0], self.params_obs[0], self.obs[0], self.terms[0],
                       self.loop_out[0], self.step_out[0])
         # on a cold numba cache: the env's own kernels compile in a child process while
@@ -267,7 +269,7 @@ class EnvCore:
     def _observe_args(self, b: int) -> tuple:
         loop = self.loop
         return (loop.FB[b], loop.IB[b], loop.pc.cf[b], loop.pc.ci[b], loop.ST[b:b + 1],
-                self.env_p, self.env_i, self.int_error[b], self.params_obs[b], self.obs[b])
+                self.env_p[b], self.env_i, self.int_error[b], self.params_obs[b], self.obs[b])
 
     def _await_background(self) -> None:
         """Load the closed loop, then wait for the background compile of the env's kernels
@@ -373,6 +375,10 @@ class EnvCore:
                                  controller_walls=walls if oracle and self._geometry
                                  else None)
         self.plant_walls[b] = self.scenario.walls if walls is None else walls
+        if self._geometry and self.config.w_contact != 0.0:
+            # the contact term judges the row on the schedule of its TRUE walls (issue 31)
+            self.env_p[b, K.N_ENV_P + self.n:] = contact_table(self.task_controller(b),
+                                                               self.T, self.max_steps)
         theta = options.get("theta")
         theta = self._initial_theta(rng, self.plant_walls[b]) if theta is None else theta
         if self._background is not None:

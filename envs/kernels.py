@@ -254,7 +254,7 @@ def _step_row_b(b, FB, IB, CF, CI, ST, STATS, ACTION, env_p, env_i, STEPS, INT_E
         clipped[b] = 0
         return
     s, d, k = env_step_row(FB[b], IB[b], CF[b], CI[b], ST[b:b + 1], STATS[b], ACTION[b],
-                           env_p, env_i, STEPS[b:b + 1], INT_ERROR[b], PARAMS_OBS[b],
+                           env_p[b], env_i, STEPS[b:b + 1], INT_ERROR[b], PARAMS_OBS[b],
                            OBS[b], TERMS[b], LOOP_OUT[b], STEP_OUT[b])
     status[b] = s
     done[b] = d

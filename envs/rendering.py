@@ -37,6 +37,8 @@ BACKGROUND_COLOR = (255, 255, 255)
 FORBIDDEN_COLOR = (225, 225, 225)
 HATCH_COLOR = (120, 120, 120)
 WALL_COLOR = (40, 40, 40)
+#: the controller's model of a wall, where it differs from the true one (a geometry mismatch)
+MODEL_WALL_COLOR = (148, 103, 189)
 CIRCLE_COLOR = (150, 150, 150)
 ARM_COLOR = (31, 119, 180)
 JOINT_COLOR = (20, 40, 70)
@@ -55,6 +57,7 @@ JOINT_RADIUS_PX = 5
 END_EFFECTOR_RADIUS_PX = 4
 BASE_HALF_WIDTH_PX = 9
 WALL_WIDTH_PX = 2
+MODEL_WALL_DASH_PX = 8
 CIRCLE_WIDTH_PX = 1
 HATCH_SPACING_PX = 10
 HATCH_LENGTH_PX = 14
@@ -293,6 +296,7 @@ class ArmRenderer:
         self.force_scale = float(force_scale)
         self.force_max = float(force_max)
         self._model = Model(arm)
+        self.model_walls: tuple[Wall, ...] = ()
         aspect = self.width / self.height
         if view is None:
             self.view = default_view(arm, walls, reference, aspect)
@@ -305,6 +309,28 @@ class ArmRenderer:
             self._font = ImageFont.load_default(size=FONT_SIZE_PX)
         except (TypeError, ImportError, OSError):  # Pillow without FreeType: bitmap font
             self._font = ImageFont.load_default()
+
+    def set_walls(self, walls: Sequence[Wall], model_walls: Sequence[Wall] | None = None):
+        """Draw ``walls`` (the TRUE walls, hatched) from now on, and ``model_walls`` (the
+        controller's model of them, dashed, in :data:`MODEL_WALL_COLOR`) where a model wall
+        differs from the true one; ``None``: no model walls. The view is kept. Redraws the
+        static background only when the walls change (an env calls this at every
+        frame)."""
+        walls = tuple(walls)
+        model = tuple(model_walls) if model_walls is not None else ()
+        for name, seq in (("walls", walls), ("model_walls", model)):
+            for i, w in enumerate(seq):
+                if not isinstance(w, Wall):
+                    raise TypeError(f"{name}[{i}] must be a sim.Wall, got "
+                                    f"{type(w).__name__}.")
+        if model and len(model) != len(walls):
+            raise ValueError(f"model_walls must have one wall per wall ({len(walls)}), got "
+                             f"{len(model)}.")
+        model = tuple(mw for mw, w in zip(model, walls) if mw != w)
+        if walls == self.walls and model == self.model_walls:
+            return
+        self.walls, self.model_walls = walls, model
+        self._background = self._draw_background()
 
     def __repr__(self) -> str:
         return (f"ArmRenderer(n={self.arm.n}, walls={len(self.walls)}, "
@@ -353,6 +379,8 @@ class ArmRenderer:
                 draw.polygon(self._px(forbidden, scale), fill=FORBIDDEN_COLOR)
         for wall in self.walls:
             self._draw_wall(draw, wall, scale)
+        for wall in self.model_walls:
+            self._draw_model_wall(draw, wall, scale)
         cx, cy = self.reference.center
         (u, v), = self._px([(cx, cy)], scale)
         rad = self.reference.radius / self.metres_per_pixel * scale
@@ -384,6 +412,24 @@ class ArmRenderer:
                 b = a + hatch
                 draw.line([tuple(a), tuple(b)], fill=HATCH_COLOR, width=HATCH_WIDTH_PX * scale)
         draw.line([(ua, va), (ub, vb)], fill=WALL_COLOR, width=WALL_WIDTH_PX * scale)
+
+    def _draw_model_wall(self, draw: ImageDraw.ImageDraw, wall: Wall, scale: int) -> None:
+        """The controller's model of a wall: a dashed line, no hatches."""
+        n = np.array(wall.normal)
+        segment = _clip_line_to_box(wall.offset * n, np.array([-n[1], n[0]]), self.view)
+        if segment is None:
+            return
+        (ua, va), (ub, vb) = self._px(segment, scale)
+        length = math.hypot(ub - ua, vb - va)
+        if length <= 0.0:
+            return
+        tangent = np.array([ub - ua, vb - va]) / length
+        dash = MODEL_WALL_DASH_PX * scale
+        for s0 in np.arange(0.0, length, 2 * dash):
+            a = np.array([ua, va]) + s0 * tangent
+            b = np.array([ua, va]) + min(s0 + dash, length) * tangent
+            draw.line([tuple(a), tuple(b)], fill=MODEL_WALL_COLOR,
+                      width=WALL_WIDTH_PX * scale)
 
     # -- a frame -----------------------------------------------------------------------------
     def _check_theta(self, theta) -> np.ndarray:

@@ -282,3 +282,97 @@ def test_committed_headroom_is_shaped_and_recomputes():
         got = G._episode(FLOOR, G._controller_kwargs(c, "geometry") | {"randomize": True},
                          G.SEEDS[0])
         assert got["task_cost"] == row[c]["per_seed"][0], c
+
+
+# -- the reward judges the task on the TRUE walls (issue 31, part 1) ------------------------
+def _moved_episode(env_id, seed, **kw):
+    env = gym.make(env_id, mode="expert", mismatch="geometry", randomize=True, **kw)
+    env.reset(seed=seed)
+    core = env.unwrapped.core
+    walls = core.plant_walls[0]
+    assert walls != core.scenario.walls  # the draw moved them
+    return env, core, walls
+
+
+def _V13(pc, cfg, ref, theta, dtheta, t):
+    """V (13) against the reference projected on the walls of ``pc`` (their gaps clamped
+    at 0), with the mass matrix of the nominal arm (a geometry mismatch keeps it);
+    ``clamped``: whether a wall coordinate was clamped."""
+    q, dq = pc.Q(theta), pc.dq(theta, dtheta)
+    X = np.array(ref.point(t))
+    dX = (np.array(ref.point(t + 1e-6)) - np.array(ref.point(t - 1e-6))) / 2e-6
+    q_nc, dq_nc = pc.R @ X - pc.c, pc.R @ dX
+    clamped = False
+    for i in range(pc.m):
+        if q_nc[i] < 0:
+            q_nc[i], dq_nc[i] = 0.0, 0.0
+            clamped = True
+    e = q - q_nc
+    s = (dq - dq_nc) + cfg.gamma2 * e
+    return 0.5 * s @ pc.M_q(theta) @ s + cfg.gamma1 * cfg.gamma2 * e @ e, clamped
+
+
+@pytest.mark.parametrize("oracle", [False, True])
+def test_reward_V_task_is_13_in_the_true_walls_frame_closed_form(oracle):
+    """int_V_task = h V_task with V (13) written in the paper coordinates of the TRUE walls
+    (their gaps clamped at 0), whatever the controller believes: the oracle's own frame is
+    the true one, the nominal controller's is mapped to it (packing.set_task_frame). Checked
+    through the first crossing (where the clamp acts: elsewhere an offset or a rotation of
+    the frame leaves V unchanged), where V in the nominal frame differs."""
+    from controllers.coordinates import PaperCoordinates
+
+    h = 1e-4
+    env, core, walls = _moved_episode(FLOOR, 3, control_period=h, oracle=oracle)
+    ctl = core.controller
+    cfg, ref = ctl.config, ctl.reference
+    true_pc, nominal_pc = PaperCoordinates(ctl.arm, walls), ctl.coords
+    checked, differs = 0, 0
+    step = env.unwrapped.step  # past the TimeLimit of 2000 steps (the episode is 20 s)
+    for k in range(90_000):
+        sample = k % 250 == 0
+        if sample:
+            theta = np.array(core.loop.theta[0])
+            dtheta = np.array(core.loop.dtheta[0])
+            t = float(core.loop.t[0])
+            V, clamped = _V13(true_pc, cfg, ref, theta, dtheta, t)
+            V_nominal, clamped_n = _V13(nominal_pc, cfg, ref, theta, dtheta, t)
+        _, _, term, trunc, info = step(np.zeros(2))
+        assert not (term or trunc)
+        if sample and (clamped or clamped_n):
+            assert info["int_V_task"] == pytest.approx(h * V, rel=1e-6, abs=h * 1e-9), t
+            checked += 1
+            differs += abs(V_nominal - V) > 1e-3 * V
+    assert checked >= 20 and differs >= 5, (checked, differs)
+
+
+def test_contact_table_is_each_rows_true_schedule():
+    """Each row's contact term reads the schedule of ITS true walls; a row without a
+    mismatch (or the default env) keeps the nominal table."""
+    from envs import kernels as K
+    from envs.core import contact_table
+    vec = gym.make_vec(CORNER, num_envs=3, vectorization_mode="vector_entry_point",
+                       mode="expert", mismatch="geometry", randomize=True)
+    vec.reset(seed=5)
+    core = vec.unwrapped.core
+    nominal = contact_table(core.controller, core.T, core.max_steps)
+    tables = core.env_p[:, K.N_ENV_P + core.n:]
+    for b in range(3):
+        want = contact_table(core.task_controller(b), core.T, core.max_steps)
+        np.testing.assert_array_equal(tables[b], want)
+        assert not np.array_equal(tables[b], nominal)
+    plain = gym.make(CORNER, mode="expert").unwrapped.core
+    np.testing.assert_array_equal(plain.env_p[0, K.N_ENV_P + plain.n:], nominal)
+
+
+def test_render_draws_the_true_walls_and_the_model_dashed():
+    from envs.rendering import MODEL_WALL_COLOR
+
+    env, core, walls = _moved_episode(CORNER, 11, render_mode="rgb_array")
+    frame = env.render()
+    has_model = np.any(np.all(frame == np.array(MODEL_WALL_COLOR, np.uint8), axis=-1))
+    assert has_model
+    assert env.unwrapped._renderer.walls == walls
+    plain = gym.make(CORNER, render_mode="rgb_array")
+    plain.reset(seed=11)
+    f0 = plain.render()
+    assert not np.any(np.all(f0 == np.array(MODEL_WALL_COLOR, np.uint8), axis=-1))
