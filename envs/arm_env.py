@@ -77,7 +77,10 @@ class ComplementarityArmEnv(gym.Env):
     per wall with friction, then each wall's offset [m] and tilt [rad]; `force` is the
     measured contact force on the TRUE walls; `info["max_penetration"]` and the
     transition rows' `H`, `eps_t0`, `max_penetration` are statistics of the true gaps,
-    never inputs of the controller (docs/geometry.md).
+    never inputs of the controller (docs/geometry.md). The reward, a training signal
+    rather than a sensor, judges each row on its TRUE walls: V_task in their paper
+    coordinates and the contact term on their schedule (docs/geometry.md, "The reward
+    judges the true walls"); the render draws them, and the controller's model dashed.
     The observed force is the normal one. Every step's `info` also holds the contact
     forces of the period per wall [N]: `force` (mean normal force), `force_t` (mean
     tangential force along the wall's tangent t = (−n_y, n_x), 0 on a frictionless wall)
