@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers.config import DEPTH_LAWS, T_F_RULES, CircleReference, ControllerConfig
-from controllers.coordinates import (PaperCoordinates, check_dimensions, check_walls,
-                                     coordinate_frame)
+from controllers.coordinates import (PaperCoordinates, check_dimensions, check_tip_only,
+                                     check_walls, coordinate_frame)
 from controllers.law import CtrlParams
 from controllers.entries import (load_closed_loop, prepare_closed_loop, run_loop,
                                  trace_addresses)
@@ -324,6 +324,7 @@ def check_plant(controller: TrackingController, plant_arm, plant_walls):
         if not math.isfinite(w.offset):
             raise ConfigError(f"plant_walls[{i}] has the offset {w.offset}, expected a "
                               f"finite number [m].")
+    check_tip_only(walls, arm.n, "plant_walls")
     if plant_walls is not None:
         check_wall_set(walls, float(arm.reach))
     return arm, walls

@@ -86,11 +86,28 @@ def check_dimensions(n: int, m: int) -> None:
 WEDGE_FRACTION = 1.0
 
 
+def check_tip_only(walls, n: int, what: str = "walls") -> None:
+    """Refuse a wall that constrains another point than the end effector
+    (``Wall.points``, issue 32): the controller's coordinates ``q = Q(theta)``, its phase
+    machine and its per-wall force measurement have one constraint per wall, on the tip
+    (the simulator alone handles the other points for now)."""
+    for i, w in enumerate(walls):
+        if not (len(w.points) == 1 and w.points[0].is_tip(n)):
+            names = tuple(q.name for q in w.points)
+            raise ConfigError(
+                f"{what}[{i}] ({w.name or f'wall {i}'!r}) constrains the points {names}, "
+                f"but the tracking controller constrains the end effector only: expected "
+                f"points=('tip',), got {names}. Use the default points=('tip',) for a "
+                f"controller's or a plant's walls; constraints on other points of the arm "
+                f"are for sim.Simulator only.")
+
+
 def check_walls(arm: ArmConfig, walls, config=None) -> None:
     """Construction-time checks of a task's walls for :class:`TrackingController`.
 
-    * every wall is a :class:`sim.Wall`; the admissible set is not empty and is within the
-      arm's reach (:func:`sim.config.check_wall_set`);
+    * every wall is a :class:`sim.Wall` on the end effector only (:func:`check_tip_only`);
+      the admissible set is not empty and is within the arm's reach
+      (:func:`sim.config.check_wall_set`);
     * two walls must not be nearly parallel. With ``R`` the matrix of the unit normals
       (the gap part of ``q = Q(theta)``), ``sigma_min(R) = sqrt(1 - |n_1 . n_2|)`` and a
       change ``dg`` of the gaps moves the end effector by up to ``|dg| / sigma_min(R)``.
@@ -112,6 +129,7 @@ def check_walls(arm: ArmConfig, walls, config=None) -> None:
     for i, w in enumerate(walls):
         if not isinstance(w, Wall):
             raise ConfigError(f"walls[{i}] must be a sim.Wall, got {type(w).__name__}.")
+    check_tip_only(walls, arm.n)
     check_wall_set(walls, float(arm.reach))
     if len(walls) == 2:
         n1, n2 = np.array(walls[0].normal), np.array(walls[1].normal)

@@ -11,6 +11,8 @@ Public API::
     Simulator(ArmConfig.two_link(), [Wall.floor()], SimConfig.standard_newton(h=1e-4))
     # impact laws: IMPACT_LAW_PRESETS["ours"] (= SimConfig()), ["standard"] (Siconos's law);
     # smooth scheme: SimConfig(smooth_scheme="theta"); see docs/impact_law.md
+    # contact points on any link: Wall.floor(points=("elbow", "tip")), ContactPoint(1, 0.5);
+    # one constraint per (wall, point), Simulator(...).constraints; docs/guide/simulator.md
 
 Only numpy, scipy and numba are imported here (no gymnasium, no torch).
 """
@@ -26,6 +28,8 @@ from sim.config import (
     IMPACT_LAW_PRESETS,
     STANDARD_GRAVITY,
     ArmConfig,
+    Constraint,
+    ContactPoint,
     PointMassConfig,
     SimConfig,
     Wall,
@@ -49,7 +53,7 @@ from sim.simulator import BatchSimulator, PDLaw, Simulator, Trajectory
 
 __all__ = [
     "STANDARD_GRAVITY", "IMPACT_LAW_PRESETS", "ArmConfig", "PointMassConfig", "SimConfig",
-    "Wall", "Model",
+    "Wall", "ContactPoint", "Constraint", "Model",
     "Simulator", "BatchSimulator", "PDLaw", "Trajectory", "StepReport", "solve_lcp",
     "LCPSolution", "complementarity_residual", "ComplementarityGymError", "ConfigError",
     "LCPError", "NonFiniteError", "PenetrationError", "ShapeError", "SimulationError",

@@ -207,10 +207,145 @@ class PointMassConfig:
         return 2
 
 
+#: The names that :class:`Wall` accepts for a point (``points=("tip", "elbow")``).
+POINT_ALIASES = ("tip", "elbow")
+
+
+@dataclass(frozen=True)
+class ContactPoint:
+    """A point of the arm that a wall constrains: the point at fraction ``s`` along link
+    ``link``, ``p_{k,s}(theta) = o_k + s l_k (cos phi_k, sin phi_k)`` with ``o_k`` the joint
+    at the start of link ``k`` and ``phi_k = theta_0 + ... + theta_k`` its absolute angle
+    (:mod:`sim.model`).
+
+    Attributes
+    ----------
+    link: the link, 0-based (0 is the link at the base); a negative value counts from the
+        end, as in Python: ``-1`` is the last link. Checked against the arm's number of
+        links ``n`` where ``n`` is known (:func:`constraints_of`, called when a
+        :class:`sim.Simulator` is built): ``-n <= link < n``.
+    s: the fraction of the link's length from its start joint, in [0, 1] (0: the joint
+        ``o_k``; 1: the end of the link, the next joint ``o_{k+1}``, or the tip for the
+        last link).
+    name: a name for the reports (e.g. ``"tip"``); ``""`` names it ``"tip"``, ``"elbow"``
+        or ``"link{link}:{s}"`` (e.g. ``"link1:0.5"``).
+
+    The aliases: :meth:`tip` (``link=-1, s=1``: the end effector ``p = o_n``, the only
+    point constrained before issue 32) and :meth:`elbow` (``link=-2, s=1``: the end of
+    link n-2, the joint before the last link). A point mass (:class:`PointMassConfig`)
+    has the tip only.
+    """
+
+    link: int = -1
+    s: float = 1.0
+    name: str = ""
+
+    def __post_init__(self):
+        if isinstance(self.link, (bool, np.bool_)) or not isinstance(
+                self.link, (int, np.integer)):
+            raise ConfigError(f"ContactPoint.link must be an integer (0-based; -1 is the last "
+                              f"link), got {_got(self.link)}. Pass e.g. link=-1 for the last "
+                              f"link or link=0 for the first.")
+        s = real_number("ContactPoint", "s", self.s, 1.0)
+        if not (math.isfinite(s) and 0.0 <= s <= 1.0):
+            raise ConfigError(f"ContactPoint.s must be a fraction of the link's length in "
+                              f"[0, 1], got {self.s!r}. Use s=0 for the link's start joint, "
+                              f"s=1 for its end (the tip on the last link), e.g. s=0.5.")
+        if not isinstance(self.name, str):
+            raise ConfigError(f"ContactPoint.name must be a string, got {_got(self.name)}. "
+                              f"Pass e.g. name='knuckle'.")
+        link = int(self.link)
+        name = self.name
+        if not name:
+            if link == -1 and s == 1.0:
+                name = "tip"
+            elif link == -2 and s == 1.0:
+                name = "elbow"
+            else:
+                name = f"link{link}:{s:g}"
+        object.__setattr__(self, "link", link)
+        object.__setattr__(self, "s", s)
+        object.__setattr__(self, "name", name)
+
+    @classmethod
+    def tip(cls) -> ContactPoint:
+        """The end effector: ``link=-1, s=1`` (``p = o_n``)."""
+        return cls(-1, 1.0, "tip")
+
+    @classmethod
+    def elbow(cls) -> ContactPoint:
+        """The elbow: the end of link n-2, the joint ``o_{n-1}`` before the last link
+        (``link=-2, s=1``; an arm of one link has none)."""
+        return cls(-2, 1.0, "elbow")
+
+    @classmethod
+    def of(cls, point) -> ContactPoint:
+        """``point`` as a :class:`ContactPoint`: itself, or the alias ``"tip"`` /
+        ``"elbow"``; anything else is a :class:`ConfigError`."""
+        if isinstance(point, ContactPoint):
+            return point
+        if isinstance(point, str):
+            if point == "tip":
+                return cls.tip()
+            if point == "elbow":
+                return cls.elbow()
+            close = difflib.get_close_matches(point, POINT_ALIASES, n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(f"unknown contact point {point!r}: the names are "
+                              f"{list(POINT_ALIASES)}.{hint} For another point give a "
+                              f"sim.ContactPoint(link, s), e.g. ContactPoint(1, 0.5).")
+        raise ConfigError(f"a contact point must be a sim.ContactPoint or one of "
+                          f"{list(POINT_ALIASES)}, got {_got(point)}. Pass e.g. "
+                          f"points=('tip', ContactPoint(link=1, s=0.5)).")
+
+    def resolve(self, n: int) -> int:
+        """The 0-based link of this point on an arm of ``n`` links, or a
+        :class:`ConfigError` if it has no such link (``-n <= link < n``)."""
+        if not -n <= self.link < n:
+            valid = f"0..{n - 1} or -{n}..-1" if n > 1 else "0 or -1"
+            extra = (" (the elbow is the end of link n-2: an arm of one link has none)"
+                     if self.link == -2 and n == 1 else "")
+            raise ConfigError(f"contact point {self.name!r} is on link {self.link}, but the "
+                              f"arm has {n} link(s): expected link in {valid}{extra}. Choose "
+                              f"a link of this arm, e.g. ContactPoint(link=-1, s=1.0) for "
+                              f"the tip.")
+        return self.link % n
+
+    def is_tip(self, n: int) -> bool:
+        """Whether this is the end effector of an arm of ``n`` links (the end of the last
+        link, however written)."""
+        return self.s == 1.0 and self.resolve(n) == n - 1
+
+
+def _as_points(points) -> tuple[ContactPoint, ...]:
+    """``Wall.points`` as a non-empty tuple of distinct :class:`ContactPoint`."""
+    if isinstance(points, (str, bytes, ContactPoint)) or not isinstance(points, Iterable):
+        raise ConfigError(f"Wall.points must be a sequence of contact points, got "
+                          f"{_got(points)}. Pass a tuple, e.g. points=('tip',) or "
+                          f"points=('elbow', 'tip').")
+    out = tuple(ContactPoint.of(q) for q in points)
+    if not out:
+        raise ConfigError("Wall.points is empty: a wall must constrain at least one point. "
+                          "Pass e.g. points=('tip',) (the default), or remove the wall.")
+    seen = {}
+    for q in out:
+        key = (q.link, q.s)
+        if key in seen:
+            raise ConfigError(f"Wall.points lists the point (link={q.link}, s={q.s:g}) twice "
+                              f"({seen[key]!r} and {q.name!r}): two equal constraints make "
+                              f"the impact LCP singular. List each point once.")
+        seen[key] = q.name
+    return out
+
+
 @dataclass(frozen=True)
 class Wall:
-    """A unilateral wall on the end effector: the half-plane
-    ``gap(theta) = normal·p(theta) - offset >= 0`` ([MB08, eq. (1)], F_i(X) >= 0).
+    """A unilateral wall: the half-plane ``gap(theta) = normal·p(theta) - offset >= 0`` for
+    every point ``p`` of the arm that it lists in ``points`` ([MB08, §2, eq. (1)]: each
+    (wall, point) pair is one constraint F_i(X) >= 0; see :class:`Constraint`).
+
+    ``points``: the :class:`ContactPoint` s constrained (or the names ``"tip"``,
+    ``"elbow"``); the default is the end effector alone, the only point before issue 32.
 
     ``normal`` points into the admissible side and is normalised on construction
     (``offset`` is divided by the same norm, so the half-plane is unchanged and ``gap`` is
@@ -226,6 +361,7 @@ class Wall:
     e: float = 0.7
     name: str = ""
     mu: float = 0.0
+    points: tuple = ("tip",)
 
     def __post_init__(self):
         normal = real_sequence("Wall", "normal", self.normal, (0.0, 1.0))
@@ -262,22 +398,25 @@ class Wall:
         object.__setattr__(self, "offset", off / norm)
         object.__setattr__(self, "e", e)
         object.__setattr__(self, "mu", mu)
+        object.__setattr__(self, "points", _as_points(self.points))
 
     @classmethod
     def floor(cls, y: float = 0.0, e: float = 0.7, name: str = "floor",
-              mu: float = 0.0) -> Wall:
+              mu: float = 0.0, points=("tip",)) -> Wall:
         """The half-plane ``y >= y0`` (tangent ``t = (-1, 0)``)."""
-        return cls(normal=(0.0, 1.0), offset=y, e=e, name=name, mu=mu)
+        return cls(normal=(0.0, 1.0), offset=y, e=e, name=name, mu=mu, points=points)
 
     @classmethod
-    def x_max(cls, x: float, e: float = 0.7, name: str = "wall", mu: float = 0.0) -> Wall:
+    def x_max(cls, x: float, e: float = 0.7, name: str = "wall", mu: float = 0.0,
+              points=("tip",)) -> Wall:
         """The half-plane ``x <= x0`` (a vertical wall on the right; tangent ``t = (0, -1)``)."""
-        return cls(normal=(-1.0, 0.0), offset=-x, e=e, name=name, mu=mu)
+        return cls(normal=(-1.0, 0.0), offset=-x, e=e, name=name, mu=mu, points=points)
 
     @classmethod
-    def x_min(cls, x: float, e: float = 0.7, name: str = "wall", mu: float = 0.0) -> Wall:
+    def x_min(cls, x: float, e: float = 0.7, name: str = "wall", mu: float = 0.0,
+              points=("tip",)) -> Wall:
         """The half-plane ``x >= x0`` (a vertical wall on the left; tangent ``t = (0, 1)``)."""
-        return cls(normal=(1.0, 0.0), offset=x, e=e, name=name, mu=mu)
+        return cls(normal=(1.0, 0.0), offset=x, e=e, name=name, mu=mu, points=points)
 
     def gap_of_point(self, p) -> float:
         """Signed distance of a task-space point ``p = (x, y)`` [m] to the wall."""
@@ -288,7 +427,7 @@ class Wall:
         side, so the wall comes ``offset`` closer to every admissible point) and its normal
         turned by ``tilt`` [rad] (> 0: counter-clockwise) about ``pivot`` (2,) [m], a point
         that is first projected on this wall (default: the wall's point nearest the
-        origin). ``e``, ``mu`` and ``name`` are kept.
+        origin). ``e``, ``mu``, ``name`` and ``points`` are kept.
 
         Closed forms: with ``tilt = 0``, the new offset is ``self.offset + offset`` and
         every gap drops by exactly ``offset``; with both 0 the wall itself is returned."""
@@ -300,13 +439,98 @@ class Wall:
             return self
         nx, ny = self.normal
         if tilt == 0.0:
-            return Wall((nx, ny), self.offset + offset, self.e, self.name, self.mu)
+            return Wall((nx, ny), self.offset + offset, self.e, self.name, self.mu,
+                        self.points)
         p = np.zeros(2) if pivot is None else np.asarray(pivot, float).reshape(2)
         # the pivot on the displaced wall: its projection on this wall, then moved by offset
         p = p - (self.gap_of_point(p) - offset) * np.array([nx, ny])
         c, s = math.cos(tilt), math.sin(tilt)
         normal = (c * nx - s * ny, s * nx + c * ny)
-        return Wall(normal, normal[0] * p[0] + normal[1] * p[1], self.e, self.name, self.mu)
+        return Wall(normal, normal[0] * p[0] + normal[1] * p[1], self.e, self.name, self.mu,
+                    self.points)
+
+
+def wall_label(walls, i: int) -> str:
+    """The name of wall ``i`` of ``walls`` in messages: its ``name``, or ``"wall i"``."""
+    return walls[i].name or f"wall {i}"
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """One unilateral constraint of a simulator, a (wall, point) pair: ``F_i(theta) =
+    n·p(theta) - offset >= 0`` for wall ``walls[wall]`` and the point ``point`` of the arm
+    ([MB08, §2, eq. (1)]: one row of F(X), one column ``grad F_i = J_p^T n`` of the gap
+    Jacobian H, one multiplier lambda_i).
+
+    Attributes
+    ----------
+    index: its row in the step report (``P[index]``, ``gap[index]``, ...) and its column
+        of H.
+    wall: the index of its wall in the simulator's ``walls``.
+    point: the :class:`ContactPoint` as the wall lists it.
+    link: the point's link, resolved to 0-based (``0 <= link < n``).
+    s: the point's fraction of the link, in [0, 1].
+    label: ``"<wall name>@<point name>"`` (e.g. ``"floor@tip"``, ``"floor@elbow"``; an
+        unnamed wall is ``"wall <wall>"``).
+    """
+
+    index: int
+    wall: int
+    point: ContactPoint
+    link: int
+    s: float
+    label: str
+
+
+def constraints_of(walls, model_config) -> tuple[Constraint, ...]:
+    """The constraints of ``walls`` on the model of ``model_config`` (an
+    :class:`ArmConfig` or a :class:`PointMassConfig`), in the order of the report's rows:
+    wall by wall, and within a wall in the order of its ``points``. With every wall on the
+    tip only (the default) this is one constraint per wall, in the walls' order.
+
+    Raises :class:`ConfigError` for a point that the model does not have: a link out of
+    range (``-n <= link < n``), the base (link 0 at ``s = 0``, which does not move: its
+    gap Jacobian is zero, against the assumption ``grad F_i != 0`` of [MB08, §2]), a point
+    listed twice by one wall, or a point other than the tip on a point mass.
+    """
+    walls = tuple(walls)
+    point_mass = isinstance(model_config, PointMassConfig)
+    n = model_config.n
+    out = []
+    for w_index, w in enumerate(walls):
+        if not isinstance(w, Wall):
+            raise ConfigError(f"walls[{w_index}] must be a sim.Wall, got {type(w).__name__}.")
+        wname = wall_label(walls, w_index)
+        seen = {}
+        for q in w.points:
+            if point_mass:
+                if not (q.link == -1 and q.s == 1.0):
+                    raise ConfigError(
+                        f"wall {wname!r} lists the point {q.name!r} (link={q.link}, "
+                        f"s={q.s:g}), but a point mass has a single point: expected the tip "
+                        f"(ContactPoint.tip(), link=-1, s=1.0), got another. Use "
+                        f"points=('tip',) (the default) with a PointMassConfig.")
+                link = 1
+            else:
+                try:
+                    link = q.resolve(n)
+                except ConfigError as exc:
+                    raise ConfigError(f"wall {wname!r}: {exc}") from None
+                if link == 0 and q.s == 0.0:
+                    raise ConfigError(
+                        f"wall {wname!r} lists the point {q.name!r} at the base (link 0, "
+                        f"s=0), which never moves: its gap is constant and its gap "
+                        f"Jacobian zero (grad F_i != 0 is assumed by [MB08, §2]). Choose "
+                        f"a point that moves, e.g. s > 0 on link 0.")
+            key = (link, q.s)
+            if key in seen:
+                raise ConfigError(
+                    f"wall {wname!r} lists the point (link {link}, s={q.s:g}) twice, as "
+                    f"{seen[key]!r} and {q.name!r} on this {n}-link arm: two equal "
+                    f"constraints make the impact LCP singular. List each point once.")
+            seen[key] = q.name
+            out.append(Constraint(len(out), w_index, q, link, q.s, f"{wname}@{q.name}"))
+    return tuple(out)
 
 
 #: Names of the smooth schemes of :class:`SimConfig` (``smooth_scheme``).

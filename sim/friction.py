@@ -3,10 +3,13 @@
 A wall ``i`` with ``Wall(mu=mu_i)``, ``mu_i > 0``, adds a tangential impulse to the impact
 law of :func:`sim.integrator.mj_step`. Its tangent is the normal turned by +90°,
 ``t_i = (-n_y, n_x)`` (for the floor ``n = (0, 1)``: ``t = (-1, 0)``, along -x), the
-tangential velocity ``ydot_t = H_t^T v`` with ``H_t = J^T t_i`` [m/s], and ``P_t`` the
-tangential impulse along ``t_i`` [N s]. In the plane the Coulomb cone ``|P_t| <= mu P_n``
-has two edges, so the velocity-level law is an exact LCP (Stewart & Trinkle 1996;
-Anitescu & Potra 1997; Acary & Brogliato 2008, §13.3), per frictional contact ::
+tangential velocity ``ydot_t = H_t^T v`` with ``H_t = J_i^T t_i`` [m/s] (``J_i`` the
+Jacobian of the constraint's point: the end effector by default, any point of the arm that
+the wall lists, :class:`sim.ContactPoint`; a "wall" here is one constraint, a (wall, point)
+pair), and ``P_t`` the tangential impulse along ``t_i`` [N s]. In the plane the Coulomb
+cone ``|P_t| <= mu P_n`` has two edges, so the velocity-level law is an exact LCP
+(Stewart & Trinkle 1996; Anitescu & Potra 1997; Acary & Brogliato 2008, §13.3), per
+frictional contact ::
 
     0 <= P_n  ⟂  w_n = ydot_n^{k+1} + e ydot_n^k (the normal law of mj_step)  >= 0
     P_t = beta_+ - beta_-
@@ -112,7 +115,7 @@ FrictionWork = namedtuple("FrictionWork", ["fb", "ib", "offsets", "state"])
 #: fields (``fr_*`` in sim.layout; ``mm = max(m, 1)``, ``K = 4 mm`` the largest LCP,
 #: ``R = 2 mm`` the largest guessed system) are:
 #:
-#: * ``fr_Ht`` (n, mm): tangential Jacobians ``J^T t_i`` of the frictional contacts
+#: * ``fr_Ht`` (n, mm): tangential Jacobians ``J_i^T t_i`` of the frictional contacts
 #:   (column c); ``fr_MinvHt`` (n, mm): ``M^{-1} Ht`` (``W^{-1} Ht`` with the θ-method);
 #: * ``fr_A`` (K, K), ``fr_b``, ``fr_z``, ``fr_w`` (K,): the LCP; ``fr_tableau``
 #:   (K, 2K + 2) and ``fr_basis`` (K,) int: Lemke's work arrays;
@@ -135,7 +138,7 @@ FrictionWork = namedtuple("FrictionWork", ["fb", "ib", "offsets", "state"])
 #:   ``[STATE_ENERGY]`` those whose Newton answer the dissipative law replaced
 #:   (module docstring) (diagnostics, since the simulator was built).
 FRICTION_FLOAT_VIEWS = (
-    "normal", "mu", "J", "H", "MinvH", "A", "b", "z", "L", "W", "f", "v_free", "tmp", "P_t",
+    "normal", "mu", "point_J", "H", "MinvH", "A", "b", "z", "L", "W", "f", "v_free", "tmp", "P_t",
     "fr_Ht", "fr_MinvHt", "fr_A", "fr_b", "fr_z", "fr_w", "fr_tableau", "fr_G", "fr_x",
     "fr_scale", "fr_vt", "fr_P_t", "scheme",
 )
@@ -451,7 +454,7 @@ def friction_impulses(fb, ib, offsets, theta_method):
     ``fb``, ``ib`` are the packed system (views of the simulator's buffers) and ``offsets``
     its ``fr_offsets`` (see :data:`FrictionWork`). Called by
     :func:`sim.integrator.mj_step` once it has built, for the active walls ``idx`` (in the
-    order of the flags ``active``), the gap Jacobians ``H``, ``J``, ``MinvH = M^{-1} H_a``
+    order of the flags ``active``), the gap Jacobians ``H``, ``point_J``, ``MinvH = M^{-1} H_a``
     (``W^{-1} H_a`` with ``theta_method``), the normal Delassus matrix ``A`` and the impact
     law's normal right-hand side ``b``, with ``tmp = v_free``. Builds the frictional LCP
     (module docstring) in the ``fr_*`` fields and solves it: with one frictional wall
@@ -472,7 +475,7 @@ def friction_impulses(fb, ib, offsets, theta_method):
     rf = 2 * mm
     normal = _view(fb, offsets[V_NORMAL], (m, 2))
     mu = _view(fb, offsets[V_MU], (m,))
-    J = _view(fb, offsets[V_J], (2, n))
+    J = _view(fb, offsets[V_J], (m, 2, n))       # J[i]: the point Jacobian of constraint i
     H = _view(fb, offsets[V_H], (n, mm))
     MinvH = _view(fb, offsets[V_MINVH], (n, mm))
     A_n = _view(fb, offsets[V_A], (mm, mm))
@@ -512,8 +515,8 @@ def friction_impulses(fb, ib, offsets, theta_method):
     for i in range(m):
         if active[i] != 0:
             p += 1
-    # frictional contacts c = 0..nf-1 (active index contact_of[c]), H_t = J^T t_i and
-    # M^{-1} H_t (W^{-1} H_t with the θ-method)
+    # frictional contacts c = 0..nf-1 (active index contact_of[c]), H_t = J_i^T t_i (J_i
+    # the Jacobian of constraint i's point) and M^{-1} H_t (W^{-1} H_t with the θ-method)
     nf = 0
     for a in range(p):
         i = idx[a]
@@ -522,7 +525,7 @@ def friction_impulses(fb, ib, offsets, theta_method):
             tx = -normal[i, 1]
             ty = normal[i, 0]
             for k in range(n):
-                Ht[k, nf] = J[0, k] * tx + J[1, k] * ty
+                Ht[k, nf] = J[i, 0, k] * tx + J[i, 1, k] * ty
             nf += 1
     if not theta_method:
         for r in range(n):                  # 1 / L_rr (independent divisions)

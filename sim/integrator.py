@@ -78,29 +78,35 @@ from sim.lcp import (
 from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
 from sim.model import (
     coriolis_vector,
-    end_effector,
     gravity_vector,
-    jacobian,
     kinematics,
     mass_matrix,
+    point_jacobian,
+    point_position,
     smooth_force_jacobians,
 )
 
-#: Walls packed for the kernels: unit normals (m, 2), offsets (m,), restitution (m,),
-#: Coulomb friction coefficients (m,) (issue 17; sim.friction).
-WallParams = namedtuple("WallParams", ["normal", "offset", "e", "mu"])
+#: The constraints packed for the kernels, one entry per (wall, point) pair
+#: (:func:`sim.config.constraints_of`: wall by wall, then point by point; one per wall when
+#: every wall constrains the tip only): unit normals (m, 2), offsets (m,), restitution
+#: (m,) and Coulomb friction coefficients (m,) (issue 17; sim.friction) of the wall, and
+#: the point, at fraction ``s`` (m,) of the 0-based link ``link`` (m,) int (issue 32).
+WallParams = namedtuple("WallParams", ["normal", "offset", "e", "mu", "link", "s"])
 
 #: The workspace of one step (allocated once per simulator): scratch arrays, and
 #: ``scheme`` (SCHEME_SIZE,), the runtime options of the scheme (:class:`sim.SimConfig`'s
 #: impact law and smooth scheme, at the indices ``SCHEME_*``). ``M`` always holds
 #: ``M(theta_k)``; ``L`` the Cholesky factor of the iteration matrix (``M``, or ``W`` of
 #: the θ-method); ``MinvH`` its inverse applied to the gap Jacobians of the index set;
-#: ``friction`` the workspace of the frictional step (:data:`sim.friction.FrictionWork`).
+#: ``friction`` the workspace of the frictional step (:data:`sim.friction.FrictionWork`);
+#: ``pee`` (2,) and ``J`` (2, n) the point and the point Jacobian of the constraint being
+#: set up, ``point_J`` (m, 2, n) every constraint's point Jacobian at ``theta_k`` (issue
+#: 32: the tangential rows ``J_i^T t_i`` of friction and the impulses' work read it).
 StepWork = namedtuple(
     "StepWork",
     ["mw", "M", "L", "f", "Cv", "G", "tmp", "J", "pee", "H", "MinvH", "A", "b", "z", "w",
      "idx", "scratch", "tableau", "basis", "scheme", "W", "dF_dtheta", "dF_dv", "acc_com",
-     "acc_joint", "piv", "friction"],
+     "acc_joint", "piv", "friction", "point_J"],
 )
 
 #: Indices into ``StepWork.scheme`` (filled from :class:`sim.SimConfig` by the simulator).
@@ -389,11 +395,19 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep, given):
         cholesky_solve(L, f, tmp, n)
         for i in range(n):
             v_free[i] = dtheta[i] + h * tmp[i]
-    # gaps, gap Jacobians H[:, i] = J^T n_i, index set
-    end_effector(p, mw, pee)
-    jacobian(p, mw, J)
+    # per constraint i (a wall and a point of the arm): the point p_i, its Jacobian J_i,
+    # the gap n_i . p_i - offset_i, the gap Jacobian H[:, i] = J_i^T n_i, the index set.
+    # A constraint on the same point as the one before reuses its p and J (the default,
+    # every wall on the tip, computes them once, as before issue 32)
+    point_link, point_s, point_J = walls.link, walls.s, ws.point_J
     n_act = np.int64(0)  # not the literal 0: numba would compile the LCP for it too
     for i in range(m):
+        if i == 0 or point_link[i] != point_link[i - 1] or point_s[i] != point_s[i - 1]:
+            point_position(p, mw, point_link[i], point_s[i], pee)
+            point_jacobian(p, mw, point_link[i], pee, J)
+        for k in range(n):
+            point_J[i, 0, k] = J[0, k]
+            point_J[i, 1, k] = J[1, k]
         nx = normal[i, 0]
         ny = normal[i, 1]
         g = nx * pee[0] + ny * pee[1] - offset[i]
@@ -544,8 +558,9 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep, given):
             tx = -normal[i, 1]
             ty = normal[i, 0]
             for k in range(n):
-                wi += (dtheta[k] + v_free[k]) * (H[k, i] * P[i]
-                                                 + (J[0, k] * tx + J[1, k] * ty) * P_t[i])
+                wi += (dtheta[k] + v_free[k]) * (H[k, i] * P[i] + (point_J[i, 0, k] * tx
+                                                                   + point_J[i, 1, k] * ty)
+                                                 * P_t[i])
             wi *= 0.5
         work[i] = wi
     return STEP_OK

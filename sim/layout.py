@@ -89,6 +89,11 @@ FLOAT_FIELDS = (
     ("sphi", lambda n, m, mm: (n,)),
     # appended in issue 30: the report's work of each wall's impulses [J]
     ("work", lambda n, m, mm: (m,)),
+    # appended in issue 32, contact points on any link (m counts the constraints, the
+    # (wall, point) pairs: sim.config.constraints_of): the point's fraction s of its link,
+    # and its Jacobian at t_k (2, n) per constraint (written by mj_step, read by friction)
+    ("point_s", lambda n, m, mm: (m,)),
+    ("point_J", lambda n, m, mm: (m, 2, n)),
 )
 INT_FIELDS = (
     ("idx", lambda n, m, mm: (mm,)),
@@ -106,6 +111,8 @@ INT_FIELDS = (
     ("fr_mode", lambda n, m, mm: (mm,)),
     ("fr_state", lambda n, m, mm: (FRICTION_STATE_SIZE,)),
     ("fr_offsets", lambda n, m, mm: (FRICTION_N_VIEWS,)),  # sim.friction.friction_offsets
+    # appended in issue 32: the (0-based) link of each constraint's point
+    ("point_link", lambda n, m, mm: (m,)),
 )
 N_FLOAT_FIELDS = len(FLOAT_FIELDS)
 HEADER = 3 + N_FLOAT_FIELDS + len(INT_FIELDS)
@@ -188,6 +195,10 @@ def buf_view(typingctx, buf, offset, shape):
 def unpack(fb, ib):
     """Named views of a packed system: ``(params, walls, theta, dtheta, scalars, ws, rep)``.
 
+    ``walls`` holds one entry per constraint, a (wall, point) pair
+    (:func:`sim.config.constraints_of`), ``m`` of them: one per wall if every wall
+    constrains the tip only (the default).
+
     ``scalars = [g, h, moreau_theta, t]``. Views only; nothing is allocated on the heap.
     Field ``j`` of :data:`FLOAT_FIELDS` starts at ``fb[ib[F + j]]``, field ``j`` of
     :data:`INT_FIELDS` at ``ib[ib[I + j]]``.
@@ -202,7 +213,8 @@ def unpack(fb, ib):
     params = ModelParams(kind, n, buf_view(fb, ib[F + 0], (n,)), buf_view(fb, ib[F + 1], (n,)),
                          buf_view(fb, ib[F + 2], (n,)), buf_view(fb, ib[F + 3], (n,)), scal[0])
     walls = WallParams(buf_view(fb, ib[F + 5], (m, 2)), buf_view(fb, ib[F + 6], (m,)),
-                       buf_view(fb, ib[F + 7], (m,)), buf_view(fb, ib[F + 41], (m,)))   # mu
+                       buf_view(fb, ib[F + 7], (m,)), buf_view(fb, ib[F + 41], (m,)),   # mu
+                       buf_view(ib, ib[I + 14], (m,)), buf_view(fb, ib[F + 58], (m,)))  # link, s
     # the frictional kernels take the packed system and make their own views
     friction = FrictionWork(buf_view(fb, 0, (fb.shape[0],)), buf_view(ib, 0, (ib.shape[0],)),
                             buf_view(ib, ib[I + 13], (FRICTION_N_VIEWS,)),
@@ -240,6 +252,7 @@ def unpack(fb, ib):
         buf_view(fb, ib[F + 40], (n, 2)),           # acc_joint
         buf_view(ib, ib[I + 5], (n,)),              # piv
         friction,
+        buf_view(fb, ib[F + 59], (m, 2, n)),        # point_J
     )
     rep = StepReport(buf_view(fb, ib[F + 30], (m,)), buf_view(ib, ib[I + 2], (m,)),
                      buf_view(ib, ib[I + 3], (m,)), buf_view(fb, ib[F + 31], (m,)),
@@ -250,4 +263,4 @@ def unpack(fb, ib):
     return params, walls, theta, dtheta, scal, ws, rep
 
 
-assert len(FLOAT_FIELDS) == 58 and len(INT_FIELDS) == 14, "update the indices in unpack"
+assert len(FLOAT_FIELDS) == 60 and len(INT_FIELDS) == 15, "update the indices in unpack"

@@ -10,7 +10,10 @@ allocate nothing, so that they can sit in the simulator's hot loop. The Python-l
 
 Kinematics of the arm. Joint ``k`` (0-based) sits at ``o_k``; link ``k`` has absolute angle
 ``phi_k = theta_0 + ... + theta_k``, centre of mass ``c_k = o_k + com_k (cos phi_k, sin phi_k)``;
-the end effector is ``p = o_n``. With ``r_{k,i} = c_i - o_k`` and ``z x a = (-a_y, a_x)``:
+the end effector is ``p = o_n``, and the point at fraction ``s`` of link ``k`` is
+``p_{k,s} = o_k + s l_k (cos phi_k, sin phi_k)`` (:func:`point_position`, the point of a
+wall's constraint, :class:`sim.config.ContactPoint`). With ``r_{k,i} = c_i - o_k`` and
+``z x a = (-a_y, a_x)``:
 
 * ``M_jk = sum_{i >= max(j,k)} m_i r_{j,i} . r_{k,i} + I_i``;
 * ``dM_jk / dtheta_l = sum_{i >= max(j,k,l)} m_i [r_{max(j,l),i} x r_{k,i}
@@ -27,7 +30,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from sim.config import ArmConfig, PointMassConfig
+from sim.config import ArmConfig, ContactPoint, PointMassConfig
 from sim.errors import ConfigError, as_finite_vector
 from sim.jit import expanded, inlined
 
@@ -140,6 +143,81 @@ def jacobian_dot(p, wk, dtheta, Jd):
     sx = 0.0
     sy = 0.0
     for i in range(n - 1, -1, -1):
+        sx -= p.l[i] * wk.cphi[i] * dph
+        sy -= p.l[i] * wk.sphi[i] * dph
+        Jd[0, i] = sx
+        Jd[1, i] = sy
+        dph -= dtheta[i]
+
+
+@inlined
+def point_position(p, wk, link, s, out):
+    """Position [m] of the point at fraction ``s`` of link ``link`` (0-based, resolved),
+    ``p_{k,s} = o_k + s l_k (cos phi_k, sin phi_k)`` (after :func:`kinematics`); the
+    point of a constraint F_i ([MB08, eq. (1)], :class:`sim.config.Constraint`).
+
+    At ``s = 1`` it is the joint ``o_{k+1}`` exactly as :func:`kinematics` computed it
+    (bitwise), so the tip (``k = n - 1``, ``s = 1``) is :func:`end_effector`. A point mass
+    has the tip only."""
+    if p.kind == KIND_POINT_MASS or s == 1.0:
+        out[0] = wk.o[link + 1, 0]
+        out[1] = wk.o[link + 1, 1]
+        return
+    d = s * p.l[link]
+    out[0] = wk.o[link, 0] + d * wk.cphi[link]
+    out[1] = wk.o[link, 1] + d * wk.sphi[link]
+
+
+@inlined
+def point_jacobian(p, wk, link, point, J):
+    """Jacobian ``J = dp/dtheta`` (2, n) of the point ``point`` (2,) of link ``link``,
+    from :func:`point_position`: column ``j <= link`` is ``z x (p - o_j) = (-(p_y -
+    o_{j,y}), p_x - o_{j,x})``, columns ``j > link`` are 0 (the joints beyond the link do
+    not move the point). For the tip it is :func:`jacobian`, bitwise."""
+    n = p.n
+    if p.kind == KIND_POINT_MASS:
+        jacobian(p, wk, J)
+        return
+    px = point[0]
+    py = point[1]
+    for k in range(link + 1):
+        J[0, k] = -(py - wk.o[k, 1])
+        J[1, k] = px - wk.o[k, 0]
+    for k in range(link + 1, n):
+        J[0, k] = 0.0
+        J[1, k] = 0.0
+
+
+@inlined
+def point_jacobian_dot(p, wk, dtheta, link, s, Jd):
+    """Time derivative (2, n) along ``dtheta`` of :func:`point_jacobian` (after
+    :func:`kinematics`). With ``d = s l_k`` (``k = link``) and ``w_i = dtheta_0 + ... +
+    dtheta_i`` the absolute angular velocity of link i, ``J[:, j] = sum_{j <= i < k} l_i
+    (-sin phi_i, cos phi_i) + d (-sin phi_k, cos phi_k)`` for ``j <= k``, so ``dJ[:, j] =
+    -(sum_{j <= i < k} l_i w_i e_i + d w_k e_k)``, ``e_i = (cos phi_i, sin phi_i)``,
+    accumulated from link k down as in :func:`jacobian_dot` (bitwise it for the tip); 0
+    for ``j > k``."""
+    n = p.n
+    if p.kind == KIND_POINT_MASS:
+        for a in range(2):
+            for b in range(2):
+                Jd[a, b] = 0.0
+        return
+    dph = 0.0
+    for i in range(link + 1):
+        dph += dtheta[i]
+    for i in range(link + 1, n):
+        Jd[0, i] = 0.0
+        Jd[1, i] = 0.0
+    d = s * p.l[link]
+    sx = 0.0                    # 0.0 - x, not -x: the sign of a zero as in jacobian_dot
+    sy = 0.0
+    sx -= d * wk.cphi[link] * dph
+    sy -= d * wk.sphi[link] * dph
+    Jd[0, link] = sx
+    Jd[1, link] = sy
+    dph -= dtheta[link]
+    for i in range(link - 1, -1, -1):
         sx -= p.l[i] * wk.cphi[i] * dph
         sy -= p.l[i] * wk.sphi[i] * dph
         Jd[0, i] = sx
@@ -517,6 +595,49 @@ class Model:
         dth = as_finite_vector(dtheta, self.n, "dtheta")
         out = np.empty((2, self.n))
         jacobian_dot(self.params, self._wk, dth, out)
+        return out
+
+    def _point_link(self, link, s) -> tuple[int, float]:
+        """``(link, s)`` of a point of this model, resolved and checked
+        (:meth:`sim.config.ContactPoint.resolve`)."""
+        q = ContactPoint(link, s)
+        if isinstance(self.config, PointMassConfig):
+            if not (q.link in (-1, 1) and q.s == 1.0):    # 1: the tip resolved, o[2]
+                raise ConfigError(f"a point mass has a single point, the tip (link=-1, "
+                                  f"s=1.0), got link={q.link}, s={q.s:g}. Call it with the "
+                                  f"defaults, e.g. Model.point(theta).")
+            return 1, 1.0
+        return q.resolve(self.n), q.s
+
+    def point(self, theta, link: int = -1, s: float = 1.0) -> np.ndarray:
+        """Position (2,) [m] of the point at fraction ``s`` of link ``link`` (0-based;
+        negative counts from the end), ``o_k + s l_k (cos phi_k, sin phi_k)``; the tip
+        (``link=-1, s=1``) is :meth:`fk`, bitwise."""
+        k, s = self._point_link(link, s)
+        self._kin(theta)
+        out = np.empty(2)
+        point_position(self.params, self._wk, k, s, out)
+        return out
+
+    def point_jacobian(self, theta, link: int = -1, s: float = 1.0) -> np.ndarray:
+        """Jacobian (2, n) of :meth:`point`, ``d p_{k,s} / d theta``; the tip's is
+        :meth:`jacobian`, bitwise."""
+        k, s = self._point_link(link, s)
+        self._kin(theta)
+        pt = np.empty(2)
+        point_position(self.params, self._wk, k, s, pt)
+        out = np.empty((2, self.n))
+        point_jacobian(self.params, self._wk, k, pt, out)
+        return out
+
+    def point_jacobian_dot(self, theta, dtheta, link: int = -1, s: float = 1.0) -> np.ndarray:
+        """Time derivative (2, n) of :meth:`point_jacobian` along ``dtheta``; the tip's is
+        :meth:`jacobian_dot`, bitwise."""
+        k, s = self._point_link(link, s)
+        self._kin(theta)
+        dth = as_finite_vector(dtheta, self.n, "dtheta")
+        out = np.empty((2, self.n))
+        point_jacobian_dot(self.params, self._wk, dth, k, s, out)
         return out
 
     def kinetic_energy(self, theta, dtheta) -> float:

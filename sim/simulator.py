@@ -17,7 +17,16 @@ import numpy as np
 from numba import njit, prange, types
 
 from sim.entries import PointerEntry, flat_signature, pointer_view
-from sim.config import ArmConfig, PointMassConfig, SimConfig, check_wall_set, walls_to_arrays
+from sim.config import (
+    ArmConfig,
+    Constraint,
+    PointMassConfig,
+    SimConfig,
+    check_wall_set,
+    constraints_of,
+    wall_label,
+    walls_to_arrays,
+)
 from sim.errors import (
     ConfigError,
     ImpactLCPError,
@@ -289,7 +298,8 @@ def _as_model(model) -> Model:
     )
 
 
-def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
+def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig,
+          constraints: tuple[Constraint, ...]):
     p = model.params
     view(fb, ib, shapes, "l")[:] = p.l
     view(fb, ib, shapes, "mass")[:] = p.m
@@ -301,15 +311,20 @@ def _fill(fb, ib, shapes, model: Model, walls, config: SimConfig):
     sc[SCALAR_THETA] = config.moreau_theta
     sc[SCALAR_T] = 0.0
     fill_scheme(view(fb, ib, shapes, "scheme"), config)
+    # one entry per constraint (wall, point): the wall's data, repeated for each of its
+    # points (the default, every wall on the tip: one entry per wall, as before issue 32)
     normals, offsets, e = walls_to_arrays(walls)
-    view(fb, ib, shapes, "normal")[:] = normals
-    view(fb, ib, shapes, "offset")[:] = offsets
-    view(fb, ib, shapes, "e")[:] = e
+    rows = [c.wall for c in constraints]
+    view(fb, ib, shapes, "normal")[:] = normals[rows]
+    view(fb, ib, shapes, "offset")[:] = offsets[rows]
+    view(fb, ib, shapes, "e")[:] = e[rows]
+    view(fb, ib, shapes, "point_link")[:] = [c.link for c in constraints]
+    view(fb, ib, shapes, "point_s")[:] = [c.s for c in constraints]
     # the step's LCP fallbacks (sim.entries): loaded now if numba's cache has them, else
     # compiled by a background process and loaded before the first step
     # (load_plant_steps), while this process compiles the step
     prepare_lcp_entries()
-    view(fb, ib, shapes, "mu")[:] = [w.mu for w in walls]
+    view(fb, ib, shapes, "mu")[:] = [walls[c.wall].mu for c in constraints]
     if any(w.mu > 0.0 for w in walls):
         load_friction_kernels()              # compiled (or loaded) at the first such system
     if config.smooth_scheme == "theta":
@@ -329,8 +344,16 @@ def fill_scheme(scheme: np.ndarray, config: SimConfig) -> None:
                                      == "dissipative" else FRICTIONAL_LAW_NEWTON)
 
 
-def _wall_label(walls, i: int) -> str:
-    return walls[i].name or f"wall {i}"
+def constraint_names(walls, constraints, n: int) -> tuple[str, ...]:
+    """The name of each constraint (of a model with ``n`` degrees of freedom) in messages
+    and :attr:`SimulationError.walls`: its wall's name (:func:`sim.config.wall_label`) if
+    that wall constrains the tip only (so that the default, every wall on the tip, names
+    the walls as before issue 32), else the constraint's label (``"floor@elbow"``)."""
+    out = []
+    for c in constraints:
+        tip_only = len(walls[c.wall].points) == 1 and c.s == 1.0 and c.link == n - 1
+        out.append(wall_label(walls, c.wall) if tip_only else c.label)
+    return tuple(out)
 
 
 def _step_failure(status: int, t: float, step: int, walls, get, *, system: int | None = None,
@@ -338,7 +361,8 @@ def _step_failure(status: int, t: float, step: int, walls, get, *, system: int |
     """The exception for a failed step, diagnosed from the failed step's buffers.
 
     ``get(name)`` returns the named view of the failed system (its report and workspace
-    still hold the failed step's data: call this before restoring the report).
+    still hold the failed step's data: call this before restoring the report). ``walls``:
+    the name of each constraint (:func:`constraint_names`), indexed as the report's rows.
     """
     status = int(status)
     text = STEP_STATUS_TEXT.get(status, f"unknown status {status}")
@@ -355,7 +379,7 @@ def _step_failure(status: int, t: float, step: int, walls, get, *, system: int |
     if status in (STEP_LCP_FAILED, STEP_LCP_NONFINITE, STEP_NONFINITE):
         p = int(np.count_nonzero(get("active")))
         idx = [int(i) for i in get("idx")[:p]]
-        names = tuple(_wall_label(walls, i) for i in idx)
+        names = tuple(walls[i] for i in idx)
         A = np.ascontiguousarray(get("A")[:p, :p])
         b = np.ascontiguousarray(get("b")[:p])
         n_fric = int(np.count_nonzero(get("mu")[idx] > 0.0))
@@ -477,12 +501,26 @@ class Simulator:
     walls: sequence of :class:`Wall` (any number, including two meeting at a corner).
     config: :class:`SimConfig` (time step ``h``, ``moreau_theta``, impact law, smooth scheme).
 
+    The constraints. Each wall constrains the points of the arm that it lists
+    (``Wall.points``, the tip by default); each (wall, point) pair is one unilateral
+    constraint ``F_i(theta) = n·p(theta) - offset >= 0`` ([MB08, §2, eq. (1)]), listed in
+    :attr:`constraints` (:class:`sim.config.Constraint`, with a label such as
+    ``"floor@elbow"``) wall by wall, then in the order of the wall's points. Row ``i`` of
+    every per-constraint array of the report (``P``, ``active``, ``impact``, ``gap``,
+    ``gap_dot``, ``contact``, ``ydot_pre``, ``P_t``, ``slip``, ``work``; see
+    :data:`sim.integrator.StepReport`) and of :meth:`gaps` is ``constraints[i]``; ``m`` is
+    their number. With every wall on the tip (the default) there is one constraint per
+    wall, in the walls' order, and the simulator is the one before issue 32, bitwise.
+
     Example
     -------
     >>> from sim import ArmConfig, Simulator, SimConfig, Wall
     >>> sim = Simulator(ArmConfig.two_link(), [Wall.floor(e=0.7)], SimConfig(h=1e-4))
     >>> sim.reset([0.9, -1.6])
     >>> rep = sim.step([0.0, 0.0])      # torques [N m]; rep.P: impulses [N s]
+    >>> arm3 = Simulator(ArmConfig.three_link(), [Wall.floor(-0.5, points=("elbow", "tip"))])
+    >>> [c.label for c in arm3.constraints]
+    ['floor@elbow', 'floor@tip']
     """
 
     def __init__(self, model, walls=(), config: SimConfig | None = None):
@@ -492,14 +530,21 @@ class Simulator:
         if not isinstance(self.config, SimConfig):
             raise ConfigError(f"config must be a SimConfig, got {type(self.config).__name__}.")
         self.n = self.model.n
-        self.m = len(self.walls)
         walls_to_arrays(self.walls)          # each must be a Wall
+        #: The constraints, one per (wall, point) pair, in the order of the report's rows
+        #: (:func:`sim.config.constraints_of`).
+        self.constraints: tuple[Constraint, ...] = constraints_of(self.walls,
+                                                                   self.model.config)
+        #: The number of constraints (the report's rows): ``len(walls)`` by default.
+        self.m = len(self.constraints)
+        self._names = constraint_names(self.walls, self.constraints, self.n)
         check_wall_set(self.walls, _reach(self.model))
         header, nf, ni, self._shapes = build_layout(self.n, self.m, int(self.model.params.kind))
         self._fb = np.zeros(nf)
         self._ib = np.zeros(ni, dtype=np.int64)
         self._ib[: header.size] = header
-        _fill(self._fb, self._ib, self._shapes, self.model, self.walls, self.config)
+        _fill(self._fb, self._ib, self._shapes, self.model, self.walls, self.config,
+              self.constraints)
         v = self._view
         self.theta = v("theta")
         self.dtheta = v("dtheta")
@@ -521,7 +566,7 @@ class Simulator:
     def _fail(self, status):
         """Raise the failed step's error; restore the report first (the state and the
         contact flags were never written)."""
-        exc = _step_failure(status, self.t, self._steps, self.walls, self._view)
+        exc = _step_failure(status, self.t, self._steps, self._names, self._view)
         restore_report(self.report, self._backup)
         raise exc
 
@@ -535,10 +580,24 @@ class Simulator:
     def h(self) -> float:
         return self.config.h
 
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """The label of each constraint (``"floor@tip"``, ...), in the report's order."""
+        return tuple(c.label for c in self.constraints)
+
     def gaps(self, theta=None) -> np.ndarray:
-        """Wall gaps ``gap_i(theta)`` [m] at ``theta`` (default: the current state)."""
-        p = self.model.fk(self.theta if theta is None else theta)
-        return np.array([w.gap_of_point(p) for w in self.walls])
+        """The gaps ``gap_i(theta)`` [m] of the :attr:`constraints` at ``theta`` (default:
+        the current state), in the report's order: one per wall by default."""
+        th = self.theta if theta is None else theta
+        return np.array([self.walls[c.wall].gap_of_point(self.model.point(th, c.link, c.s))
+                         for c in self.constraints])
+
+    def points(self, theta=None) -> np.ndarray:
+        """The position (m, 2) [m] of each constraint's point at ``theta`` (default: the
+        current state), in the report's order."""
+        th = self.theta if theta is None else theta
+        return np.array([self.model.point(th, c.link, c.s)
+                         for c in self.constraints]).reshape(self.m, 2)
 
     def end_effector(self) -> np.ndarray:
         """End-effector position p(theta) [m] of the current state."""
@@ -555,11 +614,14 @@ class Simulator:
         bad = np.flatnonzero(g < -PENETRATION_TOL)
         if bad.size:
             i = int(bad[0])
-            name = self.walls[i].name or f"wall {i}"
+            c = self.constraints[i]
+            name = self._names[i]
+            where = ("end-effector position" if c.link == self.n - 1 and c.s == 1.0
+                     else f"the position of its point {c.point.name!r}")
             raise PenetrationError(
                 f"the initial state penetrates {name}: gap = {g[i]:.6g} m, expected >= 0, at "
-                f"end-effector position {self.model.fk(th).tolist()}. Choose an admissible "
-                f"initial configuration (all gaps >= 0)."
+                f"{where} {self.model.point(th, c.link, c.s).tolist()}. Choose an "
+                f"admissible initial configuration (all gaps >= 0)."
             )
         self.theta[:] = th
         self.dtheta[:] = dth
@@ -643,6 +705,7 @@ class BatchSimulator:
             threads = int(threads)
         proto = Simulator(model, walls, config)
         self.model, self.walls, self.config = proto.model, proto.walls, proto.config
+        self.constraints = proto.constraints
         self.n, self.m, self.B = proto.n, proto.m, n_systems
         self._shapes = proto._shapes
         self._FB = np.tile(proto._fb, (self.B, 1))
@@ -748,7 +811,8 @@ class BatchSimulator:
                 return view(self._FB[b], self._IB[b], self._shapes, name)
 
             excs.append(_step_failure(int(self._status[b]), float(self.t[b]),
-                                      int(self._steps[b]), self.walls, get, system=b,
+                                      int(self._steps[b]), self._proto._names, get,
+                                      system=b,
                                       n_systems=self.B))
             restore_report(StepReport(*(f[b] for f in self.report)), self._backup[b])
         exc = excs[0]

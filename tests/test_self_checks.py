@@ -696,5 +696,7 @@ def test_property_checks_are_not_vacuous():
 def test_dataclass_fields_unchanged():
     """Validation only: the config fields are those of the paper's API."""
     assert [f.name for f in dataclasses.fields(SimConfig)][:2] == ["h", "moreau_theta"]
-    # mu (issue 17, Coulomb friction) is appended, so positional calls keep their meaning
-    assert [f.name for f in dataclasses.fields(Wall)] == ["normal", "offset", "e", "name", "mu"]
+    # mu (issue 17, Coulomb friction) and points (issue 32, contact points on any link) are
+    # appended, so positional calls keep their meaning
+    assert [f.name for f in dataclasses.fields(Wall)] == ["normal", "offset", "e", "name", "mu",
+                                                          "points"]
