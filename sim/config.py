@@ -213,9 +213,11 @@ POINT_ALIASES = ("tip", "elbow")
 
 @dataclass(frozen=True)
 class ContactPoint:
-    """A point of the arm that a wall constrains: the point at fraction ``s`` along link
-    ``link``, ``p_{k,s}(theta) = o_k + s l_k (cos phi_k, sin phi_k)`` with ``o_k`` the joint
-    at the start of link ``k`` and ``phi_k = theta_0 + ... + theta_k`` its absolute angle
+    """A point of the arm that a wall constrains: the point at fraction ``s`` of link
+    ``link``.
+
+    ``p_{k,s}(theta) = o_k + s l_k (cos phi_k, sin phi_k)``, with ``o_k`` the joint at the
+    start of link ``k`` and ``phi_k = theta_0 + ... + theta_k`` its absolute angle
     (:mod:`sim.model`).
 
     Attributes
