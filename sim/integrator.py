@@ -41,8 +41,13 @@ Acary & Brogliato 2008, ch. 9):
    unchanged and does not compile the frictional kernels.
 5. *Positions*: ``theta_{k+1} = theta_k + h [(1 - θ) v_k + θ v_{k+1}]``.
 
-The step writes a report: impulse ``P`` per wall [N s] (``P / h`` estimates the contact
-force [N]), the index set, impact flags (new contacts with ``P > 0``), the gaps and their
+A "wall" in the steps above is one constraint ``F_i(theta) = n_i·p_i(theta) - offset_i >=
+0``: a wall and one of the points of the arm that it lists (the end effector by default;
+issue 32), with the point's Jacobian ``J_i`` and ``H[:, i] = J_i^T n_i``
+(:func:`sim.config.constraints_of` orders them wall by wall, then point by point).
+
+The step writes a report: impulse ``P`` per constraint [N s] (``P / h`` estimates the
+contact force [N]), the index set, impact flags (new contacts with ``P > 0``), the gaps and their
 rates at the start of the step, the free velocity, the tangential impulses ``P_t`` and
 stick/slip states ``slip`` (zero on frictionless walls), and the work of each wall's
 impulses ``work`` [J].
@@ -120,7 +125,9 @@ SCHEME_SIZE = SCHEME_FRICTIONAL_LAW + 1
 SMOOTH_EXPLICIT = 0.0
 SMOOTH_THETA = 1.0
 
-#: What one step reports (arrays of the simulator, overwritten at every step).
+#: What one step reports (arrays of the simulator, overwritten at every step). Row i of
+#: each (m,) array is constraint i (``Simulator.constraints[i]``, a (wall, point) pair; one
+#: row per wall when every wall constrains the tip only, the default).
 #: P: (m,) impulses [N s]; active, impact: (m,) int64 flags; gap, gap_dot: (m,) at t_k
 #: [m], [m/s]; v_free: (n,) [rad/s]; contact: (m,) int64, 1 where P > 0 (the contact state
 #: the next step reads: set by an impulse, kept while the wall stays in the index set);
