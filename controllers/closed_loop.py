@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers.config import DEPTH_LAWS, T_F_RULES, CircleReference, ControllerConfig
-from controllers.coordinates import (PaperCoordinates, check_dimensions, check_walls,
-                                     coordinate_frame)
+from controllers.coordinates import (PaperCoordinates, check_dimensions, check_tip_only,
+                                     check_walls, coordinate_frame)
 from controllers.law import CtrlParams
 from controllers.entries import (load_closed_loop, prepare_closed_loop, run_loop,
                                  trace_addresses)
@@ -324,6 +324,7 @@ def check_plant(controller: TrackingController, plant_arm, plant_walls):
         if not math.isfinite(w.offset):
             raise ConfigError(f"plant_walls[{i}] has the offset {w.offset}, expected a "
                               f"finite number [m].")
+    check_tip_only(walls, arm.n, "plant_walls")
     if plant_walls is not None:
         check_wall_set(walls, float(arm.reach))
     return arm, walls
@@ -385,6 +386,12 @@ def run_closed_loop(controller: TrackingController, sim_config: SimConfig, theta
     st = new_state()
     pc = pack_controller(ctl, make_params(ctl.arm), expert=expert,
                          expert_config=expert_config)
+    if walls != ctl.walls:
+        # the result's int_V_task judges the task on the TRUE walls (issue 31)
+        from controllers.packing import set_task_frame
+
+        set_task_frame(pc, ctl, TrackingController(ctl.arm, walls, ctl.reference,
+                                                   ctl.config))
     t0 = time.perf_counter()
     out = np.zeros(2, np.int64)
     args = (sim._fb, sim._ib, pc.cf, pc.ci, st, stats, int(TorqueMode.EXPERT), n_steps,

@@ -41,8 +41,13 @@ Acary & Brogliato 2008, ch. 9):
    unchanged and does not compile the frictional kernels.
 5. *Positions*: ``theta_{k+1} = theta_k + h [(1 - θ) v_k + θ v_{k+1}]``.
 
-The step writes a report: impulse ``P`` per wall [N s] (``P / h`` estimates the contact
-force [N]), the index set, impact flags (new contacts with ``P > 0``), the gaps and their
+A "wall" in the steps above is one constraint ``F_i(theta) = n_i·p_i(theta) - offset_i >=
+0``: a wall and one of the points of the arm that it lists (the end effector by default;
+issue 32), with the point's Jacobian ``J_i`` and ``H[:, i] = J_i^T n_i``
+(:func:`sim.config.constraints_of` orders them wall by wall, then point by point).
+
+The step writes a report: impulse ``P`` per constraint [N s] (``P / h`` estimates the
+contact force [N]), the index set, impact flags (new contacts with ``P > 0``), the gaps and their
 rates at the start of the step, the free velocity, the tangential impulses ``P_t`` and
 stick/slip states ``slip`` (zero on frictionless walls), and the work of each wall's
 impulses ``work`` [J].
@@ -78,29 +83,35 @@ from sim.lcp import (
 from sim.linalg import cholesky, cholesky_solve, lu_factor, lu_solve
 from sim.model import (
     coriolis_vector,
-    end_effector,
     gravity_vector,
-    jacobian,
     kinematics,
     mass_matrix,
+    point_jacobian,
+    point_position,
     smooth_force_jacobians,
 )
 
-#: Walls packed for the kernels: unit normals (m, 2), offsets (m,), restitution (m,),
-#: Coulomb friction coefficients (m,) (issue 17; sim.friction).
-WallParams = namedtuple("WallParams", ["normal", "offset", "e", "mu"])
+#: The constraints packed for the kernels, one entry per (wall, point) pair
+#: (:func:`sim.config.constraints_of`: wall by wall, then point by point; one per wall when
+#: every wall constrains the tip only): unit normals (m, 2), offsets (m,), restitution
+#: (m,) and Coulomb friction coefficients (m,) (issue 17; sim.friction) of the wall, and
+#: the point, at fraction ``s`` (m,) of the 0-based link ``link`` (m,) int (issue 32).
+WallParams = namedtuple("WallParams", ["normal", "offset", "e", "mu", "link", "s"])
 
 #: The workspace of one step (allocated once per simulator): scratch arrays, and
 #: ``scheme`` (SCHEME_SIZE,), the runtime options of the scheme (:class:`sim.SimConfig`'s
 #: impact law and smooth scheme, at the indices ``SCHEME_*``). ``M`` always holds
 #: ``M(theta_k)``; ``L`` the Cholesky factor of the iteration matrix (``M``, or ``W`` of
 #: the θ-method); ``MinvH`` its inverse applied to the gap Jacobians of the index set;
-#: ``friction`` the workspace of the frictional step (:data:`sim.friction.FrictionWork`).
+#: ``friction`` the workspace of the frictional step (:data:`sim.friction.FrictionWork`);
+#: ``pee`` (2,) and ``J`` (2, n) the point and the point Jacobian of the constraint being
+#: set up, ``point_J`` (m, 2, n) every constraint's point Jacobian at ``theta_k`` (issue
+#: 32: the tangential rows ``J_i^T t_i`` of friction and the impulses' work read it).
 StepWork = namedtuple(
     "StepWork",
     ["mw", "M", "L", "f", "Cv", "G", "tmp", "J", "pee", "H", "MinvH", "A", "b", "z", "w",
      "idx", "scratch", "tableau", "basis", "scheme", "W", "dF_dtheta", "dF_dv", "acc_com",
-     "acc_joint", "piv", "friction"],
+     "acc_joint", "piv", "friction", "point_J"],
 )
 
 #: Indices into ``StepWork.scheme`` (filled from :class:`sim.SimConfig` by the simulator).
@@ -114,7 +125,9 @@ SCHEME_SIZE = SCHEME_FRICTIONAL_LAW + 1
 SMOOTH_EXPLICIT = 0.0
 SMOOTH_THETA = 1.0
 
-#: What one step reports (arrays of the simulator, overwritten at every step).
+#: What one step reports (arrays of the simulator, overwritten at every step). Row i of
+#: each (m,) array is constraint i (``Simulator.constraints[i]``, a (wall, point) pair; one
+#: row per wall when every wall constrains the tip only, the default).
 #: P: (m,) impulses [N s]; active, impact: (m,) int64 flags; gap, gap_dot: (m,) at t_k
 #: [m], [m/s]; v_free: (n,) [rad/s]; contact: (m,) int64, 1 where P > 0 (the contact state
 #: the next step reads: set by an impulse, kept while the wall stays in the index set);
@@ -389,11 +402,19 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep, given):
         cholesky_solve(L, f, tmp, n)
         for i in range(n):
             v_free[i] = dtheta[i] + h * tmp[i]
-    # gaps, gap Jacobians H[:, i] = J^T n_i, index set
-    end_effector(p, mw, pee)
-    jacobian(p, mw, J)
+    # per constraint i (a wall and a point of the arm): the point p_i, its Jacobian J_i,
+    # the gap n_i . p_i - offset_i, the gap Jacobian H[:, i] = J_i^T n_i, the index set.
+    # A constraint on the same point as the one before reuses its p and J (the default,
+    # every wall on the tip, computes them once, as before issue 32)
+    point_link, point_s, point_J = walls.link, walls.s, ws.point_J
     n_act = np.int64(0)  # not the literal 0: numba would compile the LCP for it too
     for i in range(m):
+        if i == 0 or point_link[i] != point_link[i - 1] or point_s[i] != point_s[i - 1]:
+            point_position(p, mw, point_link[i], point_s[i], pee)
+            point_jacobian(p, mw, point_link[i], pee, J)
+        for k in range(n):
+            point_J[i, 0, k] = J[0, k]
+            point_J[i, 1, k] = J[1, k]
         nx = normal[i, 0]
         ny = normal[i, 1]
         g = nx * pee[0] + ny * pee[1] - offset[i]
@@ -544,8 +565,9 @@ def mj_step(p, walls, h, moreau_theta, theta, dtheta, u, ws, rep, given):
             tx = -normal[i, 1]
             ty = normal[i, 0]
             for k in range(n):
-                wi += (dtheta[k] + v_free[k]) * (H[k, i] * P[i]
-                                                 + (J[0, k] * tx + J[1, k] * ty) * P_t[i])
+                wi += (dtheta[k] + v_free[k]) * (H[k, i] * P[i] + (point_J[i, 0, k] * tx
+                                                                   + point_J[i, 1, k] * ty)
+                                                 * P_t[i])
             wi *= 0.5
         work[i] = wi
     return STEP_OK
