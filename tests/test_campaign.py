@@ -28,11 +28,13 @@ ROOT = Path(__file__).resolve().parent.parent
 #: each with its agents in campaign-agents/ beside the reports
 COMMITTED = sorted((ROOT / "results").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "payload-r2").glob("campaign-*.json")) + \
+    sorted((ROOT / "results" / "payload-r3").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "superseded-issue29").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "constant-lr").glob("campaign-*.json"))
 #: attempts (payload-attempts.yml): reports only, their agents are not committed
 ATTEMPTS = sorted((ROOT / "results" / "attempts").glob("campaign-*.json")) + \
-    sorted((ROOT / "results" / "attempts" / "payload-r2").glob("campaign-*.json"))
+    sorted((ROOT / "results" / "attempts" / "payload-r2").glob("campaign-*.json")) + \
+    sorted((ROOT / "results" / "attempts" / "payload-r3").glob("campaign-*.json"))
 EPISODE_FIELDS = ("seed", "payload", "v_cost", "return", "impacts_per_cycle", "failed",
                   "failure")
 
@@ -127,7 +129,8 @@ def test_the_shipped_campaign_is_the_one_of_issue_14():
     assert cfg.mismatch == "payload" and cfg.randomize and cfg.torch_threads == 1
     # the issue's budget: at most 10 min per run; the learning rate decays to 0
     assert all(r[2].max_minutes <= 10 and r[2].lr_schedule == "linear" for r in c.runs())
-    for other in ("smoke.yml", "payload-constant-lr.yml", "payload-attempts.yml"):
+    for other in ("smoke.yml", "payload-constant-lr.yml", "payload-attempts.yml",
+                  "payload-r2.yml"):
         load_campaign(ROOT / "agents" / "campaigns" / other)
 
 

@@ -36,6 +36,12 @@ train:
   validation_seeds: [500, 501, 502, 503]
   validate_every: 100000
   validation_metric: task
+  # the third re-run (issue 29): PPO's rewards are not normalised. With VecNormalize's
+  # running return std and its clip at 10, the residual on the adaptive controller drifted
+  # into failing its cycles from 0.4-0.5 M steps (TwoLinkCorner seeds 0, 3 of the second
+  # re-run); without it the same runs completed every validation to 1.0 M steps, held-out
+  # IQM task cost 8.59 and 10.25, 0 failed (docs/campaign-attempts.md, "Probe")
+  normalize_reward: false
 groups:
   residual: {mode: residual, seeds: [0, 1, 2, 3, 4], label: residual PPO}
   torque: {mode: torque, seeds: [0, 1, 2], label: pure RL (PPO torque)}
@@ -56,10 +62,10 @@ eval:
   fit_max_evals: 80
   n_jobs: 2
 report: {reps: 2000, confidence: 0.95, seed: 0}
-# runs and evaluation cache (not committed). The second re-run under the task yardstick
-# (the contact term in the reward, model selection) has its own: campaigns/payload holds
-# the first's runs, trained under another reward
-out: campaigns/payload-r2
-# campaign-<id>.json/.md/png; --export-agents results/payload-r2/campaign-agents. The
-# first re-run's reports and agents are results/campaign-<id>.* and results/campaign-agents
-results: results/payload-r2
+# runs and evaluation cache (not committed), one per re-run: campaigns/payload holds the
+# first's runs (another reward), campaigns/payload-r2 the second's (payload-r2.yml)
+out: campaigns/payload-r3
+# campaign-<id>.json/.md/png; --export-agents results/payload-r3/campaign-agents. The
+# first re-run's reports and agents are results/campaign-<id>.* and results/campaign-agents,
+# the second's results/payload-r2
+results: results/payload-r3
