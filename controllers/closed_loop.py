@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers.config import DEPTH_LAWS, T_F_RULES, CircleReference, ControllerConfig
-from controllers.coordinates import (PaperCoordinates, check_dimensions, check_tip_only,
-                                     check_walls, coordinate_frame)
+from controllers.coordinates import (PaperCoordinates, check_dimensions, check_walls,
+                                     coordinate_frame, split_points)
 from controllers.law import CtrlParams
 from controllers.entries import (load_closed_loop, prepare_closed_loop, run_loop,
                                  trace_addresses)
@@ -87,7 +87,10 @@ class TrackingController:
             raise ConfigError(f"reference must be a CircleReference, got "
                               f"{type(reference).__name__}.")
         self.arm = arm
-        self.walls = tuple(walls)
+        #: one wall per constraint: a wall on several points is split into one wall per
+        #: point (:func:`controllers.coordinates.split_points`), so that wall i is the
+        #: plant's constraint row i
+        self.walls = split_points(tuple(walls), arm.n)
         self.reference = reference
         self.config = ControllerConfig() if config is None else config
         if not isinstance(self.config, ControllerConfig):
@@ -96,11 +99,16 @@ class TrackingController:
         n, m = arm.n, len(self.walls)
         check_dimensions(n, m)
         check_walls(arm, self.walls, self.config)
-        self.R, self.c = coordinate_frame(self.walls)
         self.coords = PaperCoordinates(arm, self.walls)
-        self.rp = make_ref_params(reference, self.walls, n)
+        #: the end effector's frame ``q_pos = R p - c`` (every wall on the tip), else None
+        self.R, self.c = (coordinate_frame(self.walls) if self.coords.tip_only
+                          else (None, None))
+        self.rp = make_ref_params(reference, self.walls, n, arm=arm)
         self.cp = _ctrl_params(self.config)
-        self._check_workspace()
+        if self.coords.tip_only:
+            self._check_workspace()
+        else:
+            self._check_path()
 
     @property
     def n(self) -> int:
@@ -167,12 +175,76 @@ class TrackingController:
                 for i, w in enumerate(self.walls)}
 
     def initial_state_on_reference(self, offset=(0.0, 0.0), t: float = 0.0, elbow: int = -1):
-        """A joint configuration whose end effector is at X^nc(t) + offset (at rest)."""
+        """A joint configuration whose end effector is at X^nc(t) + offset (at rest); with
+        a wall on another point of the last link, its orientation is phi^nc(t)."""
         p = np.array(self.reference.point(t)) + np.asarray(offset, float)
+        if not self.coords.tip_only:
+            return self.posture(p, self.reference.orientation(t), elbow=elbow)
         q = np.zeros(self.n)
         q[:2] = self.R @ p - self.c
         q[2:] = self.reference.extra
         return self.coords.inverse(q, elbow=elbow)
+
+    def posture(self, p, phi: float, elbow: int = -1) -> np.ndarray:
+        """The joint angles (n >= 3) that put the end effector at ``p`` with the last
+        link at the orientation ``phi`` and the joint angles of the first n - 3 links at
+        ``reference.extra[1:]`` (closed form, the ``elbow`` branch)."""
+        q = np.zeros(self.n)
+        q[2] = phi
+        q[3:] = self.reference.extra[1:]
+        return self.coords._initial_guess(np.asarray(p, float), q, elbow)
+
+    def reference_q(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(q^nc, dq^nc, ddq^nc)(t)`` in paper coordinates, by the compiled loop's own
+        function (:func:`controllers.reference.reference_q`)."""
+        from controllers.reference import reference_q
+
+        q, dq, ddq = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
+        reference_q(self.rp, self.coords.rows, self.coords.offsets, self.n, float(t), q, dq,
+                    ddq)
+        return q, dq, ddq
+
+    #: |det Jq| / (l_a l_b) below this on the path is refused (:meth:`_check_path`)
+    PATH_DET_TOL = 0.02
+
+    def _check_path(self, samples: int = 721):
+        """A task with a wall on another point than the tip (issue 32): along a period of
+        the reference, projected on the admissible set (each gap row clamped at 0, [MB08,
+        §4 (i)-(ii)]), the posture must exist and ``Q`` must be regular there. The posture
+        is followed by Newton's method from the closed-form posture of X^nc(0) and
+        phi^nc(0); ``|det Jq| / (l_{n-2} l_{n-1})`` must stay above
+        :data:`PATH_DET_TOL`. Raises :class:`ConfigError` naming the first bad instant:
+        dependent gaps (e.g. two walls on the same point with parallel normals) are
+        singular everywhere."""
+        ref = self.reference
+        lengths = self.arm.lengths
+        scale = lengths[-2] * lengths[-1]
+        try:
+            th = self.posture(ref.point(0.0), ref.orientation(0.0))
+        except ConfigError as e:
+            raise ConfigError(f"the reference's start needs an impossible posture: {e}") \
+                from None
+        for t in np.linspace(0.0, ref.period, samples):
+            q = self.reference_q(t)[0]
+            q[:self.m] = np.maximum(q[:self.m], 0.0)
+            try:
+                th = self.coords.inverse(q, theta_guess=th)
+            except ConfigError:
+                raise ConfigError(
+                    f"the reference projected on the walls has no posture at t = {t:.4g} s "
+                    f"(q = {np.round(q, 4).tolist()}): the target is out of reach or the "
+                    f"gaps of the walls' points cannot be met together. Change the circle or "
+                    f"the orientation (CircleReference.extra, orientation_amplitude)."
+                ) from None
+            det = abs(float(np.linalg.det(self.coords.jacobian(th)))) / scale
+            if det < self.PATH_DET_TOL:
+                raise ConfigError(
+                    f"the paper coordinates q = Q(theta) are singular on the path at t = "
+                    f"{t:.4g} s: |det Jq| / (l_a l_b) = {det:.3g} < {self.PATH_DET_TOL} "
+                    f"(the gaps of the walls' points are dependent there, or the posture is "
+                    f"singular) [MB08, §3]. Use walls whose gaps are independent along the "
+                    f"task, or another circle or orientation."
+                )
 
 
 @dataclass
@@ -299,7 +371,7 @@ def check_plant(controller: TrackingController, plant_arm, plant_walls):
 
     ctl = controller
     arm = ctl.arm if plant_arm is None else plant_arm
-    walls = ctl.walls if plant_walls is None else tuple(plant_walls)
+    walls = ctl.walls if plant_walls is None else split_points(tuple(plant_walls), ctl.n)
     if not isinstance(arm, ArmConfig):
         raise ConfigError(f"plant_arm must be an ArmConfig, got {type(arm).__name__}.")
     if arm.n != ctl.n or not np.allclose(arm.lengths, ctl.arm.lengths, rtol=0, atol=1e-12):
@@ -312,7 +384,7 @@ def check_plant(controller: TrackingController, plant_arm, plant_walls):
         raise ConfigError(
             f"the plant has {len(walls)} wall(s), the controller {ctl.m}: expected one plant "
             f"wall per controller wall (the true position of each wall the controller "
-            f"models). Pass {ctl.m} walls, e.g. Wall.displaced(...) of the controller's.")
+            f"models; a wall on several points counts once per point). Pass {ctl.m} walls, e.g. Wall.displaced(...) of the controller's.")
     for i, w in enumerate(walls):
         if not isinstance(w, Wall):
             raise ConfigError(f"plant_walls[{i}] must be a sim.Wall, got {type(w).__name__}.")
@@ -324,7 +396,14 @@ def check_plant(controller: TrackingController, plant_arm, plant_walls):
         if not math.isfinite(w.offset):
             raise ConfigError(f"plant_walls[{i}] has the offset {w.offset}, expected a "
                               f"finite number [m].")
-    check_tip_only(walls, arm.n, "plant_walls")
+    for i, (w, wc) in enumerate(zip(walls, ctl.walls)):
+        a, b = w.points[0], wc.points[0]
+        if (a.resolve(arm.n), a.s) != (b.resolve(arm.n), b.s):
+            raise ConfigError(
+                f"plant_walls' constraint {i} acts on the point {a.name!r}, the "
+                f"controller's on {b.name!r}: expected the same point of the arm (a "
+                f"mismatch moves a wall, not the point it touches). Give the plant's wall "
+                f"the controller's points.")
     if plant_walls is not None:
         check_wall_set(walls, float(arm.reach))
     return arm, walls

@@ -43,7 +43,12 @@ class CircleReference:
     (end-effector orientation for n = 3, then joint angles) are held at ``extra``.
 
     Attributes: center (x, y) [m]; radius [m] > 0; period [s] > 0; start_angle [rad];
-    direction +1 (counter-clockwise) or -1; extra: tuple of constant extra coordinates.
+    direction +1 (counter-clockwise) or -1; extra: tuple of constant extra coordinates;
+    orientation_amplitude [rad] and orientation_phase [rad]: the last link's orientation
+    swings with the circle, ``phi^nc(t) = extra[0] + orientation_amplitude sin(a(t) +
+    orientation_phase)`` (n >= 3; 0, the default, holds phi at ``extra[0]``). A swing
+    is what brings a point of the last link other than the tip (the elbow on a floor,
+    issue 32) onto a wall and off it, in time with the circle.
     """
 
     center: tuple[float, float] = (0.65, 0.0)
@@ -52,6 +57,8 @@ class CircleReference:
     start_angle: float = 0.0
     direction: int = 1
     extra: tuple[float, ...] = ()
+    orientation_amplitude: float = 0.0
+    orientation_phase: float = 0.0
 
     def __post_init__(self):
         center = real_sequence("CircleReference", "center", self.center, (0.65, 0.0))
@@ -74,6 +81,22 @@ class CircleReference:
         if not all(math.isfinite(e) for e in extra):
             raise ConfigError(f"extra coordinates must be finite, got {self.extra!r}.")
         object.__setattr__(self, "extra", extra)
+        for name in ("orientation_amplitude", "orientation_phase"):
+            v = real_number("CircleReference", name, getattr(self, name), 0.0)
+            if not math.isfinite(v):
+                raise ConfigError(f"{name} must be finite, got {getattr(self, name)!r}.")
+            object.__setattr__(self, name, v)
+        if self.orientation_amplitude != 0.0 and not extra:
+            raise ConfigError(
+                f"orientation_amplitude = {self.orientation_amplitude:g} swings the "
+                f"orientation about extra[0], but extra is empty: give the mean "
+                f"orientation, e.g. extra=(-0.6,), for an arm with n >= 3 links.")
+
+    def orientation(self, t: float) -> float:
+        """The last link's orientation phi^nc(t) [rad] (n >= 3)."""
+        a = self.start_angle + self.omega * t
+        return self.extra[0] + self.orientation_amplitude * math.sin(
+            a + self.orientation_phase)
 
     @property
     def omega(self) -> float:

@@ -26,7 +26,7 @@ import numpy as np
 
 from sim.config import ArmConfig, Wall
 from sim.errors import ConfigError, as_finite_vector
-from sim.model import KIND_ARM, Model, jacobian_dot
+from sim.model import KIND_ARM, Model, point_jacobian_dot
 from sim.jit import inlined
 
 #: |det R| below this means the wall normals are (nearly) parallel.
@@ -61,6 +61,123 @@ def coordinate_frame(walls) -> tuple[np.ndarray, np.ndarray]:
             f"the controller's task."
         )
     return R, c
+
+
+#: Columns of a coordinate row (:func:`coordinate_rows`): the row's unit vector (a_x,
+#: a_y), the point's link (0-based; -1: the orientation phi, -2 - k: the joint angle
+#: theta_k), the point's fraction s of that link, and its distance ``d_back`` back from the
+#: tip along the last link (0 for the tip; what :func:`controllers.reference.reference_q`
+#: needs to place the point's reference).
+ROW_AX, ROW_AY, ROW_LINK, ROW_S, ROW_BACK = range(5)
+N_ROW = 5
+
+
+def wall_point(wall: Wall, n: int):
+    """``(link, s)`` of the single point of a controller wall, resolved on an arm of ``n``
+    links; the elbow (end of link n-2) is the start of the last link, written ``(n - 2,
+    1.0)`` as :class:`sim.ContactPoint` resolves it."""
+    pt = wall.points[0]
+    return pt.resolve(n), float(pt.s)
+
+
+def split_points(walls, n: int) -> tuple[Wall, ...]:
+    """The controller's walls with one point each: a wall that lists several points (a
+    floor under the tip and the elbow) becomes one wall per point, named
+    ``"<wall>@<point>"`` (``"floor@elbow"``, as :attr:`sim.Simulator.labels`), in the order of
+    :func:`sim.config.constraints_of`, so that the controller's wall i is the plant's
+    constraint row i (its gap, its multiplier, its phase). A plant built from these walls
+    has exactly the constraints of the walls given: the same gaps, in the same order."""
+    from dataclasses import replace
+
+    out = []
+    for w in walls:
+        if not isinstance(w, Wall):
+            out.append(w)  # reported by the checks
+            continue
+        if len(w.points) == 1:
+            out.append(w)
+            continue
+        for pt in w.points:
+            out.append(replace(w, points=(pt,), name=f"{w.name or 'wall'}@{pt.name}"))
+    return tuple(out)
+
+
+def coordinate_rows(arm: ArmConfig, walls) -> tuple[np.ndarray, np.ndarray]:
+    """The coordinate rows ``(R (n, N_ROW), c (n,))`` of ``q = Q(theta)`` [MB08, §3] for
+    walls with one point each (:func:`split_points`).
+
+    * first the m gaps, ``q_i = n_i . p_i(theta) - offset_i`` for wall i and its point
+      p_i, so that ``Phi = {q | D q >= 0}`` with ``D = [I_m 0]`` [MB08, §3];
+    * then the end effector's position where no gap fixes it: along the single wall on
+      the tip (the tangent ``(n_y, -n_x)``), or both Cartesian coordinates if no wall
+      acts on the tip, none with two (the corner);
+    * then, up to n rows, the orientation phi (unless a wall acts on another point of
+      the last link: its gap and the tip's coordinates fix phi) and the joint angles
+      theta_0, theta_1, ...
+
+    With every wall on the tip these are the rows of :func:`coordinate_frame` followed by
+    phi and theta_0, ...: the coordinates of the controller before issue 32. Raises
+    :class:`ConfigError` for more rows than n (the gaps cannot all be coordinates)."""
+    walls = tuple(walls)
+    n = arm.n
+    rows, offs = [], []
+    tip_walls = []
+    non_tip = False
+    for w in walls:
+        link, s = wall_point(w, n)
+        tip = link == n - 1 and s == 1.0
+        back = 0.0 if tip else (arm.lengths[n - 1] if link == n - 2 and s == 1.0
+                                else (1.0 - s) * arm.lengths[n - 1])
+        rows.append([w.normal[0], w.normal[1], float(link), s, back])
+        offs.append(float(w.offset))
+        if tip:
+            tip_walls.append(w)
+        else:
+            non_tip = True
+    if not non_tip:
+        R, c = coordinate_frame(walls)
+        rows = [[R[i, 0], R[i, 1], float(n - 1), 1.0, 0.0] for i in range(2)]
+        offs = [float(c[0]), float(c[1])]
+    elif len(tip_walls) == 1:
+        nx, ny = tip_walls[0].normal
+        rows.append([ny, -nx, float(n - 1), 1.0, 0.0])
+        offs.append(0.0)
+    elif not tip_walls:
+        rows += [[1.0, 0.0, float(n - 1), 1.0, 0.0], [0.0, 1.0, float(n - 1), 1.0, 0.0]]
+        offs += [0.0, 0.0]
+    if len(rows) > n:
+        raise ConfigError(
+            f"the walls give {len(rows)} paper coordinates (the {len(walls)} gaps and the "
+            f"end effector's free position), more than the arm's n = {n} joints: the gaps "
+            f"cannot all be independent coordinates [MB08, §3]. Use fewer walls or points, "
+            f"or a longer arm.")
+    extra = [] if non_tip else [-1.0]
+    extra += [-2.0 - k for k in range(n)]
+    k = 0
+    while len(rows) < n:
+        rows.append([0.0, 0.0, extra[k], 0.0, 0.0])
+        offs.append(0.0)
+        k += 1
+    return np.array(rows, dtype=float), np.array(offs, dtype=float)
+
+
+def check_last_link_points(walls, n: int, what: str = "walls") -> None:
+    """Refuse a controller wall whose point is not on the last link: the tip, the elbow
+    (the joint before the last link) or a point at a fraction of the last link (issue 32).
+    The reference places such a point from the end effector's circle X^nc(t) and the
+    orientation phi^nc(t) of the last link (:class:`controllers.config.CircleReference`),
+    which fixes its path without inverse kinematics; a point further from the tip would
+    need the whole posture as the reference."""
+    for i, w in enumerate(walls):
+        pt = w.points[0]
+        link = pt.resolve(n)
+        if not (link == n - 1 or (link == n - 2 and pt.s == 1.0)):
+            raise ConfigError(
+                f"{what}[{i}] ({w.name or f'wall {i}'!r}) constrains the point {pt.name!r} "
+                f"(link {link}, s = {pt.s:g}), but the tracking controller handles points "
+                f"of the last link only: the tip, the elbow (the joint before the last "
+                f"link) or ContactPoint(link={n - 1}, s) [issue 32]. Use one of these, or "
+                f"simulate other points with sim.Simulator.")
 
 
 def check_dimensions(n: int, m: int) -> None:
@@ -105,7 +222,8 @@ def check_tip_only(walls, n: int, what: str = "walls") -> None:
 def check_walls(arm: ArmConfig, walls, config=None) -> None:
     """Construction-time checks of a task's walls for :class:`TrackingController`.
 
-    * every wall is a :class:`sim.Wall` on the end effector only (:func:`check_tip_only`);
+    * every wall is a :class:`sim.Wall` with one point (:func:`split_points`), on the
+      last link (:func:`check_last_link_points`: the tip, the elbow, a point between);
       the admissible set is not empty and is within the arm's reach
       (:func:`sim.config.check_wall_set`);
     * two walls must not be nearly parallel. With ``R`` the matrix of the unit normals
@@ -129,9 +247,12 @@ def check_walls(arm: ArmConfig, walls, config=None) -> None:
     for i, w in enumerate(walls):
         if not isinstance(w, Wall):
             raise ConfigError(f"walls[{i}] must be a sim.Wall, got {type(w).__name__}.")
-    check_tip_only(walls, arm.n)
+    walls = split_points(walls, arm.n)
+    check_last_link_points(walls, arm.n)
     check_wall_set(walls, float(arm.reach))
-    if len(walls) == 2:
+    same_point = len(walls) == 2 and (wall_point(walls[0], arm.n)
+                                      == wall_point(walls[1], arm.n))
+    if same_point:
         n1, n2 = np.array(walls[0].normal), np.array(walls[1].normal)
         cos = float(abs(n1 @ n2))
         sigma = math.sqrt(max(0.0, 1.0 - cos))
@@ -169,41 +290,60 @@ def check_walls(arm: ArmConfig, walls, config=None) -> None:
 def paper_coordinates(model, model_work, theta, dtheta, R, c, q, dq, Jq, dJq, Jd):
     """q = Q(theta), dq, Jq = dq/dtheta (n, n) and its time derivative dJq (n, n).
 
-    Needs :func:`sim.model.kinematics` of ``theta`` in ``mw``. ``Jd`` is (2, n) scratch.
+    ``R`` (n, N_ROW) and ``c`` (n,) are the coordinate rows of :func:`coordinate_rows`:
+    a row with ``R[r, ROW_LINK] >= 0`` is ``q_r = a . p(theta) - c_r`` for the point at
+    fraction ``R[r, ROW_S]`` of link ``R[r, ROW_LINK]`` (a wall gap, or the tip's position
+    along a wall); ``ROW_LINK = -1`` is the orientation ``phi = theta_1 + ... + theta_n``
+    and ``-2 - k`` the joint angle ``theta_k``. For the tip the row is computed with the
+    operations of the end-effector kernels (:func:`sim.model.point_position`,
+    :func:`sim.model.point_jacobian`, :func:`sim.model.point_jacobian_dot` are bitwise
+    them at the tip). Needs :func:`sim.model.kinematics` of ``theta`` in ``model_work``.
+    ``Jd`` is (2, n) scratch.
     """
     n = model.n
-    px = model_work.o[n, 0]
-    py = model_work.o[n, 1]
-    q[0] = R[0, 0] * px + R[0, 1] * py - c[0]
-    q[1] = R[1, 0] * px + R[1, 1] * py - c[1]
-    # end-effector Jacobian into the first two rows of Jq, via the (2, n) kernels
-    for k in range(n):
-        jx = -(py - model_work.o[k, 1])
-        jy = px - model_work.o[k, 0]
-        Jq[0, k] = R[0, 0] * jx + R[0, 1] * jy
-        Jq[1, k] = R[1, 0] * jx + R[1, 1] * jy
-    jacobian_dot(model, model_work, dtheta, Jd)
-    for k in range(n):
-        dJq[0, k] = R[0, 0] * Jd[0, k] + R[0, 1] * Jd[1, k]
-        dJq[1, k] = R[1, 0] * Jd[0, k] + R[1, 1] * Jd[1, k]
-    if n >= 3:
-        s = 0.0
-        for k in range(n):
-            s += theta[k]
-            Jq[2, k] = 1.0
-            dJq[2, k] = 0.0
-        q[2] = s
-        for r in range(3, n):
+    for r in range(n):
+        kind = R[r, ROW_LINK]
+        if kind >= 0.0:
+            link = np.int64(kind)
+            s = R[r, ROW_S]
+            ax = R[r, ROW_AX]
+            ay = R[r, ROW_AY]
+            if s == 1.0:
+                px = model_work.o[link + 1, 0]
+                py = model_work.o[link + 1, 1]
+            else:
+                d = s * model.l[link]
+                px = model_work.o[link, 0] + d * model_work.cphi[link]
+                py = model_work.o[link, 1] + d * model_work.sphi[link]
+            q[r] = ax * px + ay * py - c[r]
+            for k in range(link + 1):
+                jx = -(py - model_work.o[k, 1])
+                jy = px - model_work.o[k, 0]
+                Jq[r, k] = ax * jx + ay * jy
+            for k in range(link + 1, n):
+                Jq[r, k] = 0.0
+            point_jacobian_dot(model, model_work, dtheta, link, s, Jd)
+            for k in range(n):
+                dJq[r, k] = ax * Jd[0, k] + ay * Jd[1, k]
+        elif kind == -1.0:
+            acc = 0.0
+            for k in range(n):
+                acc += theta[k]
+                Jq[r, k] = 1.0
+                dJq[r, k] = 0.0
+            q[r] = acc
+        else:
+            j = np.int64(-2.0 - kind)
             for k in range(n):
                 Jq[r, k] = 0.0
                 dJq[r, k] = 0.0
-            Jq[r, r - 3] = 1.0
-            q[r] = theta[r - 3]
+            Jq[r, j] = 1.0
+            q[r] = theta[j]
     for r in range(n):
-        s = 0.0
+        acc = 0.0
         for k in range(n):
-            s += Jq[r, k] * dtheta[k]
-        dq[r] = s
+            acc += Jq[r, k] * dtheta[k]
+        dq[r] = acc
 
 
 class PaperCoordinates:
@@ -223,9 +363,19 @@ class PaperCoordinates:
             if not isinstance(w, Wall):
                 raise ConfigError(f"walls[{i}] must be a sim.Wall, got {type(w).__name__}.")
         self.n = self.model.n
+        self.walls = split_points(self.walls, self.n)
         self.m = len(self.walls)
         check_dimensions(self.n, self.m)
-        self.R, self.c = coordinate_frame(self.walls)
+        #: all walls on the tip: the coordinates before issue 32, with the frame
+        #: ``q_pos = R p - c`` of the end effector's position
+        self.tip_only = all(w.points[0].is_tip(self.n) for w in self.walls)
+        if self.tip_only:
+            self.R, self.c = coordinate_frame(self.walls)
+        else:
+            check_last_link_points(self.walls, self.n)
+            self.R = self.c = None
+        #: the rows of q = Q(theta) (:func:`coordinate_rows`), what the kernels read
+        self.rows, self.offsets = coordinate_rows(self.model.config, self.walls)
 
     def _eval(self, theta, dtheta=None):
         th = as_finite_vector(theta, self.n, "theta")
@@ -236,8 +386,8 @@ class PaperCoordinates:
         kinematics(self.model.params, th, wk)
         q, dq = np.zeros(self.n), np.zeros(self.n)
         Jq, dJq = np.zeros((self.n, self.n)), np.zeros((self.n, self.n))
-        paper_coordinates(self.model.params, wk, th, dth, self.R, self.c, q, dq, Jq, dJq,
-                          np.zeros((2, self.n)))
+        paper_coordinates(self.model.params, wk, th, dth, self.rows, self.offsets, q, dq, Jq,
+                          dJq, np.zeros((2, self.n)))
         return q, dq, Jq, dJq
 
     def Q(self, theta) -> np.ndarray:
@@ -278,7 +428,13 @@ class PaperCoordinates:
         ``elbow = -1`` selects the theta_2 < 0 branch of the paper's examples.
         """
         q = as_finite_vector(q, self.n, "q")
-        pos = np.linalg.solve(self.R, q[:2] + self.c)
+        if theta_guess is None and not self.tip_only:
+            raise ConfigError(
+                "inverse() of coordinates with a wall on another point than the tip needs "
+                "theta_guess (no closed-form first guess): pass e.g. the posture of the "
+                "end effector's position and orientation, as "
+                "TrackingController.initial_state_on_reference does.")
+        pos = np.linalg.solve(self.R, q[:2] + self.c) if self.tip_only else None
         th = np.asarray(theta_guess, float) if theta_guess is not None else \
             self._initial_guess(pos, q, elbow)
         for _ in range(max_iter):
@@ -288,7 +444,8 @@ class PaperCoordinates:
             th = th - np.linalg.solve(self.jacobian(th), r)
         raise ConfigError(
             f"no joint configuration reaches q = {q.tolist()} (end effector at "
-            f"{pos.tolist()}): Newton iterations did not converge. The target is outside "
+            f"{pos.tolist() if pos is not None else 'unknown'}): Newton iterations did not "
+            f"converge. The target is outside "
             f"the workspace or needs an impossible posture."
         )
 

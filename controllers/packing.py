@@ -23,8 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controllers.coordinates import N_ROW
 from controllers.law import CtrlParams, CtrlWork
 from controllers.reference import RefParams
+from sim.errors import ConfigError
 from sim.layout import buf_view
 from sim.model import ModelParams, ModelWork
 from sim.jit import expanded
@@ -66,12 +68,14 @@ CTRL_FLOAT_FIELDS = (
     ("g", lambda n, m, mm, ne: (1,)),
     # the reference (RefParams) and the coordinate frame q_pos = R p - c
     ("center", lambda n, m, mm, ne: (2,)),
-    ("ref_scalars", lambda n, m, mm, ne: (4,)),  # radius, omega, a0, period
+    # radius, omega, a0, period, phi_amp, phi_phase
+    ("ref_scalars", lambda n, m, mm, ne: (6,)),
     ("extra", lambda n, m, mm, ne: (ne,)),
     ("t_exit", lambda n, m, mm, ne: (m,)),
     ("t_entry", lambda n, m, mm, ne: (m,)),
-    ("R", lambda n, m, mm, ne: (2, 2)),
-    ("c", lambda n, m, mm, ne: (2,)),
+    # the rows of q = Q(theta) (controllers.coordinates.coordinate_rows) and their offsets
+    ("R", lambda n, m, mm, ne: (n, N_ROW)),
+    ("c", lambda n, m, mm, ne: (n,)),
     ("ctrl_params", lambda n, m, mm, ne: (N_CTRL_PARAMS,)),
     # CtrlWork (float fields, in the namedtuple's order)
     ("q", lambda n, m, mm, ne: (n,)),
@@ -234,12 +238,13 @@ def set_task(pc: PackedController, controller, row: int | None = None):
     (the oracle of a geometric mismatch), replaces this row's whole view of the walls."""
     rp = controller.rp
     pc.view("center", row)[:] = rp.center
-    pc.view("ref_scalars", row)[:] = (rp.radius, rp.omega, rp.a0, rp.period)
+    pc.view("ref_scalars", row)[:] = (rp.radius, rp.omega, rp.a0, rp.period, rp.phi_amp,
+                                      rp.phi_phase)
     pc.view("extra", row)[:] = rp.extra
     pc.view("t_exit", row)[:] = rp.t_exit
     pc.view("t_entry", row)[:] = rp.t_entry
-    pc.view("R", row)[:] = controller.R
-    pc.view("c", row)[:] = controller.c
+    pc.view("R", row)[:] = controller.coords.rows
+    pc.view("c", row)[:] = controller.coords.offsets
     pc.view("ctrl_params", row)[:] = np.array(controller.cp, dtype=float)
 
 
@@ -255,9 +260,18 @@ def set_task_frame(pc: PackedController, controller, task, row: int | None = Non
     LU factors: ``Jq_task^-1 s = Jq^-1 diag(S, I) s`` with ``S = A^-1``. Identical frames
     (no geometric mismatch, or the oracle, given the true walls) clear the flag, and the
     compiled loop then computes V_task as before, bitwise."""
+    es = pc.view("env_scalars", row)
+    if controller.R is None or task.R is None:  # a wall on another point than the tip
+        if not (np.array_equal(controller.coords.rows, task.coords.rows)
+                and np.array_equal(controller.coords.offsets, task.coords.offsets)):
+            raise ConfigError(
+                "a task frame other than the law's needs every wall on the end effector: "
+                "the frame maps the tip's position (issue 31), and a wall on another "
+                "point (issue 32) has no such map. Use the controller's own walls.")
+        es[ES_FRAME_ON:] = 0.0
+        return
     R, c = np.asarray(controller.R, float), np.asarray(controller.c, float)
     R_t, c_t = np.asarray(task.R, float), np.asarray(task.c, float)
-    es = pc.view("env_scalars", row)
     if np.array_equal(R, R_t) and np.array_equal(c, c_t):
         es[ES_FRAME_ON:] = 0.0
         return
@@ -327,18 +341,20 @@ def unpack_controller(cf, ci):
     center = buf_view(cf, o, (2,))
     o += 2
     radius, omega, a0, period = cf[o], cf[o + 1], cf[o + 2], cf[o + 3]
-    o += 4
+    phi_amp, phi_phase = cf[o + 4], cf[o + 5]
+    o += 6
     extra = buf_view(cf, o, (ne,))
     o += ne
     t_exit = buf_view(cf, o, (m,))
     o += m
     t_entry = buf_view(cf, o, (m,))
     o += m
-    rp = RefParams(center, radius, omega, a0, extra, period, t_exit, t_entry)
-    R = buf_view(cf, o, (2, 2))
-    o += 4
-    c = buf_view(cf, o, (2,))
-    o += 2
+    rp = RefParams(center, radius, omega, a0, extra, period, t_exit, t_entry, phi_amp,
+                   phi_phase)
+    R = buf_view(cf, o, (n, N_ROW))
+    o += n * N_ROW
+    c = buf_view(cf, o, (n,))
+    o += n
     k = buf_view(cf, o, (20,))
     o += 20
     cp = CtrlParams(k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], int(k[9]), k[10],

@@ -9,6 +9,11 @@
   wall: free → floor → floor and wall (the corner) → wall alone → free, every cycle.
 * ``corner3`` — the same walls and circle for a three-link arm holding the end-effector
   orientation phi = -pi/4 (the third paper coordinate).
+* ``floor_elbow`` — issue 32: the three-link arm and the floor under two points, the tip
+  and the elbow (the joint before the last link); the circle of ``floor`` at (0.6, 0)
+  and a last link whose orientation swings with it, so that the index set grows one
+  constraint at a time (tip, then tip and elbow: m = 2 constraints on two links, one
+  free coordinate) and shrinks the same way.
 
 Design constants not printed in the paper (delta, descent = tau1 - tau0 - delta, beta, C1,
 C2, K_f, epsilon, depth bounds, settle time, blend time) are our choices, listed in
@@ -93,6 +98,28 @@ SCENARIOS["corner3"] = replace(
                 "r = 0.15 m, orientation phi = -pi/4, T = 10 s",
     arm=ArmConfig.three_link(),
     reference=replace(SCENARIOS["corner"].reference, extra=(-math.pi / 4,)),
+)
+
+
+# floor_elbow (issue 32): two constraints on two links. The three-link arm's tip tracks
+# the floor circle while the last link's orientation swings with it, phi^nc = -0.491 -
+# 0.249 sin a(t): the tip lands first, then the elbow (the joint before the last link)
+# comes down, the last link slides flat along the floor with both points pushing, and the
+# elbow lifts before the tip. q = (gap of the tip, gap of the elbow, x of the tip). The
+# swing is chosen so that the elbow's reference crosses the floor at sin a = -0.749 (1.35 s
+# after the tip, [MB08, §4 (iii)]) and reaches 4 cm below it at the bottom.
+SCENARIOS["floor_elbow"] = Scenario(
+    name="floor_elbow",
+    description="three-link arm, floor y >= 0 under the tip and the elbow, circle (0.6, 0) "
+                "r = 0.1 m, orientation -0.491 - 0.249 sin a, T = 10 s: tip, tip and "
+                "elbow, tip, free",
+    arm=ArmConfig.three_link(),
+    walls=(Wall.floor(e=0.7, points=("tip", "elbow")),),
+    reference=CircleReference(center=(0.6, 0.0), radius=0.1, period=10.0,
+                              extra=(-0.491,), orientation_amplitude=-0.249),
+    controller=_GAINS,
+    sim=SimConfig(h=1e-4),
+    offset=(0.0, 0.01),
 )
 
 

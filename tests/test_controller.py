@@ -226,7 +226,8 @@ class Approach:
     def __call__(self, t):
         """(q_d*, dq_d*, ddq_d*, q_d) at t."""
         c = self.ctl
-        desired(c.rp, c.R, c.c, c.n, float(t), self.rec[0], c.cp, self.cw)
+        desired(c.rp, c.coords.rows, c.coords.offsets, c.n, float(t), self.rec[0], c.cp,
+                self.cw)
         cw = self.cw
         return cw.q_d_star.copy(), cw.dq_d_star.copy(), cw.ddq_d_star.copy(), cw.qd.copy()
 
@@ -370,11 +371,11 @@ def takeoff(request):
     st["t_blend"] = -np.inf
     cw = make_ctrl_work(ctl.n, ctl.m)
     cw.a_takeoff[:] = A_TAKEOFF
-    takeoff_coefficients(ctl.rp, ctl.R, ctl.c, ctl.n, t_d, ctl.cp, cw)
+    takeoff_coefficients(ctl.rp, ctl.coords.rows, ctl.coords.offsets, ctl.n, t_d, ctl.cp, cw)
     rel = np.array([i < ctl.m and bool((release >> i) & 1) for i in range(ctl.n)])
 
     def at(t):
-        desired(ctl.rp, ctl.R, ctl.c, ctl.n, float(t), rec[0], ctl.cp, cw)
+        desired(ctl.rp, ctl.coords.rows, ctl.coords.offsets, ctl.n, float(t), rec[0], ctl.cp, cw)
         return cw.q_d_star.copy(), cw.dq_d_star.copy(), cw.ddq_d_star.copy(), cw.qd.copy()
 
     return ctl, t_d, rel, active & ~release, at

@@ -93,7 +93,8 @@ def test_impacts_phase_torque_is_U_t_with_s_bar():
     pc = ctl.coords
     theta = pc.inverse(np.array([0.002, 0.05]))
     dtheta = np.array([0.3, -0.7])
-    control_law(p, ctl.rp, ctl.R, ctl.c, ctl.cp, 5.6, theta, dtheta, st, cw, mw, M, L, G, u)
+    control_law(p, ctl.rp, ctl.coords.rows, ctl.coords.offsets, ctl.cp, 5.6, theta, dtheta,
+                st, cw, mw, M, L, G, u)
     q, dq = pc.Q(theta), pc.dq(theta, dtheta)
     q_d = np.array([0.0, x_frozen])
     q_d_star = np.array([-depth, x_frozen])

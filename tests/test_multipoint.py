@@ -480,18 +480,29 @@ def test_penetration_of_a_point_is_refused_at_reset():
         s.reset(theta)
 
 
-def test_the_controller_refuses_walls_on_other_points():
-    """The tracking controller (and its plant) constrain the tip only (issue 32, part 1)."""
+def test_the_controller_refuses_points_it_cannot_coordinate():
+    """The tracking controller takes walls on points of the last link (issue 32, part 2);
+    it refuses more coordinates than joints (the tip and the elbow of a two-link arm on
+    one floor: two gaps and the tip's position along it), a point on another link, and a
+    plant whose walls touch other points than the controller's."""
     sc = SCENARIOS["floor"]
     walls = tuple(Wall.floor(w.offset, e=w.e, name=w.name, points=("elbow", "tip"))
                   for w in sc.walls)
-    with pytest.raises(ConfigError, match=r"constrains the points \('elbow', 'tip'\), but the "
-                                          r"tracking controller constrains the end effector "
-                                          r"only: expected points=\('tip',\)"):
+    with pytest.raises(ConfigError, match=r"the walls give 3 paper coordinates .* more than "
+                                          r"the arm's n = 2 joints"):
         TrackingController(sc.arm, walls, sc.reference, sc.controller)
+    fe = SCENARIOS["floor_elbow"]
+    mid0 = (Wall.floor(e=0.7, points=("tip", ContactPoint(0, 0.5))),)
+    with pytest.raises(ConfigError, match=r"handles points of the last link only"):
+        TrackingController(fe.arm, mid0, fe.reference, fe.controller)
     ctl = TrackingController(sc.arm, sc.walls, sc.reference, sc.controller)
-    with pytest.raises(ConfigError, match=r"plant_walls\[0\] .* constrains the points"):
+    with pytest.raises(ConfigError, match=r"the plant has 2 wall\(s\), the controller 1"):
         check_plant(ctl, None, walls)
+    ctl3 = TrackingController(fe.arm, fe.walls, fe.reference, fe.controller)
+    swapped = (Wall.floor(e=0.7, points=("elbow", "tip")),)
+    with pytest.raises(ConfigError, match=r"constraint 0 acts on the point 'elbow', the "
+                                          r"controller's on 'tip'"):
+        check_plant(ctl3, None, swapped)
 
 
 def test_the_docs_example_runs_and_prints_the_rows():
