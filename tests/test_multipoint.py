@@ -515,3 +515,147 @@ def test_the_docs_example_runs_and_prints_the_rows():
         exec(compile(code, str(page), "exec"), {})
     first = out.getvalue().splitlines()[0]
     assert first == "('floor@elbow', 'floor@tip', 'right@mid')"
+
+
+# ----------------------------------------------------------------------------------------
+# the controller on points of the last link (issue 32, part 2)
+# ----------------------------------------------------------------------------------------
+FE = SCENARIOS["floor_elbow"]
+
+
+@pytest.fixture(scope="module")
+def fe_controller():
+    return TrackingController(FE.arm, FE.walls, FE.reference, FE.controller)
+
+
+def test_tip_only_rows_are_the_frame_of_the_end_effector():
+    """With every wall on the tip, the coordinate rows are the frame ``q_pos = R p - c`` of
+    the end effector, then phi and the joint angles: the coordinates before issue 32."""
+    from controllers.coordinates import ROW_LINK, coordinate_frame, coordinate_rows
+
+    for name in ("floor", "corner", "corner3"):
+        sc = SCENARIOS[name]
+        rows, offs = coordinate_rows(sc.arm, sc.walls)
+        R, c = coordinate_frame(sc.walls)
+        n = sc.arm.n
+        assert rows.shape == (n, 5)
+        np.testing.assert_array_equal(rows[:2, :2], R)
+        np.testing.assert_array_equal(offs[:2], c)
+        assert np.all(rows[:2, ROW_LINK] == n - 1) and np.all(rows[:2, 3] == 1.0)
+        assert list(rows[2:, ROW_LINK]) == [-1.0 - k for k in range(n - 2)]
+
+
+def test_the_gap_rows_are_the_plant_gaps_and_jq_is_their_derivative(fe_controller):
+    """q = Q(theta) of floor_elbow is (gap of the tip, gap of the elbow, x of the tip): the
+    first two rows equal the simulator's constraint gaps, Jq and dJq equal central
+    differences (step 1e-6) on random postures."""
+    ctl = fe_controller
+    pc = ctl.coords
+    sim = Simulator(FE.arm, FE.walls, SimConfig(h=1e-4))
+    assert sim.labels == tuple(w.name for w in ctl.walls) == ("floor@tip", "floor@elbow")
+    model = Model(FE.arm)
+    rng = np.random.default_rng(3)
+    eps = 1e-6
+    for _ in range(20):
+        theta = np.array([rng.uniform(0.5, 1.2), rng.uniform(-2.0, -1.2),
+                          rng.uniform(0.0, 1.0)])
+        dtheta = rng.uniform(-2.0, 2.0, 3)
+        q = pc.Q(theta)
+        gaps = [model.point(theta, c.link, c.s) @ np.array(FE.walls[0].normal)
+                for c in sim.constraints]
+        np.testing.assert_allclose(q[:2], gaps, rtol=0, atol=1e-15)
+        assert q[2] == model.fk(theta)[0]
+        Jq = pc.jacobian(theta)
+        J_fd = np.stack([(pc.Q(theta + eps * e) - pc.Q(theta - eps * e)) / (2 * eps)
+                         for e in np.eye(3)], axis=1)
+        np.testing.assert_allclose(Jq, J_fd, rtol=0, atol=1e-9)
+        dJ = pc.jacobian_dot(theta, dtheta)
+        dJ_fd = (pc.jacobian(theta + eps * dtheta) - pc.jacobian(theta - eps * dtheta)) / (
+            2 * eps)
+        np.testing.assert_allclose(dJ, dJ_fd, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(pc.dq(theta, dtheta), Jq @ dtheta, rtol=0, atol=1e-15)
+
+
+def test_the_reference_of_the_elbow_is_the_elbow_of_the_reference_posture(fe_controller):
+    """q^nc(t) = Q(theta^nc(t)) for the posture with the tip at X^nc(t) and the last link at
+    phi^nc(t) (closed-form inverse kinematics), and dq^nc, ddq^nc are the derivatives of
+    q^nc (central differences, step 1e-5)."""
+    ctl = fe_controller
+    ref = FE.reference
+    dt = 1e-5
+    for t in np.linspace(0.0, ref.period, 37):
+        q, dq, ddq = ctl.reference_q(t)
+        th = ctl.posture(ref.point(t), ref.orientation(t))
+        np.testing.assert_allclose(q, ctl.coords.Q(th), rtol=0, atol=1e-12)
+        qp, dqp, _ = ctl.reference_q(t + dt)
+        qm, dqm, _ = ctl.reference_q(t - dt)
+        np.testing.assert_allclose(dq, (qp - qm) / (2 * dt), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(ddq, (dqp - dqm) / (2 * dt), rtol=0, atol=1e-8)
+
+
+def test_crossing_times_of_the_elbow_are_the_zeros_of_its_reference_gap(fe_controller):
+    """t_exit, t_entry of each constraint: its reference gap vanishes there (1e-12 m), is
+    positive just before an exit and negative just after it; the elbow's window lies
+    inside the tip's (the index set grows and shrinks one constraint at a time)."""
+    ctl = fe_controller
+    (te_tip, tn_tip), (te_el, tn_el) = ctl.crossing_times().values()
+    for i, (te, tn) in enumerate([(te_tip, tn_tip), (te_el, tn_el)]):
+        for t, sign in ((te, -1.0), (tn, 1.0)):
+            assert abs(ctl.reference_q(t)[0][i]) < 1e-12
+            assert np.sign(ctl.reference_q(t + 1e-3)[0][i]) == sign
+            assert np.sign(ctl.reference_q(t - 1e-3)[0][i]) == -sign
+    assert te_tip < te_el < tn_el < tn_tip
+
+
+def test_a_singular_or_unreachable_multipoint_task_is_refused():
+    """Gaps that are dependent on the path (the last link vertical: the tip and the elbow
+    move together along the floor's normal) and a posture out of reach are refused at
+    construction, naming the instant."""
+    from dataclasses import replace
+
+    vertical = replace(FE.reference, extra=(-math.pi / 2,), orientation_amplitude=0.0)
+    with pytest.raises(ConfigError, match=r"singular on the path at t = "):
+        TrackingController(FE.arm, FE.walls, vertical, FE.controller)
+    far = replace(FE.reference, center=(1.3, 0.0))
+    with pytest.raises(ConfigError, match=r"the reference's start needs an impossible "
+                                          r"posture"):
+        TrackingController(FE.arm, FE.walls, far, FE.controller)
+
+
+@pytest.fixture(scope="module")
+def fe_run():
+    from controllers.scenarios import run_scenario
+
+    return run_scenario("floor_elbow", cycles=3)
+
+
+def test_floor_elbow_grows_and_shrinks_the_index_set_one_constraint_at_a_time(fe_run):
+    """Three cycles of floor_elbow: each has the tip's transition, then the elbow's, each
+    settles (t_f) before its planned detachment, detaches cleanly, and the elbow's
+    transition begins after the tip's has ended; the certificate of Theorem 1 holds on
+    every elbow transition (its conditions (a)-(e) [MB08, Th. 1])."""
+    table = fe_run.cycle_table()
+    assert len(table) == 3
+    for c in table:
+        tip, elbow = c["transitions"]
+        assert tip["walls"] == ["floor@tip"] and elbow["walls"] == ["floor@elbow"]
+        assert tip["t_f"] < elbow["tau0"] < elbow["t_f"] < elbow["t_d"] < tip["t_d"]
+        assert elbow["theorem1"]["held"], elbow["theorem1"]["why"]
+        assert c["clean_detachment"]
+
+
+def test_floor_elbow_pushes_with_both_points_as_designed(fe_run):
+    """On the two-point constrained phase (both gaps below 0.1 mm, 1 s around its middle)
+    the measured multipliers match the designed lambda_d for the tip (beta, 1 %) and for
+    the elbow (its release ramp C1 (t_d - t), which the force loop follows with a lag:
+    measured 0.055 N on 2.47 N; tolerance 0.1 N), and neither point penetrates more than
+    0.01 mm."""
+    tr = fe_run.trace
+    both = (tr.gap[:, 0] < 1e-4) & (tr.gap[:, 1] < 1e-4)
+    window = both & (tr.t % 10.0 > 5.0) & (tr.t % 10.0 < 6.0)
+    assert window.sum() > 2500
+    lam, lam_d = tr.lam[window].mean(0), tr.lam_d[window].mean(0)
+    assert np.all(lam_d > 0.5)
+    np.testing.assert_allclose(lam[0], lam_d[0], rtol=0.01)
+    assert abs(lam[1] - lam_d[1]) < 0.1
+    assert tr.gap.min() > -1e-5
