@@ -76,6 +76,10 @@ def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
     # (the nominal controller itself unless a geometry mismatch moved them); statistics
     # only, the controller keeps its own walls
     ctl = core.task_controller(0)
+    from controllers.task import TaskSchedule, task_metrics
+
+    schedule = TaskSchedule(ctl)
+    gaps = None if schedule.tip_only else []  # walls on other points than the tip
     zero = np.zeros(env.action_space.shape, np.float32)
     ret, int_V, sq_err, n = 0.0, 0.0, 0.0, 0
     terms: dict[str, float] = {}
@@ -99,11 +103,14 @@ def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
         force = core.loop.impulse_sum[0, :core.m] / core.T
         max_force = max(max_force, float(np.max(force)))
         p = fk(core.loop.theta[0])
-        e = p - _projected_reference(ctl, info["t"])
+        e = p - (_projected_reference(ctl, info["t"]) if gaps is None
+                 else schedule.target(info["t"]))
         sq_err += float(e @ e)
         n += 1
         ts.append(info["t"])
         tips.append(p)
+        if gaps is not None:
+            gaps.append(schedule.gaps(core.loop.theta[0]))
         forces.append(np.array(info["force"], float))
         if info["transition"] is not None:
             lams.append(info["transition"]["lambda_I"])
@@ -114,10 +121,8 @@ def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
             xy.append(p)
             t_list.append(info["t"])
     cycles = max(info["t"] / core.period, 1e-9)
-    from controllers.task import TaskSchedule, task_metrics
-
-    task = task_metrics(TaskSchedule(ctl), ts, tips, forces,
-                        t_end=core.max_steps * core.T, failure=failure)
+    task = task_metrics(schedule, ts, tips, forces, t_end=core.max_steps * core.T,
+                        failure=failure, gaps=gaps)
     out = {"seed": seed, "return": ret, "v_cost": int_V, "v_task_cost": int_V_task,
            "rms_tracking_error": math.sqrt(sq_err / max(n, 1)),
            "impacts_per_cycle": impacts / cycles,

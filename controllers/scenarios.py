@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from controllers.config import CircleReference, ControllerConfig
+from controllers.coordinates import split_points
 from sim.config import ArmConfig, SimConfig, Wall
 from sim.errors import ConfigError
 
@@ -39,6 +40,9 @@ class Scenario:
     """A complete closed-loop task.
 
     ``theta0``: initial joint angles [rad]; ``None`` starts at rest at X^nc(0) + ``offset``.
+    ``walls`` are stored one wall per constraint (:func:`controllers.coordinates.
+    split_points`: a wall on the tip and the elbow becomes ``floor@tip`` and
+    ``floor@elbow``), the rows of the controller and of the plant.
     """
 
     name: str
@@ -51,6 +55,10 @@ class Scenario:
     theta0: tuple[float, ...] | None = None
     offset: tuple[float, float] = (0.0, 0.0)
     cycles: int = 20
+
+    def __post_init__(self):
+        # one wall per constraint, as the controller and the plant's rows have them
+        object.__setattr__(self, "walls", split_points(tuple(self.walls), self.arm.n))
 
     @property
     def duration(self) -> float:
@@ -116,6 +124,8 @@ SCENARIOS["floor_elbow"] = Scenario(
                 "-0.03) r = 0.1 m, orientation -0.2353 + 0.1537 sin(a + 0.426), T = 10 s: "
                 "tip, tip and elbow, tip, free",
     arm=ArmConfig.three_link(),
+    # split into one wall per point (floor@tip, floor@elbow) by Scenario, as the
+    # controller does, so that the envs' per-wall tables have a row per constraint
     walls=(Wall.floor(e=0.7, points=("tip", "elbow")),),
     reference=CircleReference(center=(0.6, -0.03), radius=0.1, period=10.0,
                               start_angle=math.pi / 2, extra=(-0.2353,), orientation_amplitude=0.1537,

@@ -114,12 +114,43 @@ class TaskSchedule:
         self.budget = float(cfg.transition_budget_s)
         self.beta, self.c1, self.c2 = float(cfg.beta), float(cfg.c1), float(cfg.c2)
         self.period = float(self.reference.period)
-        self.t_exit, self.t_entry = crossing_times(self.reference, self.walls)
+        n = controller.arm.n
+        #: every wall on the end effector (the tasks before issue 32): the reference's gap
+        #: and the plant's follow from the tip alone
+        self.tip_only = all(w.points[0].is_tip(n) for w in self.walls)
+        if self.tip_only:
+            self.t_exit, self.t_entry = crossing_times(self.reference, self.walls)
+        else:
+            self.t_exit = np.array(controller.rp.t_exit, float)
+            self.t_entry = np.array(controller.rp.t_entry, float)
+        #: the walls on the tip, on which the tip's reference is projected
+        self.tip_walls = tuple(w for w in self.walls if w.points[0].is_tip(n))
         self._lead = np.array([self._tau0_lead(i) for i in range(len(self.walls))])
 
     def gap_nc(self, i: int, t: float) -> float:
-        """The reference's gap to wall ``i`` at ``t`` [m]."""
-        return float(self.walls[i].gap_of_point(np.array(self.reference.point(t))))
+        """The reference's gap to wall ``i`` at ``t`` [m]: of the tip's circle X^nc(t), or
+        for a wall on another point, of that point's reference (the gap row i of
+        q^nc(t), :meth:`controllers.closed_loop.TrackingController.reference_q`)."""
+        if self.tip_only:
+            return float(self.walls[i].gap_of_point(np.array(self.reference.point(t))))
+        return float(self.controller.reference_q(t)[0][i])
+
+    def target(self, t: float) -> np.ndarray:
+        """Where the tip is to be at ``t`` [m]: X^nc(t) projected on the tip's walls."""
+        return project(self.reference.point(t), self.tip_walls)
+
+    def gaps(self, theta) -> np.ndarray:
+        """The gap of each wall's point for joint angles ``theta`` (m,) [m]: ``n_i . p_i -
+        offset_i``, the plant's constraint rows when the walls are the plant's."""
+        from sim.model import Model
+
+        model = getattr(self, "_model", None)
+        if model is None:
+            model = self._model = Model(self.controller.arm)
+        th = np.asarray(theta, float)
+        return np.array([float(np.dot(w.normal, model.point(th, w.points[0].link,
+                                                              w.points[0].s))) - w.offset
+                         for w in self.walls])
 
     def _tau0_lead(self, i: int) -> float:
         """t_exit - tau0 for wall i: the reference's gap falls to psi that long before it
@@ -236,14 +267,17 @@ def task_failure(failure, complete, rms, oracle_rms=None,
 
 def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
                  failure: str | None = None,
-                 tolerances: TaskTolerances = TaskTolerances()) -> dict:
+                 tolerances: TaskTolerances = TaskTolerances(), gaps=None) -> dict:
     """The task metrics of one episode from its samples.
 
     ``t`` (K,) sample instants [s]; ``tip`` (K, 2) the plant's end-effector position at
     them [m]; ``force`` (K, m) the normal contact force per wall [N] (the mean of the
     period that ends at ``t``); ``t_end``: the episode's scheduled end [s] (crossings
     whose detachment slack runs past it are not scored); ``failure``: the episode's
-    failure name, if it terminated (its remaining crossings count as incomplete).
+    failure name, if it terminated (its remaining crossings count as incomplete);
+    ``gaps`` (K, m): the gap of each wall's point [m] (:meth:`TaskSchedule.gaps` of the
+    plant's joint angles), needed when a wall acts on another point than the tip; with
+    every wall on the tip, ``None`` computes them from ``tip``.
 
     Returns a dict: ``tracking_rms`` [m], ``tracking_max_per_cycle`` [m] (list),
     ``force_error`` (mean |f - f_prescribed| on the scheduled constrained phases [N],
@@ -264,9 +298,19 @@ def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
     if not (np.all(np.isfinite(tip)) and np.all(np.isfinite(force))):
         raise ValueError("task_metrics got a non-finite tip position or force: the "
                          "episode's samples must be finite.")
-    target = np.array([project(schedule.reference.point(x), walls) for x in t])
+    if schedule.tip_only:
+        target = np.array([project(schedule.reference.point(x), walls) for x in t])
+    else:
+        target = np.array([schedule.target(x) for x in t])
     err = np.linalg.norm(tip - target, axis=1)
-    gaps = np.array([[w.gap_of_point(p) for w in walls] for p in tip]).reshape(len(t), -1)
+    if gaps is None:
+        if not schedule.tip_only:
+            raise ValueError("task_metrics needs gaps (K, m) when a wall acts on another "
+                             "point than the tip: pass TaskSchedule.gaps(theta) of the "
+                             "plant's joint angles at each sample.")
+        gaps = np.array([[w.gap_of_point(p) for w in walls] for p in tip]).reshape(len(t), -1)
+    else:
+        gaps = np.asarray(gaps, float).reshape(len(t), len(walls))
     on = gaps <= tol.contact_gap
     period = schedule.period
     n_cycles = max(1, int(math.ceil(t_end / period - 1e-9)))

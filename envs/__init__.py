@@ -43,6 +43,8 @@ ENV_IDS = {
     "Complementarity/TwoLinkFloor-v0": "floor",
     "Complementarity/TwoLinkCorner-v0": "corner",
     "Complementarity/ThreeLinkCorner-v0": "corner3",
+    # issue 32: the floor under the tip and the elbow, two constraints on two links
+    "Complementarity/ThreeLinkFloorElbow-v0": "floor_elbow",
 }
 
 

@@ -35,6 +35,7 @@ ACTION_SCALES = {
     "floor": {"residual": (5.0, 2.5), "torque": (22.0, 8.0)},
     "corner": {"residual": (5.0, 2.5), "torque": (27.0, 13.0)},
     "corner3": {"residual": (5.0, 3.0, 1.0), "torque": (32.0, 21.0, 5.0)},
+    "floor_elbow": {"residual": (5.0, 3.0, 1.0), "torque": (32.0, 21.0, 5.0)},
 }
 
 
