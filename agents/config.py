@@ -15,6 +15,7 @@ ENV_ALIASES = {
     "TwoLinkFloor": "Complementarity/TwoLinkFloor-v0",
     "TwoLinkCorner": "Complementarity/TwoLinkCorner-v0",
     "ThreeLinkCorner": "Complementarity/ThreeLinkCorner-v0",
+    "ThreeLinkFloorElbow": "Complementarity/ThreeLinkFloorElbow-v0",
 }
 
 

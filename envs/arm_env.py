@@ -341,6 +341,23 @@ class ComplementarityArmEnv(gym.Env):
         super().close()
 
 
+def desired_tip(ctl, qd) -> np.ndarray | None:
+    """The end effector's position [m] that the paper coordinates ``qd`` ask for: from its
+    frame ``q_pos = R p - c`` with every wall on the tip; with walls on other points, from
+    the two coordinate rows on the tip (its gap and its position along the wall, issue
+    32), else ``None`` (no desired point is drawn)."""
+    if ctl.R is not None:
+        return np.linalg.solve(ctl.R, qd[:2] + ctl.c)
+    from controllers.coordinates import ROW_AX, ROW_AY, ROW_LINK, ROW_S
+
+    rows, offs = ctl.coords.rows, ctl.coords.offsets
+    tip = [r for r in range(ctl.n) if rows[r, ROW_LINK] == ctl.n - 1 and rows[r, ROW_S] == 1.0]
+    if len(tip) != 2:
+        return None
+    A = rows[tip][:, [ROW_AX, ROW_AY]]
+    return np.linalg.solve(A, np.asarray(qd)[tip] + offs[tip])
+
+
 def render_row(core: EnvCore, renderer, row: int) -> np.ndarray:
     """A frame of row ``row``: its true walls (and the controller's model of them, dashed,
     where they differ), the arm, the target point X^nc(t), the desired point q_d
@@ -352,7 +369,7 @@ def render_row(core: EnvCore, renderer, row: int) -> np.ndarray:
     renderer.set_walls(core.plant_walls[row], core.scenario.walls)
     t = float(loop.t[row])
     qd = loop.qd[row]
-    desired_xy = np.linalg.solve(ctl.R, qd[:2] + ctl.c)
+    desired_xy = desired_tip(ctl, qd)
     forces = loop.impulse_sum[row, :core.m] / core.T
     tangential = loop.impulse_t_sum[row, :core.m] / core.T
     if not (np.all(np.isfinite(forces)) and np.all(np.isfinite(tangential))):

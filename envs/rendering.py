@@ -506,9 +506,16 @@ class ArmRenderer:
         draw = ImageDraw.Draw(img)
         if finite:
             joints = self._model.joint_positions(theta)
+            n = len(joints) - 1
+            # each wall's contact point: the tip, or another point of the arm (issue 32)
+            points = [joints[-1] if w.points[0].is_tip(n) else
+                      self._model.point(theta, w.points[0].link, w.points[0].s)
+                      for w in self.walls]
             if forces is not None:
-                self._draw_forces(draw, joints[-1], forces, scale, tangential, mu)
+                self._draw_forces(draw, points, forces, scale, tangential, mu)
             self._draw_arm(draw, joints, scale)
+            if forces is not None:
+                self._draw_contact_points(draw, points, forces, scale, n)
         if target is not None and np.all(np.isfinite(target)):
             (u, v), = self._px(target, scale)
             rad = TARGET_RADIUS_PX * scale
@@ -539,16 +546,29 @@ class ArmRenderer:
         rad = END_EFFECTOR_RADIUS_PX * scale
         draw.ellipse((u - rad, v - rad, u + rad, v + rad), fill=ARM_COLOR)
 
-    def _draw_forces(self, draw: ImageDraw.ImageDraw, tip: np.ndarray, forces: np.ndarray,
+    def _draw_contact_points(self, draw: ImageDraw.ImageDraw, points, forces: np.ndarray,
+                             scale: int, n: int) -> None:
+        """A ring in the force colour at each loaded contact point that is not the end
+        effector (the elbow on a floor, issue 32): where the arm touches the wall."""
+        rad = END_EFFECTOR_RADIUS_PX * scale
+        for wall, p, force in zip(self.walls, points, forces):
+            if not force > 0.0 or wall.points[0].is_tip(n):
+                continue
+            (u, v), = self._px(p, scale)
+            draw.ellipse((u - rad, v - rad, u + rad, v + rad), outline=FORCE_COLOR,
+                         width=CONE_WIDTH_PX * scale + scale)
+
+    def _draw_forces(self, draw: ImageDraw.ImageDraw, points, forces: np.ndarray,
                      scale: int, tangential: np.ndarray | None = None,
                      mu: np.ndarray | None = None) -> None:
-        """An arrow from the end effector ``tip`` (2,) [m] for each loaded wall: the contact
-        force λ_n n + λ_t t (along the normal n without friction), inside the friction
-        cone's two edges when the wall's μ > 0."""
-        (u0, v0), = self._px(tip, scale)
+        """An arrow from each loaded wall's contact point (``points[i]``, (2,) [m]: the end
+        effector, or another point of the arm) for each loaded wall: the contact force
+        λ_n n + λ_t t (along the normal n without friction), inside the friction cone's two
+        edges when the wall's μ > 0."""
         for i, (wall, force) in enumerate(zip(self.walls, forces)):
             if not force > 0.0:
                 continue
+            (u0, v0), = self._px(points[i], scale)
             n_xy = np.array(wall.normal)
             t_xy = np.array([-n_xy[1], n_xy[0]])
             mu_i = wall.mu if mu is None else float(mu[i])

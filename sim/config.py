@@ -473,7 +473,8 @@ class Constraint:
     link: the point's link, resolved to 0-based (``0 <= link < n``).
     s: the point's fraction of the link, in [0, 1].
     label: ``"<wall name>@<point name>"`` (e.g. ``"floor@tip"``, ``"floor@elbow"``; an
-        unnamed wall is ``"wall <wall>"``).
+        unnamed wall is ``"wall <wall>"``; a wall of one point already named
+        ``"<name>@<point name>"``, as the controller splits them, keeps its name).
     """
 
     index: int
@@ -531,7 +532,11 @@ def constraints_of(walls, model_config) -> tuple[Constraint, ...]:
                     f"{seen[key]!r} and {q.name!r} on this {n}-link arm: two equal "
                     f"constraints make the impact LCP singular. List each point once.")
             seen[key] = q.name
-            out.append(Constraint(len(out), w_index, q, link, q.s, f"{wname}@{q.name}"))
+            # a wall already named after its single point (the controller's split walls,
+            # "floor@elbow") keeps its name as the label
+            label = (wname if len(w.points) == 1 and wname.endswith(f"@{q.name}")
+                     else f"{wname}@{q.name}")
+            out.append(Constraint(len(out), w_index, q, link, q.s, label))
     return tuple(out)
 
 

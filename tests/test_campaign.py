@@ -130,8 +130,22 @@ def test_the_shipped_campaign_is_the_one_of_issue_14():
     # the issue's budget: at most 10 min per run; the learning rate decays to 0
     assert all(r[2].max_minutes <= 10 and r[2].lr_schedule == "linear" for r in c.runs())
     for other in ("smoke.yml", "payload-constant-lr.yml", "payload-attempts.yml",
-                  "payload-r2.yml"):
+                  "payload-r2.yml", "geometry.yml"):
         load_campaign(ROOT / "agents" / "campaigns" / other)
+
+
+def test_the_multipoint_id_has_the_payload_campaign_protocol():
+    """floor-elbow.yml (issue 32) runs payload.yml's groups, seeds, budget and evaluation
+    on ThreeLinkFloorElbow, so the task metrics apply to it as to the other ids."""
+    c = load_campaign(ROOT / "agents" / "campaigns" / "floor-elbow.yml")
+    ref = load_campaign(ROOT / "agents" / "campaigns" / "payload.yml")
+    assert c.ids == ("Complementarity/ThreeLinkFloorElbow-v0",)
+    assert len(c.runs()) == 5 + 3 + 5
+    for (_, _, cfg), (_, _, cfg_ref) in zip(c.runs(), ref.runs()[:13], strict=True):
+        for key in ("mode", "algo", "timesteps", "max_minutes", "lr_schedule", "n_envs",
+                    "validation_metric", "normalize_reward", "mismatch", "randomize"):
+            assert getattr(cfg, key) == getattr(cfg_ref, key), key
+    assert c.evaluation.seeds == ref.evaluation.seeds
 
 
 @pytest.mark.parametrize("over, match", [

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.closed_loop import TrackingController, check_plant
+from controllers.closed_loop import TrackingController, check_plant, run_closed_loop
 from controllers.scenarios import SCENARIOS
 from sim import (
     ArmConfig,
@@ -659,3 +659,25 @@ def test_floor_elbow_pushes_with_both_points_as_designed(fe_run):
     np.testing.assert_allclose(lam[0], lam_d[0], rtol=0.01)
     assert abs(lam[1] - lam_d[1]) < 0.1
     assert tr.gap.min() > -1e-5
+
+
+def test_the_tip_and_the_elbow_hit_the_floor_together_when_the_last_link_is_flat():
+    """With the last link held flat (phi^nc = 0), the elbow's reference gap is the tip's:
+    both cross at the same instants, the phase machine plans one transition onto both
+    constraints [MB08, §4.2: the first p constraints at once], whose impacts settle (t_f
+    before the planned detachment), and both detach together, cleanly, each cycle."""
+    from dataclasses import replace
+
+    ref = replace(FE.reference, extra=(0.0,), orientation_amplitude=0.0)
+    ctl = TrackingController(FE.arm, FE.walls, ref, FE.controller)
+    (te0, tn0), (te1, tn1) = ctl.crossing_times().values()
+    assert abs(te0 - te1) < 1e-12 and abs(tn0 - tn1) < 1e-12
+    sc = replace(FE, reference=ref, cycles=2)
+    res = run_closed_loop(ctl, sc.sim, ctl.initial_state_on_reference(sc.offset),
+                          duration=sc.duration)
+    for c in res.cycle_table():
+        (tr,) = c["transitions"]
+        assert tr["walls"] == ["floor@tip", "floor@elbow"]
+        assert tr["n_impacts"] >= 2 and tr["t_f"] < tr["t_d"]
+        assert c["clean_detachment"]
+    assert res.trace.gap.min() > -1e-5
