@@ -384,7 +384,8 @@ def check_plant(controller: TrackingController, plant_arm, plant_walls):
         raise ConfigError(
             f"the plant has {len(walls)} wall(s), the controller {ctl.m}: expected one plant "
             f"wall per controller wall (the true position of each wall the controller "
-            f"models; a wall on several points counts once per point). Pass {ctl.m} walls, e.g. Wall.displaced(...) of the controller's.")
+            f"models; a wall on several points counts once per point). Pass {ctl.m} walls, "
+            f"e.g. Wall.displaced(...) of the controller's.")
     for i, w in enumerate(walls):
         if not isinstance(w, Wall):
             raise ConfigError(f"plant_walls[{i}] must be a sim.Wall, got {type(w).__name__}.")

@@ -78,7 +78,7 @@ def point_crossing_times(ref: CircleReference, walls, arm) -> tuple[np.ndarray,
     rp = make_ref_params(ref, walls, n, t_exit=np.full(m, np.nan), t_entry=np.full(m, np.nan))
     q, dq, ddq = np.zeros(n), np.zeros(n), np.zeros(n)
 
-    def gap(i, t):
+    def gap(t, i):
         reference_q(rp, rows, offs, n, t, q, dq, ddq)
         return q[i]
 
@@ -92,11 +92,11 @@ def point_crossing_times(ref: CircleReference, walls, arm) -> tuple[np.ndarray,
         if w.points[0].is_tip(n):
             t_exit[i], t_entry[i] = tip_exit[i], tip_entry[i]
             continue
-        g = np.array([gap(i, t) for t in ts])
+        g = np.array([gap(t, i) for t in ts])
         exits, entries = [], []
         for k in range(len(ts) - 1):
             if (g[k] >= 0.0) != (g[k + 1] >= 0.0):
-                t = brentq(lambda x: gap(i, x), ts[k], ts[k + 1], xtol=1e-13)
+                t = brentq(gap, ts[k], ts[k + 1], args=(i,), xtol=1e-13)
                 (exits if g[k] >= 0.0 else entries).append(t % T)
         if len(exits) > 1 or len(entries) > 1:
             raise ConfigError(

@@ -112,24 +112,25 @@ SCENARIOS["corner3"] = replace(
 # floor_elbow (issue 32): two constraints on two links. The three-link arm's tip tracks a
 # circle whose centre is 3 cm below the floor (on the floor 60 % of the period) while the
 # last link's orientation swings with it, phi^nc = -0.2353 + 0.1537 sin(a(t) + 0.426):
-# from the top of the circle, the tip lands (t = 2.01 s), then the elbow (the joint before
-# the last link) comes down (3.53 s), the last link slides flat along the floor with both
-# points pushing, the elbow lifts (7.18 s) and then the tip (7.99 s). q = (gap of the tip, gap of the elbow, x of
-# the tip). The swing was solved for these crossings and a reference of the elbow 4 cm
-# below the floor at its deepest: an elbow transition lasts about 2 s (its impacts make
-# the tip bounce too), so its window must be longer than the tip's transition plus that.
+# from the top of the circle, the tip lands (t = 2.01 s), then the elbow (the joint
+# before the last link) comes down (3.53 s), the last link slides flat along the floor
+# with both points pushing, the elbow lifts (7.18 s) and then the tip (7.99 s).
+# q = (gap of the tip, gap of the elbow, x of the tip). The swing was solved for these
+# crossings and a reference of the elbow 4 cm below the floor at its deepest: an elbow
+# transition lasts about 1.6 s (its impacts make the tip bounce too), so its window must
+# be longer than the tip's transition plus that (docs/multipoint.md).
 SCENARIOS["floor_elbow"] = Scenario(
     name="floor_elbow",
     description="three-link arm, floor y >= 0 under the tip and the elbow, circle (0.6, "
-                "-0.03) r = 0.1 m, orientation -0.2353 + 0.1537 sin(a + 0.426), T = 10 s: "
-                "tip, tip and elbow, tip, free",
+                "-0.03) r = 0.1 m, orientation -0.2353 + 0.1537 sin(a + 0.426), "
+                "T = 10 s: tip, tip and elbow, tip, free",
     arm=ArmConfig.three_link(),
     # split into one wall per point (floor@tip, floor@elbow) by Scenario, as the
     # controller does, so that the envs' per-wall tables have a row per constraint
     walls=(Wall.floor(e=0.7, points=("tip", "elbow")),),
     reference=CircleReference(center=(0.6, -0.03), radius=0.1, period=10.0,
-                              start_angle=math.pi / 2, extra=(-0.2353,), orientation_amplitude=0.1537,
-                              orientation_phase=0.426),
+                              start_angle=math.pi / 2, extra=(-0.2353,),
+                              orientation_amplitude=0.1537, orientation_phase=0.426),
     controller=_GAINS,
     sim=SimConfig(h=1e-4),
     offset=(0.0, 0.0),

@@ -48,6 +48,7 @@ class ComplementarityArmEnv(gym.Env):
     | floor | (5.0, 2.5) | (22.0, 8.0) |
     | corner | (5.0, 2.5) | (27.0, 13.0) |
     | corner3 | (5.0, 3.0, 1.0) | (32.0, 21.0, 5.0) |
+    | floor_elbow | (5.0, 3.0, 1.0) | (29.0, 10.0, 9.0) |
 
     The torque scales are about 1.5x the largest expert torque of each joint; the residual
     scales cover the gravity error of a +60 % payload with margin (`envs/config.py`).

@@ -27,15 +27,16 @@ V_REFERENCES = ("schedule", "controller")
 #: action a in [-1, 1]^n to ``scale * a``. From expert episodes of the default env (three
 #: seeds each, ``python benchmarks/expert_torques.py``), largest |u_expert| per joint:
 #: floor (14.4, 4.9), corner (18.0, 8.5), corner3 (21.5, 14.1, 3.2) N m; RMS after the
-#: first second (5.4, 1.4), (5.1, 2.0), (5.6, 3.5, 0.66) N m. The residual scale covers the
-#: gravity error of a +60 % payload at the tip (about 3.8 and 1.8 N m on the two joints of
-#: TwoLinkFloor) with margin; the torque scale is about 1.5x the largest expert torque, so
+#: first second (5.4, 1.4), (5.1, 2.0), (5.6, 3.5, 0.66) N m; floor_elbow (issue 32,
+#: period means, seeds 0-2): largest (19.1, 6.4, 5.9), RMS (4.9, 2.1, 0.84) N m. The
+#: residual scale covers the gravity error of a +60 % payload at the tip (about 3.8 and
+#: 1.8 N m on the two joints of TwoLinkFloor) with margin; the torque scale is about 1.5x the largest expert torque, so
 #: that a pure-RL policy can reproduce the expert without saturating.
 ACTION_SCALES = {
     "floor": {"residual": (5.0, 2.5), "torque": (22.0, 8.0)},
     "corner": {"residual": (5.0, 2.5), "torque": (27.0, 13.0)},
     "corner3": {"residual": (5.0, 3.0, 1.0), "torque": (32.0, 21.0, 5.0)},
-    "floor_elbow": {"residual": (5.0, 3.0, 1.0), "torque": (32.0, 21.0, 5.0)},
+    "floor_elbow": {"residual": (5.0, 3.0, 1.0), "torque": (29.0, 10.0, 9.0)},
 }
 
 
