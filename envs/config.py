@@ -30,8 +30,9 @@ V_REFERENCES = ("schedule", "controller")
 #: first second (5.4, 1.4), (5.1, 2.0), (5.6, 3.5, 0.66) N m; floor_elbow (issue 32,
 #: period means, seeds 0-2): largest (19.1, 6.4, 5.9), RMS (4.9, 2.1, 0.84) N m. The
 #: residual scale covers the gravity error of a +60 % payload at the tip (about 3.8 and
-#: 1.8 N m on the two joints of TwoLinkFloor) with margin; the torque scale is about 1.5x the largest expert torque, so
-#: that a pure-RL policy can reproduce the expert without saturating.
+#: 1.8 N m on the two joints of TwoLinkFloor) with margin; the torque scale is about 1.5x
+#: the largest expert torque, so that a pure-RL policy can reproduce the expert without
+#: saturating.
 ACTION_SCALES = {
     "floor": {"residual": (5.0, 2.5), "torque": (22.0, 8.0)},
     "corner": {"residual": (5.0, 2.5), "torque": (27.0, 13.0)},
