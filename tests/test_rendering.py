@@ -255,3 +255,28 @@ def test_human_window_shows_frames_headless(setup):
             window.show(np.zeros((4, 4)))
     finally:
         plt.switch_backend(backend)
+
+
+def test_a_loaded_contact_point_off_the_tip_is_ringed_and_its_arrow_starts_there():
+    """Issue 32: with the tip and the elbow on the floor (the last link flat), a force on
+    the elbow's wall draws a ring and an arrow at the elbow, in the force colour; no force
+    there draws nothing at the elbow. The tip's wall draws from the tip, as before."""
+    from controllers.scenarios import SCENARIOS
+
+    sc = SCENARIOS["floor_elbow"]
+    renderer = ArmRenderer(sc.arm, sc.walls, sc.reference)
+    theta = np.array([-1.0, 0.75, 0.25])      # phi = 0: elbow and tip at the same height
+    elbow = Model(sc.arm).point(theta, -2, 1.0)
+    tip = Model(sc.arm).fk(theta)
+    r = 6  # px around a point
+
+    def near(frame, p):
+        row, col = _pixel(renderer, *p)
+        return _count(frame[row - r:row + r + 1, col - r:col + r + 1], FORCE_COLOR)
+
+    none = renderer.render(theta, forces=np.zeros(2))
+    elbow_only = renderer.render(theta, forces=np.array([0.0, 5.0]))
+    tip_only = renderer.render(theta, forces=np.array([5.0, 0.0]))
+    assert near(none, elbow) == 0 and near(none, tip) == 0
+    assert near(elbow_only, elbow) > 20 and near(elbow_only, tip) == 0
+    assert near(tip_only, tip) > 0 and near(tip_only, elbow) == 0
