@@ -46,6 +46,9 @@ from sim.errors import ConfigError
 RNG_SEED = 6483
 FD_EPS = 1e-6          # central differences: truncation ~eps², round-off ~1e-16/eps
 NAMES = ("floor", "corner", "corner3")
+#: with the tip and the elbow on one floor (issue 32): q = (gap of the tip, gap of the
+#: elbow, x of the tip)
+COORD_NAMES = NAMES + ("floor_elbow",)
 
 
 def controller(name: str, **config) -> TrackingController:
@@ -84,11 +87,11 @@ def wrap(a):
 # ========================================================================================
 # paper coordinates [MB08, §3]
 # ========================================================================================
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", COORD_NAMES)
 def test_dMq_minus_2Cq_is_skew_symmetric(name):
     """[MB08, §7 (b)]: N = dM_q/dt - 2 C_q, dM_q/dt by central differences along dtheta.
     Measured max |N + N'| / max |N|: 4.2e-9 (floor), 8.2e-10 (corner), 2.2e-9 (corner3);
-    tolerance 1e-6. Negative control: C_q without its -M Jq^{-1} dJq term gives O(1)."""
+    tolerance 1e-6 (floor_elbow too: the coordinates from two links' gaps). Negative control: C_q without its -M Jq^{-1} dJq term gives O(1)."""
     pc = coords(name)
     worst = wrong = 0.0
     for th, dth in regular_states(pc):
@@ -129,7 +132,7 @@ def test_inverse_on_negative_elbow_branch(name):
         np.testing.assert_allclose(pc.Q(other), q, atol=1e-10)
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", COORD_NAMES)
 def test_jacobians_match_finite_differences(name):
     """Jq = dQ/dtheta and dJq/dt along dtheta; measured errors <= 1.8e-10, tolerance 1e-8."""
     pc = coords(name)
@@ -143,15 +146,17 @@ def test_jacobians_match_finite_differences(name):
         np.testing.assert_allclose(pc.dq(th, dth), pc.jacobian(th) @ dth, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", COORD_NAMES)
 def test_gravity_in_q_is_gradient_of_potential(name):
-    """G_q = dP/dq, with P(q) = potential_energy(inverse(q)); measured <= 2e-9, tol 1e-7."""
+    """G_q = dP/dq, with P(q) = potential_energy(inverse(q)) (Newton from theta, which
+    the coordinates of floor_elbow need: no closed-form first guess); measured <= 2e-9,
+    tol 1e-7."""
     pc = coords(name)
     for th, _ in regular_states(pc, count=4):
         q = pc.Q(th)
-        grad = [(pc.model.potential_energy(pc.inverse(q + FD_EPS * e))
-                 - pc.model.potential_energy(pc.inverse(q - FD_EPS * e))) / (2 * FD_EPS)
-                for e in np.eye(pc.n)]
+        grad = [(pc.model.potential_energy(pc.inverse(q + FD_EPS * e, theta_guess=th))
+                 - pc.model.potential_energy(pc.inverse(q - FD_EPS * e, theta_guess=th)))
+                / (2 * FD_EPS) for e in np.eye(pc.n)]
         np.testing.assert_allclose(pc.G_q(th), grad, rtol=0, atol=1e-7)
 
 

@@ -51,8 +51,10 @@ def test_torchrl_gym_env_builds_every_id(torchrl_envs, env_id):
     GymEnv, _, _, check_env_specs = torchrl_envs
     env = GymEnv(env_id)
     inner = env._env
+    from controllers.scenarios import SCENARIOS
+
     assert env.action_spec.shape == inner.action_space.shape == (
-        3 if ENV_IDS[env_id] == "corner3" else 2,)
+        SCENARIOS[ENV_IDS[env_id]].arm.n,)
     assert env.observation_spec["observation"].shape == inner.observation_space.shape
     check_env_specs(env)
     td = env.rollout(5)
