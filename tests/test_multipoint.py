@@ -645,14 +645,14 @@ def test_floor_elbow_grows_and_shrinks_the_index_set_one_constraint_at_a_time(fe
 
 
 def test_floor_elbow_pushes_with_both_points_as_designed(fe_run):
-    """On the two-point constrained phase (both gaps below 0.1 mm, 1 s around its middle)
+    """On the two-point constrained phase (both gaps below 0.1 mm, 1 s of its middle)
     the measured multipliers match the designed lambda_d for the tip (beta, 1 %) and for
     the elbow (its release ramp C1 (t_d - t), which the force loop follows with a lag:
-    measured 0.055 N on 2.47 N; tolerance 0.1 N), and neither point penetrates more than
-    0.01 mm."""
+    measured 0.05-0.09 N above a ramp of 2.1-1.3 N; tolerance 0.1 N), and neither point
+    penetrates more than 0.01 mm."""
     tr = fe_run.trace
     both = (tr.gap[:, 0] < 1e-4) & (tr.gap[:, 1] < 1e-4)
-    window = both & (tr.t % 10.0 > 5.0) & (tr.t % 10.0 < 6.0)
+    window = both & (tr.t % 10.0 > 5.6) & (tr.t % 10.0 < 6.6)
     assert window.sum() > 2500
     lam, lam_d = tr.lam[window].mean(0), tr.lam_d[window].mean(0)
     assert np.all(lam_d > 0.5)
