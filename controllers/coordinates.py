@@ -26,8 +26,8 @@ import numpy as np
 
 from sim.config import ArmConfig, Wall
 from sim.errors import ConfigError, as_finite_vector
-from sim.model import KIND_ARM, Model, point_jacobian_dot
-from sim.jit import inlined
+from sim.model import KIND_ARM, Model, jacobian_dot, point_jacobian_dot
+from sim.jit import callee, inlined
 
 #: |det R| below this means the wall normals are (nearly) parallel.
 DEPENDENT_TOL = 1e-6
@@ -286,6 +286,34 @@ def check_walls(arm: ArmConfig, walls, config=None) -> None:
             RuntimeWarning, stacklevel=3)
 
 
+@callee
+def _point_row(model, model_work, dtheta, r, R, c, q, Jq, dJq, Jd):
+    """Row ``r`` of :func:`paper_coordinates` for a point that is not the tip (issue 32):
+    ``q_r = a . p_{k,s} - c_r`` with its Jacobian and the Jacobian's derivative (the
+    kernels of :mod:`sim.model`). A real call, not inlined: the tasks with every wall on
+    the tip never take it, and the closed loop's compile does not grow with it."""
+    n = model.n
+    link = np.int64(R[r, ROW_LINK])
+    s = R[r, ROW_S]
+    ax = R[r, ROW_AX]
+    ay = R[r, ROW_AY]
+    if s == 1.0:
+        px = model_work.o[link + 1, 0]
+        py = model_work.o[link + 1, 1]
+    else:
+        d = s * model.l[link]
+        px = model_work.o[link, 0] + d * model_work.cphi[link]
+        py = model_work.o[link, 1] + d * model_work.sphi[link]
+    q[r] = ax * px + ay * py - c[r]
+    for k in range(link + 1):
+        Jq[r, k] = ax * -(py - model_work.o[k, 1]) + ay * (px - model_work.o[k, 0])
+    for k in range(link + 1, n):
+        Jq[r, k] = 0.0
+    point_jacobian_dot(model, model_work, dtheta, link, s, Jd)
+    for k in range(n):
+        dJq[r, k] = ax * Jd[0, k] + ay * Jd[1, k]
+
+
 @inlined
 def paper_coordinates(model, model_work, theta, dtheta, R, c, q, dq, Jq, dJq, Jd):
     """q = Q(theta), dq, Jq = dq/dtheta (n, n) and its time derivative dJq (n, n).
@@ -294,35 +322,32 @@ def paper_coordinates(model, model_work, theta, dtheta, R, c, q, dq, Jq, dJq, Jd
     a row with ``R[r, ROW_LINK] >= 0`` is ``q_r = a . p(theta) - c_r`` for the point at
     fraction ``R[r, ROW_S]`` of link ``R[r, ROW_LINK]`` (a wall gap, or the tip's position
     along a wall); ``ROW_LINK = -1`` is the orientation ``phi = theta_1 + ... + theta_n``
-    and ``-2 - k`` the joint angle ``theta_k``. For the tip the row is computed with the
-    operations of the end-effector kernels (:func:`sim.model.point_position`,
-    :func:`sim.model.point_jacobian`, :func:`sim.model.point_jacobian_dot` are bitwise
-    them at the tip). Needs :func:`sim.model.kinematics` of ``theta`` in ``model_work``.
-    ``Jd`` is (2, n) scratch.
+    and ``-2 - k`` the joint angle ``theta_k``. The tip's rows are computed as before
+    issue 32 (its Jacobian's derivative once, :func:`sim.model.jacobian_dot`); a row on
+    another point by :func:`_point_row`. Needs :func:`sim.model.kinematics` of ``theta``
+    in ``model_work``. ``Jd`` is (2, n) scratch.
     """
     n = model.n
+    px = model_work.o[n, 0]
+    py = model_work.o[n, 1]
+    tip_jd = False
     for r in range(n):
         kind = R[r, ROW_LINK]
         if kind >= 0.0:
-            link = np.int64(kind)
-            s = R[r, ROW_S]
+            if kind != n - 1.0 or R[r, ROW_S] != 1.0:
+                _point_row(model, model_work, dtheta, r, R, c, q, Jq, dJq, Jd)
+                tip_jd = False  # Jd now holds another point's derivative
+                continue
             ax = R[r, ROW_AX]
             ay = R[r, ROW_AY]
-            if s == 1.0:
-                px = model_work.o[link + 1, 0]
-                py = model_work.o[link + 1, 1]
-            else:
-                d = s * model.l[link]
-                px = model_work.o[link, 0] + d * model_work.cphi[link]
-                py = model_work.o[link, 1] + d * model_work.sphi[link]
             q[r] = ax * px + ay * py - c[r]
-            for k in range(link + 1):
+            for k in range(n):
                 jx = -(py - model_work.o[k, 1])
                 jy = px - model_work.o[k, 0]
                 Jq[r, k] = ax * jx + ay * jy
-            for k in range(link + 1, n):
-                Jq[r, k] = 0.0
-            point_jacobian_dot(model, model_work, dtheta, link, s, Jd)
+            if not tip_jd:
+                jacobian_dot(model, model_work, dtheta, Jd)
+                tip_jd = True
             for k in range(n):
                 dJq[r, k] = ax * Jd[0, k] + ay * Jd[1, k]
         elif kind == -1.0:
