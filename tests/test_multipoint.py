@@ -681,3 +681,20 @@ def test_the_tip_and_the_elbow_hit_the_floor_together_when_the_last_link_is_flat
         assert tr["n_impacts"] >= 2 and tr["t_f"] < tr["t_d"]
         assert c["clean_detachment"]
     assert res.trace.gap.min() > -1e-5
+
+
+@pytest.mark.parametrize("h", [1e-4, pytest.param(1e-5, marks=pytest.mark.slow)])
+def test_floor_elbow_runs_twenty_cycles_clean(h):
+    """Issue 32: 20 cycles of floor_elbow, each with the tip's and the elbow's transitions,
+    each detaching cleanly, the Theorem 1 certificate holding on every cycle. Measured on
+    this machine: 20 / 20 at h = 1e-4 (6.9 s) and at h = 1e-5 (45 s, `-m slow`)."""
+    from controllers.scenarios import run_scenario
+
+    with pytest.warns(UserWarning, match="trace keeps the first"):
+        res = run_scenario("floor_elbow", cycles=20, h=h)
+    table = res.cycle_table()
+    assert len(table) == 20
+    assert all(len(c["transitions"]) == 2 for c in table)
+    assert all(c["clean_detachment"] for c in table)
+    held = [c["cycle"] for c in table if not c["theorem1_held"]]
+    assert not held, f"the certificate failed on cycles {held}"
