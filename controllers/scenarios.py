@@ -131,12 +131,7 @@ SCENARIOS["floor_elbow"] = Scenario(
     reference=CircleReference(center=(0.6, -0.03), radius=0.1, period=10.0,
                               start_angle=math.pi / 2, extra=(-0.2353,),
                               orientation_amplitude=0.1537, orientation_phase=0.426),
-    # blend_time 2 s (0.5 s elsewhere): after the elbow's 1.6-s transition, whose (16)
-    # froze the tip's x, the desired x catches up with the circle over 2 s; at 0.5 s the
-    # adaptive expert's estimates, adapting on that catch-up, drifted until the elbow
-    # lifted off in its constrained phase (transition_timeout in every episode), at 2 s
-    # they do not (docs/multipoint.md)
-    controller=replace(_GAINS, blend_time=2.0),
+    controller=_GAINS,
     sim=SimConfig(h=1e-4),
     offset=(0.0, 0.0),
 )
