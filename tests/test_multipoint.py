@@ -647,9 +647,9 @@ def test_floor_elbow_grows_and_shrinks_the_index_set_one_constraint_at_a_time(fe
 def test_floor_elbow_pushes_with_both_points_as_designed(fe_run):
     """On the two-point constrained phase (both gaps below 0.1 mm, 1 s of its middle)
     the measured multipliers match the designed lambda_d for the tip (beta, 1 %) and for
-    the elbow (its release ramp C1 (t_d - t), which the force loop follows with a lag:
-    measured 0.05-0.09 N above a ramp of 2.1-1.3 N; tolerance 0.1 N), and neither point
-    penetrates more than 0.01 mm."""
+    the elbow (its release ramp C1 (t_d - t) of (23), Prop. 4: measured 0.004-0.012 N
+    above a ramp of 2.1-1.4 N; tolerance 0.03 N), and neither point penetrates more than
+    0.01 mm."""
     tr = fe_run.trace
     both = (tr.gap[:, 0] < 1e-4) & (tr.gap[:, 1] < 1e-4)
     window = both & (tr.t % 10.0 > 5.6) & (tr.t % 10.0 < 6.6)
@@ -657,7 +657,7 @@ def test_floor_elbow_pushes_with_both_points_as_designed(fe_run):
     lam, lam_d = tr.lam[window].mean(0), tr.lam_d[window].mean(0)
     assert np.all(lam_d > 0.5)
     np.testing.assert_allclose(lam[0], lam_d[0], rtol=0.01)
-    assert abs(lam[1] - lam_d[1]) < 0.1
+    assert abs(lam[1] - lam_d[1]) < 0.03
     assert tr.gap.min() > -1e-5
 
 
