@@ -91,7 +91,8 @@ def wrap(a):
 def test_dMq_minus_2Cq_is_skew_symmetric(name):
     """[MB08, §7 (b)]: N = dM_q/dt - 2 C_q, dM_q/dt by central differences along dtheta.
     Measured max |N + N'| / max |N|: 4.2e-9 (floor), 8.2e-10 (corner), 2.2e-9 (corner3);
-    tolerance 1e-6 (floor_elbow too: the coordinates from two links' gaps). Negative control: C_q without its -M Jq^{-1} dJq term gives O(1)."""
+    tolerance 1e-6 (floor_elbow too: the coordinates from two links' gaps). Negative
+    control: C_q without its -M Jq^{-1} dJq term gives O(1)."""
     pc = coords(name)
     worst = wrong = 0.0
     for th, dth in regular_states(pc):
