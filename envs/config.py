@@ -377,6 +377,17 @@ class EnvConfig:
         if mm is not None and mm.mass_scale and len(mm.mass_scale) < n:
             raise ConfigError(f"mismatch mass_scale has {len(mm.mass_scale)} factors for a "
                               f"{n}-link arm.")
+        walls = SCENARIOS[self.scenario].walls
+        if mm is not None and mm.has_geometry and any(
+                not w.points[0].is_tip(n) for w in walls):
+            raise ConfigError(
+                f"mismatch {self.mismatch!r} moves the walls, but scenario "
+                f"{self.scenario!r} has a wall on another point than the tip "
+                f"({', '.join(w.name for w in walls if not w.points[0].is_tip(n))}): the "
+                f"reward's and the statistics' task frame of the true walls maps the tip's "
+                f"position only (issue 31), not yet a wall on the elbow (issue 32). Use "
+                f"mismatch='payload', 'masses', 'restitution', 'friction' or 'all' with "
+                f"this id.")
         _check_choice("init", self.init, INITS)
         _check_number("init_offset", self.init_offset, lo=0.0, hi=0.05)
         _check_number("V_ref", self.V_ref, lo=0.0, lo_open=True)

@@ -707,3 +707,20 @@ def test_floor_elbow_runs_twenty_cycles_clean(h):
         assert len(failed) <= 2, failed
         for _, walls, why, V0 in failed:
             assert walls == ["floor@tip"] and why == "failed: b (approach)" and V0 < 1e-6
+
+
+def test_the_elbow_id_refuses_a_geometry_mismatch_and_takes_the_others():
+    """ThreeLinkFloorElbow-v0: moving walls needs the true walls' task frame, which maps
+    the tip only (issue 31): refused at make with the presets that work named; the
+    model-parameter presets are accepted (the envs' mismatch tests run them)."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401  (registers the ids)
+    from envs.config import GEOMETRY_ALL, make_config
+
+    for mm in ("geometry", GEOMETRY_ALL):
+        with pytest.raises(ConfigError, match=r"moves the walls, but scenario 'floor_elbow' "
+                                              r"has a wall on another point than the tip"):
+            gym.make("Complementarity/ThreeLinkFloorElbow-v0", mismatch=mm)
+    for mm in ("payload", "masses", "restitution", "friction", "all"):
+        make_config(scenario="floor_elbow", mismatch=mm, randomize=True)
