@@ -68,8 +68,10 @@ def coordinate_frame(walls) -> tuple[np.ndarray, np.ndarray]:
 #: theta_k), the point's fraction s of that link, and its distance ``d_back`` back from the
 #: tip along the last link (0 for the tip; what :func:`controllers.reference.reference_q`
 #: needs to place the point's reference).
-ROW_AX, ROW_AY, ROW_LINK, ROW_S, ROW_BACK = range(5)
-N_ROW = 5
+#: ``R[0, ROW_GENERAL]`` is 1 when a row acts on another point than the tip (else 0: the
+#: kernels then run the straight-line code of the tip-only coordinates, as before issue 32).
+ROW_AX, ROW_AY, ROW_LINK, ROW_S, ROW_BACK, ROW_GENERAL = range(6)
+N_ROW = 6
 
 
 def wall_point(wall: Wall, n: int):
@@ -158,7 +160,11 @@ def coordinate_rows(arm: ArmConfig, walls) -> tuple[np.ndarray, np.ndarray]:
         rows.append([0.0, 0.0, extra[k], 0.0, 0.0])
         offs.append(0.0)
         k += 1
-    return np.array(rows, dtype=float), np.array(offs, dtype=float)
+    for row in rows:
+        row.append(0.0)
+    out = np.array(rows, dtype=float)
+    out[0, ROW_GENERAL] = 1.0 if non_tip else 0.0
+    return out, np.array(offs, dtype=float)
 
 
 def check_last_link_points(walls, n: int, what: str = "walls") -> None:
@@ -330,6 +336,39 @@ def paper_coordinates(model, model_work, theta, dtheta, R, c, q, dq, Jq, dJq, Jd
     n = model.n
     px = model_work.o[n, 0]
     py = model_work.o[n, 1]
+    if R[0, ROW_GENERAL] == 0.0:
+        # every wall on the tip: rows 0-1 the frame q_pos = R p - c, then phi and the
+        # joint angles (the code before issue 32, straight-line)
+        q[0] = R[0, 0] * px + R[0, 1] * py - c[0]
+        q[1] = R[1, 0] * px + R[1, 1] * py - c[1]
+        for k in range(n):
+            jx = -(py - model_work.o[k, 1])
+            jy = px - model_work.o[k, 0]
+            Jq[0, k] = R[0, 0] * jx + R[0, 1] * jy
+            Jq[1, k] = R[1, 0] * jx + R[1, 1] * jy
+        jacobian_dot(model, model_work, dtheta, Jd)
+        for k in range(n):
+            dJq[0, k] = R[0, 0] * Jd[0, k] + R[0, 1] * Jd[1, k]
+            dJq[1, k] = R[1, 0] * Jd[0, k] + R[1, 1] * Jd[1, k]
+        if n >= 3:
+            acc = 0.0
+            for k in range(n):
+                acc += theta[k]
+                Jq[2, k] = 1.0
+                dJq[2, k] = 0.0
+            q[2] = acc
+            for r in range(3, n):
+                for k in range(n):
+                    Jq[r, k] = 0.0
+                    dJq[r, k] = 0.0
+                Jq[r, r - 3] = 1.0
+                q[r] = theta[r - 3]
+        for r in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += Jq[r, k] * dtheta[k]
+            dq[r] = acc
+        return
     tip_jd = False
     for r in range(n):
         kind = R[r, ROW_LINK]

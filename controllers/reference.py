@@ -14,7 +14,7 @@ from collections import namedtuple
 import numpy as np
 
 from controllers.config import CircleReference
-from controllers.coordinates import ROW_AX, ROW_AY, ROW_BACK, ROW_LINK
+from controllers.coordinates import ROW_AX, ROW_AY, ROW_BACK, ROW_GENERAL, ROW_LINK
 from sim.jit import inlined
 
 #: Numba-side circle: centre (2,), radius, omega (signed), start angle, extra (n - 2,),
@@ -159,6 +159,20 @@ def reference_q(ref, R, c, n, t, q, dq, ddq):
     vy = r * w * ca
     ax = -r * w * w * ca
     ay = -r * w * w * sa
+    if R[0, ROW_GENERAL] == 0.0:
+        # every wall on the tip: the code before issue 32, straight-line
+        q[0] = R[0, 0] * x + R[0, 1] * y - c[0]
+        q[1] = R[1, 0] * x + R[1, 1] * y - c[1]
+        dq[0] = R[0, 0] * vx + R[0, 1] * vy
+        dq[1] = R[1, 0] * vx + R[1, 1] * vy
+        ddq[0] = R[0, 0] * ax + R[0, 1] * ay
+        ddq[1] = R[1, 0] * ax + R[1, 1] * ay
+        for k in range(2, n):
+            q[k] = ref.extra[k - 2]
+            dq[k] = 0.0
+            ddq[k] = 0.0
+        if ref.phi_amp == 0.0 or n < 3:
+            return
     phi = ref.extra[0] if n > 2 else 0.0
     dphi = 0.0
     ddphi = 0.0

@@ -538,7 +538,7 @@ def test_tip_only_rows_are_the_frame_of_the_end_effector():
         rows, offs = coordinate_rows(sc.arm, sc.walls)
         R, c = coordinate_frame(sc.walls)
         n = sc.arm.n
-        assert rows.shape == (n, 5)
+        assert rows.shape == (n, 6) and np.all(rows[:, 5] == 0.0)
         np.testing.assert_array_equal(rows[:2, :2], R)
         np.testing.assert_array_equal(offs[:2], c)
         assert np.all(rows[:2, ROW_LINK] == n - 1) and np.all(rows[:2, 3] == 1.0)
