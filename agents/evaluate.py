@@ -103,8 +103,7 @@ def run_episode(env_id: str, env_kwargs: dict, seed: int, policy, *,
         force = core.loop.impulse_sum[0, :core.m] / core.T
         max_force = max(max_force, float(np.max(force)))
         p = fk(core.loop.theta[0])
-        e = p - (_projected_reference(ctl, info["t"]) if gaps is None
-                 else schedule.target(info["t"]))
+        e = p - schedule.target(info["t"])
         sq_err += float(e @ e)
         n += 1
         ts.append(info["t"])

@@ -209,22 +209,6 @@ def check_dimensions(n: int, m: int) -> None:
 WEDGE_FRACTION = 1.0
 
 
-def check_tip_only(walls, n: int, what: str = "walls") -> None:
-    """Refuse a wall that constrains another point than the end effector
-    (``Wall.points``, issue 32): the controller's coordinates ``q = Q(theta)``, its phase
-    machine and its per-wall force measurement have one constraint per wall, on the tip
-    (the simulator alone handles the other points for now)."""
-    for i, w in enumerate(walls):
-        if not (len(w.points) == 1 and w.points[0].is_tip(n)):
-            names = tuple(q.name for q in w.points)
-            raise ConfigError(
-                f"{what}[{i}] ({w.name or f'wall {i}'!r}) constrains the points {names}, "
-                f"but the tracking controller constrains the end effector only: expected "
-                f"points=('tip',), got {names}. Use the default points=('tip',) for a "
-                f"controller's or a plant's walls; constraints on other points of the arm "
-                f"are for sim.Simulator only.")
-
-
 def check_walls(arm: ArmConfig, walls, config=None) -> None:
     """Construction-time checks of a task's walls for :class:`TrackingController`.
 

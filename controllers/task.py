@@ -298,10 +298,7 @@ def task_metrics(schedule: TaskSchedule, t, tip, force, *, t_end: float,
     if not (np.all(np.isfinite(tip)) and np.all(np.isfinite(force))):
         raise ValueError("task_metrics got a non-finite tip position or force: the "
                          "episode's samples must be finite.")
-    if schedule.tip_only:
-        target = np.array([project(schedule.reference.point(x), walls) for x in t])
-    else:
-        target = np.array([schedule.target(x) for x in t])
+    target = np.array([schedule.target(x) for x in t])
     err = np.linalg.norm(tip - target, axis=1)
     if gaps is None:
         if not schedule.tip_only:
