@@ -582,6 +582,17 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def with_timesteps(c: Campaign, timesteps: int) -> dict:
+    """The fields of ``c`` that ``--timesteps`` replaces: the campaign's ``train`` and every
+    group's own ``train`` (a group's budget, e.g. ``residual_adaptive``'s 1.0 M steps,
+    would otherwise win over the override and a smoke run would train the full budget)."""
+    groups = tuple(dataclasses.replace(g, train=tuple(dict(dict(g.train),
+                                                             timesteps=timesteps).items()))
+                   if "timesteps" in dict(g.train) else g for g in c.groups)
+    return {"train": tuple(dict(dict(c.train), timesteps=timesteps).items()),
+            "groups": groups}
+
+
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -602,7 +613,7 @@ def main(argv=None) -> int:
         if args.results:
             over["results"] = args.results
         if args.timesteps:
-            over["train"] = tuple(dict(dict(c.train), timesteps=args.timesteps).items())
+            over.update(with_timesteps(c, args.timesteps))
         if over:
             c = dataclasses.replace(c, **over)
         ids = [resolve_env_id(i) for i in args.ids] if args.ids else list(c.ids)

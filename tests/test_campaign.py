@@ -463,3 +463,17 @@ def test_task_statistics_count_failed_episodes_and_cost_them_as_failed():
     md = cr.markdown(report)
     assert "## Task metrics (issue 29)" in md
     assert "3 (incomplete 1, tracking 1, transition_timeout 1)" in md
+
+
+def test_timesteps_override_reaches_groups_with_their_own_budget():
+    """--timesteps (smoke runs) replaces every group's budget, including a group's own
+    ``train.timesteps`` (geometry.yml's residual_adaptive: 1.0 M steps), which used to win."""
+    from agents.campaign import load_campaign, with_timesteps
+
+    c = load_campaign("agents/campaigns/geometry.yml")
+    assert dict(c.group("residual_adaptive").train)["timesteps"] == 1_000_000
+    smoke = replace(c, **with_timesteps(c, 2048))
+    for _env_id, group, cfg in smoke.runs(list(c.ids)[:1]):
+        assert cfg.timesteps == 2048, (group.name, cfg.timesteps)
+    assert {g.name for g in smoke.groups} == {g.name for g in c.groups}
+    assert dict(smoke.group("residual_adaptive").env) == dict(c.group("residual_adaptive").env)
