@@ -724,3 +724,29 @@ def test_the_elbow_id_refuses_a_geometry_mismatch_and_takes_the_others():
             gym.make("Complementarity/ThreeLinkFloorElbow-v0", mismatch=mm)
     for mm in ("payload", "masses", "restitution", "friction", "all"):
         make_config(scenario="floor_elbow", mismatch=mm, randomize=True)
+
+
+def test_readme_baseline_table_of_the_elbow_id_matches_its_result_files():
+    """The README's ThreeLinkFloorElbow table is the committed evaluation's (median task
+    cost with 3 significant digits, failed episodes), not numbers typed by hand."""
+    import json
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    runs = {k: json.loads((root / f"results/floor-elbow/experts-{k}.json").read_text())
+            for k in ("nominal", "payload")}
+    names = {"mb08 (nominal model)": "expert", "oracle (true model)": "oracle",
+             "mb08_adaptive": "mb08_adaptive", "impedance": "impedance", "hybrid": "hybrid"}
+    seen = 0
+    for label, key in names.items():
+        row = re.search(rf"^\| {re.escape(label)} \| (.+?) \| (.+?) \|$", readme, re.M)
+        assert row, f"README: no row {label!r} in the ThreeLinkFloorElbow table"
+        for cell, run in zip(row.groups(), ("nominal", "payload"), strict=True):
+            r = runs[run][key]
+            cost = float(f"{r['task_cost_median']:.3g}")
+            want = f"{cost:g} ({r['task_failed_episodes']})"
+            assert cell == want, (label, run, cell, want)
+            seen += 1
+    assert seen == 10
