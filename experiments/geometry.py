@@ -147,13 +147,95 @@ def headroom(ids=IDS, seeds=SEEDS, controllers=CONTROLLERS, n_jobs=2, offsets=OF
     return out
 
 
+#: the residual groups of the geometry campaign whose agents :func:`curves` evaluates
+CURVE_GROUPS = ("residual", "residual_adaptive")
+CURVE_SEEDS = tuple(range(3000, 3004))
+
+
+def campaign_runs(runs_dir, env_id: str, groups=CURVE_GROUPS) -> dict[str, list[Path]]:
+    """``{group: [run dir, ...]}``: the finished runs of ``env_id`` in a campaign's runs
+    folder (``<short id>-<group>-s<seed>``, with a ``summary.json`` that says finished)."""
+    from agents.campaign import short_name
+
+    runs_dir = Path(runs_dir)
+    out = {}
+    for g in groups:
+        found = []
+        for d in sorted(runs_dir.glob(f"{short_name(env_id)}-{g}-s*")):
+            summary = d / "summary.json"
+            if summary.exists() and json.loads(summary.read_text()).get("status") == "finished":
+                found.append(d)
+        if found:
+            out[g] = found
+    return out
+
+
+def curves(runs_dir, ids=IDS, seeds=CURVE_SEEDS, controllers=CONTROLLERS,
+           groups=CURVE_GROUPS, n_jobs=2, offsets=OFFSETS, tilts=TILTS) -> dict:
+    """The task cost against a fixed wall offset and a fixed tilt (issue 31, part 4): the
+    controllers alone and the trained agents of ``groups`` (every finished run of the
+    campaign folder ``runs_dir``; a group's cell pools its runs × seeds). Same report
+    layout as :func:`headroom` (so :func:`markdown` and :func:`figure` draw it)."""
+    import joblib
+
+    from agents.evaluate import AgentPolicy, _episode_job
+
+    conds = [c for c in conditions(offsets, tilts) if c[1] in ("offset", "tilt")]
+    jobs, keys = [], []
+    names = list(controllers)
+    runs_of = {}
+    for env_id in ids:
+        runs_of[env_id] = campaign_runs(runs_dir, env_id, groups)
+        for ci, cond in enumerate(conds):
+            extra = {k: v for k, v in cond[4].items() if k != "mismatch"}
+            for name in controllers:
+                kw = _controller_kwargs(name, cond[4]["mismatch"]) | extra
+                for seed in seeds:
+                    jobs.append((env_id, kw, seed, "expert", None))
+                    keys.append((env_id, ci, name))
+            for g, runs in runs_of[env_id].items():
+                for run in runs:
+                    kw = AgentPolicy(run).env_kwargs()
+                    kw.update(mismatch=cond[4]["mismatch"], randomize=False)
+                    for seed in seeds:
+                        jobs.append((env_id, kw, seed, "run", str(run)))
+                        keys.append((env_id, ci, g))
+    for env_id in ids:
+        for g in runs_of[env_id]:
+            if g not in names:
+                names.append(g)
+    t = time.perf_counter()
+    res = joblib.Parallel(n_jobs=n_jobs)(
+        joblib.delayed(_episode_job)(env_id, kw, seed, kind, arg, False)
+        for env_id, kw, seed, kind, arg in jobs)
+    out = {"meta": {"seeds": list(seeds), "controllers": names,
+                    "runs": {e: {g: [str(r) for r in rs] for g, rs in runs_of[e].items()}
+                             for e in ids},
+                    "offsets_m": list(offsets), "tilts_rad": list(tilts),
+                    "wall_time_s": round(time.perf_counter() - t, 1),
+                    "command": f"python -m experiments.geometry curves --runs {runs_dir}"},
+           "ids": {}}
+    for env_id in ids:
+        rows = []
+        for ci, (label, kind, d, a, _) in enumerate(conds):
+            row = {"condition": label, "kind": kind, "offset_m": d, "tilt_rad": a}
+            for name in names:
+                eps = [r for (e, c, nm), r in zip(keys, res)
+                       if e == env_id and c == ci and nm == name]
+                if eps:
+                    row[name] = _summary(eps)
+            rows.append(row)
+        out["ids"][env_id] = rows
+    return out
+
+
 def verdict(rep: dict) -> dict:
     """Per id: mb08_adaptive's geometric-mean task cost at the defaults over the oracle's,
     and whether it is within :data:`HEADROOM_MULTIPLE` (then the preset shows nothing)."""
     out = {}
     for env_id, rows in rep["ids"].items():
-        row = next(r for r in rows if r["condition"] == "defaults")
-        if "mb08_adaptive" not in row or "oracle" not in row:
+        row = next((r for r in rows if r["condition"] == "defaults"), None)
+        if row is None or "mb08_adaptive" not in row or "oracle" not in row:
             continue
         ratio = row["mb08_adaptive"]["task_cost_gmean"] / row["oracle"]["task_cost_gmean"]
         out[env_id] = {"adaptive_over_oracle": ratio,
@@ -164,13 +246,21 @@ def verdict(rep: dict) -> dict:
 def markdown(rep: dict) -> str:
     ctrls = rep["meta"]["controllers"]
     seeds = rep["meta"]["seeds"]
-    lines = ["# Geometry headroom: task cost of the controllers alone (issue 31)", "",
+    agents = "runs" in rep["meta"]
+    title = ("Task cost against the wall's offset and tilt: the controllers and the trained "
+             "residual agents" if agents else
+             "Geometry headroom: task cost of the controllers alone")
+    pooled = (" (a group of trained agents: over its runs × seeds; runs in the JSON's "
+              "meta)" if agents else "")
+    presets = ("" if agents else
+               " `defaults`: the preset `geometry`, randomised (offset ±δ, tilt ±α per "
+               "wall); `geometry_all`: `envs.config.GEOMETRY_ALL`, with the payload and "
+               "friction too.")
+    lines = [f"# {title} (issue 31)", "",
              f"`{rep['meta']['command']}`; seeds {seeds[0]}-{seeds[-1]}; per cell the "
-             f"geometric mean of the task cost over the seeds (RMS tracking error [mm] + "
-             f"mean force error [N]; a failed or incomplete episode costs 1000), then "
-             f"(failed / incomplete) episodes when any. `defaults`: the preset `geometry`, "
-             f"randomised (offset ±δ, tilt ±α per wall); `geometry_all`: "
-             f"`envs.config.GEOMETRY_ALL`, with the payload and friction too. Offsets > 0 "
+             f"geometric mean of the task cost over the seeds{pooled} (RMS tracking error "
+             f"[mm] + mean force error [N]; a failed or incomplete episode costs 1000), then "
+             f"(failed / incomplete) episodes when any.{presets} Offsets > 0 "
              f"move every wall into the admissible side (contact earlier), tilts turn every "
              f"wall's normal counter-clockwise.", ""]
     for env_id, rows in rep["ids"].items():
@@ -180,7 +270,10 @@ def markdown(rep: dict) -> str:
         for r in rows:
             cells = []
             for c in ctrls:
-                s = r[c]
+                s = r.get(c)
+                if s is None:  # no finished run of this group on this id
+                    cells.append("—")
+                    continue
                 bad = (f" ({s['failed']} / {s['incomplete']})"
                        if s["failed"] or s["incomplete"] else "")
                 cells.append(f"{s['task_cost_gmean']:.3g}{bad}")
@@ -216,8 +309,10 @@ def figure(rep: dict, path: Path) -> Path:
             key = "offset_m" if kind == "offset" else "tilt_rad"
             pts.sort(key=lambda r: r[key])
             for c in ctrls:
-                x = [scale * r[key] for r in pts]
-                y = [r[c]["task_cost_gmean"] for r in pts]
+                x = [scale * r[key] for r in pts if c in r]
+                y = [r[c]["task_cost_gmean"] for r in pts if c in r]
+                if not x:
+                    continue
                 ax.plot(x, y, "o-", label=c)
             ax.set_yscale("log")
             ax.set_xlabel(unit)
@@ -313,7 +408,36 @@ def main(argv=None) -> int:
     ph = sub.add_parser("phases", help="the [MB08] phase machine on a floor moved by "
                                        "each offset (closed loop, no env)")
     ph.add_argument("--out", default="results/geometry-phases.md", help="output file")
+    cv = sub.add_parser("curves", help="the controllers and a campaign's trained residual "
+                                       "agents against a fixed wall offset and tilt")
+    cv.add_argument("--runs", default="campaigns/geometry/runs",
+                    help="the campaign's runs folder (agents/campaigns/geometry.yml's out)")
+    cv.add_argument("--ids", nargs="+", default=list(IDS), help="env ids or short names")
+    cv.add_argument("--groups", nargs="+", default=list(CURVE_GROUPS),
+                    help="campaign groups whose runs are evaluated")
+    cv.add_argument("--seeds", type=int, nargs="+", default=list(CURVE_SEEDS),
+                    help="held-out seeds")
+    cv.add_argument("--n-jobs", type=int, default=2, help="parallel episodes")
+    cv.add_argument("--out", default="results/geometry/curves",
+                    help="output prefix (.json, .md, .png)")
     a = p.parse_args(argv)
+    if a.study == "curves":
+        from agents.config import resolve_env_id
+
+        if not Path(a.runs).is_dir():
+            raise SystemExit(f"--runs: {a.runs} is not a folder; give the campaign's runs "
+                             f"folder (python -m agents.campaign --config "
+                             f"agents/campaigns/geometry.yml writes campaigns/geometry/runs)")
+        rep = curves(a.runs, ids=tuple(resolve_env_id(i) for i in a.ids),
+                     seeds=tuple(a.seeds), groups=tuple(a.groups), n_jobs=a.n_jobs)
+        out = Path(a.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.with_suffix(".json").write_text(json.dumps(rep, indent=1) + "\n")
+        text = markdown(rep)
+        out.with_suffix(".md").write_text(text)
+        figure(rep, out.with_suffix(".png"))
+        print(text)
+        return 0
     if a.study == "phases":
         text = phase_markdown(phase_study())
         Path(a.out).write_text(text)

@@ -376,3 +376,48 @@ def test_render_draws_the_true_walls_and_the_model_dashed():
     plain.reset(seed=11)
     f0 = plain.render()
     assert not np.any(np.all(f0 == np.array(MODEL_WALL_COLOR, np.uint8), axis=-1))
+
+
+def test_curves_evaluate_the_controllers_and_a_campaigns_agents_on_fixed_walls(tmp_path):
+    """experiments.geometry.curves (issue 31, part 4): every condition has the controllers
+    and each group of finished runs, a group pools runs × seeds, an agent is evaluated with
+    its own env options on the fixed wall (not its training draw), an unfinished run is
+    left out, and a controller's cell is the episode of run_episode itself."""
+    pytest.importorskip("stable_baselines3")
+    import json
+
+    from agents.config import TrainConfig
+    from agents.evaluate import AgentPolicy, run_episode
+    from agents.training import train_many
+    from experiments import geometry as G
+
+    runs = tmp_path / "runs"
+    cfgs = [TrainConfig(env_id=FLOOR, mode="residual", mismatch="geometry", randomize=True,
+                        timesteps=64, n_envs=1, out_dir=str(runs), progress_bar=False,
+                        checkpoint_every=64, run_name=f"TwoLinkFloor-residual-s{k}", seed=k,
+                        env_kwargs=(("cycles", 1),),
+                        hyperparams=(("n_steps", 32), ("batch_size", 32), ("n_epochs", 1)))
+            for k in (0, 1)]
+    train_many(cfgs, n_jobs=1)
+    (runs / "TwoLinkFloor-residual-s9").mkdir()  # no summary: not a finished run
+    found = G.campaign_runs(runs, FLOOR)
+    assert [p.name for p in found["residual"]] == ["TwoLinkFloor-residual-s0",
+                                                   "TwoLinkFloor-residual-s1"]
+    rep = G.curves(runs, ids=(FLOOR,), seeds=(3000,), controllers=("mb08",), n_jobs=1,
+                   offsets=(0.0, 0.005), tilts=(0.0, math.radians(3.0)))
+    rows = rep["ids"][FLOOR]
+    assert [r["condition"] for r in rows] == ["offset +0 mm", "offset +5 mm", "tilt +3 deg"]
+    assert rep["meta"]["controllers"] == ["mb08", "residual"]
+    for r in rows:
+        assert r["mb08"]["episodes"] == 1 and r["residual"]["episodes"] == 2
+    moved = dataclasses.replace(MISMATCH_PRESETS["geometry"], wall_offset=0.005,
+                                wall_tilt=0.0)
+    direct = run_episode(FLOOR, {"mode": "expert", "mismatch": moved}, 3000, None)
+    assert rows[1]["mb08"]["per_seed"] == [direct["task_cost"]]
+    pol = AgentPolicy(runs / "TwoLinkFloor-residual-s1")
+    kw = pol.env_kwargs() | {"mismatch": moved, "randomize": False}
+    assert rows[1]["residual"]["per_seed"][1] == run_episode(FLOOR, kw, 3000, pol)["task_cost"]
+    text = G.markdown(rep)
+    assert "| offset +5 mm |" in text and "trained residual agents" in text
+    json.dumps(rep)
+    assert G.figure(rep, tmp_path / "c.png").stat().st_size > 0
