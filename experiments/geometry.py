@@ -430,14 +430,7 @@ def main(argv=None) -> int:
                              f"agents/campaigns/geometry.yml writes campaigns/geometry/runs)")
         rep = curves(a.runs, ids=tuple(resolve_env_id(i) for i in a.ids),
                      seeds=tuple(a.seeds), groups=tuple(a.groups), n_jobs=a.n_jobs)
-        out = Path(a.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.with_suffix(".json").write_text(json.dumps(rep, indent=1) + "\n")
-        text = markdown(rep)
-        out.with_suffix(".md").write_text(text)
-        figure(rep, out.with_suffix(".png"))
-        print(text)
-        return 0
+        return _write_report(rep, Path(a.out))
     if a.study == "phases":
         text = phase_markdown(phase_study())
         Path(a.out).write_text(text)
@@ -445,7 +438,11 @@ def main(argv=None) -> int:
         return 0
     rep = headroom(ids=tuple(a.ids), seeds=tuple(a.seeds), n_jobs=a.n_jobs)
     rep["verdict"] = verdict(rep)
-    out = Path(a.out)
+    return _write_report(rep, Path(a.out))
+
+
+def _write_report(rep: dict, out: Path) -> int:
+    """``out``.json, .md (printed too) and .png of a headroom or curves report."""
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(rep, indent=1) + "\n")
     text = markdown(rep)
