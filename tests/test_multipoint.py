@@ -735,18 +735,19 @@ def test_readme_baseline_table_of_the_elbow_id_matches_its_result_files():
 
     root = Path(__file__).resolve().parents[1]
     readme = (root / "README.md").read_text()
-    runs = {k: json.loads((root / f"results/floor-elbow/experts-{k}.json").read_text())
-            for k in ("nominal", "payload")}
-    names = {"mb08 (nominal model)": "expert", "oracle (true model)": "oracle",
-             "mb08_adaptive": "mb08_adaptive", "impedance": "impedance", "hybrid": "hybrid"}
+    header = re.search(r"^\| mismatch \| (.+) \|$", readme, re.M)
+    assert header, "README: no ThreeLinkFloorElbow baseline table"
+    labels = header.group(1).split(" | ")
+    assert labels == ["mb08", "oracle", "mb08_adaptive", "impedance", "hybrid"]
+    keys = {"mb08": "expert"}
     seen = 0
-    for label, key in names.items():
-        row = re.search(rf"^\| {re.escape(label)} \| (.+?) \| (.+?) \|$", readme, re.M)
-        assert row, f"README: no row {label!r} in the ThreeLinkFloorElbow table"
-        for cell, run in zip(row.groups(), ("nominal", "payload"), strict=True):
-            r = runs[run][key]
+    for row_label, run in (("none", "nominal"), ("payload", "payload")):
+        res = json.loads((root / f"results/floor-elbow/experts-{run}.json").read_text())
+        row = re.search(rf"^\| {row_label} \| (.+) \|$", readme, re.M)
+        assert row, f"README: no row {row_label!r} in the ThreeLinkFloorElbow table"
+        for label, cell in zip(labels, row.group(1).split(" | "), strict=True):
+            r = res[keys.get(label, label)]
             cost = float(f"{r['task_cost_median']:.3g}")
-            want = f"{cost:g} ({r['task_failed_episodes']})"
-            assert cell == want, (label, run, cell, want)
+            assert cell == f"{cost:g} ({r['task_failed_episodes']})", (label, run, cell)
             seen += 1
     assert seen == 10
