@@ -421,3 +421,31 @@ def test_curves_evaluate_the_controllers_and_a_campaigns_agents_on_fixed_walls(t
     assert "| offset +5 mm |" in text and "trained residual agents" in text
     json.dumps(rep)
     assert G.figure(rep, tmp_path / "c.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("path", sorted((__import__("pathlib").Path(__file__).parents[1] /
+                                         "results" / "geometry").glob("curves-*.json")),
+                         ids=lambda p: p.stem)
+def test_committed_curves_are_shaped_and_consistent(path):
+    """results/geometry/curves-<id>.json (experiments.geometry curves): every condition of
+    the offset and tilt grid, every controller over the seeds and every group over its
+    runs × seeds, each summary from its own episodes, and the markdown from the JSON."""
+    import json
+
+    from experiments import geometry as G
+
+    rep = json.loads(path.read_text())
+    seeds = rep["meta"]["seeds"]
+    labels = [c[0] for c in G.conditions() if c[1] in ("offset", "tilt")]
+    for env_id, rows in rep["ids"].items():
+        assert [r["condition"] for r in rows] == labels
+        runs = rep["meta"]["runs"][env_id]
+        for r in rows:
+            for name in rep["meta"]["controllers"]:
+                s = r[name]
+                want = len(seeds) * (len(runs[name]) if name in runs else 1)
+                assert s["episodes"] == len(s["per_seed"]) == want, (r["condition"], name)
+                gm = float(np.exp(np.mean(np.log(s["per_seed"]))))
+                assert s["task_cost_gmean"] == pytest.approx(gm, rel=1e-12)
+    assert path.with_suffix(".md").read_text() == G.markdown(rep)
+    assert path.with_suffix(".png").exists()
