@@ -133,17 +133,26 @@ def headroom(ids=IDS, seeds=SEEDS, controllers=CONTROLLERS, n_jobs=2, offsets=OF
                     "offsets_m": list(offsets), "tilts_rad": list(tilts),
                     "wall_time_s": round(time.perf_counter() - t, 1),
                     "command": "python -m experiments.geometry headroom"},
-           "ids": {}}
+           "ids": _rows(ids, conds, controllers, [k[:3] for k in cases], res)}
+    return out
+
+
+def _rows(ids, conds, names, keys, res) -> dict:
+    """``{id: [row per condition]}``, each row the :func:`_summary` of every name's
+    episodes; ``keys[j] = (id, condition index, name)`` of episode ``res[j]``. A name with
+    no episode in a row (a group without runs on that id) is left out of it."""
+    out = {}
     for env_id in ids:
         rows = []
         for ci, (label, kind, d, a, _) in enumerate(conds):
             row = {"condition": label, "kind": kind, "offset_m": d, "tilt_rad": a}
-            for name in controllers:
-                eps = [r for (e, c, nm, _), r in zip(cases, res)
+            for name in names:
+                eps = [r for (e, c, nm), r in zip(keys, res, strict=True)
                        if e == env_id and c == ci and nm == name]
-                row[name] = _summary(eps)
+                if eps:
+                    row[name] = _summary(eps)
             rows.append(row)
-        out["ids"][env_id] = rows
+        out[env_id] = rows
     return out
 
 
@@ -214,18 +223,7 @@ def curves(runs_dir, ids=IDS, seeds=CURVE_SEEDS, controllers=CONTROLLERS,
                     "offsets_m": list(offsets), "tilts_rad": list(tilts),
                     "wall_time_s": round(time.perf_counter() - t, 1),
                     "command": f"python -m experiments.geometry curves --runs {runs_dir}"},
-           "ids": {}}
-    for env_id in ids:
-        rows = []
-        for ci, (label, kind, d, a, _) in enumerate(conds):
-            row = {"condition": label, "kind": kind, "offset_m": d, "tilt_rad": a}
-            for name in names:
-                eps = [r for (e, c, nm), r in zip(keys, res)
-                       if e == env_id and c == ci and nm == name]
-                if eps:
-                    row[name] = _summary(eps)
-            rows.append(row)
-        out["ids"][env_id] = rows
+           "ids": _rows(ids, conds, names, keys, res)}
     return out
 
 
