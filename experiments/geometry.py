@@ -195,6 +195,9 @@ def curves(runs_dir, ids=IDS, seeds=CURVE_SEEDS, controllers=CONTROLLERS,
     runs_of = {}
     for env_id in ids:
         runs_of[env_id] = campaign_runs(runs_dir, env_id, groups)
+        # each run's env options, read once (AgentPolicy verifies and loads the checkpoint)
+        options = {run: AgentPolicy(run).env_kwargs() for runs in runs_of[env_id].values()
+                   for run in runs}
         for ci, cond in enumerate(conds):
             extra = {k: v for k, v in cond[4].items() if k != "mismatch"}
             for name in controllers:
@@ -204,8 +207,7 @@ def curves(runs_dir, ids=IDS, seeds=CURVE_SEEDS, controllers=CONTROLLERS,
                     keys.append((env_id, ci, name))
             for g, runs in runs_of[env_id].items():
                 for run in runs:
-                    kw = AgentPolicy(run).env_kwargs()
-                    kw.update(mismatch=cond[4]["mismatch"], randomize=False)
+                    kw = dict(options[run], mismatch=cond[4]["mismatch"], randomize=False)
                     for seed in seeds:
                         jobs.append((env_id, kw, seed, "run", str(run)))
                         keys.append((env_id, ci, g))
