@@ -145,6 +145,23 @@ class AdaptiveConfig:
         projection is the standard cure (Ioannou & Sun 1996, §8.5); a payload up to
         k - 1 times the last link's mass (at its tip) stays inside the set.
     bound_factor: k above (> 1).
+    leakage: sigma of the leakage (sigma-modification, Ioannou & Kokotovic 1983; Ioannou &
+        Sun 1996, ch. 8): ``d pi_hat/dt = -Gamma (Y^T Jq^{-1} s + sigma (pi_hat - pi_0))``
+        with pi_0 the controller's model at reset [1/s per unit of Gamma, >= 0]. Default
+        0, the plain Slotine–Li law (every id but the elbow's was measured with it).
+        Why: the projection bounds pi_hat but does not stop it from wandering inside the
+        set along the directions that the motion does not excite; a circle in free motion
+        excites a few combinations of the 3n entries, and the constrained phases' force
+        control reads others (M(pi_hat)^{-1} in the Delassus matrix, G(pi_hat) in
+        lambda_d). The leak pulls the unexcited directions back to the nominal model at
+        the rate sigma Gamma, at the price of a bias of order ``sigma |pi - pi_0|`` on
+        the excited ones. Measured on ThreeLinkFloorElbow (training seeds 0-7, Gamma
+        10): sigma = 0 fails 8 of 8 episodes with the nominal model and 7 of 8 with the
+        payload (transition_timeout: the elbow hovers a few mm above the floor through
+        IMPACTS on a gravity estimate that drifted during its approach); sigma = 0.1 and
+        1 fail none, but 1 biases the tracking (nominal: RMS error 32-35 mm against 21-23)
+        (docs/multipoint.md). ``controllers.scenarios`` sets it per task
+        (``Scenario.adaptive``).
     """
 
     gain: float | tuple[float, float, float] = 10.0
@@ -155,8 +172,10 @@ class AdaptiveConfig:
     J_max: float | None = None
     com_max: float | None = None
     bound_factor: float = 4.0
+    leakage: float = 0.0
 
     def __post_init__(self):
+        _finite_pos("AdaptiveConfig", "leakage", self.leakage, allow_zero=True)
         g = self.gain
         gains = tuple(g) if isinstance(g, (tuple, list)) else (g,)
         if len(gains) not in (1, 3):
@@ -266,6 +285,7 @@ def law_params(expert: str, config) -> np.ndarray:
     p = np.zeros(N_LAW_PARAMS)
     if expert == "mb08_adaptive":
         p[0] = config.phase_mask
+        p[1] = config.leakage
     elif expert == "impedance":
         p[0], p[1], p[2] = config.stiffness, config.damping, config.force
     elif expert == "hybrid":
@@ -545,10 +565,13 @@ def _adaptive_law(ctrl_model, ref, ctrl_params, switching, ctrl_work, bw, theta,
         if constrained and i < m and (switching.active >> i) & 1:
             bw.b_tmp[i] = 0.0  # s_p = 0 on the wall: only the tangential part adapts
     lu_solve(ctrl_work.LU, ctrl_work.piv, bw.b_tmp, bw.v_adapt, n)  # Jq^{-1} s
+    sigma = bw.law_params[1]
     for k in range(3 * n):
         y = 0.0
         for i in range(n):
             y += bw.Y[i, k] * bw.v_adapt[i]
+        if sigma > 0.0:
+            y += sigma * (pi[k] - bw.pi_hat0[k])
         pi[k] -= h * bw.adapt_gain[k] * y
     project_parameters_into(pi, bw.m_min, bw.m_max, bw.I_min, bw.J_max, bw.com_max)
 

@@ -63,7 +63,7 @@ def _ctrl_params(cfg: ControllerConfig) -> CtrlParams:
         int(DEPTH_LAWS.index(cfg.depth_law)), float(cfg.alpha), float(cfg.beta),
         float(cfg.c1), float(cfg.c2), float(cfg.epsilon), float(cfg.takeoff_margin),
         float(cfg.settle_time), float(cfg.blend_time), int(T_F_RULES.index(cfg.t_f_rule)),
-        cfg.transition_budget_s,
+        cfg.transition_budget_s, float(cfg.grid_slack),
     )
 
 

@@ -169,6 +169,18 @@ class ControllerConfig:
     blend_time: on a constrained phase the tangential part of q_d moves from its frozen
         value to the projection of q^nc with a C² (quintic) blend of this duration [s, > 0]
         (our choice: the paper's q_d would otherwise jump at t_f).
+    grid_slack: slack [s, >= 0, < 1e-6] of the comparisons of t with the breakpoints of
+        q_d* on [tau0, t0): tau0 + delta (the end of the deceleration of §4.2, where q_d*
+        is C¹ and its acceleration jumps) and tau1 = tau0 + delta + descent. A step whose
+        start is within ``grid_slack`` before a breakpoint is taken as on the later piece.
+        tau0 is a step instant and delta, descent are usually multiples of h, so these
+        breakpoints lie on the time grid; but the loop accumulates ``t += h``, and the step
+        meant to start at tau0 + delta can start about 1e-12 s before it (measured:
+        -9.3e-13 s at t = 12.2 s, h = 1e-4). With no slack that step applies the
+        deceleration's acceleration over a whole step instead of the cubic's: an O(h) error
+        in s that raises V by 1.9e-8 J at V ~ 1e-8 J and fails Theorem 1's (b) on the
+        approach (docs/multipoint.md). Default 0 (the comparisons as they were, which the
+        golden files pin); ``floor_elbow`` uses 1e-9 s, and so can any new task.
     """
 
     gamma1: float = 8.0
@@ -191,6 +203,7 @@ class ControllerConfig:
     blend_time: float = 0.5
     t_f_rule: str = "settle"
     transition_budget: float | None = None
+    grid_slack: float = 0.0
 
     @property
     def transition_budget_s(self) -> float:
@@ -208,6 +221,11 @@ class ControllerConfig:
             _pos("transition_budget", self.transition_budget)
         _pos("depth_min", self.depth_min, allow_zero=True)
         _pos("depth_max", self.depth_max)
+        _pos("grid_slack", self.grid_slack, allow_zero=True)
+        if not self.grid_slack < 1e-6:
+            raise ConfigError(f"ControllerConfig.grid_slack is a floating-point slack, far "
+                              f"below any time step: expected 0 <= grid_slack < 1e-6 s, got "
+                              f"{self.grid_slack!r}. Use 1e-9 (or 0, the default).")
         real_number("ControllerConfig", "k_f", self.k_f, 0.5)
         if not isinstance(self.depth_law, str):
             raise ConfigError(f"ControllerConfig.depth_law must be a string, one of "

@@ -42,7 +42,7 @@ from sim.model import (
 CtrlParams = namedtuple("CtrlParams", [
     "gamma1", "gamma2", "k_f", "phi", "psi", "delta", "descent", "depth_min", "depth_max",
     "depth_law", "alpha", "beta", "c1", "c2", "epsilon", "takeoff_margin", "settle_time",
-    "blend_time", "t_f_rule", "transition_budget",
+    "blend_time", "t_f_rule", "transition_budget", "grid_slack",
 ])
 
 #: Values of ``CtrlParams.depth_law`` (order of :data:`controllers.config.DEPTH_LAWS`).
@@ -165,7 +165,7 @@ def approach_trajectory(ref, R, c, n, t, switching, ctrl_params, ctrl_work):
     u = t - switching.tau0
     delta = ctrl_params.delta
     m = ref.t_exit.shape[0]
-    if u < delta:
+    if u < delta - ctrl_params.grid_slack:
         # q_d*(t) = r(tau0 + sig(u)), sig(u) = u (u - delta)^2 / delta^2
         sig = u * (u - delta) * (u - delta) / (delta * delta)
         dsig = (u - delta) * (3.0 * u - delta) / (delta * delta)
@@ -183,7 +183,7 @@ def approach_trajectory(ref, R, c, n, t, switching, ctrl_params, ctrl_work):
         if i < m and (switching.target >> i) & 1:
             a0 = ctrl_work.q_frozen[i]
             A = a0 + switching.depth
-            if tp < 1.0:
+            if tp < 1.0 - ctrl_params.grid_slack / ctrl_params.descent:
                 ctrl_work.q_d_star[i] = 2.0 * A * tp * tp * tp - 3.0 * A * tp * tp + a0
                 ctrl_work.dq_d_star[i] = (6.0 * A * tp * tp - 6.0 * A * tp) / ctrl_params.descent
                 ctrl_work.ddq_d_star[i] = ((12.0 * A * tp - 6.0 * A)

@@ -355,10 +355,11 @@ def unpack_controller(cf, ci):
     o += n * N_ROW
     c = buf_view(cf, o, (n,))
     o += n
-    k = buf_view(cf, o, (20,))
-    o += 20
+    k = buf_view(cf, o, (21,))
+    o += 21
     cp = CtrlParams(k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], int(k[9]), k[10],
-                    k[11], k[12], k[13], k[14], k[15], k[16], k[17], int(k[18]), k[19])
+                    k[11], k[12], k[13], k[14], k[15], k[16], k[17], int(k[18]), k[19],
+                    k[20])
     q = buf_view(cf, o, (n,))
     o += n
     dq = buf_view(cf, o, (n,))
@@ -481,7 +482,7 @@ def unpack_controller(cf, ci):
             u_expert_mean, impulse_sum, acc, v_scratch, env_scalars, impulse_t_sum)
 
 
-assert N_CTRL_PARAMS == 20, "update the slice of ctrl_params in unpack_controller"
+assert N_CTRL_PARAMS == 21, "update the slice of ctrl_params in unpack_controller"
 assert N_ACC == 9, "update the slice of acc in unpack_controller"
 assert N_ENV_SCALARS == 14, "update the slice of env_scalars in unpack_controller"
 assert CtrlWork._fields[7:30] == tuple(name for name, _ in CTRL_FLOAT_FIELDS[19:42]), \

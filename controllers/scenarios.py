@@ -29,6 +29,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from controllers.baselines import AdaptiveConfig
 from controllers.config import CircleReference, ControllerConfig
 from controllers.coordinates import split_points
 from sim.config import ArmConfig, SimConfig, Wall
@@ -42,7 +43,9 @@ class Scenario:
     ``theta0``: initial joint angles [rad]; ``None`` starts at rest at X^nc(0) + ``offset``.
     ``walls`` are stored one wall per constraint (:func:`controllers.coordinates.
     split_points`: a wall on the tip and the elbow becomes ``floor@tip`` and
-    ``floor@elbow``), the rows of the controller and of the plant.
+    ``floor@elbow``), the rows of the controller and of the plant. ``adaptive``: the
+    :class:`controllers.baselines.AdaptiveConfig` of ``expert="mb08_adaptive"`` on this
+    task (``None``: that class's defaults), used by the envs (:meth:`expert_config`).
     """
 
     name: str
@@ -55,6 +58,7 @@ class Scenario:
     theta0: tuple[float, ...] | None = None
     offset: tuple[float, float] = (0.0, 0.0)
     cycles: int = 20
+    adaptive: AdaptiveConfig | None = None
 
     def __post_init__(self):
         # one wall per constraint, as the controller and the plant's rows have them
@@ -65,6 +69,11 @@ class Scenario:
         """``cycles`` periods, plus the last take-off (epsilon) and 0.1 s, so that the last
         cycle's detachment is observed too [s]."""
         return self.cycles * self.reference.period + self.controller.epsilon + 0.1
+
+    def expert_config(self, expert: str):
+        """The config of ``expert`` on this task: ``adaptive`` for ``"mb08_adaptive"``,
+        ``None`` (the expert's defaults) otherwise."""
+        return self.adaptive if expert == "mb08_adaptive" else None
 
     def with_h(self, h: float) -> Scenario:
         return replace(self, sim=replace(self.sim, h=h))
@@ -118,7 +127,12 @@ SCENARIOS["corner3"] = replace(
 # q = (gap of the tip, gap of the elbow, x of the tip). The swing was solved for these
 # crossings and a reference of the elbow 4 cm below the floor at its deepest: an elbow
 # transition lasts about 1.6 s (its impacts make the tip bounce too), so its window must
-# be longer than the tip's transition plus that (docs/multipoint.md).
+# be longer than the tip's transition plus that (docs/multipoint.md). grid_slack: a step
+# that starts within 1e-9 s of tau0 + delta (on the time grid) is on the cubic of (14),
+# not on the deceleration (ControllerConfig.grid_slack; the §8 scenarios keep 0, pinned by
+# the golden files). adaptive: the leakage of AdaptiveConfig (0.1, chosen on the training
+# seeds 0-7): without it the estimates drift away from the nominal model in directions
+# that free motion does not excite, and the elbow's transition stalls (docs/multipoint.md).
 SCENARIOS["floor_elbow"] = Scenario(
     name="floor_elbow",
     description="three-link arm, floor y >= 0 under the tip and the elbow, circle (0.6, "
@@ -131,9 +145,10 @@ SCENARIOS["floor_elbow"] = Scenario(
     reference=CircleReference(center=(0.6, -0.03), radius=0.1, period=10.0,
                               start_angle=math.pi / 2, extra=(-0.2353,),
                               orientation_amplitude=0.1537, orientation_phase=0.426),
-    controller=_GAINS,
+    controller=replace(_GAINS, grid_slack=1e-9),
     sim=SimConfig(h=1e-4),
     offset=(0.0, 0.0),
+    adaptive=AdaptiveConfig(leakage=0.1),
 )
 
 

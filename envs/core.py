@@ -132,7 +132,8 @@ class EnvCore:
         self.loop = ClosedLoopBatch(self.controller, self.sim_config, n_sub=cfg.n_sub,
                                     n_envs=self.B, singular_tol=cfg.singular_tol,
                                     V_bound=cfg.divergence_V, max_transitions=max_rows,
-                                    expert=cfg.expert)
+                                    expert=cfg.expert,
+                                    expert_config=sc.expert_config(cfg.expert))
         # the row, serial and thread-pool kernels; the closed loop they call by address is
         # the expert's (loaded by ClosedLoopBatch)
         self._kernels = (K.env_step_row, K.env_step_serial, K.env_step_batch)

@@ -58,6 +58,10 @@ def test_configs_refuse_bad_values():
         AdaptiveConfig(adapt_phases=("free", "contact"))
     with pytest.raises(ConfigError, match="gain must be a finite number >= 0"):
         AdaptiveConfig(gain=-1.0)
+    with pytest.raises(ConfigError, match="leakage must be a finite number >= 0, got -0.1"):
+        AdaptiveConfig(leakage=-0.1)
+    with pytest.raises(ConfigError, match="leakage must be a number, got str"):
+        AdaptiveConfig(leakage="0.1")
     with pytest.raises(ConfigError, match="stiffness must be a finite number > 0"):
         ImpedanceConfig(stiffness=0.0)
     with pytest.raises(ConfigError, match="kd must be a finite number > 0"):

@@ -684,6 +684,9 @@ def test_final_state_reads_back(scenario_run):
                                       r"'alpha_sqrt_V1'\?"),
     (dict(depth_law="V31"), r"got 'V31'\. Did you mean 'V13'\?"),
     (dict(depth_min=0.05, depth_max=0.05), r"depth_max must exceed depth_min"),
+    (dict(grid_slack=-1e-9), r"grid_slack must be a finite number >= 0, got -1e-09"),
+    (dict(grid_slack=float("nan")), r"grid_slack must be a finite number >= 0, got nan"),
+    (dict(grid_slack=1e-4), r"expected 0 <= grid_slack < 1e-6 s, got 0\.0001\. Use 1e-9"),
 ])
 def test_bad_controller_config(kwargs, match):
     with pytest.raises(ConfigError, match=match):

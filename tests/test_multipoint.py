@@ -686,11 +686,9 @@ def test_the_tip_and_the_elbow_hit_the_floor_together_when_the_last_link_is_flat
 @pytest.mark.parametrize("h", [1e-4, pytest.param(1e-5, marks=pytest.mark.slow)])
 def test_floor_elbow_runs_twenty_cycles_clean(h):
     """Issue 32: 20 cycles of floor_elbow, each with the tip's and the elbow's transitions,
-    each detaching cleanly, the Theorem 1 certificate holding on every elbow transition.
-    Measured on this machine: at h = 1e-5 (45 s, `-m slow`) it holds on all 20 cycles; at
-    h = 1e-4 (8 s) on 18, the tip's transitions of cycles 1 and 2 failing condition (b)
-    on the approach at V(tau0) = 1.9e-8 J (V rises by 2.5e-9 J where (b) asks it to
-    decay: the time step's, gone at 1e-5; the floor scenario of §8 shows the same)."""
+    each detaching cleanly, the Theorem 1 certificate holding on every transition.
+    Measured on this machine: 40 of 40 at h = 1e-4 (8 s) and at h = 1e-5 (45 s, `-m
+    slow`)."""
     from controllers.scenarios import run_scenario
 
     with pytest.warns(UserWarning, match="trace keeps the first"):
@@ -701,12 +699,64 @@ def test_floor_elbow_runs_twenty_cycles_clean(h):
     assert all(c["clean_detachment"] for c in table)
     failed = [(c["cycle"], t["walls"], t["theorem1"]["why"], t["V_tau0"])
               for c in table for t in c["transitions"] if not t["theorem1"]["held"]]
-    if h <= 1e-5:
-        assert not failed, failed
-    else:
-        assert len(failed) <= 2, failed
-        for _, walls, why, V0 in failed:
-            assert walls == ["floor@tip"] and why == "failed: b (approach)" and V0 < 1e-6
+    assert not failed, failed
+
+
+def test_without_grid_slack_a_step_at_tau0_plus_delta_takes_the_deceleration():
+    """Why floor_elbow sets ControllerConfig.grid_slack: the loop accumulates t += h, so
+    the step meant to start at tau0 + delta of the tip's second approach starts 9.3e-13 s
+    before it. With no slack that step applies the deceleration's acceleration of §4.2
+    over the whole step, V rises by 1.9e-8 J from 1.1e-8 J and Theorem 1's (b) fails on
+    that approach; with the slack the same 2 cycles hold everywhere."""
+    from dataclasses import replace
+
+    from controllers.scenarios import get_scenario, run_scenario
+    from controllers.theorem1 import certificates
+
+    sc = get_scenario("floor_elbow")
+    assert sc.controller.grid_slack == 1e-9
+    held = {}
+    for slack in (0.0, 1e-9):
+        s = replace(sc, controller=replace(sc.controller, grid_slack=slack))
+        res = run_scenario(s, cycles=2, h=1e-4, log_every=1)
+        certs = certificates(res)
+        held[slack] = [c["why"] for c in certs]
+        if slack == 0.0:
+            row = res._row_dict(res.transitions[2])   # the tip's second transition
+            t = np.asarray(res.trace.t)
+            V = np.asarray(res.trace.V)
+            delta = sc.controller.delta
+            k = int(np.argmin(np.abs(t - (row["tau0"] + delta))))
+            assert -1e-11 < t[k] - row["tau0"] - delta < 0.0   # the grid point, just before
+            assert V[k + 1] - V[k] > 1e-8                       # one step raises V
+    assert held[1e-9] == ["all sufficient conditions held"] * 4
+    assert held[0.0][2] == "failed: b (approach)"
+
+
+@pytest.mark.parametrize("mismatch", [None, "payload"])
+def test_the_adaptive_expert_on_the_elbow_id_completes_with_its_leakage(mismatch, monkeypatch):
+    """The adaptive [MB08] law on ThreeLinkFloorElbow: with the scenario's leakage
+    (AdaptiveConfig.leakage = 0.1) the episodes of training seeds 0 and 1 complete every
+    cycle; with the plain Slotine–Li law (leakage 0) the same episodes end in
+    transition_timeout (measured: 8 of 8 and 7 of 8 of seeds 0-7)."""
+    import controllers.scenarios as S
+    from agents.evaluate import run_episode
+    from controllers.baselines import AdaptiveConfig
+
+    assert S.SCENARIOS["floor_elbow"].expert_config("mb08_adaptive") == AdaptiveConfig(
+        leakage=0.1)
+    assert S.SCENARIOS["floor"].expert_config("mb08_adaptive") is None
+    kw = {"expert": "mb08_adaptive"}
+    if mismatch:
+        kw.update(mismatch=mismatch, randomize=True)
+    eid = "Complementarity/ThreeLinkFloorElbow-v0"
+    for seed in (0, 1):
+        ep = run_episode(eid, kw, seed, None)
+        assert not ep["failed"] and ep["complete"], (seed, ep["failure"])
+    monkeypatch.setattr(S.Scenario, "expert_config",
+                        lambda self, e: AdaptiveConfig() if e == "mb08_adaptive" else None)
+    ep = run_episode(eid, kw, 0, None)
+    assert ep["failure"] == "transition_timeout"
 
 
 def test_the_elbow_id_refuses_a_geometry_mismatch_and_takes_the_others():
