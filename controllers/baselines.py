@@ -162,6 +162,16 @@ class AdaptiveConfig:
         1 fail none, but 1 biases the tracking (nominal: RMS error 32-35 mm against 21-23)
         (docs/multipoint.md). ``controllers.scenarios`` sets it per task
         (``Scenario.adaptive``).
+    zero_held_normals: on the approach of a wall while others are already held (the
+        second wall of a corner, the elbow while the tip pushes), adapt on s with the held
+        walls' normal components zeroed, as the constrained phase does. Default False
+        (the law every campaign so far was measured with: the approach adapts on the
+        whole s). Why: a held wall that is not where the model says (issue 31's
+        ``geometry``) leaves its gap at the true wall's offset d from the model's 0, so
+        that s_p = gamma2 d on the whole approach of the next wall; the adaptation then
+        integrates a constant error that no parameter explains and drifts
+        (docs/geometry.md). With the flag, a step after an impact on a held wall
+        (``lam_ok`` false) is frozen too, as in the constrained phase.
     """
 
     gain: float | tuple[float, float, float] = 10.0
@@ -173,9 +183,14 @@ class AdaptiveConfig:
     com_max: float | None = None
     bound_factor: float = 4.0
     leakage: float = 0.0
+    zero_held_normals: bool = False
 
     def __post_init__(self):
         _finite_pos("AdaptiveConfig", "leakage", self.leakage, allow_zero=True)
+        if not isinstance(self.zero_held_normals, (bool, np.bool_)):
+            raise ConfigError(f"AdaptiveConfig.zero_held_normals must be True or False, got "
+                              f"{type(self.zero_held_normals).__name__} "
+                              f"{self.zero_held_normals!r}.")
         g = self.gain
         gains = tuple(g) if isinstance(g, (tuple, list)) else (g,)
         if len(gains) not in (1, 3):
@@ -273,6 +288,12 @@ _CONFIGS = {"mb08_adaptive": AdaptiveConfig, "impedance": ImpedanceConfig,
             "hybrid": HybridConfig}
 
 
+def expert_config_class(expert: str):
+    """The config class of ``expert`` (``None`` for ``"mb08"``, whose gains are the
+    scenario's :class:`controllers.config.ControllerConfig`)."""
+    return _CONFIGS.get(check_expert(expert))
+
+
 def default_config(expert: str):
     """The default config of ``expert`` (``None`` for ``"mb08"``)."""
     expert = check_expert(expert)
@@ -286,6 +307,7 @@ def law_params(expert: str, config) -> np.ndarray:
     if expert == "mb08_adaptive":
         p[0] = config.phase_mask
         p[1] = config.leakage
+        p[2] = 1.0 if config.zero_held_normals else 0.0
     elif expert == "impedance":
         p[0], p[1], p[2] = config.stiffness, config.damping, config.force
     elif expert == "hybrid":
@@ -555,15 +577,17 @@ def _adaptive_law(ctrl_model, ref, ctrl_params, switching, ctrl_work, bw, theta,
     mask = int(bw.law_params[0])
     if not (mask >> ph) & 1:
         return
-    constrained = ph == Phase.CONSTRAINED
-    if constrained:
+    # on the wall s_p = 0: only the tangential part adapts (the constrained phase, and
+    # with zero_held_normals the approach of another wall while these are held)
+    held = ph == Phase.CONSTRAINED or (ph == Phase.APPROACH and bw.law_params[2] > 0.0)
+    if held:
         for i in range(m):
             if (switching.active >> i) & 1 and ctrl_work.lam_ok[i] == 0:
                 return  # an impact in the previous step: frozen
     for i in range(n):
         bw.b_tmp[i] = ctrl_work.s[i]
-        if constrained and i < m and (switching.active >> i) & 1:
-            bw.b_tmp[i] = 0.0  # s_p = 0 on the wall: only the tangential part adapts
+        if held and i < m and (switching.active >> i) & 1:
+            bw.b_tmp[i] = 0.0
     lu_solve(ctrl_work.LU, ctrl_work.piv, bw.b_tmp, bw.v_adapt, n)  # Jq^{-1} s
     sigma = bw.law_params[1]
     for k in range(3 * n):
@@ -704,6 +728,7 @@ def expert_torque(controller, theta, dtheta=None, *, expert: str = "mb08",
 
 
 __all__ = ["EXPERTS", "AdaptiveConfig", "ImpedanceConfig", "HybridConfig", "check_expert",
-           "default_config", "set_expert", "baseline_torque", "expert_torque", "LAW_MB08",
+           "default_config", "expert_config_class", "set_expert", "baseline_torque",
+           "expert_torque", "LAW_MB08",
            "LAW_ADAPTIVE",
            "LAW_IMPEDANCE", "LAW_HYBRID"]

@@ -205,6 +205,7 @@ class ComplementarityArmEnv(gym.Env):
     | scenario | "floor" | controller scenario (set by the id) |
     | mode | "residual" | "residual", "torque" or "expert" |
     | expert | "mb08" | the expert law: "mb08", "mb08_adaptive", "impedance" or "hybrid" |
+    | expert_config | None | that law's config, or a dict of its fields (None: the scenario's) |
     | control_period | 0.01 | agent's period T_c [s], a whole number of simulator steps |
     | h | None | simulator step [s] (None: the scenario's, 1e-4) |
     | cycles | 2 | episode length in periods of the target |

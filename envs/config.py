@@ -11,7 +11,7 @@ import difflib
 import math
 from dataclasses import dataclass, fields, replace
 
-from controllers.baselines import EXPERTS
+from controllers.baselines import EXPERTS, expert_config_class
 from controllers.scenarios import SCENARIOS
 from sim.config import ArmConfig, Wall
 from sim.errors import ConfigError
@@ -91,6 +91,31 @@ def _check_choice(name, v, choices):
         hint = f" Did you mean {close[0]!r}?" if close else ""
         raise ConfigError(f"{name} must be one of {list(choices)}, got {v!r}.{hint}")
     return v
+
+
+def _check_expert_config(expert: str, cfg):
+    """``cfg`` (a config object or a dict of its fields) as the config of ``expert``."""
+    cls = expert_config_class(expert)
+    if cls is None:
+        raise ConfigError(
+            f"expert_config sets the gains of a baseline law, but expert {expert!r} (the "
+            f"[MB08] law) takes its gains from the scenario's ControllerConfig; got "
+            f"expert_config={cfg!r}. Drop expert_config, or choose expert "
+            f"'mb08_adaptive', 'impedance' or 'hybrid'.")
+    if isinstance(cfg, dict):
+        names = [f.name for f in fields(cls)]
+        for key in cfg:
+            if key not in names:
+                close = difflib.get_close_matches(str(key), names, n=1)
+                hint = f" Did you mean {close[0]!r}?" if close else ""
+                raise ConfigError(f"expert_config: {cls.__name__} has no field {key!r}; its "
+                                  f"fields are {names}.{hint}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
+    if not isinstance(cfg, cls):
+        raise ConfigError(f"expert_config of expert {expert!r} must be an instance of "
+                          f"{cls.__name__} or a dict of its fields, got "
+                          f"{type(cfg).__name__} {cfg!r}.")
+    return cfg
 
 
 def _check_bool(name, v):
@@ -301,6 +326,7 @@ class EnvConfig:
     scenario: str = "floor"
     mode: str = "residual"
     expert: str = "mb08"
+    expert_config: object = None
     control_period: float = 0.01
     h: float | None = None
     cycles: int = 2
@@ -335,6 +361,9 @@ class EnvConfig:
         _check_choice("scenario", self.scenario, list(SCENARIOS))
         _check_choice("mode", self.mode, MODES)
         _check_choice("expert", self.expert, EXPERTS)
+        if self.expert_config is not None:
+            object.__setattr__(self, "expert_config",
+                               _check_expert_config(self.expert, self.expert_config))
         _check_number("control_period", self.control_period, lo=0.0, lo_open=True)
         h = self.sim_h
         _check_number("h", h, lo=0.0, lo_open=True)

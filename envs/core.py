@@ -133,7 +133,9 @@ class EnvCore:
                                     n_envs=self.B, singular_tol=cfg.singular_tol,
                                     V_bound=cfg.divergence_V, max_transitions=max_rows,
                                     expert=cfg.expert,
-                                    expert_config=sc.expert_config(cfg.expert))
+                                    expert_config=(cfg.expert_config
+                                                   if cfg.expert_config is not None
+                                                   else sc.expert_config(cfg.expert)))
         # the row, serial and thread-pool kernels; the closed loop they call by address is
         # the expert's (loaded by ClosedLoopBatch)
         self._kernels = (K.env_step_row, K.env_step_serial, K.env_step_batch)

@@ -62,6 +62,8 @@ def test_configs_refuse_bad_values():
         AdaptiveConfig(leakage=-0.1)
     with pytest.raises(ConfigError, match="leakage must be a number, got str"):
         AdaptiveConfig(leakage="0.1")
+    with pytest.raises(ConfigError, match="zero_held_normals must be True or False, got int"):
+        AdaptiveConfig(zero_held_normals=1)
     with pytest.raises(ConfigError, match="stiffness must be a finite number > 0"):
         ImpedanceConfig(stiffness=0.0)
     with pytest.raises(ConfigError, match="kd must be a finite number > 0"):
@@ -287,3 +289,34 @@ def test_baselines_are_policies_of_agents_evaluate():
         assert np.isfinite(res[name]["v_cost"]) and res[name]["failure_rate"] == 0.0
     assert res["hybrid"]["v_cost"] != res["expert"]["v_cost"]
     assert "| hybrid |" in markdown(res)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(expert_config={"leakage": 0.1}),
+     r"expert 'mb08' \(the \[MB08\] law\) takes its gains from the scenario's"),
+    (dict(expert="mb08_adaptive", expert_config={"leak": 0.1}),
+     r"AdaptiveConfig has no field 'leak'.*Did you mean 'leakage'\?"),
+    (dict(expert="impedance", expert_config={"leakage": 0.1}),
+     r"ImpedanceConfig has no field 'leakage'"),
+    (dict(expert="hybrid", expert_config=AdaptiveConfig()),
+     r"must be an instance of HybridConfig or a dict of its fields, got AdaptiveConfig"),
+    (dict(expert="mb08_adaptive", expert_config={"gain": -1.0}),
+     r"gain must be a finite number >= 0"),
+])
+def test_env_expert_config_refuses_bad_values(kwargs, match):
+    from envs.config import EnvConfig
+
+    with pytest.raises(ConfigError, match=match):
+        EnvConfig(**kwargs)
+
+
+def test_env_expert_config_takes_a_dict_of_fields_or_the_config():
+    """A dict (a campaign file's, lists for tuples) becomes the expert's config; the
+    config itself is kept."""
+    from envs.config import EnvConfig
+
+    c = EnvConfig(expert="mb08_adaptive",
+                  expert_config={"gain": [3.0, 3.0, 100.0], "adapt_phases": ["free"]})
+    assert c.expert_config == AdaptiveConfig(gain=(3.0, 3.0, 100.0), adapt_phases=("free",))
+    h = HybridConfig(kp=500.0)
+    assert EnvConfig(expert="hybrid", expert_config=h).expert_config is h

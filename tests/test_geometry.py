@@ -449,3 +449,27 @@ def test_committed_curves_are_shaped_and_consistent(path):
                 assert s["task_cost_gmean"] == pytest.approx(gm, rel=1e-12)
     assert path.with_suffix(".md").read_text() == G.markdown(rep)
     assert path.with_suffix(".png").exists()
+
+
+def test_adaptive_law_with_held_normals_zeroed_survives_a_mislocated_corner():
+    """AdaptiveConfig.zero_held_normals: on the approach of the corner's second wall the
+    held wall's gap sits at the true wall's offset, s_p = gamma2 d, and the plain law
+    adapts on it. Training seed 2 of TwoLinkCorner under ``geometry`` ends in
+    transition_timeout with the default law (measured: 3 of seeds 0-7 fail) and
+    completes with the held normals zeroed (0 of 8 fail); the option reaches the packed
+    law through the env's ``expert_config``."""
+    from agents.evaluate import run_episode
+
+    eid = "Complementarity/TwoLinkCorner-v0"
+    kw = {"expert": "mb08_adaptive", "mismatch": "geometry", "randomize": True}
+    plain = run_episode(eid, kw, 2, None)
+    assert plain["failure"] == "transition_timeout"
+    fixed = run_episode(eid, dict(kw, expert_config={"zero_held_normals": True}), 2, None)
+    assert not fixed["failed"] and fixed["complete"], fixed["failure"]
+    assert fixed["rms_tracking_error"] < 0.5 * plain["rms_tracking_error"]
+    env = gym.make(eid, expert="mb08_adaptive",
+                   expert_config={"leakage": 0.2, "zero_held_normals": True})
+    p = env.unwrapped.core.loop.pc.view("law_params")
+    assert p.shape[0] == 1 or p.ndim == 1
+    assert list(np.ravel(p)[1:3]) == [0.2, 1.0]
+    env.close()
