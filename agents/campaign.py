@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agents.config import MODES, TrainConfig, TrainConfigError, resolve_env_id
+from sim.errors import ConfigError
 
 STAGES = ("train", "eval", "report")
 #: The fields of TrainConfig that a campaign's ``train:`` section may set.
@@ -139,6 +140,10 @@ class Campaign:
     out: str = "campaigns"
     results: str = "results"
     description: str = ""
+    #: fields of controllers.baselines.AdaptiveConfig for every ``mb08_adaptive`` env of the
+    #: campaign: the adaptive controller's baseline row and the groups on it (``()``: the
+    #: defaults)
+    adaptive: tuple = ()
 
     # -- the runs ----------------------------------------------------------------------
     def group(self, name: str) -> Group:
@@ -150,9 +155,18 @@ class Campaign:
         raise CampaignError(f"unknown group {name!r}; this campaign has "
                             f"{[g.name for g in self.groups]}.{hint}")
 
+    def adaptive_env(self) -> dict:
+        """The env options of the adaptive [MB08] controller in this campaign."""
+        kw = {"expert": "mb08_adaptive"}
+        if self.adaptive:
+            kw["expert_config"] = dict(self.adaptive)
+        return kw
+
     def run_config(self, env_id: str, group: Group, seed: int) -> TrainConfig:
         env = dict(self.env)
         env.update(dict(group.env))
+        if env.get("expert") == "mb08_adaptive" and "expert_config" not in env:
+            env.update(self.adaptive_env())
         train = dict(self.train)
         train.update(dict(group.train))
         env_kwargs = dict(train.pop("env_kwargs", {}) or {})
@@ -204,6 +218,7 @@ class Campaign:
         d["groups"] = [dict(dataclasses.asdict(g), train=dict(g.train), env=dict(g.env))
                        for g in self.groups]
         d["env"], d["train"] = dict(self.env), dict(self.train)
+        d["adaptive"] = dict(self.adaptive)
         return _plain(d)
 
 
@@ -240,7 +255,7 @@ def load_campaign(path: str | os.PathLike) -> Campaign:
 
 def campaign_from_dict(data: dict, where: str = "the campaign") -> Campaign:
     top = ("name", "description", "ids", "groups", "env", "train", "eval", "report", "out",
-           "results")
+           "results", "adaptive")
     _check_keys(data, top, where)
     for k in ("name", "ids", "groups"):
         if k not in data:
@@ -251,6 +266,18 @@ def campaign_from_dict(data: dict, where: str = "the campaign") -> Campaign:
         raise CampaignError(f"{where}: ids: {exc}") from exc
     train = dict(_check_keys(data.get("train") or {}, TRAIN_FIELDS, f"{where}: train"))
     env = dict(_check_keys(data.get("env") or {}, _env_fields(), f"{where}: env"))
+    from controllers.baselines import AdaptiveConfig
+
+    adaptive = dict(_check_keys(data.get("adaptive") or {},
+                                [f.name for f in dataclasses.fields(AdaptiveConfig)],
+                                f"{where}: adaptive"))
+    if adaptive:
+        from envs.config import check_expert_config
+
+        try:
+            check_expert_config("mb08_adaptive", adaptive)
+        except ConfigError as exc:
+            raise CampaignError(f"{where}: adaptive: {exc}") from exc
     groups = []
     for name, g in _check_keys(data["groups"], data["groups"] or {}, f"{where}: groups").items():
         _check_keys(g, ("mode", "seeds", "label", "train", "env"), f"{where}: groups.{name}")
@@ -275,7 +302,8 @@ def campaign_from_dict(data: dict, where: str = "the campaign") -> Campaign:
     c = Campaign(name=str(data["name"]), ids=ids, groups=tuple(groups), env=tuple(env.items()),
                  train=tuple(train.items()), evaluation=EvalSpec(**ev), report=ReportSpec(**rep),
                  out=str(data.get("out", "campaigns")), results=str(data.get("results", "results")),
-                 description=str(data.get("description", "")))
+                 description=str(data.get("description", "")),
+                 adaptive=tuple(adaptive.items()))
     # build every run's config once, so that a bad option fails now, not mid-campaign
     try:
         c.runs()
@@ -440,7 +468,7 @@ def eval_stage(c: Campaign, env_id: str, runs, *, backend="loky", n_jobs=None,
     t0 = time.perf_counter()
     # the expert, the oracle and the adaptive [MB08] controller (issue 15; no learning)
     experts = (("expert", {}), ("oracle", {"oracle": True}),
-               ("mb08_adaptive", {"expert": "mb08_adaptive"}))
+               ("mb08_adaptive", c.adaptive_env()))
     for name, extra in experts:
         kw = dict(base, mode="expert", **extra)
         spec = {"policy": name, "env_id": env_id, "env": kw, "seeds": ev.seeds}

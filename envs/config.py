@@ -93,7 +93,7 @@ def _check_choice(name, v, choices):
     return v
 
 
-def _check_expert_config(expert: str, cfg):
+def check_expert_config(expert: str, cfg):
     """``cfg`` (a config object or a dict of its fields) as the config of ``expert``."""
     cls = expert_config_class(expert)
     if cls is None:
@@ -363,7 +363,7 @@ class EnvConfig:
         _check_choice("expert", self.expert, EXPERTS)
         if self.expert_config is not None:
             object.__setattr__(self, "expert_config",
-                               _check_expert_config(self.expert, self.expert_config))
+                               check_expert_config(self.expert, self.expert_config))
         _check_number("control_period", self.control_period, lo=0.0, lo_open=True)
         h = self.sim_h
         _check_number("h", h, lo=0.0, lo_open=True)

@@ -158,10 +158,31 @@ def test_the_multipoint_id_has_the_payload_campaign_protocol():
     ({"eval": {"seeds": [3, 1000]}}, r"must be held out, but \[3\]"),
     ({"ids": ["TwoLinkFlor"]}, "Did you mean 'TwoLinkFloor'"),
     ({"env": {"mismatch": "payload", "randomise": True}}, "Did you mean 'randomize'"),
+    ({"adaptive": {"leak": 0.1}}, r"unknown key 'leak'.*Did you mean 'leakage'"),
+    ({"adaptive": {"leakage": -1.0}}, r"adaptive: AdaptiveConfig.leakage must be a finite"),
 ])
 def test_bad_campaign_files_are_refused_with_a_clear_message(over, match):
     with pytest.raises(CampaignError, match=match):
         campaign_from_dict(_minimal(**over))
+
+
+def test_the_adaptive_key_configures_every_adaptive_env_of_the_campaign():
+    """``adaptive:`` (AdaptiveConfig fields) reaches the groups on mb08_adaptive and the
+    adaptive controller's baseline row, and nothing else; without it they keep the
+    defaults."""
+    groups = {"residual": {"mode": "residual", "seeds": [0]},
+              "residual_adaptive": {"mode": "residual", "seeds": [0],
+                                    "env": {"expert": "mb08_adaptive"}}}
+    ada = {"zero_held_normals": True, "leakage": 0.1}
+    c = campaign_from_dict(_minimal(groups=groups, adaptive=ada))
+    envs_of = {g.name: dict(cfg.env_kwargs) for _, g, cfg in c.runs()}
+    assert envs_of["residual_adaptive"] == {"expert": "mb08_adaptive", "expert_config": ada}
+    assert "expert_config" not in envs_of["residual"]
+    assert c.adaptive_env() == {"expert": "mb08_adaptive", "expert_config": ada}
+    assert c.as_dict()["adaptive"] == ada
+    plain = campaign_from_dict(_minimal(groups=groups))
+    assert plain.adaptive_env() == {"expert": "mb08_adaptive"}
+    assert dict(plain.runs()[1][2].env_kwargs) == {"expert": "mb08_adaptive"}
 
 
 def test_cli_error_exit_code_and_message(tmp_path):
