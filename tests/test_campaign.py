@@ -131,8 +131,17 @@ def test_the_shipped_campaign_is_the_one_of_issue_14():
     # the issue's budget: at most 10 min per run; the learning rate decays to 0
     assert all(r[2].max_minutes <= 10 and r[2].lr_schedule == "linear" for r in c.runs())
     for other in ("smoke.yml", "payload-constant-lr.yml", "payload-attempts.yml",
-                  "payload-r2.yml", "geometry.yml"):
+                  "payload-r2.yml", "geometry.yml", "geometry-r2.yml"):
         load_campaign(ROOT / "agents" / "campaigns" / other)
+    # the second geometry run differs from the first only in its adaptive law
+    g1 = load_campaign(ROOT / "agents" / "campaigns" / "geometry.yml")
+    g2 = load_campaign(ROOT / "agents" / "campaigns" / "geometry-r2.yml")
+    assert dict(g2.adaptive) == {"zero_held_normals": True, "leakage": 0.1}
+    for (_, g, a), (_, _, b) in zip(g1.runs(), g2.runs(), strict=True):
+        ea, eb = dict(a.env_kwargs), dict(b.env_kwargs)
+        if g.name == "residual_adaptive":
+            assert eb.pop("expert_config") == dict(g2.adaptive)
+        assert ea == eb and a.timesteps == b.timesteps and a.seed == b.seed
 
 
 def test_the_multipoint_id_has_the_payload_campaign_protocol():
