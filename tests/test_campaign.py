@@ -30,6 +30,7 @@ COMMITTED = sorted((ROOT / "results").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "payload-r2").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "payload-r3").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "geometry").glob("campaign-*.json")) + \
+    sorted((ROOT / "results" / "floor-elbow").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "superseded-issue29").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "constant-lr").glob("campaign-*.json"))
 #: attempts (payload-attempts.yml): reports only, their agents are not committed
