@@ -2,9 +2,10 @@
 # robust to a mislocated held wall (docs/geometry.md, "Why the adaptive law fails on the
 # corners"): on the held-out seeds 1000-1019 under geometry it fails 0 of 20 on
 # TwoLinkCorner and ThreeLinkCorner, against 14 and 15 of 20 with the plain law. Only the
-# groups and baselines on mb08_adaptive differ from geometry.yml; the runs of the other
-# groups are geometry.yml's (copied, same protocol and code).
-#   python -m agents.campaign --config agents/campaigns/geometry-r2.yml --ids TwoLinkCorner
+# group and the baseline on mb08_adaptive differ from geometry.yml, so only that group is
+# run; the residual on mb08 and pure RL are geometry.yml's (results/geometry/).
+#   python -m agents.campaign --config agents/campaigns/geometry-r2.yml --ids TwoLinkCorner \
+#       --groups residual_adaptive --export-agents results/geometry-r2/campaign-agents
 name: geometry-r2
 description: >-
   Residual PPO on top of the [MB08] expert (5 seeds), on top of the adaptive [MB08]
