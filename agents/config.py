@@ -104,9 +104,14 @@ class TrainConfig:
         (``agents.checkpoint.selected``), a standard model selection on seeds that the
         evaluation's held-out seeds must not share. ``<run>/validation.csv`` logs it.
     validate_every: environment steps between validations.
-    validation_metric: what the selection maximises: ``"return"`` (the mean return) or
+    validation_metric: what the selection maximises: ``"return"`` (the mean return),
         ``"task"`` (minus the mean task cost of :mod:`controllers.task`, a failed or
-        incomplete episode at ``FAILED_TASK_COST``: the task's own yardstick).
+        incomplete episode at ``FAILED_TASK_COST``: the task's own yardstick), or
+        ``"task_oracle"``: ``"task"`` with the campaign's whole failure rule, so that the
+        selection and the held-out evaluation judge an episode alike: an episode whose RMS
+        tracking error exceeds ``TaskTolerances.tracking_multiple`` (1.5) times the
+        oracle's on the same validation seed also costs ``FAILED_TASK_COST``. The oracle's
+        episodes are run once per run (``<run>/validation_oracle.json``).
     """
 
     env_id: str = "Complementarity/TwoLinkFloor-v0"
@@ -217,7 +222,7 @@ class TrainConfig:
 
 
 #: What :attr:`TrainConfig.validation_metric` may select on.
-VALIDATION_METRICS = ("return", "task")
+VALIDATION_METRICS = ("return", "task", "task_oracle")
 
 #: Learning-rate schedules of :attr:`TrainConfig.lr_schedule`.
 LR_SCHEDULES = ("constant", "linear")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from dataclasses import replace
@@ -123,13 +124,27 @@ VALIDATION_HEADER = ("step,mean_return,mean_task_cost,mean_task_cost_measured,"
                      "episodes_complete,score")
 
 
+def validation_task_cost(episode: dict, oracle_rms: float | None = None) -> float:
+    """One validation episode's task cost (:func:`agents.evaluate.run_episode`'s
+    ``task_cost``, ``FAILED_TASK_COST`` on a failure or an incomplete cycle); with the
+    oracle's RMS tracking error on the same seed (``validation_metric="task_oracle"``),
+    also ``FAILED_TASK_COST`` if the episode's exceeds ``tracking_multiple`` times it,
+    :func:`controllers.task.task_failure`'s rule, the campaign's."""
+    from controllers.task import FAILED_TASK_COST, task_failure
+
+    if task_failure(episode["failure"], episode["complete"],
+                    episode["rms_tracking_error"], oracle_rms) is not None:
+        return FAILED_TASK_COST
+    return float(episode["task_cost"])
+
+
 class Validation:
-    """Model selection on validation seeds (``TrainConfig.validation_seeds``): the mean
-    return of deterministic episodes of the live policy, with the observation statistics
-    of the moment frozen; the best so far is saved as the checkpoint ``best`` (which
-    ``latest.json`` does not name: a resumed run continues from its newest). Every score
-    is a row of ``<run>/validation.csv``. A resumed run reads the best from its ``best``
-    checkpoint."""
+    """Model selection on validation seeds (``TrainConfig.validation_seeds``): the score
+    (``TrainConfig.validation_metric``) of deterministic episodes of the live policy,
+    with the observation statistics of the moment frozen; the best so far is saved as
+    the checkpoint ``best`` (which ``latest.json`` does not name: a resumed run continues
+    from its newest). Every score is a row of ``<run>/validation.csv``. A resumed run
+    reads the best from its ``best`` checkpoint."""
 
     def __init__(self, cfg: TrainConfig, run_dir: Path, vecnorm, extra):
         from agents import checkpoint as ck
@@ -143,6 +158,37 @@ class Validation:
             self.best = float(meta["validation_score"])
             self.best_step = int(meta["num_timesteps"])
         self.next_at = cfg.validate_every
+        self.oracle_rms = (self._oracle_rms() if cfg.validation_metric == "task_oracle"
+                           else None)
+
+    def _oracle_rms(self) -> dict:
+        """The oracle's RMS tracking error on each validation seed (``task_oracle``): the
+        campaign's oracle (the expert given the true model, :mod:`agents.campaign`) under
+        the run's env options. Computed once; a resumed run reads
+        ``<run>/validation_oracle.json`` if it holds the same seeds and options."""
+        from agents.evaluate import run_episode
+
+        path = self.run_dir / "validation_oracle.json"
+        kw = dict(self.cfg.env_options(), mode="expert", oracle=True)
+        spec = {"env_id": self.cfg.env_id, "env": {k: kw[k] for k in sorted(kw)},
+                "seeds": list(self.cfg.validation_seeds)}
+        if path.exists():
+            stored = json.loads(path.read_text())
+            if stored.get("spec") == json.loads(json.dumps(spec)):
+                return {int(s): float(v) for s, v in stored["rms"].items()}
+        rms = {}
+        for s in self.cfg.validation_seeds:
+            e = run_episode(self.cfg.env_id, kw, s, None)
+            if not math.isfinite(e["rms_tracking_error"]) or e["failure"]:
+                raise TrainConfigError(
+                    f"validation_metric='task_oracle': the oracle's own episode on "
+                    f"validation seed {s} failed ({e['failure']!r}, RMS "
+                    f"{e['rms_tracking_error']!r}), so it cannot be the reference. Choose "
+                    f"other validation_seeds, or validation_metric='task'.")
+            rms[s] = float(e["rms_tracking_error"])
+        path.write_text(json.dumps({"spec": spec, "rms": {str(k): v for k, v in
+                                                          rms.items()}}, indent=1))
+        return rms
 
     def due(self, step: int) -> bool:
         return step >= self.next_at
@@ -172,7 +218,11 @@ class Validation:
         eps = [run_episode(self.cfg.env_id, self.cfg.env_options(), s, policy)
                for s in self.cfg.validation_seeds]
         ret = float(np.mean([e["return"] for e in eps]))
-        task = float(np.mean([e["task_cost"] for e in eps]))
+        if self.oracle_rms is None:
+            task = float(np.mean([e["task_cost"] for e in eps]))
+        else:
+            task = float(np.mean([validation_task_cost(e, self.oracle_rms[s])
+                                  for s, e in zip(self.cfg.validation_seeds, eps)]))
         value = ret if self.cfg.validation_metric == "return" else -task
         new = not self.csv.exists()
         with open(self.csv, "a") as f:
@@ -426,7 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="env steps between validations")
     ap.add_argument("--validation-metric", default=d.validation_metric,
                     choices=VALIDATION_METRICS,
-                    help="select on the mean return, or on the task cost (controllers.task)")
+                    help="select on the mean return, on the task cost (controllers.task), or "
+                         "on the task cost with an RMS tracking error above 1.5x the "
+                         "oracle's on the same seed counted as failed (task_oracle)")
     ap.add_argument("--backend", default="loky",
                     help="several seeds: joblib backend (loky, threading, dask, ray)")
     ap.add_argument("--scheduler", default=None, help="dask scheduler address")

@@ -117,7 +117,9 @@ def test_validation_keeps_the_best_policy_and_it_replays_its_score(tmp_path):
 
     from agents.training import VALIDATION_HEADER
 
-    for metric in ("return", "task"):
+    from agents.training import validation_task_cost
+
+    for metric in ("return", "task", "task_oracle"):
         cfg = _cfg(tmp_path, "ppo", timesteps=192, validation_seeds=(500,),
                    validate_every=64, env_kwargs=(("cycles", 1),), validation_metric=metric,
                    run_name=f"v-{metric}")
@@ -147,12 +149,37 @@ def test_validation_keeps_the_best_policy_and_it_replays_its_score(tmp_path):
         pol = AgentPolicy(run)
         assert pol.meta["num_timesteps"] == best["step"]
         ep = run_episode(FLOOR, pol.env_kwargs(), 500, pol)
-        assert (ep["return"], ep["task_cost"]) == (best["mean_return"],
-                                                    best["mean_task_cost"])
+        oracle = None
+        if metric == "task_oracle":  # the oracle's reference, stored with its spec
+            stored = json.loads((run / "validation_oracle.json").read_text())
+            want = run_episode(FLOOR, dict(cfg.env_options(), mode="expert", oracle=True),
+                               500, None)["rms_tracking_error"]
+            assert stored["rms"] == {"500": want} and stored["spec"]["seeds"] == [500]
+            oracle = want
+        else:
+            assert not (run / "validation_oracle.json").exists()
+        assert (ep["return"], validation_task_cost(ep, oracle)) == (
+            best["mean_return"], best["mean_task_cost"])
     with pytest.raises(TrainConfigError, match="validation_seeds"):
         _cfg(tmp_path, "ppo", validation_seeds=(-1,))
     with pytest.raises(TrainConfigError, match="validation_metric"):
         _cfg(tmp_path, "ppo", validation_metric="reward")
+
+
+def test_validation_task_cost_applies_the_campaigns_tracking_rule():
+    """``task_oracle`` judges a validation episode as the campaign judges a held-out one
+    (:func:`agents.evaluate.judge_against_oracle`): above 1.5x the oracle's RMS it fails."""
+    from agents.training import validation_task_cost
+    from controllers.task import FAILED_TASK_COST, TaskTolerances
+
+    k = TaskTolerances().tracking_multiple
+    ep = {"failure": None, "complete": True, "rms_tracking_error": 0.02, "task_cost": 21.5}
+    assert validation_task_cost(ep) == 21.5
+    assert validation_task_cost(ep, 0.02 / k * 1.001) == 21.5  # just within the multiple
+    assert validation_task_cost(ep, 0.02 / k * 0.999) == FAILED_TASK_COST
+    assert validation_task_cost(dict(ep, complete=False)) == FAILED_TASK_COST
+    assert validation_task_cost(dict(ep, failure="transition_timeout"), 1.0) == \
+        FAILED_TASK_COST
 
 
 def test_linear_lr_schedule_decays_to_zero_over_the_run(tmp_path):
