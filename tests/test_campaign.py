@@ -30,9 +30,14 @@ COMMITTED = sorted((ROOT / "results").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "payload-r2").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "payload-r3").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "geometry").glob("campaign-*.json")) + \
+    sorted((ROOT / "results" / "geometry-r2").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "floor-elbow").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "superseded-issue29").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "constant-lr").glob("campaign-*.json"))
+#: campaigns that ran some of their file's groups on purpose: geometry-r2.yml runs
+#: residual_adaptive only (``--groups residual_adaptive``), its other groups are
+#: geometry.yml's (results/geometry)
+PARTIAL = {"geometry-r2"}
 #: attempts (payload-attempts.yml): reports only, their agents are not committed
 ATTEMPTS = sorted((ROOT / "results" / "attempts").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "attempts" / "payload-r2").glob("campaign-*.json")) + \
@@ -358,7 +363,7 @@ def test_committed_attempt_reports_recompute(path):
 def test_committed_campaign_reports(path):
     report = json.loads(path.read_text())
     md = path.with_suffix(".md").read_text()
-    check_report(report, md)
+    check_report(report, md, complete=path.parent.name not in PARTIAL)
     for suffix in ("payload", "learning", "profile"):
         assert path.with_name(f"{path.stem}-{suffix}.png").exists(), suffix
     # the final checkpoint of every run is committed (agents.campaign --export-agents)
