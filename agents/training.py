@@ -124,6 +124,18 @@ VALIDATION_HEADER = ("step,mean_return,mean_task_cost,mean_task_cost_measured,"
                      "episodes_complete,score")
 
 
+def validation_oracle_options(cfg: TrainConfig) -> dict:
+    """The env options of the oracle that ``validation_metric="task_oracle"`` measures
+    against: the run's own options (its mismatch, its observation), ``mode="expert"`` and
+    ``oracle=True``, with the [MB08] law as the expert whatever the run's expert (a
+    residual on ``mb08_adaptive`` is judged against the same oracle as the campaign's
+    report, :func:`agents.campaign.eval_stage`'s baseline row)."""
+    kw = dict(cfg.env_options(), mode="expert", oracle=True)
+    kw.pop("expert", None)
+    kw.pop("expert_config", None)
+    return kw
+
+
 def validation_task_cost(episode: dict, oracle_rms: float | None = None) -> float:
     """One validation episode's task cost (:func:`agents.evaluate.run_episode`'s
     ``task_cost``, ``FAILED_TASK_COST`` on a failure or an incomplete cycle); with the
@@ -169,7 +181,7 @@ class Validation:
         from agents.evaluate import run_episode
 
         path = self.run_dir / "validation_oracle.json"
-        kw = dict(self.cfg.env_options(), mode="expert", oracle=True)
+        kw = validation_oracle_options(self.cfg)
         spec = {"env_id": self.cfg.env_id, "env": {k: kw[k] for k in sorted(kw)},
                 "seeds": list(self.cfg.validation_seeds)}
         if path.exists():

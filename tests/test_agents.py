@@ -182,6 +182,19 @@ def test_validation_task_cost_applies_the_campaigns_tracking_rule():
         FAILED_TASK_COST
 
 
+def test_validation_oracle_is_the_mb08_law_whatever_the_runs_expert(tmp_path):
+    from agents.training import validation_oracle_options
+
+    adaptive = _cfg(tmp_path, "ppo", env_kwargs=(("expert", "mb08_adaptive"),
+                                                 ("expert_config", {"leakage": 0.1}),
+                                                 ("cycles", 1)))
+    plain = _cfg(tmp_path, "ppo", env_kwargs=(("cycles", 1),))
+    assert validation_oracle_options(adaptive) == validation_oracle_options(plain)
+    kw = validation_oracle_options(adaptive)
+    assert kw["mode"] == "expert" and kw["oracle"] is True and "expert" not in kw
+    assert kw["cycles"] == 1 and kw["observe_integral"] is True  # the run's own options
+
+
 def test_linear_lr_schedule_decays_to_zero_over_the_run(tmp_path):
     from stable_baselines3 import PPO
 
