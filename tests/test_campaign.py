@@ -43,7 +43,8 @@ ATTEMPTS = sorted((ROOT / "results" / "attempts").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "attempts" / "payload-r2").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "attempts" / "payload-r3").glob("campaign-*.json")) + \
     sorted((ROOT / "results" / "attempts" / "payload-r4").glob("campaign-*.json")) + \
-    sorted((ROOT / "results" / "attempts" / "payload-r4-long").glob("campaign-*.json"))
+    sorted((ROOT / "results" / "attempts" / "payload-r4-long").glob("campaign-*.json")) + \
+    sorted((ROOT / "results" / "attempts" / "geometry-r3-probe").glob("campaign-*.json"))
 EPISODE_FIELDS = ("seed", "payload", "v_cost", "return", "impacts_per_cycle", "failed",
                   "failure")
 
